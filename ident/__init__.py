@@ -1,0 +1,30 @@
+"""ramprig's identification core: the moment method of the seed paper, pure numerics.
+
+``identify(Record(t, u, y))`` returns the all-pole model W(s) = 1/(a_n s^n + ... + a_0), its
+fit, the ladder of orders and the preprocessing facts. No files, no printing, no CAN.
+"""
+
+from ident import errors
+from ident.errors import IdentError
+from ident.fit import Fit, fit_metrics
+from ident.identify import Facts, IdentResult, Rung, identify
+from ident.inputs import InputFacts, InputKind, analyse_input
+from ident.model import AllPoleModel
+from ident.record import Ramp, Record
+
+__all__ = [
+    "AllPoleModel",
+    "Facts",
+    "Fit",
+    "IdentError",
+    "IdentResult",
+    "InputFacts",
+    "InputKind",
+    "Ramp",
+    "Record",
+    "Rung",
+    "analyse_input",
+    "errors",
+    "fit_metrics",
+    "identify",
+]

@@ -1,0 +1,23 @@
+"""How well a model's response matches the measured one."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Fit:
+    fit_percent: float
+    """100 (1 - ||y - y_model|| / ||y - mean(y)||), the measure of MATLAB's ``compare``."""
+    rmse: float
+    max_abs_error: float
+
+
+def fit_metrics(y: np.ndarray, y_model: np.ndarray) -> Fit:
+    err = y - y_model
+    spread = float(np.linalg.norm(y - np.mean(y)))
+    norm_err = float(np.linalg.norm(err))
+    percent = 100.0 * (1.0 - norm_err / spread) if spread > 0 else -np.inf
+    return Fit(percent, float(np.sqrt(np.mean(err**2))), float(np.max(np.abs(err))))

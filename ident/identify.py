@@ -1,0 +1,391 @@
+"""``identify``: from a record to an all-pole model, with the ladder of orders and the facts.
+
+Steps (paper's equation numbers): find the input's ramp start, tau and x(inf); remove the
+offsets (mean before the ramp) and put t = 0 at the ramp start; y(inf) from the tail window;
+the moments of the deficits on [0, t_n] by Simpson's rule (17)-(26), with eq. (30) for a ramp
+input; the recursion (6), (13) for a_0..a_(max_order+1); one model per order; the order rule
+(``ident.order``); the truncation condition (16) for the chosen model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ident import moments as mom
+from ident.errors import IdentError, ModelError, NotSettledError, OutputError, RecordError
+from ident.fit import Fit, fit_metrics
+from ident.inputs import InputKind, analyse_input, from_ramp
+from ident.model import AllPoleModel
+from ident.order import DEFAULT_THRESHOLD, choose_order, significance
+from ident.record import Record
+
+MAX_ORDER_LIMIT = 6
+"""Beyond this the t^k/k! weights turn the moments into noise for any real record."""
+
+DEFAULT_TAIL_FRACTION = 0.1
+"""Default tail window: this share of the record after the ramp ends."""
+
+MIN_TAIL_SAMPLES = 5
+DEFAULT_TAIL_TOLERANCE = 1e-3
+"""Largest relative change of any coefficient that the part beyond the record may cause."""
+
+
+@dataclass(frozen=True)
+class Facts:
+    """What preprocessing found; times after the ramp start unless named otherwise."""
+
+    input_kind: InputKind
+    ramp_start_s: float
+    """On the record's own time axis."""
+    ramp_time_s: float | None
+    x_final: float
+    """x(inf), the input's change."""
+    y_final: float
+    """y(inf), the response's change, mean of the tail window."""
+    u_offset: float
+    y_offset: float
+    record_end_s: float
+    """t_n: where the integrals stop."""
+    tail_window_s: float
+    tail_remainder: float
+    """Eq. (16) as a share: largest relative change of a coefficient from the cut-off tail."""
+    dt_s: float
+    samples: int
+    resampled: bool
+
+
+@dataclass(frozen=True)
+class Rung:
+    """One order of the ladder: the truncated coefficient set and how it does."""
+
+    order: int
+    a: tuple[float, ...]
+    significance: float | None
+    """r_n = a_(n+1) a_(n-1) / a_n^2 (``ident.order``): near 0 means a_(n+1) is negligible."""
+    stable: bool
+    fit: Fit | None
+    """None when the model is unstable: its response is not a fit to anything."""
+
+
+@dataclass(frozen=True)
+class IdentResult:
+    model: AllPoleModel
+    fit: Fit
+    ladder: tuple[Rung, ...]
+    order_threshold: float
+    facts: Facts
+    warnings: tuple[str, ...]
+    t_s: np.ndarray
+    """Time after the ramp start of the analysed samples."""
+    u: np.ndarray
+    """Input minus its initial value."""
+    y: np.ndarray
+    """Response minus its offset."""
+    y_model: np.ndarray
+
+    @property
+    def order(self) -> int:
+        return self.model.order
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain values for JSON: the model, its fit, the ladder and the facts."""
+        m, f = self.model, self.facts
+        return {
+            "order": m.order,
+            "a": list(m.a),
+            "gain": m.gain,
+            "wn": m.wn_rad_s,
+            "zeta": m.zeta,
+            "t_eq_s": m.t_eq_s,
+            "poles": [[float(p.real), float(p.imag)] for p in m.poles()],
+            "fit_percent": self.fit.fit_percent,
+            "rmse": self.fit.rmse,
+            "max_abs_error": self.fit.max_abs_error,
+            "ramp_time_s": f.ramp_time_s,
+            "ramp_start_s": f.ramp_start_s,
+            "input_kind": f.input_kind.value,
+            "x_final": f.x_final,
+            "y_final": f.y_final,
+            "u_offset": f.u_offset,
+            "y_offset": f.y_offset,
+            "record_end_s": f.record_end_s,
+            "tail_window_s": f.tail_window_s,
+            "tail_remainder": f.tail_remainder,
+            "dt_s": f.dt_s,
+            "samples": f.samples,
+            "resampled": f.resampled,
+            "order_threshold": self.order_threshold,
+            "ladder": [
+                {
+                    "order": r.order,
+                    "a": list(r.a),
+                    "significance": r.significance,
+                    "stable": r.stable,
+                    "fit_percent": None if r.fit is None else r.fit.fit_percent,
+                }
+                for r in self.ladder
+            ],
+            "warnings": list(self.warnings),
+        }
+
+
+def identify(
+    record: Record,
+    order: int | None = None,
+    max_order: int = 4,
+    *,
+    order_threshold: float = DEFAULT_THRESHOLD,
+    tail_window_s: float | None = None,
+    tail_tolerance: float = DEFAULT_TAIL_TOLERANCE,
+) -> IdentResult:
+    """Identify W(s) = 1/(a_n s^n + ... + a_0) from ``record`` by the paper's moment method.
+
+    ``order`` fixes the order; by default it is chosen by the rule of ``ident.order`` with
+    ``order_threshold``. ``tail_window_s`` is the stretch at the end averaged for y(inf)
+    (default: the last 10% after the ramp). ``tail_tolerance`` bounds the truncation
+    condition (16). Raises ``ident.errors.IdentError`` subclasses with what to change.
+    """
+    if not isinstance(record, Record):
+        raise TypeError(f"record must be an ident.Record, got {type(record).__name__}")
+    max_order = _check_int("max_order", max_order, 1, MAX_ORDER_LIMIT)
+    if order is not None:
+        order = _check_int("order", order, 1, max_order)
+    if not (np.isfinite(order_threshold) and order_threshold > 0):
+        raise ValueError(f"order_threshold must be > 0, got {order_threshold}")
+    if not (np.isfinite(tail_tolerance) and tail_tolerance > 0):
+        raise ValueError(f"tail_tolerance must be > 0, got {tail_tolerance}")
+    if tail_window_s is not None and not (np.isfinite(tail_window_s) and tail_window_s > 0):
+        raise ValueError(f"tail_window_s must be > 0 s, got {tail_window_s}")
+
+    t, u, y, h = record.t_s, record.u, record.y, record.dt_s
+    warnings: list[str] = []
+    if record.resampled:
+        warnings.append("time steps were uneven (jitter > 1%); resampled to a uniform grid")
+
+    # Input: analytic when known, else found in the measured samples.
+    default_tail = slice(-max(MIN_TAIL_SAMPLES, round(DEFAULT_TAIL_FRACTION * t.size)), None)
+    inp = from_ramp(record.ramp) if record.ramp is not None else analyse_input(t, u, default_tail)
+    t0 = inp.start_s
+    ramp_end = t0 + (inp.ramp_time_s or 0.0)
+    if t[-1] <= ramp_end:
+        raise NotSettledError(
+            f"the record ends {t[-1] - t0:.3g} s after the ramp start, before the ramp ends "
+            f"({ramp_end - t0:.3g} s); record well past the ramp",
+            required_s=None,
+        )
+    tail = _tail_window(t, ramp_end, tail_window_s)
+    tail_s = float(t[-1] - t[tail][0])
+
+    pre = t <= t0 + 1e-9 * h
+    if np.any(pre):
+        y_offset = float(np.mean(y[pre]))
+    else:
+        y_offset = 0.0
+        warnings.append("no samples before the ramp start; the response's offset is taken as 0")
+    j0 = int(np.searchsorted(t, t0 - 1e-9 * h))
+    ts = t[j0:] - t0
+    ts[0] = max(ts[0], 0.0)
+    ys = y[j0:] - y_offset
+    if ts.size < 4:
+        raise RecordError("fewer than 4 samples after the ramp start; record longer")
+
+    x_final = inp.change
+    y_final = float(np.mean(y[tail])) - y_offset
+    y_span = float(np.max(np.abs(ys)))
+    if y_span == 0 or abs(y_final) < 0.01 * y_span:
+        raise OutputError(
+            f"the response's final value y(inf) = {y_final:.4g} is near zero; the output did "
+            "not follow the input (wrong output column, or the drive did not move)"
+        )
+    if y_final * x_final < 0:
+        raise OutputError(
+            f"the response settles at {y_final:+.4g} while the input changes by "
+            f"{x_final:+.4g}; check the sign of the output or input column"
+        )
+
+    # Moments m_0..m_max and p_0..p_max give a_0..a_(max+1): one order more than the ladder
+    # shows, so the rule can judge the top order too.
+    count = max_order + 1
+    weights = mom.simpson_weights(ts.size, h)
+    m = mom.moments(ts, y_final - ys, count, weights, head=y_final)
+    if inp.kind is InputKind.RAMP:
+        p = mom.ramp_input_moments(inp.ramp_time_s or 0.0, x_final, count)
+    else:
+        xs = u[j0:] - inp.initial
+        p = mom.moments(ts, x_final - xs, count, weights, head=x_final)
+    a_all = mom.coefficients(m, p, x_final, y_final, count)
+
+    # The model input over the whole record, at rest before the ramp start.
+    if record.ramp is not None:
+        u_model = record.ramp(t) - inp.initial
+    else:
+        u_model = np.where(t < t0, 0.0, u - inp.initial)
+
+    rungs = [_rung(a_all, n, t, u_model, ys, j0) for n in range(1, max_order + 2)]
+    ladder = tuple(rungs[:max_order])
+    chosen = _choose(rungs, order, order_threshold, warnings)
+    model = AllPoleModel(chosen.a)
+    assert chosen.fit is not None
+    y_model = model.simulate(t, u_model)[j0:]
+
+    tail_ts = slice(tail.start - j0, None)
+    remainder = _tail_remainder(model, m, p, x_final, y_final, ts, weights, y_model, tail_ts)
+    if remainder > tail_tolerance:
+        raise _not_settled(model, remainder, tail_tolerance, float(ts[-1]))
+
+    facts = Facts(
+        input_kind=inp.kind,
+        ramp_start_s=float(t0),
+        ramp_time_s=inp.ramp_time_s,
+        x_final=x_final,
+        y_final=y_final,
+        u_offset=inp.initial,
+        y_offset=y_offset,
+        record_end_s=float(ts[-1]),
+        tail_window_s=tail_s,
+        tail_remainder=remainder,
+        dt_s=h,
+        samples=len(record),
+        resampled=record.resampled,
+    )
+    return IdentResult(
+        model=model,
+        fit=chosen.fit,
+        ladder=ladder,
+        order_threshold=order_threshold,
+        facts=facts,
+        warnings=tuple(warnings),
+        t_s=ts,
+        u=u_model[j0:],
+        y=ys,
+        y_model=y_model,
+    )
+
+
+def _check_int(name: str, value: object, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise ValueError(f"{name} must be in {lo}..{hi}, got {value}")
+    return int(value)
+
+
+def _tail_window(t: np.ndarray, ramp_end: float, tail_window_s: float | None) -> slice:
+    after = t[-1] - ramp_end
+    width = DEFAULT_TAIL_FRACTION * after if tail_window_s is None else tail_window_s
+    if width >= after:
+        raise RecordError(
+            f"the tail window ({width:.3g} s) reaches back into the ramp, which ends "
+            f"{after:.3g} s before the record does; shorten the window or record longer"
+        )
+    first = int(np.searchsorted(t, t[-1] - width - 1e-9 * (t[1] - t[0])))
+    first = min(first, t.size - MIN_TAIL_SAMPLES)
+    if t[first] <= ramp_end:
+        raise RecordError(
+            f"the record holds fewer than {MIN_TAIL_SAMPLES} samples after the ramp ends; "
+            "record longer"
+        )
+    return slice(first, None)
+
+
+def _rung(
+    a_all: np.ndarray, n: int, t: np.ndarray, u_model: np.ndarray, ys: np.ndarray, j0: int
+) -> Rung:
+    a = tuple(float(v) for v in a_all[: n + 1])
+    r = significance(a_all, n) if n + 1 < a_all.size and a[n] != 0 else None
+    try:
+        model = AllPoleModel(a)
+    except ModelError:
+        return Rung(n, a, r, False, None)
+    stable = all(v > 0 for v in a) and model.is_stable()
+    fit = fit_metrics(ys, model.simulate(t, u_model)[j0:]) if stable else None
+    return Rung(n, a, r, stable, fit)
+
+
+def _choose(rungs: list[Rung], order: int | None, threshold: float, warnings: list[str]) -> Rung:
+    """The requested order, or the rule's; ``rungs`` holds one order beyond the maximum."""
+    if order is not None:
+        rung = rungs[order - 1]
+        if not rung.stable:
+            raise ModelError(
+                f"the order-{order} coefficients {_fmt(rung.a)} form an unstable model; "
+                "choose another order or let the rule choose"
+            )
+        return rung
+    misfits = [None if r.fit is None else 1.0 - r.fit.fit_percent / 100.0 for r in rungs]
+    n = choose_order(misfits, threshold)
+    if n is None:
+        raise ModelError(
+            "no order up to the maximum gives a stable model; the record may be too noisy, "
+            "too short, or not from an all-pole system"
+        )
+    top = len(rungs) - 1
+    if n > top:
+        warnings.append(
+            f"order {top + 1} would still cut the misfit below {threshold:g} of order "
+            f"{top}'s; order {top} is the maximum asked for, consider a larger max_order"
+        )
+        n = top
+    return rungs[n - 1]
+
+
+def _tail_remainder(
+    model: AllPoleModel,
+    m: np.ndarray,
+    p: np.ndarray,
+    x_final: float,
+    y_final: float,
+    ts: np.ndarray,
+    weights: np.ndarray,
+    y_model: np.ndarray,
+    tail: slice,
+) -> float:
+    """Eq. (16) for the chosen model: what its own response beyond t_n would change.
+
+    Two things are cut off: the deficit beyond t_n, and the part of the deficit still in the
+    tail window, which biases y(inf). The model's moments to infinity (the recursion read
+    backwards) minus its moments to t_n (its simulated response) give the first; its final
+    value minus its mean over the tail window the second. Corrected by both, the record's
+    moments give the coefficients of an uncut record; the largest relative change is
+    returned.
+    """
+    n = model.order
+    a = np.asarray(model.a)
+    full = mom.model_moments(a, p, y_final, n)
+    cut = mom.moments(ts, y_final - y_model, n, weights, head=y_final)
+    y_bias = y_final - float(np.mean(y_model[tail]))
+    ones = mom.moments(ts, np.ones_like(ts), n, weights, head=1.0)
+    m_uncut = m[:n] + (full - cut) + y_bias * ones
+    a_uncut = mom.coefficients(m_uncut, p, x_final, y_final + y_bias, n)
+    return float(np.max(np.abs(a_uncut[1:] - a[1:]) / np.abs(a[1:])))
+
+
+def _not_settled(
+    model: AllPoleModel, remainder: float, tolerance: float, end_s: float
+) -> NotSettledError:
+    # The tail fades like exp(-t/T) times t^(n-1) from the moment weights: solve for the
+    # extra time that brings the remainder down to the tolerance.
+    slow = model.slowest_time_constant_s()
+    extra = 0.0
+    for _ in range(20):
+        grow = (model.order - 1) * math.log((end_s + extra) / end_s)
+        extra = slow * (math.log(remainder / tolerance) + grow)
+    required = end_s + extra
+    return NotSettledError(
+        f"the response has not settled: the record ends {end_s:.3g} s after the ramp start "
+        f"and the cut-off tail still changes the coefficients by {100 * remainder:.2g}% "
+        f"(limit {100 * tolerance:.2g}%); record at least {required:.3g} s after the ramp "
+        f"start ({extra:.3g} s longer)",
+        required_s=required,
+    )
+
+
+def _fmt(a: tuple[float, ...]) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in a) + "]"
+
+
+__all__ = ["Facts", "IdentError", "IdentResult", "Rung", "identify"]

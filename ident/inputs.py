@@ -1,0 +1,107 @@
+"""What the input did: where its ramp starts, how long it lasts, where it settles.
+
+The moment method needs x(inf), and for the closed form (30) the ramp time tau. A measured
+input is read as linear between samples (the view the simulation takes too); if it is a
+ramp-to-hold within tolerance, eq. (30) applies, else its deficit is integrated numerically.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from ident.errors import InputError
+from ident.record import Ramp
+
+MOVE_FRACTION = 0.02
+"""Share of the input's total change that counts as 'moved' (start) or 'arrived' (end)."""
+
+
+class InputKind(StrEnum):
+    RAMP = "ramp"
+    """Ramp-to-hold (27): eq. (30) gives the input moments in closed form."""
+    GENERAL = "general"
+    """Settles to a finite value some other way: the input moments are integrated."""
+
+
+@dataclass(frozen=True)
+class InputFacts:
+    kind: InputKind
+    start_s: float
+    """Ramp start on the record's time axis; t = 0 of the method."""
+    ramp_time_s: float | None
+    """tau of eq. (27); None for a general input."""
+    initial: float
+    final: float
+
+    @property
+    def change(self) -> float:
+        """x(inf) of the method: the input's final value measured from its initial one."""
+        return self.final - self.initial
+
+
+def from_ramp(ramp: Ramp) -> InputFacts:
+    return InputFacts(InputKind.RAMP, ramp.start_s, ramp.ramp_time_s, ramp.initial, ramp.final)
+
+
+def analyse_input(t_s: np.ndarray, u: np.ndarray, tail: slice) -> InputFacts:
+    """Find the start, tau and final value of a measured input; ``tail`` selects its end."""
+    final = float(np.mean(u[tail]))
+    first_guess = float(u[0])
+    change = final - first_guess
+    scale = max(float(np.max(np.abs(u))), np.finfo(float).tiny)
+    if abs(change) <= 1e-9 * scale:
+        raise InputError(
+            "the input does not change between the record's start and end; "
+            "identification needs a ramp or step in the input column"
+        )
+    band = MOVE_FRACTION * abs(change)
+    moved = np.flatnonzero(np.abs(u - first_guess) > band)
+    dep = int(moved[0])
+    initial = float(np.mean(u[:dep])) if dep > 0 else first_guess
+    change = final - initial
+    band = MOVE_FRACTION * abs(change)
+    tail_idx = np.arange(u.size)[tail]
+    if np.max(np.abs(u[tail_idx] - final)) > band:
+        raise InputError(
+            "the input has not settled at the record's end (it varies by more than "
+            f"{100 * MOVE_FRACTION:g}% of its change in the tail window); hold it constant "
+            "until the record ends"
+        )
+    away = np.flatnonzero(np.abs(u - final) > band)
+    end = int(away[-1]) + 1  # first sample of the final hold
+    start_idx = max(dep - 1, 0)  # last sample at the initial value
+    ramp = _fit_ramp(t_s, u, start_idx, end, initial, final)
+    if ramp is not None and ramp.ramp_time_s > 0:
+        # The 2% band lets the ramp's first samples into the baseline; refit without them.
+        before = t_s <= ramp.start_s
+        if np.any(before):
+            initial = float(np.mean(u[before]))
+            ramp = _fit_ramp(t_s, u, start_idx, end, initial, final)
+    if ramp is not None:
+        resid = np.abs(ramp(t_s) - u)
+        noise = float(np.std(u[:dep])) if dep > 2 else 0.0
+        if np.max(resid) <= max(band, 4 * noise):
+            return from_ramp(ramp)
+    return InputFacts(InputKind.GENERAL, float(t_s[start_idx]), None, initial, final)
+
+
+def _fit_ramp(
+    t_s: np.ndarray, u: np.ndarray, start_idx: int, end: int, initial: float, final: float
+) -> Ramp | None:
+    """The ramp-to-hold through the moving samples; the caller checks how well it fits."""
+    level = (u[start_idx : end + 1] - initial) / (final - initial)
+    t = t_s[start_idx : end + 1]
+    inner = (level > 0.05) & (level < 0.95)
+    if np.count_nonzero(inner) >= 2:
+        slope, intercept = np.polyfit(t[inner], level[inner], 1)
+        if slope <= 0:
+            return None
+        return Ramp(1.0 / slope, final, float(-intercept / slope), initial)
+    # A jump within a step or two: linear between the last low and the first high sample.
+    lo = int(np.flatnonzero(level <= 0.05)[-1]) if np.any(level <= 0.05) else 0
+    above = np.flatnonzero((level >= 0.95) & (np.arange(level.size) > lo))
+    hi = int(above[0]) if above.size else level.size - 1
+    return Ramp(float(t[hi] - t[lo]), final, float(t[lo]), initial)

@@ -1,0 +1,137 @@
+"""The all-pole model W(s) = 1 / (a_n s^n + ... + a_1 s + a_0) and its simulation."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from scipy.linalg import expm, schur
+from scipy.signal import lfilter
+
+from ident.errors import ModelError
+
+
+@dataclass(frozen=True)
+class AllPoleModel:
+    """Coefficients ``a = (a_0, ..., a_n)`` of W(s) = 1 / sum a_i s^i, checked when built.
+
+    Input and output units are those of the record, so the static gain K = 1/a_0 carries
+    them (m/s per m/s for a velocity drive's setpoint).
+    """
+
+    a: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        try:
+            a = tuple(float(v) for v in self.a)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"coefficients must be numbers: {exc}") from None
+        if len(a) < 2:
+            raise ModelError(f"an all-pole model needs a_0 and a_1 at least, got {len(a)}")
+        if not all(np.isfinite(a)):
+            raise ModelError(f"coefficients must be finite, got {a}")
+        if a[0] == 0 or a[-1] == 0:
+            raise ModelError(f"a_0 and a_n must be non-zero, got a_0={a[0]}, a_n={a[-1]}")
+        object.__setattr__(self, "a", a)
+
+    @property
+    def order(self) -> int:
+        return len(self.a) - 1
+
+    @property
+    def gain(self) -> float:
+        """Static gain K = 1/a_0 (eq. 6 read backwards)."""
+        return 1.0 / self.a[0]
+
+    def dcgain(self) -> float:
+        return self.gain
+
+    def normalized(self) -> tuple[float, ...]:
+        """(1, a_1/a_0, ..., a_n/a_0): the denominator of eq. (33); (1, b, a) for order 2."""
+        return tuple(v / self.a[0] for v in self.a)
+
+    @property
+    def t_eq_s(self) -> float:
+        """Equivalent lag a_1/a_0: the delay of the ramp response behind K x(t) in steady ramp."""
+        return self.a[1] / self.a[0]
+
+    @property
+    def wn_rad_s(self) -> float | None:
+        """Natural frequency of eq. (36), for order 2 with a_0 a_2 > 0; else None."""
+        if self.order != 2 or self.a[0] * self.a[2] <= 0:
+            return None
+        return float(np.sqrt(self.a[0] / self.a[2]))
+
+    @property
+    def zeta(self) -> float | None:
+        """Damping ratio of eq. (36), for order 2 with a_0 a_2 > 0; else None."""
+        if self.order != 2 or self.a[0] * self.a[2] <= 0:
+            return None
+        return float(self.a[1] / (2 * np.sqrt(self.a[0] * self.a[2])))
+
+    def poles(self) -> np.ndarray:
+        return np.roots(self.a[::-1])
+
+    def is_stable(self) -> bool:
+        return bool(np.all(self.poles().real < 0))
+
+    def slowest_time_constant_s(self) -> float:
+        """1 / (smallest decay rate of the poles): how long the tail takes to fade."""
+        rate = float(np.min(np.abs(self.poles().real)))
+        return np.inf if rate == 0 else 1.0 / rate
+
+    def to_control(self) -> control.TransferFunction:
+        return control.tf([1.0], list(self.a[::-1]))
+
+    def simulate(self, t_s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Response from rest to ``u`` on the equally spaced times ``t_s``.
+
+        The input is taken as linear between samples (first-order hold), which is exact
+        for a ramp whose corners lie on samples.
+        """
+        t = np.asarray(t_s, dtype=float)
+        u = np.asarray(u, dtype=float)
+        if t.ndim != 1 or t.shape != u.shape or t.size < 2:
+            raise ValueError("t_s and u must be 1-D arrays of equal length >= 2")
+        steps = np.diff(t)
+        if not np.allclose(steps, steps[0], rtol=1e-6, atol=0):
+            raise ValueError("t_s must be equally spaced")
+        return simulate_foh(self.a, float(steps[0]), u)
+
+
+def simulate_foh(a: tuple[float, ...], h: float, u: np.ndarray) -> np.ndarray:
+    """Exact discretisation of 1/A(s) for a piecewise-linear input, from rest.
+
+    With the companion state z and F = [[A, B, 0], [0, 0, 1], [0, 0, 0]], expm(F h) gives
+    z_{k+1} = Phi z_k + G1 u_k + G2 (u_{k+1} - u_k). In the complex Schur basis of Phi the
+    recursion is triangular: n first-order ``lfilter`` runs, each well conditioned, where one
+    polynomial filter of order 4 with poles clustered near z = 1 (fast sampling, repeated
+    poles) would lose most of its digits.
+    """
+    n = len(a) - 1
+    an = a[-1]
+    F = np.zeros((n + 2, n + 2))
+    F[: n - 1, 1:n] = np.eye(n - 1) * h
+    F[n - 1, :n] = -np.asarray(a[:-1]) / an * h
+    F[n - 1, n] = h / an
+    F[n, n + 1] = 1.0
+    M = expm(F)
+    phi, g1, q = M[:n, :n], M[:n, n], M[:n, n + 1]
+    # w_k = z_k - q u_k: w_{k+1} = Phi w_k + (Phi q + g1 - q) u_k; at rest w_0 = -q u_0.
+    b = phi @ q + g1 - q
+    T, U = schur(phi, output="complex")
+    bx = U.conj().T @ b
+    x0 = -(U.conj().T @ q) * u[0]
+    xi = np.empty((n, u.size), dtype=complex)
+    # Elementwise sums, not `@`: a threaded BLAS call on these long rows costs ms of thread
+    # wake-up on a 2-core machine for microseconds of arithmetic.
+    for i in range(n - 1, -1, -1):
+        drive = bx[i] * u
+        for j in range(i + 1, n):
+            drive = drive + T[i, j] * xi[j]
+        xi[i] = lfilter([0.0, 1.0], [1.0, -T[i, i]], drive, zi=[x0[i]])[0]
+    y = q[0] * u
+    for j in range(n):
+        y = y + (U[0, j] * xi[j]).real
+    return y

@@ -1,0 +1,50 @@
+"""The paper's order rule, made precise.
+
+The paper stops at order n "when significantly smaller values of the coefficients of a
+higher degree are obtained". Raw sizes cannot be compared across degrees: a_k carries the
+unit s^k, so rescaling time changes their ratios at will. What makes a coefficient
+significant is what it does to the response. The rule here:
+
+    Starting from the lowest stable order, go from order n to n + 1 only while the order-(n+1)
+    model is stable and leaves at most ``threshold`` of the order-n model's misfit
+    ||y - y_n|| (default 0.5: the next coefficient must halve what is left unexplained).
+
+On a noise-free record of a true order-n system the order-n misfit is numerical residue and
+the step to n + 1 gains nothing, so the rule stops at n; on a noisy record it stops where
+the misfit reaches the noise. As a second view the ladder carries the dimensionless ratio
+r_n = a_(n+1) a_(n-1) / a_n^2 of each rung: it compares a_(n+1) with the geometric
+continuation a_n^2 / a_(n-1) of the sequence, is unchanged by scaling time or gain, stays
+below 1 for real-rooted polynomials (Newton's inequalities) and is near 0 when a_(n+1) is
+only residue.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+DEFAULT_THRESHOLD = 0.5
+
+
+def significance(a: Sequence[float], n: int) -> float:
+    """r_n for the coefficient ladder ``a`` (which must hold a_0..a_(n+1))."""
+    return float(a[n + 1] * a[n - 1] / a[n] ** 2)
+
+
+def choose_order(misfits: Sequence[float | None], threshold: float) -> int | None:
+    """The order by the rule above; ``misfits[n-1]`` is order n's ||y - y_n|| / ||y - mean||,
+    None where the model is unstable. None when no order is stable.
+
+    Returns the last order when every step gains: pass one order beyond the maximum, and
+    a result beyond it says a higher maximum may be needed.
+    """
+    orders = [n for n, e in enumerate(misfits, start=1) if e is not None]
+    if not orders:
+        return None
+    n = orders[0]
+    while n < len(misfits):
+        here, nxt = misfits[n - 1], misfits[n]
+        assert here is not None
+        if nxt is None or nxt > threshold * here:
+            return n
+        n += 1
+    return n

@@ -1,0 +1,158 @@
+"""A recorded input/response pair on one time axis, validated once when built."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ident.errors import RecordError
+
+MIN_SAMPLES = 8
+"""Fewest samples a record may hold: Simpson needs a few intervals, offsets and tail need more."""
+
+JITTER_LIMIT = 0.01
+"""Largest step deviation, as a fraction of the median step, still treated as uniform sampling."""
+
+
+@dataclass(frozen=True)
+class Ramp:
+    """The ramp-to-hold input of eq. (27), shifted by ``start_s`` and offset by ``initial``.
+
+    ``ramp_time_s = 0`` is the step. Known analytically, it lets eq. (30) replace the numeric
+    input integrals exactly.
+    """
+
+    ramp_time_s: float
+    final: float
+    start_s: float = 0.0
+    initial: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("ramp_time_s", "final", "start_s", "initial"):
+            if not np.isfinite(getattr(self, name)):
+                raise RecordError(f"ramp {name} must be finite, got {getattr(self, name)}")
+        if self.ramp_time_s < 0:
+            raise RecordError(f"ramp time must be >= 0 s, got {self.ramp_time_s}")
+
+    def __call__(self, t_s: np.ndarray) -> np.ndarray:
+        """The input at times ``t_s``."""
+        t = np.asarray(t_s, dtype=float) - self.start_s
+        if self.ramp_time_s == 0:
+            frac = (t >= 0).astype(float)
+        else:
+            frac = np.clip(t / self.ramp_time_s, 0.0, 1.0)
+        return self.initial + (self.final - self.initial) * frac
+
+
+@dataclass(frozen=True)
+class Record:
+    """Input ``u`` and response ``y`` sampled at times ``t_s`` (SI units).
+
+    Validated on construction: equal lengths, at least ``MIN_SAMPLES`` samples, finite values,
+    strictly increasing time. Time with jitter beyond ``JITTER_LIMIT`` of the median step is
+    resampled to a uniform grid by linear interpolation, and ``resampled`` says so; the moment
+    integrals (Simpson's rule) need equal steps. ``ramp`` holds the analytic input when it is
+    known rather than measured.
+    """
+
+    t_s: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    ramp: Ramp | None = None
+    resampled: bool = field(default=False, init=False)
+
+    def __post_init__(self) -> None:
+        arrays = {name: _as_1d(name, getattr(self, name)) for name in ("t_s", "u", "y")}
+        lengths = {name: a.size for name, a in arrays.items()}
+        if len(set(lengths.values())) != 1:
+            raise RecordError(
+                "t, u and y must have equal lengths, got "
+                + ", ".join(f"{n}={k}" for n, k in lengths.items())
+            )
+        n = lengths["t_s"]
+        if n < MIN_SAMPLES:
+            raise RecordError(f"record has {n} samples; at least {MIN_SAMPLES} are needed")
+        for name, a in arrays.items():
+            bad = np.flatnonzero(~np.isfinite(a))
+            if bad.size:
+                raise RecordError(
+                    f"{name} has {bad.size} non-finite value(s) (NaN or inf), "
+                    f"first at sample {bad[0]}; remove or repair them"
+                )
+        t = arrays["t_s"]
+        steps = np.diff(t)
+        if np.any(steps <= 0):
+            i = int(np.flatnonzero(steps <= 0)[0])
+            raise RecordError(
+                f"time must increase strictly; t[{i + 1}] = {t[i + 1]:g} s "
+                f"follows t[{i}] = {t[i]:g} s"
+            )
+        h = float(np.median(steps))
+        jitter = float(np.max(np.abs(steps - h))) / h
+        u, y = arrays["u"], arrays["y"]
+        resampled = jitter > JITTER_LIMIT
+        if resampled:
+            n_uniform = int(np.floor((t[-1] - t[0]) / h + 1e-9)) + 1
+            grid = t[0] + h * np.arange(n_uniform)
+            u = self.ramp(grid) if self.ramp is not None else np.interp(grid, t, u)
+            y = np.interp(grid, t, y)
+            t = grid
+        elif jitter > 0:
+            # Within the limit: snap to the least-squares grid so Simpson's equal steps hold.
+            t = t[0] + (t[-1] - t[0]) / (n - 1) * np.arange(n)
+        for name, a in (("t_s", t), ("u", u), ("y", y)):
+            a = np.array(a, dtype=float)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "resampled", resampled)
+
+    @property
+    def dt_s(self) -> float:
+        """The (uniform) sample interval."""
+        return float(self.t_s[1] - self.t_s[0])
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1] - self.t_s[0])
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    @classmethod
+    def from_samples(
+        cls, u: np.ndarray, y: np.ndarray, dt_s: float, start_s: float = 0.0
+    ) -> Record:
+        """A record of equally spaced samples, for files without a time column."""
+        if not (np.isfinite(dt_s) and dt_s > 0):
+            raise RecordError(f"sample interval must be > 0 s, got {dt_s}")
+        n = np.asarray(y).size
+        return cls(start_s + dt_s * np.arange(n), u, y)
+
+    @classmethod
+    def with_ramp_input(
+        cls,
+        t_s: np.ndarray,
+        y: np.ndarray,
+        ramp_time_s: float,
+        input_final: float,
+        start_s: float = 0.0,
+        input_initial: float = 0.0,
+    ) -> Record:
+        """A record whose input is the analytic ramp (27), when only the response was logged.
+
+        This is the situation of the paper's Table 1.
+        """
+        ramp = Ramp(ramp_time_s, input_final, start_s, input_initial)
+        t = _as_1d("t_s", t_s)
+        return cls(t, ramp(t), y, ramp=ramp)
+
+
+def _as_1d(name: str, values: object) -> np.ndarray:
+    try:
+        a = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise RecordError(f"{name} must be an array of numbers: {exc}") from None
+    if a.ndim != 1:
+        raise RecordError(f"{name} must be one-dimensional, got shape {a.shape}")
+    return a

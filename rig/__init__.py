@@ -1,0 +1,1 @@
+"""ramprig's rig: orchestration around the identification core (files, CLI, later the bus)."""

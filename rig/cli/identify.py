@@ -1,0 +1,98 @@
+"""``rig identify FILE``: the moment method on a recorded CSV file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ident import identify
+from ident.order import DEFAULT_THRESHOLD
+from rig.recordfile import CsvLayout, read_csv_record
+from rig.report import format_result
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "identify",
+        help="identify W(s) = 1/(a_n s^n + ... + a_0) from a recorded CSV file",
+        description=(
+            "Identify an all-pole model from a CSV record with a header row. Columns are in "
+            "SI units (s, and the input's and output's own units)."
+        ),
+    )
+    p.add_argument("file", type=Path, help="CSV file with a header row")
+    cols = p.add_argument_group("columns")
+    cols.add_argument("--time-col", default="t", help="time column in s (default: t)")
+    cols.add_argument("--input-col", default="u", help="input column (default: u)")
+    cols.add_argument("--output-col", default="y", help="output column (default: y)")
+    cols.add_argument(
+        "--dt", type=float, metavar="S", help="sample interval in s, when there is no time column"
+    )
+    ramp = p.add_argument_group("analytic input (when only the response was recorded)")
+    ramp.add_argument("--ramp-time", type=float, metavar="S", help="ramp time tau in s (0: step)")
+    ramp.add_argument("--input-final", type=float, metavar="X", help="input's final value x(inf)")
+    ramp.add_argument(
+        "--ramp-start", type=float, default=0.0, metavar="S", help="ramp start in s (default 0)"
+    )
+    method = p.add_argument_group("method")
+    method.add_argument("--order", type=int, help="fix the order instead of the rule choosing")
+    method.add_argument(
+        "--max-order", type=int, default=4, help="highest order in the ladder (default 4)"
+    )
+    method.add_argument(
+        "--order-threshold",
+        type=float,
+        default=DEFAULT_THRESHOLD,
+        metavar="F",
+        help=(
+            "order rule: a higher order is taken while it leaves at most this share of the "
+            f"lower order's misfit (default {DEFAULT_THRESHOLD})"
+        ),
+    )
+    method.add_argument(
+        "--tail-window",
+        type=float,
+        metavar="S",
+        help="tail averaged for y(inf), in s (default: last 10%% after the ramp)",
+    )
+    method.add_argument(
+        "--tail-tolerance",
+        type=float,
+        default=1e-3,
+        metavar="F",
+        help=(
+            "truncation condition (16): largest relative coefficient change the unrecorded "
+            "tail may cause (default 0.001)"
+        ),
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    layout = CsvLayout(
+        time_col=args.time_col,
+        input_col=args.input_col,
+        output_col=args.output_col,
+        dt_s=args.dt,
+        ramp_time_s=args.ramp_time,
+        input_final=args.input_final,
+        ramp_start_s=args.ramp_start,
+    )
+    record = read_csv_record(args.file, layout)
+    result = identify(
+        record,
+        order=args.order,
+        max_order=args.max_order,
+        order_threshold=args.order_threshold,
+        tail_window_s=args.tail_window,
+        tail_tolerance=args.tail_tolerance,
+    )
+    if args.json:
+        json.dump({"file": str(args.file), **result.as_dict()}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        sys.stdout.write(format_result(result, source=str(args.file)))
+    return 0

@@ -1,0 +1,100 @@
+"""Records in CSV files: a header row, one sample per row, SI units."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ident import Record
+from rig.errors import RecordFileError
+
+
+@dataclass(frozen=True)
+class CsvLayout:
+    """Which columns hold what, and what stands in for a column the file lacks."""
+
+    time_col: str = "t"
+    input_col: str = "u"
+    output_col: str = "y"
+    dt_s: float | None = None
+    """Sample interval when the file has no time column."""
+    ramp_time_s: float | None = None
+    """With ``input_final``: the input is the analytic ramp, not read from the file."""
+    input_final: float | None = None
+    ramp_start_s: float = 0.0
+
+
+def read_csv_record(path: Path, layout: CsvLayout) -> Record:
+    """The record in ``path``; errors name the file, the line and the column."""
+    if (layout.ramp_time_s is None) != (layout.input_final is None):
+        raise RecordFileError("--ramp-time and --input-final go together: give both or neither")
+    columns = _read_columns(path)
+    y = _column(path, columns, layout.output_col, "--output-col")
+    if layout.dt_s is not None:
+        if not (np.isfinite(layout.dt_s) and layout.dt_s > 0):
+            raise RecordFileError(f"--dt must be > 0 s, got {layout.dt_s}")
+        t = layout.dt_s * np.arange(y.size)
+    else:
+        t = _column(path, columns, layout.time_col, "--time-col, or --dt if it has none")
+    if layout.ramp_time_s is not None:
+        assert layout.input_final is not None
+        return Record.with_ramp_input(
+            t, y, layout.ramp_time_s, layout.input_final, start_s=layout.ramp_start_s
+        )
+    u = _column(
+        path,
+        columns,
+        layout.input_col,
+        "--input-col, or --ramp-time and --input-final if only the response was recorded",
+    )
+    return Record(t, u, y)
+
+
+def _read_columns(path: Path) -> dict[str, list[tuple[int, str]]]:
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            if header is None:
+                raise RecordFileError(f"{path} is empty; a CSV record needs a header row")
+            names = [h.strip() for h in header]
+            columns: dict[str, list[tuple[int, str]]] = {n: [] for n in names}
+            for row in reader:
+                if not row or all(not cell.strip() for cell in row):
+                    continue
+                if len(row) != len(names):
+                    raise RecordFileError(
+                        f"{path} line {reader.line_num}: {len(row)} fields, the header has "
+                        f"{len(names)}"
+                    )
+                for name, cell in zip(names, row, strict=True):
+                    columns[name].append((reader.line_num, cell.strip()))
+    except FileNotFoundError:
+        raise RecordFileError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise RecordFileError(f"{path} is a folder, not a CSV file") from None
+    except UnicodeDecodeError:
+        raise RecordFileError(f"{path} is not a text (CSV) file") from None
+    except csv.Error as exc:
+        raise RecordFileError(f"{path}: not readable as CSV: {exc}") from None
+    return columns
+
+
+def _column(
+    path: Path, columns: dict[str, list[tuple[int, str]]], name: str, hint: str
+) -> np.ndarray:
+    if name not in columns:
+        have = ", ".join(columns) or "none"
+        raise RecordFileError(f"{path} has no column '{name}' (columns: {have}); use {hint}")
+    values = np.empty(len(columns[name]))
+    for i, (line, cell) in enumerate(columns[name]):
+        try:
+            values[i] = float(cell)
+        except ValueError:
+            raise RecordFileError(
+                f"{path} line {line}, column '{name}': '{cell}' is not a number"
+            ) from None
+    return values

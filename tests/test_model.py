@@ -1,0 +1,58 @@
+"""AllPoleModel against the paper's eqs. (33)-(40) and python-control."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+from conftest import control_response, ramp
+
+from ident import AllPoleModel
+from ident.errors import ModelError
+
+PAPER_A = (117.67915, 15.03579, 1.00012)  # eq. (38)
+
+
+def test_paper_eq_39_and_40() -> None:
+    m = AllPoleModel(PAPER_A)
+    _, b, a = m.normalized()
+    assert a == pytest.approx(0.008499, abs=5e-7)
+    # The paper prints b = 0.127735; a_1/a_0 of its own eq. (38) is 0.127769.
+    assert b == pytest.approx(0.127735, abs=5e-5)
+    assert m.wn_rad_s == pytest.approx(10.847, abs=5e-4)
+    assert m.zeta == pytest.approx(0.6928, abs=5e-4)
+    assert m.t_eq_s == pytest.approx(b)
+    assert m.gain == pytest.approx(1 / PAPER_A[0])
+
+
+def test_poles_gain_and_control_agree() -> None:
+    m = AllPoleModel((2.0, 3.0, 1.0))  # (s + 1)(s + 2)
+    np.testing.assert_allclose(sorted(m.poles().real), [-2.0, -1.0])
+    tf = m.to_control()
+    assert control.dcgain(tf) == pytest.approx(m.dcgain())
+    assert m.is_stable()
+    assert m.slowest_time_constant_s() == pytest.approx(1.0)
+    assert AllPoleModel((1.0, 2.0, 3.0, 4.0)).wn_rad_s is None  # order 3 has no eq. (36)
+
+
+@pytest.mark.parametrize(
+    "a",
+    [(1.0, 1.0), (117.67915, 15.03579, 1.00012), (1.0, 4.0, 6.0, 4.0, 1.0), (4.0, 4.4, 1.4, 1.0)],
+)
+@pytest.mark.parametrize("offset", [0.0, 0.7])
+def test_simulate_matches_python_control(a: tuple[float, ...], offset: float) -> None:
+    t = np.arange(0.0, 15.0, 0.001)
+    u = ramp(t, 0.4, 1.0) + offset
+    y = AllPoleModel(a).simulate(t, u)
+    np.testing.assert_allclose(y, control_response(a, t, u), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("a", [(1.0,), (0.0, 1.0), (1.0, 0.0), (1.0, np.nan), ("x", 1.0)], ids=str)
+def test_invalid_coefficients_are_refused(a: tuple) -> None:
+    with pytest.raises(ModelError):
+        AllPoleModel(a)
+
+
+def test_simulate_needs_equal_steps() -> None:
+    with pytest.raises(ValueError, match="equally spaced"):
+        AllPoleModel((1.0, 1.0)).simulate(np.array([0.0, 0.1, 0.3]), np.ones(3))
