@@ -9,8 +9,7 @@ input; the recursion (6), (13) for a_0..a_(max_order+1); one model per order; th
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -18,7 +17,7 @@ import numpy as np
 from ident import moments as mom
 from ident.errors import IdentError, ModelError, NotSettledError, OutputError, RecordError
 from ident.fit import Fit, fit_metrics
-from ident.inputs import InputKind, analyse_input, from_ramp
+from ident.inputs import InputFacts, InputKind, analyse_input, from_ramp
 from ident.model import AllPoleModel
 from ident.order import DEFAULT_THRESHOLD, choose_order, significance
 from ident.record import Record
@@ -179,6 +178,9 @@ def identify(
         )
     tail = _tail_window(t, ramp_end, tail_window_s)
     tail_s = float(t[-1] - t[tail][0])
+    if inp.kind is InputKind.GENERAL:
+        # x(inf) over the same window as y(inf), so noise averages alike in both.
+        inp = replace(inp, final=float(np.mean(u[tail])))
 
     pre = t <= t0 + 1e-9 * h
     if np.any(pre):
@@ -211,19 +213,14 @@ def identify(
     # shows, so the rule can judge the top order too.
     count = max_order + 1
     weights = mom.simpson_weights(ts.size, h)
-    m = mom.moments(ts, y_final - ys, count, weights, head=y_final)
-    if inp.kind is InputKind.RAMP:
-        p = mom.ramp_input_moments(inp.ramp_time_s or 0.0, x_final, count)
-    else:
-        xs = u[j0:] - inp.initial
-        p = mom.moments(ts, x_final - xs, count, weights, head=x_final)
+    xs = u[j0:] - inp.initial
+    m, p = _moments(ts, ys, xs, weights, inp, x_final, y_final, count)
     a_all = mom.coefficients(m, p, x_final, y_final, count)
 
-    # The model input over the whole record, at rest before the ramp start.
-    if record.ramp is not None:
-        u_model = record.ramp(t) - inp.initial
-    else:
-        u_model = np.where(t < t0, 0.0, u - inp.initial)
+    # The model input over the whole record, at rest before the ramp start: for a ramp the
+    # analytic one that eq. (30) used, else the measured samples.
+    ramp = inp.as_ramp()
+    u_model = ramp(t) - inp.initial if ramp is not None else np.where(t < t0, 0.0, u - inp.initial)
 
     rungs = [_rung(a_all, n, t, u_model, ys, j0) for n in range(1, max_order + 2)]
     ladder = tuple(rungs[:max_order])
@@ -233,9 +230,18 @@ def identify(
     y_model = model.simulate(t, u_model)[j0:]
 
     tail_ts = slice(tail.start - j0, None)
-    remainder = _tail_remainder(model, m, p, x_final, y_final, ts, weights, y_model, tail_ts)
+    remainder, a_uncut = _tail_remainder(
+        model, m, p, x_final, y_final, ts, weights, y_model, tail_ts
+    )
     if remainder > tail_tolerance:
-        raise _not_settled(model, remainder, tail_tolerance, float(ts[-1]))
+        # The uncut coefficients describe the slower tail better than the cut ones.
+        try:
+            ahead = AllPoleModel(tuple(a_uncut))
+        except ModelError:
+            ahead = model
+        ahead = ahead if ahead.is_stable() else model
+        required = _required_length(ahead, inp, ts, xs, h, tail_window_s, tail_tolerance)
+        raise _not_settled(remainder, tail_tolerance, float(ts[-1]), required)
 
     facts = Facts(
         input_kind=inp.kind,
@@ -343,15 +349,15 @@ def _tail_remainder(
     weights: np.ndarray,
     y_model: np.ndarray,
     tail: slice,
-) -> float:
+) -> tuple[float, np.ndarray]:
     """Eq. (16) for the chosen model: what its own response beyond t_n would change.
 
     Two things are cut off: the deficit beyond t_n, and the part of the deficit still in the
     tail window, which biases y(inf). The model's moments to infinity (the recursion read
     backwards) minus its moments to t_n (its simulated response) give the first; its final
     value minus its mean over the tail window the second. Corrected by both, the record's
-    moments give the coefficients of an uncut record; the largest relative change is
-    returned.
+    moments give the coefficients of an uncut record, returned with the largest relative
+    change.
     """
     n = model.order
     a = np.asarray(model.a)
@@ -361,26 +367,86 @@ def _tail_remainder(
     ones = mom.moments(ts, np.ones_like(ts), n, weights, head=1.0)
     m_uncut = m[:n] + (full - cut) + y_bias * ones
     a_uncut = mom.coefficients(m_uncut, p, x_final, y_final + y_bias, n)
-    return float(np.max(np.abs(a_uncut[1:] - a[1:]) / np.abs(a[1:])))
+    return float(np.max(np.abs(a_uncut[1:] - a[1:]) / np.abs(a[1:]))), a_uncut
+
+
+def _moments(
+    ts: np.ndarray,
+    ys: np.ndarray,
+    xs: np.ndarray,
+    weights: np.ndarray,
+    inp: InputFacts,
+    x_final: float,
+    y_final: float,
+    count: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """m_j of the response deficit and p_j of the input deficit, j < count (eq. 17, 30)."""
+    m = mom.moments(ts, y_final - ys, count, weights, head=y_final)
+    if inp.kind is InputKind.RAMP:
+        p = mom.ramp_input_moments(inp.ramp_time_s or 0.0, x_final, count)
+    else:
+        p = mom.moments(ts, x_final - xs, count, weights, head=x_final)
+    return m, p
+
+
+def _required_length(
+    model: AllPoleModel,
+    inp: InputFacts,
+    ts: np.ndarray,
+    xs: np.ndarray,
+    h: float,
+    tail_window_s: float | None,
+    tolerance: float,
+) -> float | None:
+    """The shortest record (after the ramp start) of the model's own response that passes (16).
+
+    Records of growing length are simulated from the model, with the input held at its
+    final value, and identified the same way; None if even a very long one would not pass.
+    """
+    n = model.order
+    x_final = inp.change
+    ramp_end = inp.ramp_time_s or 0.0
+    a = np.asarray(model.a)
+    lengths, errors = [], []
+    length = float(ts[-1])
+    # The error is not monotonic in the length (the cut tail and the biased y(inf) can
+    # cancel), so scan until it is far below the limit and take the length after which it
+    # stays below.
+    while not errors or errors[-1] > tolerance / 100:
+        length *= 1.1
+        samples = int(length / h) + 1
+        if samples > 2_000_000:
+            return None
+        t = h * np.arange(samples)
+        if inp.kind is InputKind.RAMP:
+            x = x_final * (np.clip(t / ramp_end, 0.0, 1.0) if ramp_end > 0 else np.ones(t.size))
+        else:
+            x = np.interp(t, ts, xs, right=x_final)
+        y = model.simulate(t, x)
+        width = 0.1 * (t[-1] - ramp_end) if tail_window_s is None else tail_window_s
+        y_final = float(np.mean(y[t >= t[-1] - width]))
+        m, p = _moments(t, y, x, mom.simpson_weights(t.size, h), inp, x_final, y_final, n)
+        a_rec = mom.coefficients(m, p, x_final, y_final, n)
+        lengths.append(float(t[-1]))
+        errors.append(float(np.max(np.abs(a_rec[1:] / a[1:] - 1))))
+    above = [i for i, e in enumerate(errors) if e > tolerance]
+    return lengths[above[-1] + 1] if above else lengths[0]
 
 
 def _not_settled(
-    model: AllPoleModel, remainder: float, tolerance: float, end_s: float
+    remainder: float, tolerance: float, end_s: float, required_s: float | None
 ) -> NotSettledError:
-    # The tail fades like exp(-t/T) times t^(n-1) from the moment weights: solve for the
-    # extra time that brings the remainder down to the tolerance.
-    slow = model.slowest_time_constant_s()
-    extra = 0.0
-    for _ in range(20):
-        grow = (model.order - 1) * math.log((end_s + extra) / end_s)
-        extra = slow * (math.log(remainder / tolerance) + grow)
-    required = end_s + extra
+    ask = (
+        f"record at least {required_s:.3g} s after the ramp start "
+        f"({required_s - end_s:.3g} s longer)"
+        if required_s is not None
+        else "the model identified so far does not settle within a usable record length"
+    )
     return NotSettledError(
         f"the response has not settled: the record ends {end_s:.3g} s after the ramp start "
         f"and the cut-off tail still changes the coefficients by {100 * remainder:.2g}% "
-        f"(limit {100 * tolerance:.2g}%); record at least {required:.3g} s after the ramp "
-        f"start ({extra:.3g} s longer)",
-        required_s=required,
+        f"(limit {100 * tolerance:.2g}%); {ask}",
+        required_s=required_s,
     )
 
 

@@ -36,6 +36,12 @@ class InputFacts:
     initial: float
     final: float
 
+    def as_ramp(self) -> Ramp | None:
+        """The analytic input, for a ramp: noise-free, as eq. (30) assumes."""
+        if self.kind is not InputKind.RAMP or self.ramp_time_s is None:
+            return None
+        return Ramp(self.ramp_time_s, self.final, self.start_s, self.initial)
+
     @property
     def change(self) -> float:
         """x(inf) of the method: the input's final value measured from its initial one."""

@@ -5,9 +5,11 @@ higher degree are obtained". Raw sizes cannot be compared across degrees: a_k ca
 unit s^k, so rescaling time changes their ratios at will. What makes a coefficient
 significant is what it does to the response. The rule here:
 
-    Starting from the lowest stable order, go from order n to n + 1 only while the order-(n+1)
-    model is stable and leaves at most ``threshold`` of the order-n model's misfit
-    ||y - y_n|| (default 0.5: the next coefficient must halve what is left unexplained).
+    Starting from the lowest stable order n, move to the next higher stable order m that
+    leaves at most ``threshold`` of the order-n model's misfit ||y - y_n|| (default 0.5: the
+    added coefficients must halve what is left unexplained); stop when there is none.
+    Unstable orders are stepped over: truncating an underdamped system's coefficients often
+    gives an unstable intermediate model on the way to the right one.
 
 On a noise-free record of a true order-n system the order-n misfit is numerical residue and
 the step to n + 1 gains nothing, so the rule stops at n; on a noisy record it stops where
@@ -37,14 +39,12 @@ def choose_order(misfits: Sequence[float | None], threshold: float) -> int | Non
     Returns the last order when every step gains: pass one order beyond the maximum, and
     a result beyond it says a higher maximum may be needed.
     """
-    orders = [n for n, e in enumerate(misfits, start=1) if e is not None]
-    if not orders:
+    stable = {n: e for n, e in enumerate(misfits, start=1) if e is not None}
+    if not stable:
         return None
-    n = orders[0]
-    while n < len(misfits):
-        here, nxt = misfits[n - 1], misfits[n]
-        assert here is not None
-        if nxt is None or nxt > threshold * here:
+    n = min(stable)
+    while True:
+        gains = [m for m, e in stable.items() if m > n and e <= threshold * stable[n]]
+        if not gains:
             return n
-        n += 1
-    return n
+        n = min(gains)
