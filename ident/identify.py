@@ -406,17 +406,10 @@ def _required_length(
     n = model.order
     x_final = inp.change
     ramp_end = inp.ramp_time_s or 0.0
-    a = np.asarray(model.a)
-    lengths, errors = [], []
-    length = float(ts[-1])
-    # The error is not monotonic in the length (the cut tail and the biased y(inf) can
-    # cancel), so scan until it is far below the limit and take the length after which it
-    # stays below.
-    while not errors or errors[-1] > tolerance / 100:
-        length *= 1.1
+    weights_cache: dict[int, np.ndarray] = {}
+
+    def identified(length: float) -> np.ndarray:
         samples = int(length / h) + 1
-        if samples > 2_000_000:
-            return None
         t = h * np.arange(samples)
         if inp.kind is InputKind.RAMP:
             x = x_final * (np.clip(t / ramp_end, 0.0, 1.0) if ramp_end > 0 else np.ones(t.size))
@@ -425,12 +418,27 @@ def _required_length(
         y = model.simulate(t, x)
         width = 0.1 * (t[-1] - ramp_end) if tail_window_s is None else tail_window_s
         y_final = float(np.mean(y[t >= t[-1] - width]))
-        m, p = _moments(t, y, x, mom.simpson_weights(t.size, h), inp, x_final, y_final, n)
-        a_rec = mom.coefficients(m, p, x_final, y_final, n)
-        lengths.append(float(t[-1]))
-        errors.append(float(np.max(np.abs(a_rec[1:] / a[1:] - 1))))
-    above = [i for i, e in enumerate(errors) if e > tolerance]
-    return lengths[above[-1] + 1] if above else lengths[0]
+        w = weights_cache.setdefault(samples, mom.simpson_weights(samples, h))
+        m, p = _moments(t, y, x, w, inp, x_final, y_final, n)
+        return mom.coefficients(m, p, x_final, y_final, n)
+
+    # The reference: a record long enough for the tail to fade to e^-40, so the sampling's
+    # own discretisation error is not mistaken for truncation.
+    longest = max(ramp_end + 40 * model.slowest_time_constant_s(), float(ts[-1]))
+    if longest / h > 2_000_000:
+        return None
+    reference = identified(longest)
+    # Not monotonic in the length (the cut tail and the biased y(inf) can cancel): take the
+    # length after which the error stays below the limit.
+    required = longest
+    length = longest
+    while length > ts[-1]:
+        err = np.max(np.abs(identified(length)[1:] / reference[1:] - 1))
+        if err > tolerance:
+            break
+        required = length
+        length /= 1.05
+    return required
 
 
 def _not_settled(
