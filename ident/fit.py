@@ -15,9 +15,15 @@ class Fit:
     max_abs_error: float
 
 
+def _norm(x: np.ndarray) -> float:
+    # Not np.linalg.norm: its BLAS call wakes a thread pool, which on a loaded 2-core
+    # machine costs milliseconds for microseconds of arithmetic.
+    return float(np.sqrt(np.sum(x * x)))
+
+
 def fit_metrics(y: np.ndarray, y_model: np.ndarray) -> Fit:
     err = y - y_model
-    spread = float(np.linalg.norm(y - np.mean(y)))
-    norm_err = float(np.linalg.norm(err))
+    spread = _norm(y - np.mean(y))
+    norm_err = _norm(err)
     percent = 100.0 * (1.0 - norm_err / spread) if spread > 0 else -np.inf
     return Fit(percent, float(np.sqrt(np.mean(err**2))), float(np.max(np.abs(err))))

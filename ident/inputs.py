@@ -17,6 +17,7 @@ from ident.record import Ramp
 
 MOVE_FRACTION = 0.02
 """Share of the input's total change that counts as 'moved' (start) or 'arrived' (end)."""
+MAX_BASELINE_REFITS = 5
 
 
 class InputKind(StrEnum):
@@ -80,12 +81,19 @@ def analyse_input(t_s: np.ndarray, u: np.ndarray, tail: slice) -> InputFacts:
     end = int(away[-1]) + 1  # first sample of the final hold
     start_idx = max(dep - 1, 0)  # last sample at the initial value
     ramp = _fit_ramp(t_s, u, start_idx, end, initial, final)
-    if ramp is not None and ramp.ramp_time_s > 0:
-        # The 2% band lets the ramp's first samples into the baseline; refit without them.
-        before = t_s <= ramp.start_s
-        if np.any(before):
-            initial = float(np.mean(u[before]))
-            ramp = _fit_ramp(t_s, u, start_idx, end, initial, final)
+    # The 2% band lets the ramp's first samples into the baseline (all of the baseline when
+    # the ramp starts at the first sample); refit on the samples before the fitted start
+    # until that set stops changing.
+    n_before = dep
+    for _ in range(MAX_BASELINE_REFITS):
+        if ramp is None or ramp.ramp_time_s <= 0:
+            break
+        before = int(np.count_nonzero(t_s <= ramp.start_s))
+        if before in (0, n_before):
+            break
+        n_before = before
+        initial = float(np.mean(u[:before]))
+        ramp = _fit_ramp(t_s, u, start_idx, end, initial, final)
     if ramp is not None:
         resid = np.abs(ramp(t_s) - u)
         noise = float(np.std(u[:dep])) if dep > 2 else 0.0

@@ -30,6 +30,18 @@ def test_offsets_before_a_late_ramp_are_removed() -> None:
     np.testing.assert_allclose(result.model.a, A2, rtol=1e-3)
 
 
+def test_ramp_from_the_first_sample_has_no_baseline_to_lose() -> None:
+    """No samples before the ramp: its first samples (several inside the 2% band at fast
+    sampling) must not be taken as the offset."""
+    t = np.arange(0.0, 40.0, 1e-3)
+    u = ramp(t, 0.35, 1.0)
+    result = ident.identify(ident.Record(t, u, control_response(A2, t, u)))
+    assert result.facts.u_offset == pytest.approx(0.0, abs=1e-12)
+    assert result.facts.ramp_start_s == pytest.approx(0.0, abs=1e-9)
+    assert result.facts.ramp_time_s == pytest.approx(0.35, rel=1e-9)
+    np.testing.assert_allclose(result.model.a, A2, rtol=1e-5)
+
+
 def test_step_at_a_sample_is_a_one_step_ramp() -> None:
     t = np.arange(0.0, 60.0, DT)
     u = np.where(t >= 1.0 - DT / 2, 1.0, 0.0)
