@@ -1,0 +1,103 @@
+"""Seeded fault injection on the frames the drive sends.
+
+Drops, delays (which also reorder), duplicates, corrupted CRCs and stale alive counters act
+on the feedback frames; "stop answering" silences everything from a time on; "reboot" is
+scheduled for the node to carry out. The stream of random draws depends only on the seed and
+the run number, so a failing fault test reproduces exactly.
+"""
+
+from __future__ import annotations
+
+import can
+import numpy as np
+from cantools.autosar.end_to_end import apply_profile2_crc
+
+from plant_sim.config import Faults
+from plant_sim.protocol import Codec
+
+
+class FaultInjector:
+    def __init__(self, config: Faults, seed: int, codec: Codec) -> None:
+        self.config = config
+        self._seed = seed
+        self._feedback_id = codec.frame_id("DriveFeedback")
+        attr = codec.message("DriveFeedback").dbc.attributes["E2EDataId"]
+        self._data_id = int(attr.value)
+        self.reset(0)
+
+    def reset(self, run: int) -> None:
+        self._rng = np.random.default_rng([self._seed, run, 0xFA])
+        self._held: list[tuple[float, can.Message]] = []
+        self._rebooted = False
+        self._last_counter: int | None = None
+        self.injected: dict[str, int] = {}
+
+    def silent(self, clock_s: float) -> bool:
+        stop = self.config.stop_after_s
+        return stop is not None and clock_s >= stop
+
+    def reboot_due(self, clock_s: float) -> bool:
+        at = self.config.reboot_at_s
+        if at is None or self._rebooted or clock_s < at:
+            return False
+        self._rebooted = True
+        self._count("reboot")
+        return True
+
+    def filter(self, frames: list[can.Message], clock_s: float) -> list[can.Message]:
+        """The frames that leave the drive now, in the order they leave."""
+        if self.silent(clock_s):
+            self._held.clear()
+            return []
+        if not self.config.any:
+            return frames
+        due = [f for t, f in self._held if t <= clock_s]
+        self._held = [(t, f) for t, f in self._held if t > clock_s]
+        out = due
+        cfg = self.config
+        for frame in frames:
+            if frame.arbitration_id != self._feedback_id:
+                out.append(frame)
+                continue
+            counter = frame.data[1] & 0x0F
+            if self._draw(cfg.stale_counter_probability) and self._last_counter is not None:
+                frame = self._with_counter(frame, self._last_counter)
+                self._count("stale_counter")
+            self._last_counter = counter
+            if self._draw(cfg.corrupt_crc_probability):
+                data = bytearray(frame.data)
+                data[0] ^= 0xA5
+                frame = _copy(frame, bytes(data))
+                self._count("corrupt_crc")
+            if self._draw(cfg.drop_probability):
+                self._count("drop")
+                continue
+            if cfg.delay_s > 0 and self._draw(cfg.delay_probability):
+                self._held.append((clock_s + cfg.delay_s, frame))
+                self._count("delay")
+                continue
+            out.append(frame)
+            if self._draw(cfg.duplicate_probability):
+                out.append(_copy(frame, bytes(frame.data)))
+                self._count("duplicate")
+        return out
+
+    def _draw(self, probability: float) -> bool:
+        return probability > 0 and float(self._rng.random()) < probability
+
+    def _count(self, what: str) -> None:
+        self.injected[what] = self.injected.get(what, 0) + 1
+
+    def _with_counter(self, frame: can.Message, counter: int) -> can.Message:
+        data = bytearray(frame.data)
+        data[1] = (data[1] & 0xF0) | counter
+        return _copy(frame, bytes(apply_profile2_crc(bytes(data), self._data_id)))
+
+
+def _copy(frame: can.Message, data: bytes) -> can.Message:
+    return can.Message(
+        arbitration_id=frame.arbitration_id,
+        is_extended_id=frame.is_extended_id,
+        data=data,
+        timestamp=frame.timestamp,
+    )

@@ -1,0 +1,302 @@
+"""The electrohydraulic drive: amplifier, servo valve, servo pump, cylinder, carriage.
+
+States (SI): spool position x_v and its rate (share of full opening), swash-plate angle
+(share of full stroke), piston position x [m] from mid-stroke, carriage velocity v [m/s],
+chamber pressures p1, p2 [Pa]. Equations:
+
+    valve     x_v'' = wv^2 (i - x_v) - 2 zv wv x_v',  i = setpoint / full-scale setpoint
+    pump      s' = clip((x_v - s) / T_s, +-slew),     |s| <= stroke limit
+    flow      Q = s D n
+    chambers  p1' = beta / V1 (Q - A v - C (p1 - p2) - Ce (p1 - p0) - Qr1)
+              p2' = beta / V2 (-Q + A v + C (p1 - p2) - Ce (p2 - p0) - Qr2)
+              V1,2 = V_hose + A (L/2 +- x)
+    load      m v' = A (p1 - p2) - b v - F_f(v) + F_stop(x, v),  x' = v
+
+with Qr the relief (above the relief pressure) and make-up (below the make-up pressure)
+valve flows, F_f the smoothed Coulomb/Stribeck friction, F_stop the end stops. Viscosity
+scales C and b, temperature lowers beta (``config.Oil``). Near rest and mid-stroke the load
+mode is m Vt/(4 beta) s^2 + (m C + b Vt/(4 beta)) s + A^2 + b C, Vt = V1 + V2.
+
+Integration: Heun's method (2nd order) on equal substeps no longer than
+``integration.step_s``; at 1 ms the valve's 314 rad/s mode sits at |lambda h| = 0.31, far
+inside the stability region, and ``bench/plant_speed.py`` shows halving the step changes the
+response by far less than 0.1%.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+from scipy import optimize
+
+from plant_sim.config import HydraulicConfig
+from plant_sim.plant import Plant
+
+_STATES = ("spool", "spool_rate", "swash", "position_m", "velocity_m_s", "p1_pa", "p2_pa")
+
+
+class HydraulicPlant(Plant):
+    config: HydraulicConfig
+
+    def __init__(self, config: HydraulicConfig) -> None:
+        super().__init__(config)
+        self.reset()
+
+    # -- parameters at the run's oil temperature ------------------------------------------
+
+    def _reset_state(self) -> None:
+        cfg = self.config
+        oil, cyl, load, pump, valve = cfg.oil, cfg.cylinder, cfg.load, cfg.pump, cfg.valve
+        self.temperature_c = oil.temperature_c + self.run * oil.drift_c_per_run
+        dT = self.temperature_c - oil.reference_c
+        viscosity_ratio = math.exp(-oil.viscosity_per_k * dT)
+        self.bulk_modulus_pa = oil.bulk_modulus_pa * max(1.0 - oil.bulk_modulus_per_k * dT, 0.05)
+        self.bleed_m3_s_pa = cyl.bleed_m3_s_pa / viscosity_ratio
+        self.viscous_n_s_m = load.viscous_n_s_m * viscosity_ratio
+        wv = 2 * math.pi * valve.natural_frequency_hz
+        fx = cfg.effects
+        self._k = (
+            wv * wv,
+            2 * valve.damping * wv,
+            1.0 / pump.swash_time_constant_s,
+            pump.slew_rate_limit_per_s if fx.slew_rate_limit else math.inf,
+            pump.stroke_limit if fx.stroke_limit else math.inf,
+            pump.displacement_m3_rev * pump.speed_rpm / 60.0,
+            cyl.piston_area_m2,
+            cyl.hose_volume_m3,
+            cyl.stroke_m / 2,
+            self.bulk_modulus_pa,
+            self.bleed_m3_s_pa,
+            cyl.external_leakage_m3_s_pa,
+            cyl.preload_pressure_pa,
+            cyl.makeup_pressure_pa if fx.relief else -math.inf,
+            cyl.relief_pressure_pa if fx.relief else math.inf,
+            cyl.valve_conductance_m3_s_pa,
+            1.0 / load.mass_kg,
+            self.viscous_n_s_m,
+            load.coulomb_n if fx.friction else 0.0,
+            (load.static_n - load.coulomb_n) if fx.friction else 0.0,
+            1.0 / load.stribeck_velocity_m_s,
+            1.0 / load.friction_smoothing_m_s,
+            load.end_stop_stiffness_n_m if fx.end_stops else 0.0,
+            load.end_stop_damping_n_s_m if fx.end_stops else 0.0,
+            fx.volume_variation,
+            cyl.initial_position_m,
+        )
+        self._input_scale = 1.0 / valve.full_scale_setpoint_m_s
+        self._spool_limit = 1.0 if fx.spool_limit else math.inf
+        p0 = cyl.preload_pressure_pa
+        self.state = [0.0, 0.0, 0.0, cyl.initial_position_m, 0.0, p0, p0]
+
+    @property
+    def velocity_m_s(self) -> float:
+        return self.state[4]
+
+    @property
+    def position_m(self) -> float:
+        return self.state[3]
+
+    def state_dict(self) -> dict[str, float]:
+        return dict(zip(_STATES, self.state, strict=True))
+
+    # -- the equations ------------------------------------------------------------------
+
+    def _rhs(self, s: list[float] | tuple[float, ...], i: float) -> tuple[float, ...]:
+        (
+            wv2, dv, inv_ts, slew, stroke, qmax, area, vhose, half, beta, bleed, ext, p0,
+            pmake, prelief, kvalve, inv_m, b, fc, fs_extra, inv_vs, inv_eps, kstop, cstop,
+            vary, x_frozen,
+        ) = self._k  # fmt: skip
+        xv, dxv, sw, x, v, p1, p2 = s
+        ddxv = wv2 * (i - xv) - dv * dxv
+        rate = (xv - sw) * inv_ts
+        if rate > slew:
+            rate = slew
+        elif rate < -slew:
+            rate = -slew
+        if (sw >= stroke and rate > 0) or (sw <= -stroke and rate < 0):
+            rate = 0.0
+        q = sw * qmax
+        xs = x if vary else x_frozen
+        v1 = vhose + area * (half + xs)
+        v2 = vhose + area * (half - xs)
+        if v1 < vhose:
+            v1 = vhose
+        if v2 < vhose:
+            v2 = vhose
+        qb = bleed * (p1 - p2)
+        q1 = ext * (p1 - p0)
+        q2 = ext * (p2 - p0)
+        if p1 > prelief:
+            q1 += kvalve * (p1 - prelief)
+        elif p1 < pmake:
+            q1 -= kvalve * (pmake - p1)
+        if p2 > prelief:
+            q2 += kvalve * (p2 - prelief)
+        elif p2 < pmake:
+            q2 -= kvalve * (pmake - p2)
+        av = area * v
+        dp1 = beta / v1 * (q - av - qb - q1)
+        dp2 = beta / v2 * (-q + av + qb - q2)
+        force = area * (p1 - p2) - b * v
+        if fc or fs_extra:
+            r = v * inv_vs
+            force -= math.tanh(v * inv_eps) * (fc + fs_extra * math.exp(-r * r))
+        if kstop:
+            if x > half:
+                force -= kstop * (x - half) + cstop * v
+            elif x < -half:
+                force -= kstop * (x + half) + cstop * v
+        return (dxv, ddxv, rate, v, force * inv_m, dp1, dp2)
+
+    def advance(
+        self, setpoint_start_m_s: float, setpoint_end_m_s: float, duration_s: float
+    ) -> None:
+        if not duration_s > 0:
+            raise ValueError(f"duration_s must be > 0, got {duration_s}")
+        n = max(1, math.ceil(duration_s / self.config.integration.step_s - 1e-9))
+        h = duration_s / n
+        scale = self._input_scale
+        i_start = setpoint_start_m_s * scale
+        di = (setpoint_end_m_s - setpoint_start_m_s) * scale / n
+        limit = self._spool_limit
+        slew, stroke, half, prelief = self._k[3], self._k[4], self._k[8], self._k[14]
+        inv_ts = self._k[2]
+        sat = self.saturation
+        sat.spool = sat.slew = sat.stroke = sat.relief = sat.end_stop = False
+        s = self.state
+        rhs = self._rhs
+        tacho = self._tacho
+        t = self.time_s
+        hh = 0.5 * h
+        for k in range(n):
+            i0 = i_start + k * di
+            a0, a1, a2, a3, a4, a5, a6 = s
+            d0, d1, d2, d3, d4, d5, d6 = rhs(s, i0)
+            pred = (
+                a0 + h * d0, a1 + h * d1, a2 + h * d2, a3 + h * d3,
+                a4 + h * d4, a5 + h * d5, a6 + h * d6,
+            )  # fmt: skip
+            e0, e1, e2, e3, e4, e5, e6 = rhs(pred, i0 + di)
+            s = [
+                a0 + hh * (d0 + e0), a1 + hh * (d1 + e1), a2 + hh * (d2 + e2),
+                a3 + hh * (d3 + e3), a4 + hh * (d4 + e4), a5 + hh * (d5 + e5),
+                a6 + hh * (d6 + e6),
+            ]  # fmt: skip
+            if s[0] > limit or s[0] < -limit:
+                s[0] = math.copysign(limit, s[0])
+                s[1] = 0.0
+                sat.spool = True
+            if s[2] > stroke or s[2] < -stroke:
+                s[2] = math.copysign(stroke, s[2])
+                sat.stroke = True
+            if abs(s[0] - s[2]) * inv_ts > slew:
+                sat.slew = True
+            if s[5] > prelief or s[6] > prelief:
+                sat.relief = True
+            if s[3] > half or s[3] < -half:
+                sat.end_stop = True
+            t += h
+            tacho.record(t, s[4])
+        self.state = s
+        self.time_s = t
+
+    # -- small-signal model -------------------------------------------------------------
+
+    def _steady_state(self, velocity_m_s: float) -> tuple[list[float], float]:
+        """States and setpoint that hold ``velocity_m_s`` with the piston where it starts."""
+        s0 = list(self.state)
+        if velocity_m_s == 0:
+            return s0, 0.0
+
+        def residual(z: np.ndarray) -> np.ndarray:
+            u, sw, p1, p2 = z
+            s = [u * self._input_scale, 0.0, sw, s0[3], velocity_m_s, p1, p2]
+            d = self._rhs(s, u * self._input_scale)
+            return np.array([d[2], d[4] * 1e3, d[5] * 1e-6, d[6] * 1e-6])
+
+        qmax, area = self._k[5], self._k[6]
+        guess = [velocity_m_s, velocity_m_s * area / qmax, s0[5], s0[6]]
+        sol = optimize.root(residual, guess, method="hybr")
+        if not sol.success:
+            raise ValueError(f"no steady state at {velocity_m_s} m/s: {sol.message}")
+        u, sw, p1, p2 = sol.x
+        return [u * self._input_scale, 0.0, sw, s0[3], velocity_m_s, p1, p2], float(u)
+
+    def linearize(self, velocity_m_s: float = 0.0) -> control.TransferFunction:
+        """Jacobian of the equations about the steady state, the piston's position frozen
+        (it only moves the chamber volumes, slowly). Coulomb friction enters only by its
+        Stribeck slope away from rest; at rest its smoothed sign is no small-signal effect."""
+        s_eq, u_eq = self._steady_state(velocity_m_s)
+        saved = self._k
+        k = list(saved)
+        k[18] = k[19] = 0.0  # friction's sign and level out; its slope is added below
+        k[24] = False  # volumes at the frozen position
+        k[25] = s_eq[3]
+        self._k = tuple(k)
+        try:
+            idx = [0, 1, 2, 4, 5, 6]  # position is not a state of the small-signal model
+            scales = [1.0, 100.0, 1.0, 1.0, 1e6, 1e6]
+            n = len(idx)
+            A = np.zeros((n, n))
+            i_eq = u_eq * self._input_scale
+            for col, (j, sc) in enumerate(zip(idx, scales, strict=True)):
+                d = 1e-6 * sc
+                hi, lo = list(s_eq), list(s_eq)
+                hi[j] += d
+                lo[j] -= d
+                fh, fl = self._rhs(hi, i_eq), self._rhs(lo, i_eq)
+                A[:, col] = [(fh[r] - fl[r]) / (2 * d) for r in idx]
+        finally:
+            self._k = saved
+        # Central differences leave round-off where a term is exactly zero; drop it so the
+        # transfer function carries no phantom numerator terms.
+        A[np.abs(A) < 1e-9 * np.max(np.abs(A), axis=1, keepdims=True)] = 0.0
+        B = np.zeros(n)
+        B[1] = self._k[0] * self._input_scale  # only the spool's acceleration sees i
+        A[3, 3] -= self._friction_slope(velocity_m_s) * self._k[16]
+        C = np.zeros((1, n))
+        C[0, 3] = 1.0
+        # The mean-pressure mode (preload held by the external leakage) is not seen from the
+        # setpoint: minreal cancels it.
+        tf = control.ss2tf(control.ss(A, B.reshape(-1, 1), C, 0.0))
+        return _drop_roundoff(control.minreal(tf, verbose=False))
+
+    def _friction_slope(self, v: float) -> float:
+        """d F_f / dv of the unsmoothed Coulomb/Stribeck curve, zero at rest."""
+        fs_extra, inv_vs = self._k[19], self._k[20]
+        if v == 0 or not fs_extra:
+            return 0.0
+        r = v * inv_vs
+        return math.copysign(1.0, v) * fs_extra * math.exp(-r * r) * (-2 * r * inv_vs)
+
+    def load_mode(self) -> tuple[float, float]:
+        """wn [rad/s] and zeta of the cylinder and carriage alone, from the physical
+        parameters at the frozen position: the paper's design pair for the default drive."""
+        area, vhose, half = self._k[6], self._k[7], self._k[8]
+        x = self.state[3]
+        v1, v2 = vhose + area * (half + x), vhose + area * (half - x)
+        beta, c, b, m = (
+            self.bulk_modulus_pa,
+            self.bleed_m3_s_pa,
+            self.viscous_n_s_m,
+            1 / self._k[16],
+        )
+        # Both chambers as springs in parallel: the stiffness beta A^2 (1/V1 + 1/V2).
+        cap = 1.0 / (beta * (1 / v1 + 1 / v2))  # V_eff / (4 beta) with V_eff = 4 V1 V2 / Vt
+        a2, a1, a0 = m * cap, m * c + b * cap, area**2 + b * c
+        wn = math.sqrt(a0 / a2)
+        return wn, a1 / (2 * math.sqrt(a0 * a2))
+
+
+def _drop_roundoff(tf: control.TransferFunction) -> control.TransferFunction:
+    """Zero the numerator terms that are round-off of ss2tf: negligible against the largest
+    term at the fastest pole's frequency."""
+    num = np.array(tf.num[0][0], dtype=float)
+    den = np.array(tf.den[0][0], dtype=float)
+    w = max(float(np.max(np.abs(np.roots(den)))), 1.0)
+    size = np.abs(num) * w ** np.arange(num.size - 1, -1, -1)
+    num[size < 1e-9 * np.max(size)] = 0.0
+    return control.tf(np.trim_zeros(num, "f"), den)

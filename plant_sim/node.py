@@ -1,0 +1,219 @@
+"""The drive's CAN node with no I/O: frames and time in, frames to send out.
+
+``on_frame(frame, now_s)`` takes one received frame, ``poll(now_s)`` lets time pass (free
+mode cycles, heartbeats, delayed frames, scheduled faults); both return the frames to send.
+A loop that owns a bus (``plant_sim.runner``) or a test wires them up.
+
+Clock: in ``sync`` mode the drive's time is its cycle count times the cycle time, so a
+lockstep run is deterministic whatever the wall clock does; in ``free`` mode it is ``now_s``.
+
+Safety: Enable low -> setpoint zero (the amplifier drives the valve to zero); no valid
+command for ``command_timeout_cycles`` -> safe state (setpoint zero, Fault set, one EMCY
+CommandTimeout); the fault clears on a valid command with Enable low (EMCY NoError).
+Frames with a bad CRC, a stale or jumping counter or a wrong length are rejected, counted
+and never refresh the timeout.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import can
+
+from plant_sim.config import Node
+from plant_sim.faults import FaultInjector
+from plant_sim.plant import Plant
+from plant_sim.protocol import Codec, CounterCheck, FrameError
+
+EMCY_NO_ERROR = 0x0000
+EMCY_COMMAND_TIMEOUT = 0x8130
+ERROR_REGISTER_COMMUNICATION = 0x10
+
+
+class NmtState(IntEnum):
+    BOOT_UP = 0
+    STOPPED = 4
+    OPERATIONAL = 5
+    PRE_OPERATIONAL = 127
+
+
+@dataclass
+class NodeStatus:
+    """What the live status line and the tests read."""
+
+    cycles: int = 0
+    feedback_sent: int = 0
+    accepted: int = 0
+    rejected: Counter[str] = field(default_factory=Counter)
+    """By reason: crc, counter, dlc; foreign frames are counted under 'foreign'."""
+    timeouts: int = 0
+    reboots: int = 0
+
+
+class DriveNode:
+    def __init__(self, plant: Plant, codec: Codec | None = None, node: Node | None = None) -> None:
+        self.plant = plant
+        self.config = node or plant.config.node
+        self.codec = codec or Codec(node_id=self.config.node_id)
+        if self.codec.node_id != self.config.node_id:
+            raise ValueError(
+                f"codec is for node {self.codec.node_id}, the node config says "
+                f"{self.config.node_id}"
+            )
+        self.status = NodeStatus()
+        self._pending: list[can.Message] = []
+        self._faults = FaultInjector(plant.config.faults, plant.config.seed, self.codec)
+        self._t0_s = 0.0
+        self._sync_id = self.codec.frame_id("SYNC")
+        self._started = False
+        self._boot(0.0)
+
+    # -- state --------------------------------------------------------------------------
+
+    def _boot(self, now_s: float) -> None:
+        self.nmt = NmtState.BOOT_UP
+        self.enabled = False
+        self.fault = False
+        self._enable_seen_low = False
+        self.setpoint_m_s = 0.0
+        self._command_cycle = 0
+        self._counter_check = CounterCheck()
+        self._cycles_since_command = 0
+        self._boot_done_s = now_s + self.config.boot_time_s
+        self._next_heartbeat_s = now_s
+        self._next_cycle_s = now_s
+
+    def start(self, now_s: float = 0.0, run: int = 0) -> list[can.Message]:
+        """Power on: the plant at rest, the boot-up heartbeat sent."""
+        self.plant.reset(run)
+        self._faults.reset(run)
+        self._t0_s = now_s if self.config.mode == "free" else 0.0
+        self._boot(self._clock(now_s))
+        self._started = True
+        return self.poll(now_s)
+
+    @property
+    def injected(self) -> dict[str, int]:
+        """Faults injected so far, by kind."""
+        return self._faults.injected
+
+    def _clock(self, now_s: float) -> float:
+        return self.plant.time_s if self.config.mode == "sync" else now_s - self._t0_s
+
+    # -- inputs -------------------------------------------------------------------------
+
+    def on_frame(self, frame: can.Message, now_s: float) -> list[can.Message]:
+        if not self._started:
+            raise RuntimeError("call start() before feeding frames")
+        out: list[can.Message] = []
+        if frame.arbitration_id == self._sync_id and not frame.is_extended_id:
+            if self.config.mode == "sync":
+                out += self._cycle()
+        else:
+            self._on_command(frame)
+        return out + self.poll(now_s)
+
+    def _on_command(self, frame: can.Message) -> None:
+        try:
+            name, signals = self.codec.decode(frame)
+        except FrameError as exc:
+            self.status.rejected[exc.reason] += 1
+            return
+        if name != "RigCommand":
+            return  # our own frames echoed, or another node's traffic of the same protocol
+        try:
+            self._counter_check.accept(int(signals["AliveCounter"]))
+        except FrameError as exc:
+            self.status.rejected[exc.reason] += 1
+            return
+        if self.nmt is not NmtState.OPERATIONAL:
+            return
+        self.status.accepted += 1
+        self._cycles_since_command = 0
+        self._command_cycle = int(signals["Cycle"])
+        enable = bool(signals["Enable"])
+        if not enable:
+            self._enable_seen_low = True
+            if self.fault:
+                self.fault = False
+                self._pending.append(self._emcy(EMCY_NO_ERROR, 0))
+        self.enabled = enable and self._enable_seen_low and not self.fault
+        self.setpoint_m_s = float(signals["VelocitySetpoint"]) if self.enabled else 0.0
+
+    # -- time -----------------------------------------------------------------------------
+
+    def poll(self, now_s: float) -> list[can.Message]:
+        out: list[can.Message] = list(self._pending)
+        self._pending.clear()
+        clock = self._clock(now_s)
+        if self._faults.reboot_due(clock):
+            self.status.reboots += 1
+            self._boot(clock)
+        if self.nmt is NmtState.BOOT_UP:
+            out.append(self._heartbeat(clock))
+            self.nmt = NmtState.PRE_OPERATIONAL
+        if self.nmt is NmtState.PRE_OPERATIONAL and clock >= self._boot_done_s:
+            self.nmt = NmtState.OPERATIONAL
+        if clock >= self._next_heartbeat_s:
+            out.append(self._heartbeat(clock))
+        if self.config.mode == "free":
+            behind = 0
+            while clock >= self._next_cycle_s and behind < 10:
+                out += self._cycle()
+                self._next_cycle_s += self.config.cycle_s
+                behind += 1
+            if clock >= self._next_cycle_s:  # too far behind: skip, do not race to catch up
+                self._next_cycle_s = clock + self.config.cycle_s
+        return self._faults.filter(out, clock)
+
+    def _cycle(self) -> list[can.Message]:
+        """One physics cycle with the command held, then the feedback frame."""
+        if self.nmt is NmtState.OPERATIONAL:
+            self._cycles_since_command += 1
+            if self._cycles_since_command > self.config.command_timeout_cycles and not self.fault:
+                self._enter_safe_state()
+        u = self.setpoint_m_s
+        self.plant.advance(u, u, self.config.cycle_s)
+        self.status.cycles += 1
+        if self._faults.silent(self.plant.time_s):
+            return []
+        v = min(max(self.plant.measure(), -3.2768), 3.2767)
+        frame = self.codec.encode(
+            "DriveFeedback",
+            {
+                "Enabled": int(self.enabled),
+                "Saturated": int(self.plant.saturation.any),
+                "Fault": int(self.fault),
+                "CommandValid": int(self._cycles_since_command <= 1),
+                "MeasuredVelocity": round(v, 4),
+                "SetpointEcho": round(u, 4),
+                "Cycle": self._command_cycle % 65536,
+            },
+        )
+        self.status.feedback_sent += 1
+        return [frame]
+
+    def _enter_safe_state(self) -> None:
+        if not self.fault:
+            self.status.timeouts += 1
+            self._pending.append(self._emcy(EMCY_COMMAND_TIMEOUT, self._cycles_since_command))
+        self.fault = True
+        self.enabled = False
+        self._enable_seen_low = False
+        self.setpoint_m_s = 0.0
+
+    def _heartbeat(self, clock: float) -> can.Message:
+        # On the period's grid (no drift from rounding), unless far behind.
+        self._next_heartbeat_s = max(
+            self._next_heartbeat_s + self.config.heartbeat_s, clock + 0.5 * self.config.heartbeat_s
+        )
+        return self.codec.encode("Heartbeat", {"NmtState": int(self.nmt)})
+
+    def _emcy(self, code: int, detail: int) -> can.Message:
+        register = ERROR_REGISTER_COMMUNICATION if code else 0
+        return self.codec.encode(
+            "Emergency",
+            {"ErrorCode": code, "ErrorRegister": register, "FaultDetail": min(detail, 65535)},
+        )
