@@ -1,0 +1,169 @@
+"""``python -m plant_sim`` (and ``rig sim``): the simulated drive on any python-can bus.
+
+Runs until Ctrl-C (or ``--duration``), with a one-line live status on stderr. Options for
+the node and the faults override the plant TOML's ``[node]`` and ``[faults]`` tables.
+Exit codes: 0 stopped, 2 bad options or a bus that cannot be opened, 130 Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import can
+
+from plant_sim.config import config_from_table, load_config
+from plant_sim.node import DriveNode
+from plant_sim.plant import Plant
+from plant_sim.runner import serve, status_line
+
+DEFAULT_PLANT = Path(__file__).resolve().parent.parent / "configs" / "plant" / "flying_saw.toml"
+EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+
+_FAULT_OPTIONS = {
+    "drop": "drop_probability",
+    "delay": "delay_s",
+    "delay_probability": "delay_probability",
+    "duplicate": "duplicate_probability",
+    "corrupt_crc": "corrupt_crc_probability",
+    "stale_counter": "stale_counter_probability",
+    "stop_after": "stop_after_s",
+    "reboot_at": "reboot_at_s",
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--plant", type=Path, default=DEFAULT_PLANT, help="plant TOML (default: the flying saw)"
+    )
+    bus = p.add_argument_group("bus (python-can; unset ones come from its config and CAN_*)")
+    bus.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan")
+    bus.add_argument("--channel", help="channel, e.g. vcan0 or can0")
+    bus.add_argument("--bitrate", type=int, help="bit rate in bit/s")
+    node = p.add_argument_group("node (override [node])")
+    node.add_argument("--node-id", type=int, help="CANopen node id 1..127")
+    node.add_argument("--mode", choices=("sync", "free"), help="one cycle per SYNC, or free")
+    node.add_argument("--cycle", type=float, metavar="S", help="cycle time in s")
+    node.add_argument("--seed", type=int, help="seed of noise and faults")
+    faults = p.add_argument_group("faults (override [faults])")
+    faults.add_argument("--drop", type=float, metavar="P", help="feedback drop probability")
+    faults.add_argument("--delay", type=float, metavar="S", help="extra delay of delayed frames")
+    faults.add_argument("--delay-probability", type=float, metavar="P")
+    faults.add_argument("--duplicate", type=float, metavar="P", help="duplicate probability")
+    faults.add_argument("--corrupt-crc", type=float, metavar="P", help="bad-CRC probability")
+    faults.add_argument("--stale-counter", type=float, metavar="P", help="repeated counter")
+    faults.add_argument("--stop-after", type=float, metavar="S", help="fall silent after S s")
+    faults.add_argument("--reboot-at", type=float, metavar="S", help="reboot at S s")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S s of wall time")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+
+
+def build_node(args: argparse.Namespace) -> DriveNode:
+    """The node the options describe; ``ValueError`` (``ConfigError``) names a bad one."""
+    cfg = load_config(args.plant)
+    node_changes = {
+        k: v
+        for k, v in (("node_id", args.node_id), ("mode", args.mode), ("cycle_s", args.cycle))
+        if v is not None
+    }
+    fault_changes = {
+        field: getattr(args, opt)
+        for opt, field in _FAULT_OPTIONS.items()
+        if getattr(args, opt) is not None
+    }
+    table = _as_table(cfg)
+    table["node"].update(node_changes)
+    table["faults"].update(fault_changes)
+    if args.seed is not None:
+        table["seed"] = args.seed
+    # Round-trip through the validating loader so option values get the TOML's checks.
+    cfg = config_from_table(table, where="options")
+    return DriveNode(Plant.from_config(cfg))
+
+
+def _as_table(cfg: object) -> dict:
+    table = dataclasses.asdict(cfg)  # type: ignore[call-overload]
+    return {k: _untuple(v) for k, v in table.items() if v is not None}
+
+
+def _untuple(value: object) -> object:
+    if isinstance(value, dict):
+        return {k: _untuple(v) for k, v in value.items() if v is not None}
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
+def open_bus(args: argparse.Namespace) -> can.BusABC:
+    kwargs = {
+        k: v
+        for k, v in (
+            ("interface", args.interface),
+            ("channel", args.channel),
+            ("bitrate", args.bitrate),
+        )
+        if v is not None
+    }
+    try:
+        return can.Bus(**kwargs)
+    except can.CanInterfaceNotImplementedError as exc:
+        if "interface" not in kwargs and '"None"' in str(exc):
+            raise OSError(
+                "no CAN interface given: pass --interface (e.g. socketcan, virtual) or set "
+                "CAN_INTERFACE or a python-can config file"
+            ) from None
+        raise OSError(f"cannot open the CAN bus ({_describe(kwargs)}): {exc}") from None
+    except (can.CanError, ValueError, OSError, ImportError) as exc:
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        raise OSError(f"cannot open the CAN bus ({_describe(kwargs)}): {text}") from None
+
+
+def _describe(kwargs: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
+
+
+def run(args: argparse.Namespace) -> int:
+    node = build_node(args)
+    show = not args.quiet and sys.stderr.isatty()
+
+    def on_status(n: DriveNode) -> None:
+        if show:
+            print("\r" + status_line(n)[:200], end="", file=sys.stderr, flush=True)
+
+    bus = open_bus(args)
+    try:
+        serve(bus, node, duration_s=args.duration, on_status=on_status)
+    finally:
+        bus.shutdown()
+        if show:
+            print(file=sys.stderr)
+    print(status_line(node), file=sys.stderr)
+    return EXIT_OK
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:
+        self.exit(EXIT_BAD_INPUT, f"error: {message} (see {self.prog} --help)\n")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _Parser(prog="python -m plant_sim", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    try:
+        return run(args)
+    except (ValueError, OSError) as exc:
+        if args.debug:
+            raise
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("\nstopped", file=sys.stderr)
+        return EXIT_INTERRUPTED
