@@ -219,7 +219,7 @@ def test_every_effect_can_be_switched_off() -> None:
 def test_bad_config_names_the_key(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "plant.toml"
     path.write_text(text)
-    with pytest.raises(ConfigError, match="plant.toml") as info:
+    with pytest.raises(ConfigError, match=r"plant\.toml") as info:
         load_config(path)
     assert message in str(info.value)
     assert "\n" not in str(info.value)
