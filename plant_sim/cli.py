@@ -134,14 +134,17 @@ def run(args: argparse.Namespace) -> int:
             print("\r" + status_line(n)[:200], end="", file=sys.stderr, flush=True)
 
     bus = open_bus(args)
+    code = EXIT_OK
     try:
         serve(bus, node, duration_s=args.duration, on_status=on_status)
+    except KeyboardInterrupt:  # the normal way to stop it: report, then exit 130
+        code = EXIT_INTERRUPTED
     finally:
         bus.shutdown()
         if show:
             print(file=sys.stderr)
     print(status_line(node), file=sys.stderr)
-    return EXIT_OK
+    return code
 
 
 class _Parser(argparse.ArgumentParser):
@@ -165,5 +168,4 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("\nstopped", file=sys.stderr)
         return EXIT_INTERRUPTED

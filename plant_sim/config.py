@@ -125,7 +125,7 @@ class Sensor:
 
 @dataclass(frozen=True)
 class Integration:
-    step_s: float = bounded(1e-3, min=1e-6, max=0.1)
+    step_s: float = bounded(2.5e-3, min=1e-6, max=0.1)
     """Largest integration step; a cycle is split into whole substeps no longer than this."""
 
 

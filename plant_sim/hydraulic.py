@@ -18,9 +18,10 @@ scales C and b, temperature lowers beta (``config.Oil``). Near rest and mid-stro
 mode is m Vt/(4 beta) s^2 + (m C + b Vt/(4 beta)) s + A^2 + b C, Vt = V1 + V2.
 
 Integration: Heun's method (2nd order) on equal substeps no longer than
-``integration.step_s``; at 1 ms the valve's 314 rad/s mode sits at |lambda h| = 0.31, far
-inside the stability region, and ``bench/plant_speed.py`` shows halving the step changes the
-response by far less than 0.1%.
+``integration.step_s``; at the default 2.5 ms (two per 5 ms cycle) the valve's 314 rad/s
+mode sits at |lambda h| = 0.79, inside the stability region (2), and
+``bench/plant_speed.py`` shows halving the step changes the velocity by about 0.02% of the
+setpoint.
 """
 
 from __future__ import annotations

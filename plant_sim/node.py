@@ -113,7 +113,7 @@ class DriveNode:
                 out += self._cycle()
         else:
             self._on_command(frame)
-        return out + self.poll(now_s)
+        return self._faults.filter(out + self._due(now_s), self._clock(now_s))
 
     def _on_command(self, frame: can.Message) -> None:
         try:
@@ -145,6 +145,10 @@ class DriveNode:
     # -- time -----------------------------------------------------------------------------
 
     def poll(self, now_s: float) -> list[can.Message]:
+        return self._faults.filter(self._due(now_s), self._clock(now_s))
+
+    def _due(self, now_s: float) -> list[can.Message]:
+        """Frames that time makes due: pending EMCYs, heartbeats, free-mode cycles."""
         out: list[can.Message] = list(self._pending)
         self._pending.clear()
         clock = self._clock(now_s)
@@ -166,7 +170,7 @@ class DriveNode:
                 behind += 1
             if clock >= self._next_cycle_s:  # too far behind: skip, do not race to catch up
                 self._next_cycle_s = clock + self.config.cycle_s
-        return self._faults.filter(out, clock)
+        return out
 
     def _cycle(self) -> list[can.Message]:
         """One physics cycle with the command held, then the feedback frame."""

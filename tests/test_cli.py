@@ -111,3 +111,41 @@ def test_help_exits_0(capsys: pytest.CaptureFixture[str]) -> None:
 def test_debug_shows_the_traceback(tmp_path: Path) -> None:
     with pytest.raises(Exception, match="no such file"):
         main(["--debug", "identify", str(tmp_path / "none.csv")])
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["sim", "--interface", "nosuch-interface", "--duration", "0.1"],
+        ["sim", "--interface", "virtual", "--drop", "1.5", "--duration", "0.1"],
+        ["sim", "--interface", "virtual", "--node-id", "200", "--duration", "0.1"],
+        ["sim", "--plant", "no/such/plant.toml", "--interface", "virtual"],
+        ["sim", "--mode", "sometimes"],
+    ],
+)
+def test_sim_bad_options_are_one_line(argv: list[str], capsys: pytest.CaptureFixture) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+
+
+def test_sim_runs_on_the_virtual_bus_and_reports(capsys: pytest.CaptureFixture) -> None:
+    assert main(["sim", "--interface", "virtual", "--channel", "cli", "--duration", "0.3"]) == 0
+    err = capsys.readouterr().err
+    assert "node 1 sync" in err and "commands 0" in err
+
+
+def test_python_m_plant_sim_is_the_same_command() -> None:
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "plant_sim", "--interface", "virtual", "--drop", "-1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip() == (
+        "error: options: faults.drop_probability: -1.0 is outside the allowed range [0, 1]"
+    )

@@ -233,3 +233,17 @@ def test_volumes_and_position_stay_physical_at_the_end_stop() -> None:
     assert plant.position_m < 2.5 + 0.01
     assert plant.saturation.end_stop and plant.saturation.relief
     assert abs(plant.velocity_m_s) < 0.05
+
+
+def test_linearisation_about_a_running_velocity() -> None:
+    """About 0.5 m/s: the small-signal gain of a further 0.01 m/s step, simulated from the
+    steady state, is the linearisation's DC gain."""
+    plant = Plant.from_config(default_config(sensor=Sensor()))
+    tf = plant.linearize(velocity_m_s=0.5)
+    plant.reset()
+    for _ in range(400):
+        plant.advance(0.5, 0.5, 0.005)
+    before = plant.velocity_m_s
+    for _ in range(400):
+        plant.advance(0.51, 0.51, 0.005)
+    assert (plant.velocity_m_s - before) / 0.01 == pytest.approx(tf.dcgain(), rel=1e-3)
