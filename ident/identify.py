@@ -19,7 +19,7 @@ from ident.errors import IdentError, ModelError, NotSettledError, OutputError, R
 from ident.fit import Fit, fit_metrics
 from ident.inputs import InputFacts, InputKind, analyse_input, from_ramp
 from ident.model import AllPoleModel
-from ident.order import DEFAULT_THRESHOLD, choose_order, significance
+from ident.order import DEFAULT_THRESHOLD, NO_NOISE, NoiseFloor, choose_order, significance
 from ident.record import Record
 
 MAX_ORDER_LIMIT = 6
@@ -29,6 +29,8 @@ DEFAULT_TAIL_FRACTION = 0.1
 """Default tail window: this share of the record after the ramp ends."""
 
 MIN_TAIL_SAMPLES = 5
+MIN_NOISE_SAMPLES = 10
+"""Samples before the ramp needed to take their spread as the noise level."""
 DEFAULT_TAIL_TOLERANCE = 1e-3
 """Largest relative change of any coefficient that the part beyond the record may cause."""
 
@@ -52,6 +54,8 @@ class Facts:
     tail_window_s: float
     tail_remainder: float
     """Eq. (16) as a share: largest relative change of a coefficient from the cut-off tail."""
+    noise_rms: float | None
+    """Spread of the response before the ramp (the order rule's noise floor), if measured."""
     dt_s: float
     samples: int
     resampled: bool
@@ -114,6 +118,7 @@ class IdentResult:
             "record_end_s": f.record_end_s,
             "tail_window_s": f.tail_window_s,
             "tail_remainder": f.tail_remainder,
+            "noise_rms": f.noise_rms,
             "dt_s": f.dt_s,
             "samples": f.samples,
             "resampled": f.resampled,
@@ -183,8 +188,11 @@ def identify(
         inp = replace(inp, final=float(np.mean(u[tail])))
 
     pre = t <= t0 + 1e-9 * h
+    noise_rms = None
     if np.any(pre):
         y_offset = float(np.mean(y[pre]))
+        if np.count_nonzero(pre) >= MIN_NOISE_SAMPLES:
+            noise_rms = float(np.std(y[pre], ddof=1))
     else:
         y_offset = 0.0
         warnings.append("no samples before the ramp start; the response's offset is taken as 0")
@@ -224,7 +232,8 @@ def identify(
 
     rungs = [_rung(a_all, n, t, u_model, ys, j0) for n in range(1, max_order + 2)]
     ladder = tuple(rungs[:max_order])
-    chosen = _choose(rungs, order, order_threshold, warnings)
+    noise = _noise_floor(noise_rms, int(np.count_nonzero(pre)), ys)
+    chosen = _choose(rungs, order, order_threshold, warnings, noise)
     model = AllPoleModel(chosen.a)
     assert chosen.fit is not None
     y_model = model.simulate(t, u_model)[j0:]
@@ -254,6 +263,7 @@ def identify(
         record_end_s=float(ts[-1]),
         tail_window_s=tail_s,
         tail_remainder=remainder,
+        noise_rms=noise_rms,
         dt_s=h,
         samples=len(record),
         resampled=record.resampled,
@@ -312,7 +322,22 @@ def _rung(
     return Rung(n, a, r, stable, fit)
 
 
-def _choose(rungs: list[Rung], order: int | None, threshold: float, warnings: list[str]) -> Rung:
+def _noise_floor(noise_rms: float | None, n_pre: int, ys: np.ndarray) -> NoiseFloor:
+    spread = float(np.sqrt(np.sum((ys - np.mean(ys)) ** 2)))
+    if not noise_rms or spread == 0:
+        return NO_NOISE
+    return NoiseFloor(
+        noise_rms * np.sqrt(ys.size) / spread, float(np.sqrt(2 / ys.size + 2 / n_pre))
+    )
+
+
+def _choose(
+    rungs: list[Rung],
+    order: int | None,
+    threshold: float,
+    warnings: list[str],
+    noise: NoiseFloor = NO_NOISE,
+) -> Rung:
     """The requested order, or the rule's; ``rungs`` holds one order beyond the maximum."""
     if order is not None:
         rung = rungs[order - 1]
@@ -323,7 +348,7 @@ def _choose(rungs: list[Rung], order: int | None, threshold: float, warnings: li
             )
         return rung
     misfits = [None if r.fit is None else 1.0 - r.fit.fit_percent / 100.0 for r in rungs]
-    n = choose_order(misfits, threshold)
+    n = choose_order(misfits, threshold, noise)
     if n is None:
         raise ModelError(
             "no order up to the maximum gives a stable model; the record may be too noisy, "

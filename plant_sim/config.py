@@ -33,7 +33,7 @@ class Pump:
     swash_time_constant_s: float = bounded(0.010, min=1e-4, max=1.0)
     stroke_limit: float = bounded(1.0, min=0.01, max=1.0)
     """Largest swash-plate angle as a share of full stroke."""
-    slew_rate_limit_per_s: float = bounded(4.0, min=0.01, max=1e4)
+    slew_rate_limit_per_s: float = bounded(2.0, min=0.01, max=1e4)
     """Fastest swash-plate motion, in full strokes per second."""
 
 
@@ -43,7 +43,7 @@ class Cylinder:
 
     piston_area_m2: float = bounded(1.6e-3, min=1e-6, max=1.0)
     stroke_m: float = bounded(5.0, min=0.01, max=100.0)
-    hose_volume_m3: float = bounded(2.59e-3, min=1e-6, max=1.0)
+    hose_volume_m3: float = bounded(4.12e-3, min=1e-6, max=1.0)
     """Per side: hose, manifold and pump port volume, the part that does not change with stroke."""
     bleed_m3_s_pa: float = bounded(5.75e-11, min=0.0, max=1e-6)
     """Cross-port bleed and internal leakage, at the reference temperature."""
@@ -56,7 +56,7 @@ class Cylinder:
     relief_pressure_pa: float = bounded(250e5, min=1e5, max=1e9)
     valve_conductance_m3_s_pa: float = bounded(1e-9, min=1e-13, max=1e-6)
     """Flow gain of the relief and make-up valves once open."""
-    initial_position_m: float = 0.0
+    initial_position_m: float = -2.2
     """From mid-stroke; the load mode's frequency depends on it through the chamber volumes."""
 
 
@@ -66,8 +66,8 @@ class Load:
 
     mass_kg: float = bounded(5000.0, min=0.1, max=1e6)
     viscous_n_s_m: float = bounded(600.0, min=0.0, max=1e8)
-    coulomb_n: float = bounded(500.0, min=0.0, max=1e7)
-    static_n: float = bounded(800.0, min=0.0, max=1e7)
+    coulomb_n: float = bounded(150.0, min=0.0, max=1e7)
+    static_n: float = bounded(250.0, min=0.0, max=1e7)
     stribeck_velocity_m_s: float = bounded(0.01, min=1e-6, max=10.0)
     friction_smoothing_m_s: float = bounded(1e-3, min=1e-6, max=1.0)
     """Width of the smoothed sign(v): keeps the friction force continuous for the integrator."""

@@ -76,6 +76,14 @@ def _convert(hint: Any, value: Any, key: str, meta: Mapping[str, Any]) -> Any:
         if value is None:
             return None
         return _convert(options[0], value, key, meta)
+    if origin is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{key}: expected a table, got {_kind(value)}")
+        return dict(value)
+    if hint is Path:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a path string, got {_kind(value)}")
+        return Path(value)
     if dataclasses.is_dataclass(hint):
         return from_table(hint, value, key)  # type: ignore[arg-type]
     if origin is tuple:

@@ -13,7 +13,7 @@ from conftest import ramp
 
 import ident
 from plant_sim import ConfigError, HydraulicConfig, LinearConfig, Plant, load_config
-from plant_sim.config import Cylinder, Effects, Load, Oil, Sensor
+from plant_sim.config import Cylinder, Effects, Integration, Load, Oil, Sensor
 
 DEFAULT_TOML = Path(__file__).parent.parent / "configs" / "plant" / "flying_saw.toml"
 ALL_OFF = Effects(**{f.name: False for f in dataclasses.fields(Effects)})
@@ -47,12 +47,17 @@ def test_second_order_identification_lands_on_eq_40() -> None:
 
 
 def test_simulation_matches_python_control_on_the_linearisation() -> None:
-    plant = small_signal_plant(sensor=Sensor())
+    """Within 0.1% of the input at the default step, converging as Heun's method should
+    (2nd order: a 5x smaller step, about 25x smaller error)."""
     t = np.arange(0.0, 3.0, 0.005)
     u = ramp(t, 0.35, 0.02)
-    y = plant.simulate(t, u)
-    y_lin = control.forced_response(plant.linearize(), T=t, U=u).outputs
-    assert np.max(np.abs(y - y_lin)) < 1e-4 * 0.02
+    errors = []
+    for step in (2.5e-3, 5e-4):
+        plant = small_signal_plant(sensor=Sensor(), integration=Integration(step_s=step))
+        y_lin = control.forced_response(plant.linearize(), T=t, U=u).outputs
+        errors.append(float(np.max(np.abs(plant.simulate(t, u) - y_lin))))
+    assert errors[0] < 1e-3 * 0.02
+    assert errors[1] < errors[0] / 10
 
 
 def test_hydraulic_frequency_from_bulk_modulus_volume_and_mass() -> None:
@@ -109,7 +114,7 @@ def test_slew_rate_limit_on_a_step_and_its_effect_on_the_model() -> None:
     assert np.max(rate) == pytest.approx(cfg.pump.slew_rate_limit_per_s, rel=1e-6)
     # The paper's reason for ramps: a fast large command runs into the slew limit and
     # identifies a slower drive than the same command with the limit switched off.
-    t = np.arange(0.0, 2.0, 0.005)  # 1.2 m/s for 2 s: inside the 2.5 m to the end stop
+    t = np.arange(0.0, 3.0, 0.005)  # 1.2 m/s for 3 s: inside the 4.7 m to the end stop
     fast = ramp(t, 0.05, 1.2, start_s=0.1)
     unlimited = dataclasses.replace(cfg.effects, slew_rate_limit=False)
     models = [

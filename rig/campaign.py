@@ -1,0 +1,214 @@
+"""A campaign: one ramp run per line speed, then the gain schedule over line speeds.
+
+On a virtual bus the plant named in the config runs in this process (``LocalDrive``); on any
+other bus the rig talks to whatever drive answers. Each run starts the simulated drive
+afresh (run k's seed, oil temperature and mid-stroke position), as a bench would home the
+carriage between runs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import can
+
+from plant_sim import Plant
+from plant_sim.node import DriveNode
+from plant_sim.tomlconfig import ConfigError
+from rig.config import BenchConfig
+from rig.driver import Driver
+from rig.errors import RigError
+from rig.loop import LocalDrive
+from rig.run import RunResult, run_one
+from rig.storage import new_campaign_dir, run_dir_name, write_json, write_table_csv
+
+SUMMARY_JSON, SUMMARY_CSV = "summary.json", "summary.csv"
+
+
+class BusError(RigError):
+    """The CAN bus cannot be opened as configured."""
+
+
+@dataclass
+class CampaignResult:
+    folder: Path
+    runs: list[RunResult]
+    rows: list[dict[str, Any]]
+
+    @property
+    def all_ok(self) -> bool:
+        return all(r.outcome.status == "ok" for r in self.runs)
+
+
+@contextlib.contextmanager
+def open_buses(bench: BenchConfig) -> Iterator[tuple[can.BusABC, LocalDrive | None]]:
+    """The rig's bus and, on a virtual bus, the in-process drive on a second handle."""
+    kwargs = bench.bus.bus_kwargs()
+    try:
+        bus = can.Bus(**kwargs)
+    except (can.CanError, ValueError, OSError, ImportError) as exc:
+        what = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
+        raise BusError(f"cannot open the CAN bus ({what}): {' '.join(str(exc).split())}") from None
+    drive_bus = None
+    try:
+        local = None
+        if bench.embedded:
+            plant = Plant.from_toml(bench.plant_path)
+            if plant.config.node.node_id != bench.campaign.node_id:
+                node_cfg = dataclasses.replace(plant.config.node, node_id=bench.campaign.node_id)
+                plant.config = dataclasses.replace(plant.config, node=node_cfg)
+            if plant.config.node.cycle_s != bench.campaign.cycle_s:
+                node_cfg = dataclasses.replace(plant.config.node, cycle_s=bench.campaign.cycle_s)
+                plant.config = dataclasses.replace(plant.config, node=node_cfg)
+            drive_bus = can.Bus(**kwargs)
+            local = LocalDrive(drive_bus, DriveNode(plant))
+        yield bus, local
+    finally:
+        bus.shutdown()
+        if drive_bus is not None:
+            drive_bus.shutdown()
+
+
+def run_campaign(
+    bench: BenchConfig,
+    out: Path,
+    *,
+    name: str | None = None,
+    line_speeds_m_min: tuple[float, ...] | None = None,
+    progress: TextIO | None = sys.stderr,
+    on_run: Callable[[RunResult], None] | None = None,
+) -> CampaignResult:
+    speeds = line_speeds_m_min or bench.campaign.line_speeds_m_min
+    from rig.run import profile_for
+
+    for v in speeds:  # every profile is checked before the first frame
+        profile_for(bench.campaign, v)
+    folder = new_campaign_dir(out, name)
+    runs: list[RunResult] = []
+    rows: list[dict[str, Any]] = []
+    show = _Progress(progress, len(speeds))
+    try:
+        with open_buses(bench) as (bus, local):
+            for i, v in enumerate(speeds, start=1):
+                show.start(i, v)
+                run = run_one(
+                    bench,
+                    v,
+                    i,
+                    folder / run_dir_name(i, v),
+                    bus,
+                    local=local,
+                    on_cycle=show.cycle,
+                )
+                runs.append(run)
+                rows.append(summary_row(run, bench))
+                show.done(run)
+                if on_run is not None:
+                    on_run(run)
+    finally:
+        write_summary(folder, rows)
+    return CampaignResult(folder, runs, rows)
+
+
+def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "run": run.index,
+        "line_speed_m_min": run.line_speed_m_min,
+        "status": run.outcome.status,
+        "reason": run.outcome.reason,
+    }
+    model = run.ident.model if run.ident is not None else None
+    design = bench.campaign.design_t_eq_s
+    row |= {
+        "order": model.order if model else None,
+        "K": model.gain if model else None,
+        "wn_rad_s": model.wn_rad_s if model else None,
+        "zeta": model.zeta if model else None,
+        "T_eq_s": model.t_eq_s if model else None,
+        "fit_percent": run.ident.fit.fit_percent if run.ident else None,
+        "dL_mm": 1e3 * run.setpoint_m_s * (model.t_eq_s - design) if model else None,
+    }
+    for i in range(bench.campaign.max_order + 1):
+        row[f"a{i}"] = model.a[i] if model and i < len(model.a) else None
+    return row
+
+
+def write_summary(folder: Path, rows: list[dict[str, Any]]) -> None:
+    write_json(folder / SUMMARY_JSON, {"runs": rows})
+    write_table_csv(folder / SUMMARY_CSV, rows)
+
+
+def format_summary(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
+    head = (
+        f"{'v_line m/min':>12} {'status':<8} {'n':>2} {'K':>7} {'wn rad/s':>9} {'zeta':>6} "
+        f"{'T_eq s':>7} {'fit %':>6} {'dL mm':>7}"
+    )
+    lines = [head]
+    for r in rows:
+        if r["order"] is None:
+            lines.append(f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['reason']}")
+            continue
+        wn = "-" if r["wn_rad_s"] is None else f"{r['wn_rad_s']:.3f}"
+        zeta = "-" if r["zeta"] is None else f"{r['zeta']:.3f}"
+        lines.append(
+            f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['order']:>2} {r['K']:>7.4f} "
+            f"{wn:>9} {zeta:>6} {r['T_eq_s']:>7.4f} {r['fit_percent']:>6.2f} "
+            f"{r['dL_mm']:>7.2f}"
+        )
+    lines.append(
+        f"dL: cut-length error v_line (T_eq - T_eq_design), T_eq_design {design_t_eq_s:.4f} s"
+    )
+    return "\n".join(lines)
+
+
+class _Progress:
+    """One line per run that updates while the run goes: phase, time, setpoint, velocity."""
+
+    def __init__(self, stream: TextIO | None, total: int) -> None:
+        self.stream = stream
+        self.total = total
+        self.live = stream is not None and stream.isatty()
+        self._count = 0
+        self._label = ""
+
+    def start(self, index: int, v: float) -> None:
+        self._label = f"run {index}/{self.total} at {v:g} m/min"
+        self._count = 0
+
+    def cycle(self, driver: Driver) -> None:
+        self._count += 1
+        if not self.live or self._count % 40:
+            return
+        t = driver.cycle * driver.profile.cycle_s
+        fb = driver.last_velocity_m_s
+        v = "-" if fb is None else f"{fb:+.4f}"
+        assert self.stream is not None
+        print(
+            f"\r{self._label}: {driver.phase.value:<13} t {t:7.2f} s  "
+            f"setpoint {driver.setpoint_m_s:+.4f}  v {v} m/s ",
+            end="",
+            file=self.stream,
+            flush=True,
+        )
+
+    def done(self, run: RunResult) -> None:
+        if self.stream is None:
+            return
+        if self.live:
+            print("\r\033[K", end="", file=self.stream)
+        model = run.ident.model if run.ident else None
+        what = (
+            f"order {model.order}, wn {model.wn_rad_s:.3f} rad/s, zeta {model.zeta:.3f}"
+            if model and model.wn_rad_s is not None
+            else (f"order {model.order}" if model else run.outcome.reason)
+        )
+        print(f"{self._label}: {run.outcome.status} ({what}) -> {run.folder}", file=self.stream)
+
+
+__all__ = ["BusError", "CampaignResult", "ConfigError", "format_summary", "run_campaign"]

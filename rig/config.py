@@ -1,0 +1,149 @@
+"""``configs/bench.toml``: the bus, the plant to start in-process, the campaign.
+
+Checked completely before anything is sent: unknown keys, wrong types and values outside
+their limits are errors that name the key (``plant_sim.tomlconfig`` does the walking).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from plant_sim.tomlconfig import ConfigError, bounded, from_table, read_toml
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_CONFIG = ROOT / "configs" / "bench.toml"
+DEFAULT_RAMP_TIME_S = 0.35
+LOG_SUFFIXES = (".blf", ".asc", ".log", ".mf4", ".csv", ".trc")
+"""python-can writers chosen by suffix (``can.Logger``); .mf4 needs asammdf installed."""
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """python-can arguments; unset ones come from python-can's config files and CAN_*."""
+
+    interface: str | None = None
+    channel: str | None = None
+    bitrate: int | None = bounded(None, min=10_000, max=8_000_000)
+    options: dict[str, Any] = field(default_factory=dict)
+    """Backend options passed to ``can.Bus`` as they are (e.g. ``receive_own_messages``)."""
+
+    def bus_kwargs(self) -> dict[str, Any]:
+        kwargs = dict(self.options)
+        for key in ("interface", "channel", "bitrate"):
+            value = getattr(self, key)
+            if value is not None:
+                kwargs[key] = value
+        return kwargs
+
+
+@dataclass(frozen=True)
+class PlantRef:
+    path: str = "plant/flying_saw.toml"
+    """Plant TOML, relative to the bench config's folder; started in-process on a virtual bus."""
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    line_speeds_m_min: tuple[float, ...] = (3.0, 6.0, 30.0, 60.0, 90.0)
+    ramp_time_s: float | None = bounded(None, min=0.0, max=60.0)
+    """Ramp time of every run (default 0.35 s, the paper's); or ``acceleration_m_s2``."""
+    acceleration_m_s2: float | None = bounded(None, min=1e-3, max=1e3, min_exclusive=True)
+    hold_before_s: float = bounded(0.5, min=0.05, max=60.0)
+    """Hold at zero before the ramp: the offsets are measured here."""
+    min_record_s: float = bounded(1.0, min=0.1, max=600.0)
+    """Shortest record after the ramp before the settling check may end the hold."""
+    max_record_s: float = bounded(60.0, min=1.0, max=3600.0)
+    """Longest record; a run that has not settled by then fails with the reason."""
+    settle_check_s: float = bounded(0.25, min=0.005, max=60.0)
+    """How often the truncation condition is checked while holding."""
+    deceleration_m_s2: float = bounded(2.0, min=0.01, max=1e3)
+    """Ramp down after the hold, and the safe ramp-down of an aborted run."""
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    cycle_s: float = bounded(0.005, min=1e-3, max=0.1)
+    watchdog_cycles: int = bounded(20, min=1, max=10000)
+    """Cycles without valid feedback before the run is aborted."""
+    feedback_timeout_s: float = bounded(0.05, min=1e-3, max=10.0)
+    """Lockstep: how long to wait for one cycle's feedback before counting it lost."""
+    boot_timeout_s: float = bounded(5.0, min=0.1, max=600.0)
+    """How long to wait for the drive's operational heartbeat."""
+    max_setpoint_m_s: float = bounded(1.6, min=0.001, max=3.2)
+    max_slope_m_s2: float = bounded(20.0, min=0.001, max=1e4)
+    node_id: int = bounded(1, min=1, max=127)
+    frames_suffix: str = ".blf"
+    max_order: int = bounded(4, min=1, max=6)
+    tail_tolerance: float = bounded(1e-3, min=1e-9, max=1.0)
+    design_wn_rad_s: float = bounded(12.55, min=1e-3, max=1e5)
+    """The flying saw's design pair (paper eq. 41): T_eq_design = 2 zeta / wn."""
+    design_zeta: float = bounded(0.70, min=1e-3, max=10.0)
+
+    def __post_init__(self) -> None:
+        if not self.line_speeds_m_min:
+            raise ConfigError("campaign.line_speeds_m_min: give at least one line speed")
+        for i, v in enumerate(self.line_speeds_m_min):
+            if not 0 < abs(v) <= 600:
+                raise ConfigError(
+                    f"campaign.line_speeds_m_min[{i}]: {v} is outside 0 < |v| <= 600 m/min"
+                )
+        if self.ramp_time_s is not None and self.acceleration_m_s2 is not None:
+            raise ConfigError("campaign: give one of ramp_time_s and acceleration_m_s2, not both")
+        if self.ramp_time_s is None and self.acceleration_m_s2 is None:
+            object.__setattr__(self, "ramp_time_s", DEFAULT_RAMP_TIME_S)
+        if self.frames_suffix not in LOG_SUFFIXES:
+            raise ConfigError(
+                f"campaign.frames_suffix: {self.frames_suffix!r} is not one of "
+                + ", ".join(LOG_SUFFIXES)
+            )
+        if self.min_record_s > self.max_record_s:
+            raise ConfigError("campaign.min_record_s: larger than max_record_s")
+
+    @property
+    def design_t_eq_s(self) -> float:
+        return 2 * self.design_zeta / self.design_wn_rad_s
+
+    def ramp_time_for(self, setpoint_m_s: float) -> float:
+        if self.ramp_time_s is not None:
+            return self.ramp_time_s
+        assert self.acceleration_m_s2 is not None
+        return abs(setpoint_m_s) / self.acceleration_m_s2
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    bus: BusConfig = field(default_factory=lambda: BusConfig(interface="virtual"))
+    plant: PlantRef = field(default_factory=PlantRef)
+    campaign: CampaignConfig = field(default_factory=CampaignConfig)
+    source: Path = DEFAULT_CONFIG
+    """The file it came from: plant paths are relative to its folder."""
+
+    @property
+    def plant_path(self) -> Path:
+        path = Path(self.plant.path)
+        return path if path.is_absolute() else self.source.parent / path
+
+    @property
+    def embedded(self) -> bool:
+        """A virtual bus: python-can's is in-process only, so the plant runs in here."""
+        return self.bus.bus_kwargs().get("interface") == "virtual"
+
+
+def load_bench(path: str | Path | None = None) -> BenchConfig:
+    source = Path(path) if path is not None else DEFAULT_CONFIG
+    table = read_toml(source)
+    if "source" in table:
+        raise ConfigError(f"{source}: source: unknown key")
+    try:
+        cfg = from_table(BenchConfig, table, f"{source}:")
+    except ConfigError as exc:
+        text = str(exc)
+        raise ConfigError(text if text.startswith(str(source)) else f"{source}: {text}") from None
+    return dataclasses.replace(cfg, source=source)
+
+
+def safe_name(text: str) -> str:
+    """A folder name from free text: letters, digits, '.', '-' and '_' only, never a path."""
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._")
+    return name[:80] or "run"

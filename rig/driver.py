@@ -1,0 +1,406 @@
+"""One ramp run as a state machine with no I/O: ``tick`` once per cycle, ``on_frame`` per frame.
+
+Phases (one table, ``_NEXT``): wait for the drive's operational heartbeat, arm (Enable low,
+as the drive requires after boot), hold at zero (offsets), ramp to the setpoint, hold until
+the response has settled (the ``ident`` truncation condition, checked while running, bounded
+by the maximum record length), ramp down at the configured deceleration, disable. Whatever
+goes wrong after arming (watchdog, drive fault, reboot, an outside abort) goes through the
+same safe ramp-down and disable, and the run ends aborted with the reason.
+
+The record: sample j (j = 1, 2, ...) at t_j = j T after the hold starts holds the velocity
+the drive measured at the end of the hold's cycle j - 1 and the input as the drive applied
+it. The drive holds each command for one cycle (a staircase); read as linear between
+samples, as ``ident`` reads it, the staircase is the line through the midpoints of its steps,
+so the input at the boundary of cycles k and k + 1 is (c_k + c_(k+1)) / 2 of the commands c
+sent: exact along the ramp, and the first moment of the input exact everywhere. Feedback
+is matched to its cycle by the Cycle field the drive echoes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+
+import can
+import numpy as np
+
+from rig.errors import RigError
+from rig.protocol import Emergency, Feedback, Heartbeat, Rejected, RigCodec, quantise
+
+NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
+ARM_CYCLES = 3
+DISABLE_CYCLES = 3
+MAX_GAP_SHARE = 0.05
+"""Runs with more of their feedback missing than this are not identified."""
+
+
+class ProfileError(RigError):
+    """A ramp profile that breaks the command limits: refused before any frame is sent."""
+
+
+class Phase(Enum):
+    WAIT_DRIVE = "wait for drive"
+    ARM = "arm"
+    HOLD_ZERO = "hold at zero"
+    RAMP_UP = "ramp up"
+    HOLD = "hold"
+    RAMP_DOWN = "ramp down"
+    DISABLE = "disable"
+    DONE = "done"
+
+
+_NEXT = {
+    Phase.WAIT_DRIVE: Phase.ARM,
+    Phase.ARM: Phase.HOLD_ZERO,
+    Phase.HOLD_ZERO: Phase.RAMP_UP,
+    Phase.RAMP_UP: Phase.HOLD,
+    Phase.HOLD: Phase.RAMP_DOWN,
+    Phase.RAMP_DOWN: Phase.DISABLE,
+    Phase.DISABLE: Phase.DONE,
+}
+
+
+@dataclass(frozen=True)
+class Profile:
+    setpoint_m_s: float
+    ramp_time_s: float
+    cycle_s: float = 0.005
+    hold_before_s: float = 0.5
+    min_record_s: float = 1.0
+    max_record_s: float = 60.0
+    deceleration_m_s2: float = 2.0
+    settle_check_s: float = 0.25
+
+    def check(self, max_setpoint_m_s: float, max_slope_m_s2: float) -> None:
+        if abs(self.setpoint_m_s) > max_setpoint_m_s:
+            raise ProfileError(
+                f"setpoint {self.setpoint_m_s:.4g} m/s exceeds the limit "
+                f"max_setpoint_m_s = {max_setpoint_m_s:g}"
+            )
+        ramp = max(self.ramp_time_s, self.cycle_s)
+        slope = abs(self.setpoint_m_s) / ramp
+        if slope > max_slope_m_s2 * (1 + 1e-9):
+            raise ProfileError(
+                f"ramp of {self.setpoint_m_s:.4g} m/s in {self.ramp_time_s:g} s is "
+                f"{slope:.4g} m/s^2, steeper than max_slope_m_s2 = {max_slope_m_s2:g}"
+            )
+        if self.deceleration_m_s2 > max_slope_m_s2 * (1 + 1e-9):
+            raise ProfileError(
+                f"deceleration {self.deceleration_m_s2:g} m/s^2 is steeper than "
+                f"max_slope_m_s2 = {max_slope_m_s2:g}"
+            )
+        if self.setpoint_m_s == 0:
+            raise ProfileError("setpoint 0 m/s: nothing to identify")
+
+    def setpoint_at(self, t_since_ramp_s: float) -> float:
+        if self.ramp_time_s <= 0:
+            return self.setpoint_m_s
+        return self.setpoint_m_s * min(max(t_since_ramp_s / self.ramp_time_s, 0.0), 1.0)
+
+
+@dataclass
+class FrameCounters:
+    sent: int = 0
+    received: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    late: int = 0
+    lost: int = 0
+    duplicate: int = 0
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+
+@dataclass
+class Outcome:
+    status: str  # ok, failed, aborted
+    reason: str = ""
+
+
+class Driver:
+    def __init__(
+        self,
+        profile: Profile,
+        codec: RigCodec,
+        *,
+        settled: Callable[[np.ndarray, np.ndarray, np.ndarray], bool],
+        watchdog_cycles: int = 20,
+        boot_timeout_s: float = 5.0,
+    ) -> None:
+        self.profile = profile
+        self.codec = codec
+        self._settled = settled
+        self.watchdog_cycles = watchdog_cycles
+        self._boot_timeout_cycles = math.ceil(boot_timeout_s / profile.cycle_s)
+        self._settle_every = max(1, round(profile.settle_check_s / profile.cycle_s))
+        self.phase = Phase.WAIT_DRIVE
+        self.cycle = -1
+        self.counters = FrameCounters()
+        self.outcome: Outcome | None = None
+        self._abort_reason: str | None = None
+        self._failure: str | None = None
+        self._phase_cycle = 0
+        self._setpoint = 0.0
+        self._commands: dict[int, float] = {}
+        self._feedback: dict[int, Feedback] = {}
+        self._record_start: int | None = None
+        self._record_end: int | None = None
+        self._ramp_cycle: int | None = None
+        self._last_valid_cycle = -1
+        self._last_counter: int | None = None
+        self.drive_operational = False
+
+    # -- what the loop calls ------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        return self.phase is Phase.DONE
+
+    @property
+    def setpoint_m_s(self) -> float:
+        return self._setpoint
+
+    @property
+    def last_velocity_m_s(self) -> float | None:
+        fb = self._feedback.get(self._last_valid_cycle)
+        return fb.velocity_m_s if fb is not None else None
+
+    def has_feedback(self, cycle: int) -> bool:
+        return cycle in self._feedback
+
+    def abort(self, reason: str) -> None:
+        """Bring the drive to rest and end the run aborted (Ctrl-C, a send that failed)."""
+        if self._abort_reason is None and self.phase is not Phase.DONE:
+            self._abort_reason = reason
+
+    def tick(self, now_s: float = 0.0) -> list[can.Message]:
+        """Frames for the next cycle: the command, then SYNC."""
+        if self.phase is Phase.DONE:
+            return []
+        if self.cycle >= 0 and self.cycle not in self._feedback and self._armed:
+            self.counters.lost += 1
+        self.cycle += 1
+        self._advance()
+        if self.phase is Phase.DONE:
+            return []
+        enable = self.phase not in (Phase.WAIT_DRIVE, Phase.ARM) and self.phase is not Phase.DISABLE
+        self._setpoint = quantise(self._setpoint if enable else 0.0)
+        self._commands[self.cycle] = self._setpoint
+        frames = [self.codec.command(self._setpoint, enable, self.cycle), self.codec.sync()]
+        self.counters.sent += len(frames)
+        return frames
+
+    def on_frame(self, frame: can.Message, now_s: float = 0.0) -> None:
+        event = self.codec.decode(frame)
+        if event is None:
+            return
+        self.counters.received += 1
+        if isinstance(event, Rejected):
+            self.counters.reject(event.value)
+        elif isinstance(event, Heartbeat):
+            self._on_heartbeat(event)
+        elif isinstance(event, Emergency):
+            if event.error_code != 0 and self._armed:
+                self._fail_safe(f"drive emergency 0x{event.error_code:04X} (detail {event.detail})")
+        else:
+            self._on_feedback(event)
+
+    # -- events -------------------------------------------------------------------------
+
+    @property
+    def _armed(self) -> bool:
+        return self.phase not in (Phase.WAIT_DRIVE, Phase.DONE)
+
+    def _on_heartbeat(self, hb: Heartbeat) -> None:
+        if hb.nmt_state == NMT_OPERATIONAL:
+            self.drive_operational = True
+        elif hb.nmt_state == NMT_BOOT_UP:
+            self.drive_operational = False
+            if self._armed:
+                self._fail_safe("drive rebooted during the run (boot-up heartbeat)")
+
+    def _on_feedback(self, fb: Feedback) -> None:
+        if self.phase is Phase.WAIT_DRIVE:
+            return  # a booting drive answers SYNC but has taken no command yet
+        if fb.counter == self._last_counter:
+            self.counters.reject("counter")  # stale: the same alive counter again
+            return
+        self._last_counter = fb.counter
+        cycle = self._match_cycle(fb.cycle)
+        if cycle is None:
+            self.counters.reject("cycle")
+            return
+        if cycle in self._feedback:
+            self.counters.duplicate += 1
+            return
+        if cycle < self.cycle:
+            self.counters.late += 1
+        self._feedback[cycle] = fb
+        self._last_valid_cycle = max(self._last_valid_cycle, cycle)
+        if fb.fault and self._armed and self.phase is not Phase.ARM:
+            self._fail_safe("the drive reports a fault")
+
+    def _match_cycle(self, echoed: int) -> int | None:
+        """The full cycle number for the 16-bit echo, within the cycles already commanded."""
+        if self.cycle < 0:
+            return None
+        candidate = self.cycle - ((self.cycle - echoed) % 65536)
+        return candidate if candidate >= 0 and candidate in self._commands else None
+
+    def _fail_safe(self, reason: str) -> None:
+        if self._abort_reason is None:
+            self._abort_reason = reason
+
+    # -- the phases -----------------------------------------------------------------------
+
+    def _enter(self, phase: Phase) -> None:
+        self.phase = phase
+        self._phase_cycle = self.cycle
+
+    def _advance(self) -> None:
+        p = self.profile
+        watching = self._armed and self.phase is not Phase.DISABLE
+        if watching and self.cycle - self._last_valid_cycle > self.watchdog_cycles:
+            self._fail_safe(
+                f"watchdog: no valid feedback for {self.watchdog_cycles} cycles "
+                f"({self.watchdog_cycles * p.cycle_s:g} s)"
+            )
+        if self._abort_reason is not None:
+            if self.phase in (Phase.HOLD_ZERO, Phase.RAMP_UP, Phase.HOLD):
+                self._end_record()
+                self._enter(Phase.RAMP_DOWN)
+            elif self.phase is Phase.ARM:
+                self._enter(Phase.DISABLE)
+            elif self.phase is Phase.WAIT_DRIVE:
+                self._finish("aborted", self._abort_reason)
+                return
+        since = self.cycle - self._phase_cycle
+        if self.phase is Phase.WAIT_DRIVE:
+            if self.drive_operational:
+                self._enter(Phase.ARM)
+            elif since >= self._boot_timeout_cycles:
+                self._finish(
+                    "failed",
+                    f"no operational heartbeat from node {self.codec.node_id} within "
+                    f"{self._boot_timeout_cycles * p.cycle_s:g} s",
+                )
+            return
+        if self.phase is Phase.ARM:
+            if since >= ARM_CYCLES:
+                self._enter(Phase.HOLD_ZERO)
+                self._record_start = self.cycle
+            return
+        if self.phase is Phase.HOLD_ZERO:
+            if since * p.cycle_s >= p.hold_before_s - 1e-9:
+                self._enter(Phase.RAMP_UP)
+                self._ramp_cycle = self.cycle
+            else:
+                self._setpoint = 0.0
+                return
+        if self.phase is Phase.RAMP_UP:
+            t = (self.cycle - self._ramp_cycle) * p.cycle_s
+            self._setpoint = p.setpoint_at(t)
+            if t >= p.ramp_time_s - 1e-9:
+                self._enter(Phase.HOLD)
+            return
+        if self.phase is Phase.HOLD:
+            self._setpoint = p.setpoint_m_s
+            held_s = (self.cycle - self._ramp_cycle) * p.cycle_s - p.ramp_time_s
+            if held_s >= p.max_record_s:
+                self._failure = (
+                    f"the response did not settle within max_record_s = {p.max_record_s:g} s"
+                )
+                self._end_record()
+                self._enter(Phase.RAMP_DOWN)
+            elif held_s >= p.min_record_s and since % self._settle_every == 0:
+                t, u, y = self.record()
+                if self._settled(t, u, y):
+                    self._end_record()
+                    self._enter(Phase.RAMP_DOWN)
+            if self.phase is Phase.HOLD:
+                return
+            since = 0
+        if self.phase is Phase.RAMP_DOWN:
+            step = p.deceleration_m_s2 * p.cycle_s
+            s = self._setpoint
+            self._setpoint = math.copysign(max(abs(s) - step, 0.0), s)
+            if self._setpoint == 0.0:
+                self._enter(Phase.DISABLE)
+            return
+        if self.phase is Phase.DISABLE:
+            self._setpoint = 0.0
+            if since >= DISABLE_CYCLES:
+                self._finish_run()
+
+    def _end_record(self) -> None:
+        if self._record_start is not None and self._record_end is None:
+            self._record_end = self.cycle - 1
+
+    def _finish_run(self) -> None:
+        if self._abort_reason is not None:
+            self._finish("aborted", self._abort_reason)
+        elif self._failure is not None:
+            self._finish("failed", self._failure)
+        else:
+            self._finish("ok")
+
+    def _finish(self, status: str, reason: str = "") -> None:
+        self.outcome = Outcome(status, reason)
+        self.phase = Phase.DONE
+
+    # -- the record ------------------------------------------------------------------------
+
+    def record(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t, u, y) from the hold's start to the hold's end (or now), gaps interpolated."""
+        if self._record_start is None:
+            return np.empty(0), np.empty(0), np.empty(0)
+        end = self._record_end if self._record_end is not None else self.cycle - 1
+        return build_record(self._commands, self._feedback, self._record_start, end,
+                            self.profile.cycle_s)  # fmt: skip
+
+    @property
+    def gaps(self) -> int:
+        if self._record_start is None:
+            return 0
+        end = self._record_end if self._record_end is not None else self.cycle - 1
+        return sum(1 for c in range(self._record_start, end + 1) if c not in self._feedback)
+
+    @property
+    def record_cycles(self) -> int:
+        if self._record_start is None:
+            return 0
+        end = self._record_end if self._record_end is not None else self.cycle - 1
+        return max(end - self._record_start + 1, 0)
+
+
+def build_record(
+    commands: dict[int, float],
+    feedback: dict[int, Feedback] | dict[int, float],
+    start: int,
+    end: int,
+    cycle_s: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The record of cycles ``start..end`` (module docstring): also used offline, from the
+    frames of a log, so that both give the same numbers."""
+    cycles = np.arange(start, end + 1)
+    if cycles.size == 0:
+        return np.empty(0), np.empty(0), np.empty(0)
+    sent = np.array([commands.get(int(c), np.nan) for c in cycles])
+    # At the end of each cycle; the record ends with its last cycle, so the last sample
+    # takes that cycle's command (what follows, e.g. the ramp-down, is not in the record).
+    u = 0.5 * (sent + np.concatenate((sent[1:], sent[-1:])))
+    y = np.array(
+        [
+            (v.velocity_m_s if isinstance(v, Feedback) else float(v))
+            if (v := feedback.get(int(c))) is not None
+            else np.nan
+            for c in cycles
+        ]
+    )
+    t = (cycles - start + 1) * cycle_s
+    known = np.isfinite(y)
+    if known.sum() >= 2 and not known.all():
+        y = np.interp(t, t[known], y[known])
+    return t, u, y

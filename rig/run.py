@@ -1,0 +1,184 @@
+"""One ramp run: profile, frames on the bus and in the log, record, identification, files.
+
+Nothing is lost: the frame log is written while frames flow and closed whatever happens;
+``record.csv`` and ``result.json`` are written atomically, also for a run that failed or was
+aborted, with the reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+import ident
+from ident import IdentError, IdentResult
+from rig.config import BenchConfig, CampaignConfig
+from rig.driver import MAX_GAP_SHARE, Driver, Outcome, Profile
+from rig.loop import LocalDrive, SendFailed, run_lockstep, run_realtime
+from rig.protocol import RigCodec
+from rig.storage import versions, write_json, write_record_csv
+
+RECORD_FILE, RESULT_FILE = "record.csv", "result.json"
+
+
+@dataclass
+class RunResult:
+    index: int
+    line_speed_m_min: float
+    folder: Path
+    outcome: Outcome
+    ident: IdentResult | None
+    record: tuple[np.ndarray, np.ndarray, np.ndarray]
+    counters: dict[str, Any]
+    periods_s: list[float]
+
+    @property
+    def setpoint_m_s(self) -> float:
+        return self.line_speed_m_min / 60.0
+
+
+def profile_for(cfg: CampaignConfig, line_speed_m_min: float) -> Profile:
+    setpoint = line_speed_m_min / 60.0
+    profile = Profile(
+        setpoint_m_s=setpoint,
+        ramp_time_s=cfg.ramp_time_for(setpoint),
+        cycle_s=cfg.cycle_s,
+        hold_before_s=cfg.hold_before_s,
+        min_record_s=cfg.min_record_s,
+        max_record_s=cfg.max_record_s,
+        deceleration_m_s2=cfg.deceleration_m_s2,
+        settle_check_s=cfg.settle_check_s,
+    )
+    profile.check(cfg.max_setpoint_m_s, cfg.max_slope_m_s2)
+    return profile
+
+
+def identify_record(
+    t_s: np.ndarray, u: np.ndarray, y: np.ndarray, cfg: CampaignConfig
+) -> IdentResult:
+    """The one identification both the campaign and ``rig identify`` use."""
+    return ident.identify(
+        ident.Record(t_s, u, y), max_order=cfg.max_order, tail_tolerance=cfg.tail_tolerance
+    )
+
+
+def run_one(
+    bench: BenchConfig,
+    line_speed_m_min: float,
+    index: int,
+    folder: Path,
+    bus: can.BusABC,
+    *,
+    local: LocalDrive | None = None,
+    on_cycle: Any = None,
+) -> RunResult:
+    cfg = bench.campaign
+    profile = profile_for(cfg, line_speed_m_min)  # refused before any frame is sent
+    folder.mkdir(parents=True, exist_ok=True)
+    codec = RigCodec(node_id=cfg.node_id)
+
+    def settled(t: np.ndarray, u: np.ndarray, y: np.ndarray) -> bool:
+        try:
+            identify_record(t, u, y, cfg)
+        except IdentError:
+            return False
+        return True
+
+    driver = Driver(
+        profile,
+        codec,
+        settled=settled,
+        watchdog_cycles=cfg.watchdog_cycles,
+        boot_timeout_s=cfg.boot_timeout_s,
+    )
+    writer = can.Logger(str(folder / f"frames{cfg.frames_suffix}"))
+    periods: list[float] = []
+    interrupted = False
+    try:
+        if local is not None:
+            local.start(run=index)
+        while True:
+            try:
+                if cfg.clock == "lockstep":
+                    run_lockstep(
+                        driver,
+                        bus,
+                        writer,
+                        local=local,
+                        feedback_timeout_s=cfg.feedback_timeout_s,
+                        on_cycle=on_cycle,
+                    )
+                else:
+                    periods += run_realtime(
+                        driver, bus, writer, local=local, on_cycle=on_cycle
+                    ).periods_s
+                break
+            except KeyboardInterrupt:
+                # Bring the drive to rest first; the campaign then stops with exit 130.
+                interrupted = True
+                driver.abort("interrupted (Ctrl-C)")
+            except SendFailed as exc:
+                driver.abort(str(exc))
+                driver.outcome = Outcome("aborted", str(exc))
+                break
+    finally:
+        writer.stop()
+    outcome = driver.outcome or Outcome("aborted", "the run ended early")
+    t, u, y = driver.record()
+    result_ident: IdentResult | None = None
+    if outcome.status == "ok":
+        if driver.record_cycles and driver.gaps > MAX_GAP_SHARE * driver.record_cycles:
+            outcome = Outcome(
+                "failed",
+                f"{driver.gaps} of {driver.record_cycles} feedback samples missing "
+                f"(more than {100 * MAX_GAP_SHARE:g}%): not identified",
+            )
+        else:
+            try:
+                result_ident = identify_record(t, u, y, cfg)
+            except IdentError as exc:
+                outcome = Outcome("failed", f"identification: {exc}")
+    counters = dataclasses.asdict(driver.counters) | {"gaps": driver.gaps}
+    run = RunResult(index, line_speed_m_min, folder, outcome, result_ident, (t, u, y), counters,
+                    periods)  # fmt: skip
+    write_run_files(run, bench, profile)
+    if interrupted:
+        raise KeyboardInterrupt
+    return run
+
+
+def write_run_files(run: RunResult, bench: BenchConfig, profile: Profile) -> None:
+    t, u, y = run.record
+    write_record_csv(run.folder / RECORD_FILE, t, u, y)
+    write_json(run.folder / RESULT_FILE, result_document(run, bench, profile))
+
+
+def result_document(run: RunResult, bench: BenchConfig, profile: Profile) -> dict[str, Any]:
+    doc: dict[str, Any] = {
+        "status": run.outcome.status,
+        "reason": run.outcome.reason,
+        "run": run.index,
+        "line_speed_m_min": run.line_speed_m_min,
+        "setpoint_m_s": run.setpoint_m_s,
+        "profile": dataclasses.asdict(profile),
+        "frames": run.counters,
+        "config": {
+            "bus": dataclasses.asdict(bench.bus),
+            "plant": str(bench.plant_path) if bench.embedded else None,
+            "campaign": dataclasses.asdict(bench.campaign),
+        },
+        "versions": versions(),
+    }
+    if run.periods_s:
+        dev = np.abs(np.asarray(run.periods_s) - profile.cycle_s)
+        doc["cycle_period_deviation_s"] = {
+            "p50": float(np.percentile(dev, 50)),
+            "p99": float(np.percentile(dev, 99)),
+        }
+    doc["identification"] = run.ident.as_dict() if run.ident is not None else None
+    return doc
