@@ -27,6 +27,7 @@ from rig.errors import RigError
 from rig.loop import LocalDrive
 from rig.run import RunResult, run_one
 from rig.storage import new_campaign_dir, run_dir_name, write_json, write_table_csv
+from rig.viz import CampaignRecording
 
 SUMMARY_JSON, SUMMARY_CSV = "summary.json", "summary.csv"
 
@@ -83,6 +84,7 @@ def run_campaign(
     line_speeds_m_min: tuple[float, ...] | None = None,
     progress: TextIO | None = sys.stderr,
     on_run: Callable[[RunResult], None] | None = None,
+    spawn: bool = False,
 ) -> CampaignResult:
     speeds = line_speeds_m_min or bench.campaign.line_speeds_m_min
     from rig.run import profile_for
@@ -93,6 +95,8 @@ def run_campaign(
     runs: list[RunResult] = []
     rows: list[dict[str, Any]] = []
     show = _Progress(progress, len(speeds))
+    names = [run_dir_name(i, v) for i, v in enumerate(speeds, start=1)]
+    recording = CampaignRecording(folder, folder.name, names, spawn=spawn)
     try:
         with open_buses(bench) as (bus, local):
             for i, v in enumerate(speeds, start=1):
@@ -101,18 +105,20 @@ def run_campaign(
                     bench,
                     v,
                     i,
-                    folder / run_dir_name(i, v),
+                    folder / names[i - 1],
                     bus,
                     local=local,
                     on_cycle=show.cycle,
                 )
                 runs.append(run)
                 rows.append(summary_row(run, bench))
+                recording.add_run(run)
                 show.done(run)
                 if on_run is not None:
                     on_run(run)
     finally:
         write_summary(folder, rows)
+        recording.close()
     return CampaignResult(folder, runs, rows)
 
 

@@ -17,8 +17,9 @@ from plant_sim.tomlconfig import ConfigError, bounded, from_table, read_toml
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = ROOT / "configs" / "bench.toml"
 DEFAULT_RAMP_TIME_S = 0.35
-LOG_SUFFIXES = (".blf", ".asc", ".log", ".mf4", ".csv", ".trc")
-"""python-can writers chosen by suffix (``can.Logger``); .mf4 needs asammdf installed."""
+LOG_SUFFIXES = (".blf", ".asc", ".log", ".mf4", ".trc")
+"""python-can writers chosen by suffix (``can.Logger``); .mf4 needs asammdf installed. Not
+.csv: ``rig identify`` reads .csv files as records (t, u, y)."""
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,7 @@ class PlantRef:
 
 @dataclass(frozen=True)
 class CampaignConfig:
-    line_speeds_m_min: tuple[float, ...] = (3.0, 6.0, 30.0, 60.0, 90.0)
+    line_speeds_m_min: tuple[float, ...] = (6.0, 15.0, 30.0, 60.0, 90.0)
     ramp_time_s: float | None = bounded(None, min=0.0, max=60.0)
     """Ramp time of every run (default 0.35 s, the paper's); or ``acceleration_m_s2``."""
     acceleration_m_s2: float | None = bounded(None, min=1e-3, max=1e3, min_exclusive=True)

@@ -119,6 +119,45 @@ class Outcome:
     reason: str = ""
 
 
+class Book:
+    """Commands sent and feedback accepted, by cycle: the rules both the driver (online) and
+    ``rig.offline`` (from a log) apply, so both build the same record from the same frames."""
+
+    def __init__(self) -> None:
+        self.commands: dict[int, float] = {}
+        self.enabled: dict[int, bool] = {}
+        self.feedback: dict[int, Feedback] = {}
+        self.latest_command = -1
+        self.last_valid = -1
+        self._last_counter: int | None = None
+
+    def command(self, cycle: int, setpoint_m_s: float, enable: bool) -> None:
+        self.commands[cycle] = setpoint_m_s
+        self.enabled[cycle] = enable
+        self.latest_command = max(self.latest_command, cycle)
+
+    def unwrap(self, echoed: int) -> int | None:
+        """The full cycle number for a 16-bit echo, among the cycles already commanded."""
+        if self.latest_command < 0:
+            return None
+        candidate = self.latest_command - ((self.latest_command - echoed) % 65536)
+        return candidate if candidate >= 0 and candidate in self.commands else None
+
+    def add(self, fb: Feedback) -> str:
+        """'ok', 'late' (kept) or why it is not used: 'counter', 'cycle', 'duplicate'."""
+        if fb.counter == self._last_counter:
+            return "counter"  # stale: the same alive counter again
+        self._last_counter = fb.counter
+        cycle = self.unwrap(fb.cycle)
+        if cycle is None:
+            return "cycle"
+        if cycle in self.feedback:
+            return "duplicate"
+        self.feedback[cycle] = fb
+        self.last_valid = max(self.last_valid, cycle)
+        return "late" if cycle < self.latest_command else "ok"
+
+
 class Driver:
     def __init__(
         self,
@@ -143,13 +182,10 @@ class Driver:
         self._failure: str | None = None
         self._phase_cycle = 0
         self._setpoint = 0.0
-        self._commands: dict[int, float] = {}
-        self._feedback: dict[int, Feedback] = {}
+        self.book = Book()
         self._record_start: int | None = None
         self._record_end: int | None = None
         self._ramp_cycle: int | None = None
-        self._last_valid_cycle = -1
-        self._last_counter: int | None = None
         self.drive_operational = False
 
     # -- what the loop calls ------------------------------------------------------------
@@ -164,11 +200,11 @@ class Driver:
 
     @property
     def last_velocity_m_s(self) -> float | None:
-        fb = self._feedback.get(self._last_valid_cycle)
+        fb = self.book.feedback.get(self.book.last_valid)
         return fb.velocity_m_s if fb is not None else None
 
     def has_feedback(self, cycle: int) -> bool:
-        return cycle in self._feedback
+        return cycle in self.book.feedback
 
     def abort(self, reason: str) -> None:
         """Bring the drive to rest and end the run aborted (Ctrl-C, a send that failed)."""
@@ -179,7 +215,7 @@ class Driver:
         """Frames for the next cycle: the command, then SYNC."""
         if self.phase is Phase.DONE:
             return []
-        if self.cycle >= 0 and self.cycle not in self._feedback and self._armed:
+        if self.cycle >= 0 and self.cycle not in self.book.feedback and self._armed:
             self.counters.lost += 1
         self.cycle += 1
         self._advance()
@@ -187,7 +223,7 @@ class Driver:
             return []
         enable = self.phase not in (Phase.WAIT_DRIVE, Phase.ARM) and self.phase is not Phase.DISABLE
         self._setpoint = quantise(self._setpoint if enable else 0.0)
-        self._commands[self.cycle] = self._setpoint
+        self.book.command(self.cycle, self._setpoint, enable)
         frames = [self.codec.command(self._setpoint, enable, self.cycle), self.codec.sync()]
         self.counters.sent += len(frames)
         return frames
@@ -224,30 +260,17 @@ class Driver:
     def _on_feedback(self, fb: Feedback) -> None:
         if self.phase is Phase.WAIT_DRIVE:
             return  # a booting drive answers SYNC but has taken no command yet
-        if fb.counter == self._last_counter:
-            self.counters.reject("counter")  # stale: the same alive counter again
-            return
-        self._last_counter = fb.counter
-        cycle = self._match_cycle(fb.cycle)
-        if cycle is None:
-            self.counters.reject("cycle")
-            return
-        if cycle in self._feedback:
+        verdict = self.book.add(fb)
+        if verdict == "duplicate":
             self.counters.duplicate += 1
             return
-        if cycle < self.cycle:
+        if verdict not in ("ok", "late"):
+            self.counters.reject(verdict)
+            return
+        if verdict == "late":
             self.counters.late += 1
-        self._feedback[cycle] = fb
-        self._last_valid_cycle = max(self._last_valid_cycle, cycle)
         if fb.fault and self._armed and self.phase is not Phase.ARM:
             self._fail_safe("the drive reports a fault")
-
-    def _match_cycle(self, echoed: int) -> int | None:
-        """The full cycle number for the 16-bit echo, within the cycles already commanded."""
-        if self.cycle < 0:
-            return None
-        candidate = self.cycle - ((self.cycle - echoed) % 65536)
-        return candidate if candidate >= 0 and candidate in self._commands else None
 
     def _fail_safe(self, reason: str) -> None:
         if self._abort_reason is None:
@@ -262,7 +285,7 @@ class Driver:
     def _advance(self) -> None:
         p = self.profile
         watching = self._armed and self.phase is not Phase.DISABLE
-        if watching and self.cycle - self._last_valid_cycle > self.watchdog_cycles:
+        if watching and self.cycle - self.book.last_valid > self.watchdog_cycles:
             self._fail_safe(
                 f"watchdog: no valid feedback for {self.watchdog_cycles} cycles "
                 f"({self.watchdog_cycles * p.cycle_s:g} s)"
@@ -357,15 +380,14 @@ class Driver:
         if self._record_start is None:
             return np.empty(0), np.empty(0), np.empty(0)
         end = self._record_end if self._record_end is not None else self.cycle - 1
-        return build_record(self._commands, self._feedback, self._record_start, end,
-                            self.profile.cycle_s)  # fmt: skip
+        return build_record(self.book, self._record_start, end, self.profile.cycle_s)
 
     @property
     def gaps(self) -> int:
         if self._record_start is None:
             return 0
         end = self._record_end if self._record_end is not None else self.cycle - 1
-        return sum(1 for c in range(self._record_start, end + 1) if c not in self._feedback)
+        return sum(1 for c in range(self._record_start, end + 1) if c not in self.book.feedback)
 
     @property
     def record_cycles(self) -> int:
@@ -376,29 +398,17 @@ class Driver:
 
 
 def build_record(
-    commands: dict[int, float],
-    feedback: dict[int, Feedback] | dict[int, float],
-    start: int,
-    end: int,
-    cycle_s: float,
+    book: Book, start: int, end: int, cycle_s: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The record of cycles ``start..end`` (module docstring): also used offline, from the
-    frames of a log, so that both give the same numbers."""
+    """The record of cycles ``start..end`` (module docstring), gaps interpolated."""
     cycles = np.arange(start, end + 1)
     if cycles.size == 0:
         return np.empty(0), np.empty(0), np.empty(0)
-    sent = np.array([commands.get(int(c), np.nan) for c in cycles])
+    sent = np.array([book.commands.get(int(c), np.nan) for c in cycles])
     # At the end of each cycle; the record ends with its last cycle, so the last sample
     # takes that cycle's command (what follows, e.g. the ramp-down, is not in the record).
     u = 0.5 * (sent + np.concatenate((sent[1:], sent[-1:])))
-    y = np.array(
-        [
-            (v.velocity_m_s if isinstance(v, Feedback) else float(v))
-            if (v := feedback.get(int(c))) is not None
-            else np.nan
-            for c in cycles
-        ]
-    )
+    y = np.array([fb.velocity_m_s if (fb := book.feedback.get(int(c))) else np.nan for c in cycles])
     t = (cycles - start + 1) * cycle_s
     known = np.isfinite(y)
     if known.sum() >= 2 and not known.all():

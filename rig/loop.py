@@ -47,7 +47,7 @@ class Timing:
     periods_s: list[float] = field(default_factory=list)
 
 
-class SendFailed(Exception):
+class SendError(Exception):
     pass
 
 
@@ -58,7 +58,7 @@ def _send(bus: can.BusABC, frames: list[can.Message], log: Callable[[can.Message
         try:
             bus.send(frame)
         except can.CanError as exc:
-            raise SendFailed(f"bus send failed: {' '.join(str(exc).split())}") from exc
+            raise SendError(f"bus send failed: {' '.join(str(exc).split())}") from exc
         log(frame)
 
 

@@ -19,7 +19,7 @@ import ident
 from ident import IdentError, IdentResult
 from rig.config import BenchConfig, CampaignConfig
 from rig.driver import MAX_GAP_SHARE, Driver, Outcome, Profile
-from rig.loop import LocalDrive, SendFailed, run_lockstep, run_realtime
+from rig.loop import LocalDrive, SendError, run_lockstep, run_realtime
 from rig.protocol import RigCodec
 from rig.storage import versions, write_json, write_record_csv
 
@@ -122,7 +122,7 @@ def run_one(
                 # Bring the drive to rest first; the campaign then stops with exit 130.
                 interrupted = True
                 driver.abort("interrupted (Ctrl-C)")
-            except SendFailed as exc:
+            except SendError as exc:
                 driver.abort(str(exc))
                 driver.outcome = Outcome("aborted", str(exc))
                 break

@@ -9,6 +9,9 @@ from pathlib import Path
 
 from ident import identify
 from ident.order import DEFAULT_THRESHOLD
+from rig.config import LOG_SUFFIXES, load_bench
+from rig.errors import RigError
+from rig.offline import identify_path
 from rig.recordfile import CsvLayout, read_csv_record
 from rig.report import format_result
 
@@ -16,13 +19,14 @@ from rig.report import format_result
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "identify",
-        help="identify W(s) = 1/(a_n s^n + ... + a_0) from a recorded CSV file",
+        help="identify W(s) = 1/(a_n s^n + ... + a_0) from a record, a run folder or a CAN log",
         description=(
-            "Identify an all-pole model from a CSV record with a header row. Columns are in "
-            "SI units (s, and the input's and output's own units)."
+            "Identify an all-pole model from a CSV record with a header row (columns in SI "
+            "units), from a campaign's run folder, or from any python-can log file of a run "
+            f"({', '.join(LOG_SUFFIXES)}), re-decoded with the DBC."
         ),
     )
-    p.add_argument("file", type=Path, help="CSV file with a header row")
+    p.add_argument("file", type=Path, help="CSV record, run folder or CAN log file")
     cols = p.add_argument_group("columns")
     cols.add_argument("--time-col", default="t", help="time column in s (default: t)")
     cols.add_argument("--input-col", default="u", help="input column (default: u)")
@@ -39,7 +43,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     method = p.add_argument_group("method")
     method.add_argument("--order", type=int, help="fix the order instead of the rule choosing")
     method.add_argument(
-        "--max-order", type=int, default=4, help="highest order in the ladder (default 4)"
+        "--max-order", type=int, help="highest order in the ladder (default 4, or the run's)"
     )
     method.add_argument(
         "--order-threshold",
@@ -60,18 +64,26 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     method.add_argument(
         "--tail-tolerance",
         type=float,
-        default=1e-3,
         metavar="F",
         help=(
             "truncation condition (16): largest relative coefficient change the unrecorded "
-            "tail may cause (default 0.001)"
+            "tail may cause (default 0.001, or the run's)"
         ),
     )
+    frames = p.add_argument_group("CAN logs and run folders")
+    frames.add_argument(
+        "--config",
+        type=Path,
+        help="bench config for a bare log's settings (default configs/bench.toml)",
+    )
+    frames.add_argument("--node-id", type=int, help="the drive's node id (default: the run's)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.file.is_dir() or args.file.suffix.lower() in LOG_SUFFIXES:
+        return _run_frames(args)
     layout = CsvLayout(
         time_col=args.time_col,
         input_col=args.input_col,
@@ -85,14 +97,35 @@ def run(args: argparse.Namespace) -> int:
     result = identify(
         record,
         order=args.order,
-        max_order=args.max_order,
+        max_order=4 if args.max_order is None else args.max_order,
         order_threshold=args.order_threshold,
         tail_window_s=args.tail_window,
-        tail_tolerance=args.tail_tolerance,
+        tail_tolerance=1e-3 if args.tail_tolerance is None else args.tail_tolerance,
     )
     if args.json:
         json.dump({"file": str(args.file), **result.as_dict()}, sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
         sys.stdout.write(format_result(result, source=str(args.file)))
+    return 0
+
+
+def _run_frames(args: argparse.Namespace) -> int:
+    if args.order is not None or args.tail_window is not None:
+        raise RigError("--order and --tail-window apply to CSV records, not to CAN logs")
+    if args.order_threshold != DEFAULT_THRESHOLD:
+        raise RigError("--order-threshold applies to CSV records, not to CAN logs")
+    fallback = load_bench(args.config).campaign
+    overrides = {
+        k: v
+        for k, v in (("max_order", args.max_order), ("tail_tolerance", args.tail_tolerance))
+        if v is not None
+    }
+    result, rec, _ = identify_path(args.file, fallback, args.node_id, overrides)
+    source = f"{rec.source} ({rec.commands} commands, {rec.feedback} feedback frames)"
+    if args.json:
+        json.dump({"file": str(rec.source), **result.as_dict()}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        sys.stdout.write(format_result(result, source=source))
     return 0
