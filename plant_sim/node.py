@@ -183,7 +183,7 @@ class DriveNode:
         self.status.cycles += 1
         if self._faults.silent(self.plant.time_s):
             return []
-        v = min(max(self.plant.measure(), -3.2768), 3.2767)
+        v = min(max(self.plant.measure(), -8.388608), 8.388607)
         frame = self.codec.encode(
             "DriveFeedback",
             {
@@ -191,9 +191,9 @@ class DriveNode:
                 "Saturated": int(self.plant.saturation.any),
                 "Fault": int(self.fault),
                 "CommandValid": int(self._cycles_since_command <= 1),
-                "MeasuredVelocity": round(v, 4),
+                "MeasuredVelocity": round(v, 6),
                 "SetpointEcho": round(u, 4),
-                "Cycle": self._command_cycle % 65536,
+                "Cycle": self._command_cycle % 256,
             },
         )
         self.status.feedback_sent += 1

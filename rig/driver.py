@@ -32,6 +32,7 @@ from rig.protocol import Emergency, Feedback, Heartbeat, Rejected, RigCodec, qua
 NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
 ARM_CYCLES = 3
 DISABLE_CYCLES = 3
+FEEDBACK_CYCLE_MODULO = 256
 MAX_GAP_SHARE = 0.05
 """Runs with more of their feedback missing than this are not identified."""
 
@@ -137,10 +138,11 @@ class Book:
         self.latest_command = max(self.latest_command, cycle)
 
     def unwrap(self, echoed: int) -> int | None:
-        """The full cycle number for a 16-bit echo, among the cycles already commanded."""
+        """The full cycle number for the feedback's 8-bit echo, among the cycles already
+        commanded (a window of 256 cycles, 1.28 s at 5 ms: later feedback is useless)."""
         if self.latest_command < 0:
             return None
-        candidate = self.latest_command - ((self.latest_command - echoed) % 65536)
+        candidate = self.latest_command - ((self.latest_command - echoed) % FEEDBACK_CYCLE_MODULO)
         return candidate if candidate >= 0 and candidate in self.commands else None
 
     def add(self, fb: Feedback) -> str:

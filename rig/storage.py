@@ -51,7 +51,7 @@ def write_record_csv(path: Path, t_s: np.ndarray, u: np.ndarray, y: np.ndarray) 
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["t", "u", "y"])
     for row in zip(t_s, u, y, strict=True):
-        w.writerow([f"{row[0]:.6f}", f"{row[1]:.6g}", f"{row[2]:.6g}"])
+        w.writerow([f"{row[0]:.6f}", f"{row[1]:.10g}", f"{row[2]:.10g}"])
     atomic_write_text(path, buf.getvalue())
 
 

@@ -125,7 +125,7 @@ def test_lockstep_one_feedback_per_sync_following_w() -> None:
     dsys = control.c2d(control.tf([1.0], list(A[::-1])), CYCLE_S, method="zoh")
     expected = control.forced_response(dsys, U=setpoints).outputs
     # y after the cycle with setpoint k is the ZOH response's sample k + 1.
-    np.testing.assert_allclose(measured[:-1], expected[1:], atol=1e-4)  # 0.1 mm/s resolution
+    np.testing.assert_allclose(measured[:-1], expected[1:], atol=1e-6)  # 1 um/s resolution
 
 
 def test_enable_low_holds_the_valve_at_zero() -> None:
@@ -246,7 +246,7 @@ def test_duplicates_delays_corrupt_crc_and_stale_counters() -> None:
                 continue
             try:
                 codec.decode(frame)
-                cycles_seen.append(int.from_bytes(frame.data[6:8], "little"))
+                cycles_seen.append(frame.data[7])  # the 8-bit cycle echo
                 check.accept(frame.data[1] & 0x0F)
             except FrameError as exc:
                 reasons[exc.reason] = reasons.get(exc.reason, 0) + 1
@@ -257,7 +257,7 @@ def test_duplicates_delays_corrupt_crc_and_stale_counters() -> None:
         injected["corrupt_crc"] <= reasons["crc"] <= injected["corrupt_crc"] + injected["duplicate"]
     )
     assert reasons["counter"] >= injected["duplicate"]  # a duplicate repeats its counter
-    assert any(b < a for a, b in itertools.pairwise(cycles_seen))  # reordered
+    assert any(0 < (a - b) % 256 < 128 for a, b in itertools.pairwise(cycles_seen))  # reordered
 
 
 def test_stop_answering_and_reboot() -> None:

@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from ident import IdentError
-from rig.cli import identify, sim
+from rig.cli import campaign, identify, sim, view
 from rig.errors import RigError
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -29,8 +29,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    campaign.add_subparser(sub)
     identify.add_subparser(sub)
     sim.add_subparser(sub)
+    view.add_subparser(sub)
     return parser
 
 

@@ -1,0 +1,91 @@
+"""``rig campaign [CONFIG]`` and ``rig run [CONFIG] --line-speed V``: ramp runs over CAN.
+
+Exit codes: 0 every run ok, 1 a run failed or was aborted, 2 bad input (nothing sent),
+130 Ctrl-C after the drive was brought to rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from rig.campaign import format_summary, run_campaign
+from rig.config import BenchConfig, PlantRef, load_bench
+
+EXIT_OK, EXIT_RUN_FAILED = 0, 1
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "config", nargs="?", type=Path, help="bench config TOML (default: configs/bench.toml)"
+    )
+    p.add_argument("--out", type=Path, default=Path("logs"), help="output folder (default logs/)")
+    p.add_argument("--plant", type=Path, help="plant TOML instead of the config's [plant]")
+    p.add_argument("--name", help="campaign folder name (default: the start time)")
+    p.add_argument("--spawn", action="store_true", help="stream to a live Rerun viewer")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "campaign",
+        help="ramp runs at each line speed, identified, logged and shown in Rerun",
+        description=(
+            "Run the config's line speeds one by one: ramp, hold until settled, ramp down; "
+            "identify each run; write <out>/<campaign>/ with the frames, records, results, "
+            "summary.json/csv and campaign.rrd."
+        ),
+    )
+    _common(p)
+    p.add_argument(
+        "--line-speeds",
+        type=float,
+        nargs="+",
+        metavar="V",
+        help="line speeds in m/min instead of the config's",
+    )
+    p.set_defaults(func=run_campaign_command)
+
+    r = sub.add_parser(
+        "run",
+        help="one ramp run at one line speed",
+        description="One ramp run at --line-speed, stored and identified like a campaign's.",
+    )
+    _common(r)
+    r.add_argument("--line-speed", type=float, required=True, metavar="V", help="m/min")
+    r.set_defaults(func=run_single_command)
+
+
+def _bench(args: argparse.Namespace) -> BenchConfig:
+    bench = load_bench(args.config)
+    if args.plant is not None:
+        bench = dataclasses.replace(bench, plant=PlantRef(path=str(args.plant.resolve())))
+    return bench
+
+
+def run_campaign_command(args: argparse.Namespace) -> int:
+    speeds = tuple(args.line_speeds) if args.line_speeds else None
+    return _execute(args, speeds)
+
+
+def run_single_command(args: argparse.Namespace) -> int:
+    return _execute(args, (args.line_speed,))
+
+
+def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
+    bench = _bench(args)
+    if speeds is not None:
+        campaign = dataclasses.replace(bench.campaign, line_speeds_m_min=speeds)
+        bench = dataclasses.replace(bench, campaign=campaign)
+    result = run_campaign(
+        bench,
+        args.out,
+        name=args.name,
+        progress=None if args.quiet else sys.stderr,
+        spawn=args.spawn,
+    )
+    print(format_summary(result.rows, bench.campaign.design_t_eq_s))
+    print(f"campaign folder: {result.folder}")
+    return EXIT_OK if result.all_ok else EXIT_RUN_FAILED

@@ -1,0 +1,254 @@
+"""The main job end to end over python-can's virtual bus: driver, drive, logs, ident, Rerun."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from conftest import read_table
+
+from rig.campaign import run_campaign
+from rig.cli import main
+from rig.config import BenchConfig, BusConfig, CampaignConfig, PlantRef, load_bench
+from rig.driver import Driver, Phase
+from rig.offline import identify_path
+
+ROOT = Path(__file__).parent.parent
+DEFAULT_PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
+_channels = itertools.count()
+
+
+def bench(plant: Path = DEFAULT_PLANT, **campaign) -> BenchConfig:
+    """A bench on its own virtual channel, so tests never hear each other."""
+    return BenchConfig(
+        bus=BusConfig(interface="virtual", channel=f"test_campaign_{next(_channels)}"),
+        plant=PlantRef(path=str(plant)),
+        campaign=CampaignConfig(**campaign),
+    )
+
+
+def linear_plant(tmp_path: Path, a: tuple[float, ...], extra: str = "") -> Path:
+    path = tmp_path / "plant.toml"
+    path.write_text(f'kind = "linear"\na = {list(a)}\n{extra}')
+    return path
+
+
+@pytest.fixture(scope="module")
+def default_campaign(tmp_path_factory: pytest.TempPathFactory):
+    """The default drive at a small-signal and at a slew-limited line speed."""
+    out = tmp_path_factory.mktemp("campaign")
+    return run_campaign(bench(line_speeds_m_min=(30.0, 90.0)), out, progress=None)
+
+
+@pytest.mark.parametrize("row", read_table("paper_table2_systems.csv"), ids=lambda r: str(r))
+def test_table2_systems_over_the_virtual_bus(row: dict[str, float], tmp_path: Path) -> None:
+    """Each row of the paper's Table 2 as a linear plant behind the CAN node: a_0..a_2 within
+    0.5% of the table, with the frames' 0.1 mm/s quantisation and the drive's held commands."""
+    a = (row["a0"], row["a1"], row["a2"])
+    setpoint = min(1.5 * a[0], 1.6)  # the velocity stays within the DBC's +-3.27 m/s
+    cfg = bench(
+        linear_plant(tmp_path, a),
+        line_speeds_m_min=(60 * setpoint,),
+        ramp_time_s=row["ramp_time_s"],
+        max_slope_m_s2=1000.0,
+    )
+    result = run_campaign(cfg, tmp_path / "out", progress=None)
+    run = result.runs[0]
+    assert run.outcome.status == "ok", run.outcome.reason
+    assert run.ident is not None
+    np.testing.assert_allclose(run.ident.model.a[:3], a, rtol=5e-3)
+
+
+def test_default_drive_small_signal_and_slew_limited(default_campaign) -> None:
+    small, fast = default_campaign.runs
+    assert small.outcome.status == fast.outcome.status == "ok"
+    m = small.ident.model
+    assert m.order == 2
+    assert m.wn_rad_s == pytest.approx(10.847, rel=0.03)  # paper's eq. (40)
+    assert m.zeta == pytest.approx(0.6928, abs=0.03)
+    # 90 m/min ramps at 4.3 m/s^2, beyond the pump's slew limit: a slower drive.
+    assert fast.ident.model.t_eq_s > 1.3 * m.t_eq_s
+    rows = default_campaign.rows
+    assert rows[1]["dL_mm"] > 5 * rows[0]["dL_mm"] > 0
+
+
+def test_offline_reidentification_equals_online(default_campaign) -> None:
+    for run in default_campaign.runs:
+        result, rec, _ = identify_path(run.folder, CampaignConfig())
+        t, u, y = run.record
+        np.testing.assert_array_equal(rec.t_s, t)
+        np.testing.assert_array_equal(rec.u, u)
+        np.testing.assert_array_equal(rec.y, y)
+        assert result.model.a == run.ident.model.a
+
+
+def test_run_folder_contents(default_campaign) -> None:
+    folder = default_campaign.folder
+    summary = json.loads((folder / "summary.json").read_text())["runs"]
+    assert [r["line_speed_m_min"] for r in summary] == [30.0, 90.0]
+    assert (folder / "summary.csv").read_text().splitlines()[0].startswith("run,line_speed")
+    for run in default_campaign.runs:
+        doc = json.loads((run.folder / "result.json").read_text())
+        assert doc["status"] == "ok" and doc["reason"] == ""
+        assert doc["identification"]["a"] == list(run.ident.model.a)
+        frames = doc["frames"]
+        assert frames["lost"] == frames["gaps"] == 0 and frames["rejected"] == {}
+        assert doc["config"]["campaign"]["cycle_s"] == 0.005
+        assert doc["versions"]["python-can"].startswith("4.")
+        with can.LogReader(str(run.folder / "frames.blf")) as reader:
+            n = sum(1 for _ in reader)
+        assert n == frames["sent"] + frames["received"]
+        record = np.genfromtxt(run.folder / "record.csv", delimiter=",", names=True)
+        np.testing.assert_allclose(record["y"], run.record[2], atol=1e-6)
+
+
+def test_rerun_recording_holds_the_curves_and_the_schedule(default_campaign) -> None:
+    from rerun.chunk import RrdReader
+
+    store = RrdReader(str(default_campaign.folder / "campaign.rrd")).store()
+    entities: dict[str, list[float]] = {}
+    for chunk in store.stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        column = next(c for c in batch.schema.names if c.endswith("Scalars:scalars"))
+        values = [v[0] for v in batch.column(column).to_pylist()]
+        entities.setdefault(chunk.entity_path, []).extend(values)
+    small = default_campaign.runs[0]
+    name = small.folder.name
+    assert {f"/runs/{name}/{s}" for s in ("command", "measured", "model", "residual")} <= set(
+        entities
+    )
+    np.testing.assert_allclose(entities[f"/runs/{name}/measured"], small.record[2])
+    # The residual after the ramp start is the one ident's fit measures.
+    residual = np.asarray(entities[f"/runs/{name}/residual"])
+    after = small.record[0] >= small.ident.facts.ramp_start_s
+    assert np.sqrt(np.mean(residual[after] ** 2)) == pytest.approx(small.ident.fit.rmse, rel=1e-2)
+    wn = entities["/schedule/wn"]
+    assert wn == pytest.approx([r.ident.model.wn_rad_s for r in default_campaign.runs])
+
+
+def test_watchdog_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
+    plant = linear_plant(tmp_path, (1.0, 0.2, 0.01), "[faults]\nstop_after_s = 1.0\n")
+    cfg = bench(plant, line_speeds_m_min=(30.0,), watchdog_cycles=10)
+    result = run_campaign(cfg, tmp_path / "out", progress=None)
+    run = result.runs[0]
+    assert run.outcome.status == "aborted"
+    assert run.outcome.reason.startswith("watchdog: no valid feedback for 10 cycles")
+    doc = json.loads((run.folder / "result.json").read_text())
+    assert doc["status"] == "aborted" and doc["identification"] is None
+    with can.LogReader(str(run.folder / "frames.blf")) as reader:
+        frames = list(reader)
+    commands = [f for f in frames if f.arbitration_id == 0x201]
+    last = commands[-1]
+    assert last.data[1] & 0x10 == 0  # Enable low at the end
+    assert int.from_bytes(last.data[2:4], "little", signed=True) == 0  # setpoint zero
+    assert any(f.arbitration_id == 0x181 for f in frames)  # what was received is kept
+
+
+def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path) -> None:
+    cfg = bench(linear_plant(tmp_path, (1.0, 0.2, 0.01)), line_speeds_m_min=(30.0, 60.0))
+    cycles = itertools.count()
+    last: list[Driver] = []
+
+    def interrupt(run_driver_cycle: Driver) -> None:
+        last[:] = [run_driver_cycle]
+        if next(cycles) == 200:
+            raise KeyboardInterrupt
+
+    import rig.campaign as campaign_module
+
+    original = campaign_module._Progress.cycle
+    campaign_module._Progress.cycle = lambda self, driver: interrupt(driver)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_campaign(cfg, tmp_path / "out", name="c", progress=None)
+    finally:
+        campaign_module._Progress.cycle = original
+    driver = last[0]
+    assert driver.phase is Phase.DONE
+    assert driver.outcome.status == "aborted" and "Ctrl-C" in driver.outcome.reason
+    assert driver.setpoint_m_s == 0.0
+    folder = tmp_path / "out" / "c"
+    summary = json.loads((folder / "summary.json").read_text())["runs"]
+    assert [r["status"] for r in summary] == []  # the run was cut before its summary row
+    doc = json.loads((folder / "01_30mpm" / "result.json").read_text())
+    assert doc["status"] == "aborted"
+
+
+def test_realtime_clock_on_the_virtual_bus(tmp_path: Path) -> None:
+    cfg = bench(
+        linear_plant(tmp_path, (1.0, 0.05)),
+        line_speeds_m_min=(30.0,),
+        clock="realtime",
+        hold_before_s=0.2,
+        min_record_s=0.5,
+        tail_tolerance=1e-2,
+    )
+    run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
+    assert run.outcome.status == "ok", run.outcome.reason
+    doc = json.loads((run.folder / "result.json").read_text())
+    assert doc["cycle_period_deviation_s"]["p50"] < 0.005  # measured and reported
+    assert run.ident.model.a[1] == pytest.approx(0.05, rel=0.1)
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".log"])
+def test_other_frame_log_formats(suffix: str, tmp_path: Path) -> None:
+    cfg = bench(linear_plant(tmp_path, (1.0, 0.3, 0.02)), line_speeds_m_min=(30.0,),
+                frames_suffix=suffix)  # fmt: skip
+    run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
+    assert (run.folder / f"frames{suffix}").exists()
+    result, _, _ = identify_path(run.folder / f"frames{suffix}", cfg.campaign)
+    assert result.model.a == run.ident.model.a
+
+
+def test_profile_beyond_the_limits_sends_nothing(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    assert main(["run", "--line-speed", "200", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (
+        "error: setpoint 3.333 m/s exceeds the limit max_setpoint_m_s = 1.6\n"
+    )
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[campaign]\nline_speeds_m_min = []\n", "campaign.line_speeds_m_min: give at least"),
+        ("[campaign]\ncycle_s = 0.5\n", "campaign.cycle_s: 0.5 is outside the allowed range"),
+        ("[campaign]\nclock = 'fast'\n", "campaign.clock: 'fast' is not one of"),
+        ("[campaing]\n", "campaing: unknown key"),
+        ("[bus]\nbitrate = 'fast'\n", "bus.bitrate: expected a number"),
+        ("[campaign]\nframes_suffix = '.txt'\n", "campaign.frames_suffix: '.txt' is not one"),
+        ("[campaign]\nramp_time_s = 1.0\nacceleration_m_s2 = 2.0\n", "not both"),
+    ],
+)
+def test_bad_bench_config(tmp_path: Path, capsys, text: str, message: str) -> None:
+    path = tmp_path / "bench.toml"
+    path.write_text(text)
+    assert main(["campaign", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}") and message in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_default_config_is_valid() -> None:
+    cfg = load_bench()
+    assert cfg.embedded and cfg.plant_path == DEFAULT_PLANT
+    assert cfg.campaign.design_t_eq_s == pytest.approx(2 * 0.70 / 12.55)
+
+
+def test_cli_campaign_exit_codes(tmp_path: Path, capsys) -> None:
+    plant = linear_plant(tmp_path, (1.0, 0.2, 0.01), "[faults]\nstop_after_s = 0.8\n")
+    argv = ["run", "--line-speed", "30", "--plant", str(plant), "--out", str(tmp_path), "--quiet"]
+    assert main(argv) == 1  # aborted by the watchdog
+    out = capsys.readouterr().out
+    assert "aborted" in out and "campaign folder:" in out
+    ok = dataclasses.replace  # noqa: F841 - keep the import used for the next line's clarity
+    plant.write_text('kind = "linear"\na = [1.0, 0.2, 0.01]\n')
+    assert main(argv) == 0
