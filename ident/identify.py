@@ -145,12 +145,15 @@ def identify(
     order_threshold: float = DEFAULT_THRESHOLD,
     tail_window_s: float | None = None,
     tail_tolerance: float = DEFAULT_TAIL_TOLERANCE,
+    estimate_required_length: bool = True,
 ) -> IdentResult:
     """Identify W(s) = 1/(a_n s^n + ... + a_0) from ``record`` by the paper's moment method.
 
     ``order`` fixes the order; by default it is chosen by the rule of ``ident.order`` with
     ``order_threshold``. ``tail_window_s`` is the stretch at the end averaged for y(inf)
-    (default: the last 10% after the ramp). ``tail_tolerance`` bounds the truncation
+    (default: the last 10% after the ramp). ``estimate_required_length=False`` skips the
+    scan for the record length a ``NotSettledError`` asks for (a settling check run while
+    recording needs only the yes or no). ``tail_tolerance`` bounds the truncation
     condition (16). Raises ``ident.errors.IdentError`` subclasses with what to change.
     """
     if not isinstance(record, Record):
@@ -249,8 +252,14 @@ def identify(
         except ModelError:
             ahead = model
         ahead = ahead if ahead.is_stable() else model
-        required = _required_length(ahead, inp, ts, xs, h, tail_window_s, tail_tolerance)
-        raise _not_settled(remainder, tail_tolerance, float(ts[-1]), required)
+        required = (
+            _required_length(ahead, inp, ts, xs, h, tail_window_s, tail_tolerance)
+            if estimate_required_length
+            else None
+        )
+        raise _not_settled(
+            remainder, tail_tolerance, float(ts[-1]), required, estimate_required_length
+        )
 
     facts = Facts(
         input_kind=inp.kind,
@@ -467,14 +476,21 @@ def _required_length(
 
 
 def _not_settled(
-    remainder: float, tolerance: float, end_s: float, required_s: float | None
+    remainder: float,
+    tolerance: float,
+    end_s: float,
+    required_s: float | None,
+    estimated: bool = True,
 ) -> NotSettledError:
-    ask = (
-        f"record at least {required_s:.3g} s after the ramp start "
-        f"({required_s - end_s:.3g} s longer)"
-        if required_s is not None
-        else "the model identified so far does not settle within a usable record length"
-    )
+    if required_s is not None:
+        ask = (
+            f"record at least {required_s:.3g} s after the ramp start "
+            f"({required_s - end_s:.3g} s longer)"
+        )
+    elif estimated:
+        ask = "the model identified so far does not settle within a usable record length"
+    else:
+        ask = "record longer"
     return NotSettledError(
         f"the response has not settled: the record ends {end_s:.3g} s after the ramp start "
         f"and the cut-off tail still changes the coefficients by {100 * remainder:.2g}% "

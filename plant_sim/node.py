@@ -192,9 +192,10 @@ class DriveNode:
                 "Fault": int(self.fault),
                 "CommandValid": int(self._cycles_since_command <= 1),
                 "MeasuredVelocity": round(v, 6),
-                "SetpointEcho": round(u, 4),
+                "SetpointEcho": round(min(max(u, -3.2768), 3.2767), 4),
                 "Cycle": self._command_cycle % 256,
             },
+            strict=False,  # every value is clamped or masked to its signal's range above
         )
         self.status.feedback_sent += 1
         return [frame]

@@ -81,8 +81,11 @@ class Codec:
         ms = self.message(name).cycle_time
         return ms / 1000 if ms else None
 
-    def encode(self, name: str, signals: dict[str, Any], timestamp: float = 0.0) -> can.Message:
-        """A frame; for E2E messages the alive counter and CRC are filled in here."""
+    def encode(
+        self, name: str, signals: dict[str, Any], timestamp: float = 0.0, strict: bool = True
+    ) -> can.Message:
+        """A frame; for E2E messages the alive counter and CRC are filled in here.
+        ``strict=False`` skips cantools' range checks for values the caller has clamped."""
         msg = self.message(name)
         data_id = _attribute(msg, "E2EDataId")
         values = dict(signals)
@@ -90,7 +93,7 @@ class Codec:
             counter = (self._counters.get(name, -1) + 1) % COUNTER_MODULO
             self._counters[name] = counter
             values.update(CRC=0, AliveCounter=counter)
-        payload = msg.encode(values, strict=True) if msg.signals else b""
+        payload = msg.encode(values, strict=strict) if msg.signals else b""
         if data_id:
             payload = bytes(apply_profile2_crc(payload, data_id))
         return can.Message(

@@ -116,6 +116,8 @@ def run_campaign(
                 show.done(run)
                 if on_run is not None:
                     on_run(run)
+                if run.interrupted:
+                    raise KeyboardInterrupt
     finally:
         write_summary(folder, rows)
         recording.close()

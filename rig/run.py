@@ -36,6 +36,8 @@ class RunResult:
     record: tuple[np.ndarray, np.ndarray, np.ndarray]
     counters: dict[str, Any]
     periods_s: list[float]
+    interrupted: bool = False
+    """Ctrl-C ended it (after the safe ramp-down): the campaign stops after this run."""
 
     @property
     def setpoint_m_s(self) -> float:
@@ -59,11 +61,15 @@ def profile_for(cfg: CampaignConfig, line_speed_m_min: float) -> Profile:
 
 
 def identify_record(
-    t_s: np.ndarray, u: np.ndarray, y: np.ndarray, cfg: CampaignConfig
+    t_s: np.ndarray, u: np.ndarray, y: np.ndarray, cfg: CampaignConfig, *, quick: bool = False
 ) -> IdentResult:
-    """The one identification both the campaign and ``rig identify`` use."""
+    """The one identification both the campaign and ``rig identify`` use; ``quick`` for the
+    settling check while recording (no required-length estimate on failure)."""
     return ident.identify(
-        ident.Record(t_s, u, y), max_order=cfg.max_order, tail_tolerance=cfg.tail_tolerance
+        ident.Record(t_s, u, y),
+        max_order=cfg.max_order,
+        tail_tolerance=cfg.tail_tolerance,
+        estimate_required_length=not quick,
     )
 
 
@@ -84,7 +90,7 @@ def run_one(
 
     def settled(t: np.ndarray, u: np.ndarray, y: np.ndarray) -> bool:
         try:
-            identify_record(t, u, y, cfg)
+            identify_record(t, u, y, cfg, quick=True)
         except IdentError:
             return False
         return True
@@ -145,10 +151,8 @@ def run_one(
                 outcome = Outcome("failed", f"identification: {exc}")
     counters = dataclasses.asdict(driver.counters) | {"gaps": driver.gaps}
     run = RunResult(index, line_speed_m_min, folder, outcome, result_ident, (t, u, y), counters,
-                    periods)  # fmt: skip
+                    periods, interrupted)  # fmt: skip
     write_run_files(run, bench, profile)
-    if interrupted:
-        raise KeyboardInterrupt
     return run
 
 

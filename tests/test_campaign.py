@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import json
 from pathlib import Path
@@ -176,7 +175,7 @@ def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path) -> None:
     assert driver.setpoint_m_s == 0.0
     folder = tmp_path / "out" / "c"
     summary = json.loads((folder / "summary.json").read_text())["runs"]
-    assert [r["status"] for r in summary] == []  # the run was cut before its summary row
+    assert [r["status"] for r in summary] == ["aborted"]  # and the second run never started
     doc = json.loads((folder / "01_30mpm" / "result.json").read_text())
     assert doc["status"] == "aborted"
 
@@ -249,6 +248,5 @@ def test_cli_campaign_exit_codes(tmp_path: Path, capsys) -> None:
     assert main(argv) == 1  # aborted by the watchdog
     out = capsys.readouterr().out
     assert "aborted" in out and "campaign folder:" in out
-    ok = dataclasses.replace  # noqa: F841 - keep the import used for the next line's clarity
     plant.write_text('kind = "linear"\na = [1.0, 0.2, 0.01]\n')
     assert main(argv) == 0
