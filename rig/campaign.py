@@ -61,12 +61,15 @@ def open_buses(bench: BenchConfig) -> Iterator[tuple[can.BusABC, LocalDrive | No
         local = None
         if bench.embedded:
             plant = Plant.from_toml(bench.plant_path)
-            if plant.config.node.node_id != bench.campaign.node_id:
-                node_cfg = dataclasses.replace(plant.config.node, node_id=bench.campaign.node_id)
-                plant.config = dataclasses.replace(plant.config, node=node_cfg)
-            if plant.config.node.cycle_s != bench.campaign.cycle_s:
-                node_cfg = dataclasses.replace(plant.config.node, cycle_s=bench.campaign.cycle_s)
-                plant.config = dataclasses.replace(plant.config, node=node_cfg)
+            # The embedded drive follows the campaign: its node id, its cycle, and SYNC-driven
+            # unless the campaign is for a free-running drive.
+            node_cfg = dataclasses.replace(
+                plant.config.node,
+                node_id=bench.campaign.node_id,
+                cycle_s=bench.campaign.cycle_s,
+                mode="free" if bench.campaign.clock == "free" else "sync",
+            )
+            plant = Plant.from_config(dataclasses.replace(plant.config, node=node_cfg))
             drive_bus = can.Bus(**kwargs)
             local = LocalDrive(drive_bus, DriveNode(plant))
         yield bus, local

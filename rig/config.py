@@ -63,7 +63,9 @@ class CampaignConfig:
     """How often the truncation condition is checked while holding."""
     deceleration_m_s2: float = bounded(2.0, min=0.01, max=1e3)
     """Ramp down after the hold, and the safe ramp-down of an aborted run."""
-    clock: Literal["lockstep", "realtime"] = "lockstep"
+    clock: Literal["lockstep", "realtime", "free"] = "lockstep"
+    """lockstep: one drive cycle per SYNC; realtime: the same on the wall clock; free: a
+    drive on its own period, its feedback recorded by bus timestamps."""
     cycle_s: float = bounded(0.005, min=1e-3, max=0.1)
     watchdog_cycles: int = bounded(20, min=1, max=10000)
     """Cycles without valid feedback before the run is aborted."""

@@ -121,20 +121,32 @@ class Outcome:
 
 
 class Book:
-    """Commands sent and feedback accepted, by cycle: the rules both the driver (online) and
-    ``rig.offline`` (from a log) apply, so both build the same record from the same frames."""
+    """Commands sent and feedback accepted: the rules both the driver (online) and
+    ``rig.offline`` (from a log) apply, so both build the same record from the same frames.
 
-    def __init__(self) -> None:
+    By cycle (lockstep, realtime): feedback is matched to the command cycle it echoes.
+    ``timestamped`` (free-running drives, which answer on their own period): every valid
+    feedback frame is kept with its bus timestamp, commands with the time they were sent.
+    """
+
+    def __init__(self, timestamped: bool = False) -> None:
+        self.timestamped = timestamped
         self.commands: dict[int, float] = {}
         self.enabled: dict[int, bool] = {}
+        self.sent_at: dict[int, float] = {}
         self.feedback: dict[int, Feedback] = {}
+        self.stream: list[tuple[float, Feedback]] = []
         self.latest_command = -1
         self.last_valid = -1
         self._last_counter: int | None = None
 
-    def command(self, cycle: int, setpoint_m_s: float, enable: bool) -> None:
+    def command(
+        self, cycle: int, setpoint_m_s: float, enable: bool, sent_at: float | None = None
+    ) -> None:
         self.commands[cycle] = setpoint_m_s
         self.enabled[cycle] = enable
+        if sent_at is not None:
+            self.sent_at[cycle] = sent_at
         self.latest_command = max(self.latest_command, cycle)
 
     def unwrap(self, echoed: int) -> int | None:
@@ -145,11 +157,15 @@ class Book:
         candidate = self.latest_command - ((self.latest_command - echoed) % FEEDBACK_CYCLE_MODULO)
         return candidate if candidate >= 0 and candidate in self.commands else None
 
-    def add(self, fb: Feedback) -> str:
+    def add(self, fb: Feedback, timestamp: float = 0.0) -> str:
         """'ok', 'late' (kept) or why it is not used: 'counter', 'cycle', 'duplicate'."""
         if fb.counter == self._last_counter:
             return "counter"  # stale: the same alive counter again
         self._last_counter = fb.counter
+        if self.timestamped:
+            self.stream.append((timestamp, fb))
+            self.last_valid = self.latest_command
+            return "ok"
         cycle = self.unwrap(fb.cycle)
         if cycle is None:
             return "cycle"
@@ -158,6 +174,12 @@ class Book:
         self.feedback[cycle] = fb
         self.last_valid = max(self.last_valid, cycle)
         return "late" if cycle < self.latest_command else "ok"
+
+    def window(self, start: int, end: int) -> list[tuple[float, Feedback]]:
+        """Timestamped feedback from the start of cycle ``start`` to the end of ``end``."""
+        t0 = self.sent_at[start]
+        t1 = self.sent_at.get(end + 1, np.inf)
+        return [(ts, fb) for ts, fb in self.stream if t0 < ts <= t1]
 
 
 class Driver:
@@ -169,6 +191,7 @@ class Driver:
         settled: Callable[[np.ndarray, np.ndarray, np.ndarray], bool],
         watchdog_cycles: int = 20,
         boot_timeout_s: float = 5.0,
+        timestamped: bool = False,
     ) -> None:
         self.profile = profile
         self.codec = codec
@@ -184,7 +207,7 @@ class Driver:
         self._failure: str | None = None
         self._phase_cycle = 0
         self._setpoint = 0.0
-        self.book = Book()
+        self.book = Book(timestamped)
         self._record_start: int | None = None
         self._record_end: int | None = None
         self._ramp_cycle: int | None = None
@@ -217,7 +240,8 @@ class Driver:
         """Frames for the next cycle: the command, then SYNC."""
         if self.phase is Phase.DONE:
             return []
-        if self.cycle >= 0 and self.cycle not in self.book.feedback and self._armed:
+        lost = self.cycle >= 0 and self.cycle not in self.book.feedback
+        if lost and self._armed and not self.book.timestamped:
             self.counters.lost += 1
         self.cycle += 1
         self._advance()
@@ -229,6 +253,10 @@ class Driver:
         frames = [self.codec.command(self._setpoint, enable, self.cycle), self.codec.sync()]
         self.counters.sent += len(frames)
         return frames
+
+    def mark_sent(self, timestamp: float) -> None:
+        """When this cycle's command left: free-running drives' records are timed by it."""
+        self.book.sent_at[self.cycle] = timestamp
 
     def on_frame(self, frame: can.Message, now_s: float = 0.0) -> None:
         event = self.codec.decode(frame)
@@ -243,7 +271,7 @@ class Driver:
             if event.error_code != 0 and self._armed:
                 self._fail_safe(f"drive emergency 0x{event.error_code:04X} (detail {event.detail})")
         else:
-            self._on_feedback(event)
+            self._on_feedback(event, frame.timestamp)
 
     # -- events -------------------------------------------------------------------------
 
@@ -259,10 +287,10 @@ class Driver:
             if self._armed:
                 self._fail_safe("drive rebooted during the run (boot-up heartbeat)")
 
-    def _on_feedback(self, fb: Feedback) -> None:
+    def _on_feedback(self, fb: Feedback, timestamp: float) -> None:
         if self.phase is Phase.WAIT_DRIVE:
             return  # a booting drive answers SYNC but has taken no command yet
-        verdict = self.book.add(fb)
+        verdict = self.book.add(fb, timestamp)
         if verdict == "duplicate":
             self.counters.duplicate += 1
             return
@@ -382,6 +410,8 @@ class Driver:
         if self._record_start is None:
             return np.empty(0), np.empty(0), np.empty(0)
         end = self._record_end if self._record_end is not None else self.cycle - 1
+        if self.book.timestamped:
+            return build_timed_record(self.book, self._record_start, end)
         return build_record(self.book, self._record_start, end, self.profile.cycle_s)
 
     @property
@@ -389,6 +419,8 @@ class Driver:
         if self._record_start is None:
             return 0
         end = self._record_end if self._record_end is not None else self.cycle - 1
+        if self.book.timestamped:
+            return timed_gaps(self.book, self._record_start, end, self.profile.cycle_s)
         return sum(1 for c in range(self._record_start, end + 1) if c not in self.book.feedback)
 
     @property
@@ -416,3 +448,35 @@ def build_record(
     if known.sum() >= 2 and not known.all():
         y = np.interp(t, t[known], y[known])
     return t, u, y
+
+
+def build_timed_record(
+    book: Book, start: int, end: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A free-running drive's record: its feedback at the bus timestamps, t from the start
+    of cycle ``start``; the input at those times read off the line through the command
+    staircase's step midpoints (by send time), as in the cycle-timed record."""
+    samples = book.window(start, end) if start in book.sent_at else []
+    if not samples:
+        return np.empty(0), np.empty(0), np.empty(0)
+    t0 = book.sent_at[start]
+    cycles = [c for c in range(start, end + 2) if c in book.sent_at]
+    edges = np.array([book.sent_at[c] for c in cycles])
+    values = np.array([book.commands[c] for c in cycles])
+    mids = 0.5 * (edges[:-1] + edges[1:]) if edges.size > 1 else edges
+    ts = np.array([ts for ts, _ in samples])
+    u = np.interp(ts, mids, values[: mids.size])
+    y = np.array([fb.velocity_m_s for _, fb in samples])
+    return ts - t0, u, y
+
+
+def timed_gaps(book: Book, start: int, end: int, cycle_s: float) -> int:
+    """Missing feedback of a free-running drive: silent stretches, in cycles."""
+    if start not in book.sent_at:
+        return 0
+    ts = np.array([t for t, _ in book.window(start, end)])
+    if ts.size < 2:
+        return end - start + 1
+    steps = np.diff(ts)
+    period = float(np.median(steps))
+    return int(np.sum(np.maximum(np.round(steps / max(period, 1e-9)) - 1, 0)))

@@ -72,9 +72,11 @@ def run_lockstep(
     on_cycle: Callable[[Driver], None] | None = None,
 ) -> None:
     while not driver.done:
-        _send(bus, driver.tick(), log)
+        frames = driver.tick()
+        _send(bus, frames, log)
         if driver.done:
             break
+        driver.mark_sent(frames[0].timestamp)
         cycle = driver.cycle
         sim_now = cycle * driver.profile.cycle_s
         if local is not None:
@@ -112,9 +114,11 @@ def run_realtime(
         if last_tick is not None:
             timing.periods_s.append(now - last_tick)
         last_tick = now
-        _send(bus, driver.tick(now - start), log)
+        frames = driver.tick(now - start)
+        _send(bus, frames, log)
         if driver.done:
             break
+        driver.mark_sent(frames[0].timestamp)
         k += 1
         next_tick = start + k * period
         while True:

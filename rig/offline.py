@@ -23,7 +23,7 @@ import numpy as np
 from ident import IdentResult
 from plant_sim.tomlconfig import from_table
 from rig.config import LOG_SUFFIXES, CampaignConfig
-from rig.driver import NMT_OPERATIONAL, Book, build_record
+from rig.driver import NMT_OPERATIONAL, Book, build_record, build_timed_record
 from rig.errors import RigError
 from rig.protocol import Feedback, Heartbeat, RigCodec
 from rig.run import RESULT_FILE, identify_record
@@ -63,10 +63,12 @@ def campaign_settings(folder: Path) -> CampaignConfig | None:
     return from_table(CampaignConfig, table, f"{path}: config.campaign")
 
 
-def read_frames(path: Path, codec: RigCodec, cycle_s: float) -> OfflineRecord:
+def read_frames(
+    path: Path, codec: RigCodec, cycle_s: float, timestamped: bool = False
+) -> OfflineRecord:
     if not path.exists():
         raise LogFileError(f"{path}: no such file")
-    book = Book()
+    book = Book(timestamped)
     operational = False
     armed = False
     n_cmd = n_fb = 0
@@ -80,7 +82,7 @@ def read_frames(path: Path, codec: RigCodec, cycle_s: float) -> OfflineRecord:
             if cmd is not None:
                 cycle, setpoint, enable = cmd
                 full = _unwrap_command(book, cycle)
-                book.command(full, setpoint, enable)
+                book.command(full, setpoint, enable, frame.timestamp)
                 n_cmd += 1
                 armed = armed or operational  # the driver arms at the tick after the heartbeat
                 continue
@@ -88,7 +90,7 @@ def read_frames(path: Path, codec: RigCodec, cycle_s: float) -> OfflineRecord:
             if isinstance(event, Heartbeat) and event.nmt_state == NMT_OPERATIONAL:
                 operational = True
             elif isinstance(event, Feedback) and armed:
-                book.add(event)
+                book.add(event, frame.timestamp)
                 n_fb += 1
     except (ValueError, OSError, EOFError, IndexError, KeyError) as exc:
         raise LogFileError(f"{path}: log file is damaged or truncated: {exc}") from None
@@ -102,7 +104,10 @@ def read_frames(path: Path, codec: RigCodec, cycle_s: float) -> OfflineRecord:
             f"{path}: no ramp run of node {codec.node_id} in it "
             f"({n_cmd} commands, {n_fb} feedback frames)"
         )
-    t, u, y = build_record(book, start, end, cycle_s)
+    if timestamped:
+        t, u, y = build_timed_record(book, start, end)
+    else:
+        t, u, y = build_record(book, start, end, cycle_s)
     return OfflineRecord(path, t, u, y, n_cmd, n_fb)
 
 
@@ -147,5 +152,5 @@ def identify_path(
     if overrides:
         cfg = dataclasses.replace(cfg, **overrides)
     codec = RigCodec(node_id=node_id if node_id is not None else cfg.node_id)
-    rec = read_frames(log, codec, cfg.cycle_s)
+    rec = read_frames(log, codec, cfg.cycle_s, timestamped=cfg.clock == "free")
     return identify_record(rec.t_s, rec.u, rec.y, cfg), rec, cfg

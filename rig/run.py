@@ -101,6 +101,7 @@ def run_one(
         settled=settled,
         watchdog_cycles=cfg.watchdog_cycles,
         boot_timeout_s=cfg.boot_timeout_s,
+        timestamped=cfg.clock == "free",
     )
     writer = can.Logger(str(folder / f"frames{cfg.frames_suffix}"))
     periods: list[float] = []

@@ -111,14 +111,19 @@ class CampaignRecording:
         self.rec.send_columns(f"runs/{name}/measured", [times], rr.Scalars.columns(scalars=y))
         if run.ident is not None:
             model = run.ident.model
-            f = run.ident.facts
-            # The model's response to the same command, offsets added back.
-            y_model = f.y_offset + model.simulate(t, u - f.u_offset)
+            res = run.ident
+            # ident's own samples from the ramp start (resampled if the timing jittered):
+            # the model's response to the same command, offset added back, and the residual.
+            fit_times = rr.TimeColumn("time", duration=res.facts.ramp_start_s + res.t_s)
             self.rec.send_columns(
-                f"runs/{name}/model", [times], rr.Scalars.columns(scalars=y_model)
+                f"runs/{name}/model",
+                [fit_times],
+                rr.Scalars.columns(scalars=res.facts.y_offset + res.y_model),
             )
             self.rec.send_columns(
-                f"runs/{name}/residual", [times], rr.Scalars.columns(scalars=y - y_model)
+                f"runs/{name}/residual",
+                [fit_times],
+                rr.Scalars.columns(scalars=res.y - res.y_model),
             )
             self.rec.set_time(SPEED_TIMELINE, sequence=round(run.line_speed_m_min * SPEED_SCALE))
             for what, value in (

@@ -124,10 +124,12 @@ def test_rerun_recording_holds_the_curves_and_the_schedule(default_campaign) -> 
         entities
     )
     np.testing.assert_allclose(entities[f"/runs/{name}/measured"], small.record[2])
-    # The residual after the ramp start is the one ident's fit measures.
+    # From the ramp start on: the residual is the one ident's fit measures.
     residual = np.asarray(entities[f"/runs/{name}/residual"])
-    after = small.record[0] >= small.ident.facts.ramp_start_s
-    assert np.sqrt(np.mean(residual[after] ** 2)) == pytest.approx(small.ident.fit.rmse, rel=1e-2)
+    assert residual.size == np.count_nonzero(small.record[0] >= small.ident.facts.ramp_start_s)
+    assert np.sqrt(np.mean(residual**2)) == pytest.approx(small.ident.fit.rmse, rel=1e-9)
+    model = np.asarray(entities[f"/runs/{name}/model"])
+    np.testing.assert_allclose(model + residual, small.record[2][-residual.size :], atol=1e-12)
     wn = entities["/schedule/wn"]
     assert wn == pytest.approx([r.ident.model.wn_rad_s for r in default_campaign.runs])
 
@@ -194,6 +196,28 @@ def test_realtime_clock_on_the_virtual_bus(tmp_path: Path) -> None:
     doc = json.loads((run.folder / "result.json").read_text())
     assert doc["cycle_period_deviation_s"]["p50"] < 0.005  # measured and reported
     assert run.ident.model.a[1] == pytest.approx(0.05, rel=0.1)
+
+
+def test_free_running_drive_recorded_by_timestamps(tmp_path: Path) -> None:
+    """A drive on its own 5 ms period, not answering SYNC: the record is timed by the bus
+    timestamps, resampled by ident if they jitter, and re-identified alike from the log."""
+    a = (1.0, 0.3, 0.02)
+    cfg = bench(
+        linear_plant(tmp_path, a),
+        line_speeds_m_min=(30.0,),
+        clock="free",
+        hold_before_s=0.2,
+        tail_tolerance=1e-2,
+    )
+    run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
+    assert run.outcome.status == "ok", run.outcome.reason
+    t, _, _ = run.record
+    assert np.all(np.diff(t) > 0) and np.median(np.diff(t)) == pytest.approx(0.005, rel=0.2)
+    # Timing by wall clock and the drive's own cycle adds up to a cycle of lag; a_0 is exact.
+    assert run.ident.model.a[0] == pytest.approx(a[0], rel=1e-2)
+    assert run.ident.model.a[1] == pytest.approx(a[1], abs=0.02)
+    offline, _, _ = identify_path(run.folder, CampaignConfig())
+    np.testing.assert_allclose(offline.model.a, run.ident.model.a, rtol=1e-6)
 
 
 @pytest.mark.parametrize("suffix", [".asc", ".log"])
