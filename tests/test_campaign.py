@@ -274,3 +274,21 @@ def test_cli_campaign_exit_codes(tmp_path: Path, capsys) -> None:
     assert "aborted" in out and "campaign folder:" in out
     plant.write_text('kind = "linear"\na = [1.0, 0.2, 0.01]\n')
     assert main(argv) == 0
+
+
+def test_view_needs_a_recording(tmp_path: Path, capsys) -> None:
+    assert main(["view", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.startswith(f"error: {tmp_path / 'campaign.rrd'}: no recording")
+
+
+def test_viewer_is_bound_to_loopback(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Rerun's viewer listens on every interface unless told: ramprig always tells it."""
+    import subprocess
+
+    import rig.viz as viz
+
+    started: list[list[str]] = []
+    monkeypatch.setattr(subprocess, "Popen", lambda cmd, **kw: started.append(cmd))
+    url = viz.spawn_viewer(9999)
+    assert started[0][1:5] == ["--bind", "127.0.0.1", "--port", "9999"]
+    assert url == "rerun+http://127.0.0.1:9999/proxy"
