@@ -147,6 +147,36 @@ def identify(
     tail_tolerance: float = DEFAULT_TAIL_TOLERANCE,
     estimate_required_length: bool = True,
 ) -> IdentResult:
+    """Identify W(s) = 1/(a_n s^n + ... + a_0) from ``record`` (``_identify`` has the
+    details); floating-point overflow on extreme records ends in a ``RecordError``."""
+    with np.errstate(over="raise", invalid="raise"):
+        try:
+            return _identify(
+                record,
+                order,
+                max_order,
+                order_threshold=order_threshold,
+                tail_window_s=tail_window_s,
+                tail_tolerance=tail_tolerance,
+                estimate_required_length=estimate_required_length,
+            )
+        except FloatingPointError as exc:
+            raise RecordError(
+                f"the moment integrals overflow ({exc}); the record's values or time span are "
+                "too large or too far apart in scale to identify; rescale it"
+            ) from None
+
+
+def _identify(
+    record: Record,
+    order: int | None = None,
+    max_order: int = 4,
+    *,
+    order_threshold: float = DEFAULT_THRESHOLD,
+    tail_window_s: float | None = None,
+    tail_tolerance: float = DEFAULT_TAIL_TOLERANCE,
+    estimate_required_length: bool = True,
+) -> IdentResult:
     """Identify W(s) = 1/(a_n s^n + ... + a_0) from ``record`` by the paper's moment method.
 
     ``order`` fixes the order; by default it is chosen by the rule of ``ident.order`` with

@@ -12,6 +12,10 @@ MIN_SAMPLES = 8
 """Fewest samples a record may hold: Simpson needs a few intervals, offsets and tail need more."""
 
 JITTER_LIMIT = 0.01
+MAX_TIME_S = 1e9
+"""About 30 years: the t^k/k! moment weights stay far from overflow up to order 7."""
+MAX_MAGNITUDE = 1e100
+"""Any physical input or response in SI units is far below this."""
 """Largest step deviation, as a fraction of the median step, still treated as uniform sampling."""
 
 
@@ -79,6 +83,14 @@ class Record:
                 raise RecordError(
                     f"{name} has {bad.size} non-finite value(s) (NaN or inf), "
                     f"first at sample {bad[0]}; remove or repair them"
+                )
+        for name, a in arrays.items():
+            limit = MAX_TIME_S if name == "t_s" else MAX_MAGNITUDE
+            worst = float(np.max(np.abs(a)))
+            if worst > limit:
+                raise RecordError(
+                    f"{name} reaches {worst:.3g}, beyond +-{limit:.0e}: not a measurement in "
+                    "SI units; check the column and its scaling"
                 )
         t = arrays["t_s"]
         steps = np.diff(t)

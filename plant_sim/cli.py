@@ -32,6 +32,9 @@ _FAULT_OPTIONS = {
     "stale_counter": "stale_counter_probability",
     "stop_after": "stop_after_s",
     "reboot_at": "reboot_at_s",
+    "emergency_at": "emergency_at_s",
+    "emergency_code": "emergency_code",
+    "foreign": "foreign_frames_per_cycle",
 }
 
 
@@ -57,6 +60,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     faults.add_argument("--stale-counter", type=float, metavar="P", help="repeated counter")
     faults.add_argument("--stop-after", type=float, metavar="S", help="fall silent after S s")
     faults.add_argument("--reboot-at", type=float, metavar="S", help="reboot at S s")
+    faults.add_argument("--emergency-at", type=float, metavar="S", help="report a fault at S s")
+    faults.add_argument(
+        "--emergency-code", type=lambda x: int(x, 0), metavar="CODE", help="EMCY code (0x5000)"
+    )
+    faults.add_argument("--foreign", type=int, metavar="N", help="foreign frames per cycle")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S s of wall time")
     p.add_argument("--quiet", action="store_true", help="no live status line")
 

@@ -160,6 +160,12 @@ class Faults:
     """The drive falls silent (no feedback, no heartbeat) from this time on."""
     reboot_at_s: float | None = bounded(None, min=0.0)
     """The drive's controller restarts: boot-up heartbeat, command ignored, enable reset."""
+    emergency_at_s: float | None = bounded(None, min=0.0)
+    """The drive reports a fault (EMCY with ``emergency_code``) and goes to its safe state."""
+    emergency_code: int = bounded(0x5000, min=1, max=0xFFFF)
+    """CANopen error code of the injected emergency (default 0x5000, hardware)."""
+    foreign_frames_per_cycle: int = bounded(0, min=0, max=100)
+    """Another node's traffic on the bus: unknown and extended ids, wrong lengths."""
 
     @property
     def any(self) -> bool:
@@ -172,6 +178,8 @@ class Faults:
                 self.stale_counter_probability,
                 self.stop_after_s is not None,
                 self.reboot_at_s is not None,
+                self.emergency_at_s is not None,
+                self.foreign_frames_per_cycle,
             )
         )
 

@@ -29,6 +29,7 @@ class FaultInjector:
         self._rng = np.random.default_rng([self._seed, run, 0xFA])
         self._held: list[tuple[float, can.Message]] = []
         self._rebooted = False
+        self._emergency_sent = False
         self._last_counter: int | None = None
         self.injected: dict[str, int] = {}
 
@@ -43,6 +44,33 @@ class FaultInjector:
         self._rebooted = True
         self._count("reboot")
         return True
+
+    def emergency_due(self, clock_s: float) -> bool:
+        at = self.config.emergency_at_s
+        if at is None or self._emergency_sent or clock_s < at:
+            return False
+        self._emergency_sent = True
+        self._count("emergency")
+        return True
+
+    def foreign(self) -> list[can.Message]:
+        """One cycle's worth of another node's frames: unknown standard ids, extended ids
+        (some with the drive's own id bits), and the drive's feedback id with a wrong length."""
+        out = []
+        for _ in range(self.config.foreign_frames_per_cycle):
+            kind = int(self._rng.integers(3))
+            length = int(self._rng.integers(0, 9))
+            data = bytes(self._rng.integers(0, 256, length, dtype=np.uint8))
+            if kind == 0:
+                fid, ext = int(self._rng.integers(0x300, 0x600)), False
+            elif kind == 1:
+                fid, ext = self._feedback_id | int(self._rng.integers(1, 0x1000)) << 11, True
+            else:
+                fid, ext = self._feedback_id, False
+                data = data[:7] if len(data) == 8 else data
+            out.append(can.Message(arbitration_id=fid, is_extended_id=ext, data=data))
+        self._count("foreign", len(out))
+        return out
 
     def filter(self, frames: list[can.Message], clock_s: float) -> list[can.Message]:
         """The frames that leave the drive now, in the order they leave."""
@@ -77,6 +105,7 @@ class FaultInjector:
                 self._count("delay")
                 continue
             out.append(frame)
+            out += self.foreign()
             if self._draw(cfg.duplicate_probability):
                 out.append(_copy(frame, bytes(frame.data)))
                 self._count("duplicate")
@@ -85,8 +114,9 @@ class FaultInjector:
     def _draw(self, probability: float) -> bool:
         return probability > 0 and float(self._rng.random()) < probability
 
-    def _count(self, what: str) -> None:
-        self.injected[what] = self.injected.get(what, 0) + 1
+    def _count(self, what: str, n: int = 1) -> None:
+        if n:
+            self.injected[what] = self.injected.get(what, 0) + n
 
     def _with_counter(self, frame: can.Message, counter: int) -> can.Message:
         data = bytearray(frame.data)

@@ -82,6 +82,7 @@ class DriveNode:
         self._counter_check = CounterCheck()
         self._cycles_since_command = 0
         self._boot_done_s = now_s + self.config.boot_time_s
+        self._last_sync_s: float | None = None
         self._next_heartbeat_s = now_s
         self._next_cycle_s = now_s
 
@@ -110,6 +111,7 @@ class DriveNode:
         out: list[can.Message] = []
         if frame.arbitration_id == self._sync_id and not frame.is_extended_id:
             if self.config.mode == "sync":
+                self._last_sync_s = now_s
                 out += self._cycle()
         else:
             self._on_command(frame)
@@ -155,6 +157,14 @@ class DriveNode:
         if self._faults.reboot_due(clock):
             self.status.reboots += 1
             self._boot(clock)
+        if self._faults.emergency_due(clock) and self.nmt is NmtState.OPERATIONAL:
+            self.fault = True
+            self.enabled = False
+            self._enable_seen_low = False
+            self.setpoint_m_s = 0.0
+            out.append(self._emcy(self._faults.config.emergency_code, 0))
+        if self.config.mode == "sync":
+            out += self._without_sync(now_s)
         if self.nmt is NmtState.BOOT_UP:
             out.append(self._heartbeat(clock))
             self.nmt = NmtState.PRE_OPERATIONAL
@@ -170,6 +180,22 @@ class DriveNode:
                 behind += 1
             if clock >= self._next_cycle_s:  # too far behind: skip, do not race to catch up
                 self._next_cycle_s = clock + self.config.cycle_s
+        return out
+
+    def _without_sync(self, now_s: float) -> list[can.Message]:
+        """SYNC lost (the rig died, the bus broke): after the command timeout the drive goes
+        to its safe state and runs on its own clock to rest, instead of holding the last
+        setpoint for ever."""
+        timeout = self.config.command_timeout_cycles * self.config.cycle_s
+        if self._last_sync_s is None or now_s - self._last_sync_s <= timeout:
+            return []
+        out: list[can.Message] = []
+        if not self.fault and self.nmt is NmtState.OPERATIONAL:
+            self._enter_safe_state()
+            out, self._pending[:] = list(self._pending), []
+        while now_s - self._last_sync_s > timeout + self.config.cycle_s:
+            self.plant.advance(0.0, 0.0, self.config.cycle_s)
+            self._last_sync_s += self.config.cycle_s
         return out
 
     def _cycle(self) -> list[can.Message]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -17,19 +18,22 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import can
+import numpy as np
 
 from plant_sim import Plant
 from plant_sim.node import DriveNode
-from plant_sim.tomlconfig import ConfigError
+from plant_sim.tomlconfig import ConfigError, from_table
 from rig.config import BenchConfig
-from rig.driver import Driver
+from rig.driver import Driver, Outcome
 from rig.errors import RigError
 from rig.loop import LocalDrive
-from rig.run import RunResult, run_one
+from rig.offline import identify_path
+from rig.run import RECORD_FILE, RESULT_FILE, RunResult, profile_for, run_one
 from rig.storage import new_campaign_dir, run_dir_name, write_json, write_table_csv
 from rig.viz import CampaignRecording
 
 SUMMARY_JSON, SUMMARY_CSV = "summary.json", "summary.csv"
+CAMPAIGN_FILE = "campaign.json"
 
 
 class BusError(RigError):
@@ -90,11 +94,40 @@ def run_campaign(
     spawn: bool = False,
 ) -> CampaignResult:
     speeds = line_speeds_m_min or bench.campaign.line_speeds_m_min
-    from rig.run import profile_for
-
+    bench = dataclasses.replace(
+        bench, campaign=dataclasses.replace(bench.campaign, line_speeds_m_min=tuple(speeds))
+    )
     for v in speeds:  # every profile is checked before the first frame
         profile_for(bench.campaign, v)
     folder = new_campaign_dir(out, name)
+    write_json(folder / CAMPAIGN_FILE, snapshot(bench))
+    return _run_speeds(bench, folder, progress, on_run, spawn)
+
+
+def resume_campaign(
+    folder: Path,
+    *,
+    progress: TextIO | None = sys.stderr,
+    on_run: Callable[[RunResult], None] | None = None,
+    spawn: bool = False,
+) -> CampaignResult:
+    """Continue a campaign that was killed: finished runs (those with a result.json) stay as
+    they are; an unfinished run's folder is kept beside as ``<run>.interrupted``; the rest
+    runs as it would have."""
+    bench = load_snapshot(folder)
+    for v in bench.campaign.line_speeds_m_min:
+        profile_for(bench.campaign, v)
+    return _run_speeds(bench, folder, progress, on_run, spawn)
+
+
+def _run_speeds(
+    bench: BenchConfig,
+    folder: Path,
+    progress: TextIO | None,
+    on_run: Callable[[RunResult], None] | None,
+    spawn: bool,
+) -> CampaignResult:
+    speeds = bench.campaign.line_speeds_m_min
     runs: list[RunResult] = []
     rows: list[dict[str, Any]] = []
     show = _Progress(progress, len(speeds))
@@ -103,20 +136,18 @@ def run_campaign(
     try:
         with open_buses(bench) as (bus, local):
             for i, v in enumerate(speeds, start=1):
+                run_folder = folder / names[i - 1]
                 show.start(i, v)
-                run = run_one(
-                    bench,
-                    v,
-                    i,
-                    folder / names[i - 1],
-                    bus,
-                    local=local,
-                    on_cycle=show.cycle,
-                )
+                if (run_folder / RESULT_FILE).exists():
+                    run = load_finished_run(run_folder, i, v, bench)
+                    show.kept(run)
+                else:
+                    _set_aside(run_folder)
+                    run = run_one(bench, v, i, run_folder, bus, local=local, on_cycle=show.cycle)
+                    show.done(run)
                 runs.append(run)
                 rows.append(summary_row(run, bench))
                 recording.add_run(run)
-                show.done(run)
                 if on_run is not None:
                     on_run(run)
                 if run.interrupted:
@@ -125,6 +156,69 @@ def run_campaign(
         write_summary(folder, rows)
         recording.close()
     return CampaignResult(folder, runs, rows)
+
+
+def snapshot(bench: BenchConfig) -> dict[str, Any]:
+    """What --resume needs to run the rest exactly as the first start would have."""
+    return {
+        "bus": dataclasses.asdict(bench.bus),
+        "plant": {"path": str(bench.plant_path.resolve())},
+        "campaign": dataclasses.asdict(bench.campaign),
+        "source": str(bench.source),
+    }
+
+
+def load_snapshot(folder: Path) -> BenchConfig:
+    path = folder / CAMPAIGN_FILE
+    if not path.is_file():
+        raise RigError(f"{folder}: not a campaign folder (no {CAMPAIGN_FILE})")
+    try:
+        doc = json.loads(path.read_text())
+        table = {k: _drop_none(doc[k]) for k in ("bus", "plant", "campaign")}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise RigError(f"{path}: unreadable campaign snapshot: {exc}") from None
+    return dataclasses.replace(
+        from_table(BenchConfig, table, f"{path}:"), source=Path(doc.get("source", path))
+    )
+
+
+def _drop_none(table: Any) -> Any:
+    if isinstance(table, dict):
+        return {k: _drop_none(v) for k, v in table.items() if v is not None}
+    return table
+
+
+def _set_aside(run_folder: Path) -> None:
+    """A run killed before its result.json: keep its partial frames under another name."""
+    if not run_folder.exists():
+        return
+    for n in range(1, 1000):
+        target = run_folder.with_name(
+            f"{run_folder.name}.interrupted" + ("" if n == 1 else f"-{n}")
+        )
+        if not target.exists():
+            run_folder.rename(target)
+            return
+
+
+def load_finished_run(run_folder: Path, index: int, v: float, bench: BenchConfig) -> RunResult:
+    try:
+        doc = json.loads((run_folder / RESULT_FILE).read_text())
+        data = np.genfromtxt(run_folder / RECORD_FILE, delimiter=",", names=True, ndmin=1)
+    except (OSError, ValueError) as exc:
+        raise RigError(f"{run_folder}: unreadable finished run: {exc}") from None
+    record = (
+        (np.atleast_1d(data["t"]), np.atleast_1d(data["u"]), np.atleast_1d(data["y"]))
+        if data.size
+        else (np.empty(0), np.empty(0), np.empty(0))
+    )
+    outcome = Outcome(doc["status"], doc.get("reason", ""))
+    result = None
+    if outcome.status == "ok":
+        # The exact online model, from the frames (record.csv is rounded to 10 digits).
+        result, rec, _ = identify_path(run_folder, bench.campaign)
+        record = (rec.t_s, rec.u, rec.y)
+    return RunResult(index, v, run_folder, outcome, result, record, doc.get("frames", {}), [])
 
 
 def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
@@ -207,6 +301,10 @@ class _Progress:
             file=self.stream,
             flush=True,
         )
+
+    def kept(self, run: RunResult) -> None:
+        if self.stream is not None:
+            print(f"{self._label}: {run.outcome.status}, kept from before", file=self.stream)
 
     def done(self, run: RunResult) -> None:
         if self.stream is None:

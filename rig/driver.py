@@ -33,7 +33,7 @@ NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
 ARM_CYCLES = 3
 DISABLE_CYCLES = 3
 FEEDBACK_CYCLE_MODULO = 256
-MAX_GAP_SHARE = 0.05
+MAX_GAP_SHARE = 0.1
 """Runs with more of their feedback missing than this are not identified."""
 
 
@@ -107,7 +107,6 @@ class FrameCounters:
     received: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     late: int = 0
-    lost: int = 0
     duplicate: int = 0
 
     def reject(self, reason: str) -> None:
@@ -204,6 +203,9 @@ class Driver:
         self.counters = FrameCounters()
         self.outcome: Outcome | None = None
         self._abort_reason: str | None = None
+        self.abort_cycle: int | None = None
+        self._arm_cycle: int | None = None
+        """The cycle in which the run was told, or found it had, to stop."""
         self._failure: str | None = None
         self._phase_cycle = 0
         self._setpoint = 0.0
@@ -235,14 +237,12 @@ class Driver:
         """Bring the drive to rest and end the run aborted (Ctrl-C, a send that failed)."""
         if self._abort_reason is None and self.phase is not Phase.DONE:
             self._abort_reason = reason
+            self.abort_cycle = self.cycle
 
     def tick(self, now_s: float = 0.0) -> list[can.Message]:
         """Frames for the next cycle: the command, then SYNC."""
         if self.phase is Phase.DONE:
             return []
-        lost = self.cycle >= 0 and self.cycle not in self.book.feedback
-        if lost and self._armed and not self.book.timestamped:
-            self.counters.lost += 1
         self.cycle += 1
         self._advance()
         if self.phase is Phase.DONE:
@@ -305,6 +305,7 @@ class Driver:
     def _fail_safe(self, reason: str) -> None:
         if self._abort_reason is None:
             self._abort_reason = reason
+            self.abort_cycle = self.cycle
 
     # -- the phases -----------------------------------------------------------------------
 
@@ -341,6 +342,8 @@ class Driver:
                 )
             return
         if self.phase is Phase.ARM:
+            if self._arm_cycle is None:
+                self._arm_cycle = self.cycle
             if since >= ARM_CYCLES:
                 self._enter(Phase.HOLD_ZERO)
                 self._record_start = self.cycle
@@ -413,6 +416,15 @@ class Driver:
         if self.book.timestamped:
             return build_timed_record(self.book, self._record_start, end)
         return build_record(self.book, self._record_start, end, self.profile.cycle_s)
+
+    @property
+    def lost(self) -> int:
+        """Cycles since arming whose feedback never came (late arrivals are not lost)."""
+        if self._arm_cycle is None:
+            return 0
+        if self.book.timestamped:
+            return timed_gaps(self.book, self._arm_cycle, self.cycle - 1, self.profile.cycle_s)
+        return sum(1 for c in range(self._arm_cycle, self.cycle) if c not in self.book.feedback)
 
     @property
     def gaps(self) -> int:

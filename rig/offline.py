@@ -41,6 +41,8 @@ class OfflineRecord:
     y: np.ndarray
     commands: int
     feedback: int
+    damaged: str | None = None
+    """Why reading stopped early, when the log ends in damage (a killed writer)."""
 
 
 def find_log(folder: Path) -> Path:
@@ -72,10 +74,13 @@ def read_frames(
     operational = False
     armed = False
     n_cmd = n_fb = 0
+    damaged = None
+    # python-can's parsers meet damaged files with assorted exception types (struct.error,
+    # BLFParseError, ValueError, ...): any of them means "not readable", said in one line.
     try:
         reader = can.LogReader(str(path))
-    except (ValueError, OSError) as exc:
-        raise LogFileError(f"{path}: cannot read as a CAN log: {exc}") from None
+    except Exception as exc:
+        raise LogFileError(f"{path}: cannot read as a CAN log: {_text(exc)}") from None
     try:
         for frame in reader:
             cmd = codec.decode_command(frame)
@@ -92,8 +97,8 @@ def read_frames(
             elif isinstance(event, Feedback) and armed:
                 book.add(event, frame.timestamp)
                 n_fb += 1
-    except (ValueError, OSError, EOFError, IndexError, KeyError) as exc:
-        raise LogFileError(f"{path}: log file is damaged or truncated: {exc}") from None
+    except Exception as exc:
+        raise LogFileError(f"{path}: log file is damaged or truncated: {_text(exc)}") from None
     finally:
         stop = getattr(reader, "stop", None)
         if stop is not None:
@@ -108,7 +113,11 @@ def read_frames(
         t, u, y = build_timed_record(book, start, end)
     else:
         t, u, y = build_record(book, start, end, cycle_s)
-    return OfflineRecord(path, t, u, y, n_cmd, n_fb)
+    return OfflineRecord(path, t, u, y, n_cmd, n_fb, damaged)
+
+
+def _text(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def _unwrap_command(book: Book, echoed: int) -> int:
@@ -141,6 +150,7 @@ def identify_path(
     fallback: CampaignConfig,
     node_id: int | None = None,
     overrides: dict[str, Any] | None = None,
+    dbc: Path | None = None,
 ) -> tuple[IdentResult, OfflineRecord, CampaignConfig]:
     """Identify from a run folder or a log file; settings from the run, else ``fallback``,
     then ``overrides`` (CampaignConfig fields)."""
@@ -151,6 +161,7 @@ def identify_path(
         log, cfg = path, fallback
     if overrides:
         cfg = dataclasses.replace(cfg, **overrides)
-    codec = RigCodec(node_id=node_id if node_id is not None else cfg.node_id)
+    node = node_id if node_id is not None else cfg.node_id
+    codec = RigCodec(node_id=node) if dbc is None else RigCodec(node_id=node, dbc_path=dbc)
     rec = read_frames(log, codec, cfg.cycle_s, timestamped=cfg.clock == "free")
     return identify_record(rec.t_s, rec.u, rec.y, cfg), rec, cfg

@@ -7,7 +7,9 @@ aborted, with the reason.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,6 +21,7 @@ import ident
 from ident import IdentError, IdentResult
 from rig.config import BenchConfig, CampaignConfig
 from rig.driver import MAX_GAP_SHARE, Driver, Outcome, Profile
+from rig.framelog import FrameLog
 from rig.loop import LocalDrive, SendError, run_lockstep, run_realtime
 from rig.protocol import RigCodec
 from rig.storage import versions, write_json, write_record_csv
@@ -82,6 +85,7 @@ def run_one(
     *,
     local: LocalDrive | None = None,
     on_cycle: Any = None,
+    frame_log: Callable[[Path], FrameLog] = FrameLog,
 ) -> RunResult:
     cfg = bench.campaign
     profile = profile_for(cfg, line_speed_m_min)  # refused before any frame is sent
@@ -103,7 +107,14 @@ def run_one(
         boot_timeout_s=cfg.boot_timeout_s,
         timestamped=cfg.clock == "free",
     )
-    writer = can.Logger(str(folder / f"frames{cfg.frames_suffix}"))
+    writer = frame_log(folder / f"frames{cfg.frames_suffix}")
+
+    def cycle_hook(d: Driver) -> None:
+        if writer.error is not None:
+            d.abort(f"{writer.error}; logging stopped")
+        if on_cycle is not None:
+            on_cycle(d)
+
     periods: list[float] = []
     interrupted = False
     try:
@@ -118,11 +129,11 @@ def run_one(
                         writer,
                         local=local,
                         feedback_timeout_s=cfg.feedback_timeout_s,
-                        on_cycle=on_cycle,
+                        on_cycle=cycle_hook,
                     )
                 else:
                     periods += run_realtime(
-                        driver, bus, writer, local=local, on_cycle=on_cycle
+                        driver, bus, writer, local=local, on_cycle=cycle_hook
                     ).periods_s
                 break
             except KeyboardInterrupt:
@@ -130,8 +141,13 @@ def run_one(
                 interrupted = True
                 driver.abort("interrupted (Ctrl-C)")
             except SendError as exc:
+                # Nothing more can be commanded: one last try to disable, then the drive's
+                # own command timeout takes it to rest.
+                _last_disable(bus, codec, driver)
                 driver.abort(str(exc))
-                driver.outcome = Outcome("aborted", str(exc))
+                driver.outcome = Outcome(
+                    "aborted", f"{exc}; the drive's command timeout brings it to rest"
+                )
                 break
     finally:
         writer.stop()
@@ -150,11 +166,24 @@ def run_one(
                 result_ident = identify_record(t, u, y, cfg)
             except IdentError as exc:
                 outcome = Outcome("failed", f"identification: {exc}")
-    counters = dataclasses.asdict(driver.counters) | {"gaps": driver.gaps}
+    counters = dataclasses.asdict(driver.counters) | {
+        "lost": driver.lost,
+        "gaps": driver.gaps,
+        "record_cycles": driver.record_cycles,
+        "last_feedback_cycle": driver.book.last_valid,
+        "aborted_at_cycle": driver.abort_cycle,
+        "log_written": writer.written,
+        "log_error": writer.error,
+    }
     run = RunResult(index, line_speed_m_min, folder, outcome, result_ident, (t, u, y), counters,
                     periods, interrupted)  # fmt: skip
     write_run_files(run, bench, profile)
     return run
+
+
+def _last_disable(bus: can.BusABC, codec: RigCodec, driver: Driver) -> None:
+    with contextlib.suppress(can.CanError):
+        bus.send(codec.command(0.0, False, driver.cycle + 1))
 
 
 def write_run_files(run: RunResult, bench: BenchConfig, profile: Profile) -> None:

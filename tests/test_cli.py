@@ -149,3 +149,15 @@ def test_python_m_plant_sim_is_the_same_command() -> None:
     assert done.stderr.strip() == (
         "error: options: faults.drop_probability: -1.0 is outside the allowed range [0, 1]"
     )
+
+
+def test_an_unexpected_exception_is_still_one_line(monkeypatch, capsys) -> None:
+    import rig.cli.identify as identify_cmd
+
+    def broken(args):
+        raise KeyError("boom")
+
+    monkeypatch.setattr(identify_cmd, "run", broken)  # main builds its parser afresh
+    assert main(["identify", "x.csv"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: internal error KeyError") and err.count("\n") == 1

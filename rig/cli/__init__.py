@@ -52,8 +52,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         if args.debug:
             raise
-        print("error: interrupted", file=sys.stderr)
+        print("error: interrupted; the drive was brought to rest first", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Exception as exc:  # a bug: still one line, and what to run to see more
+        if args.debug:
+            raise
+        print(
+            f"error: internal error {type(exc).__name__}: {_one_line(exc)} "
+            "(run with --debug for the traceback, and please report it)",
+            file=sys.stderr,
+        )
+        return EXIT_RUN_FAILED
 
 
 def _one_line(exc: BaseException) -> str:

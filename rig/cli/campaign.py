@@ -11,8 +11,15 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from rig.campaign import format_summary, run_campaign
+from rig.campaign import (
+    CampaignResult,
+    format_summary,
+    load_snapshot,
+    resume_campaign,
+    run_campaign,
+)
 from rig.config import BenchConfig, PlantRef, load_bench
+from rig.errors import RigError
 
 EXIT_OK, EXIT_RUN_FAILED = 0, 1
 
@@ -40,6 +47,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     _common(p)
     p.add_argument(
+        "--resume",
+        type=Path,
+        metavar="FOLDER",
+        help="continue a killed campaign from its first unfinished run",
+    )
+    p.add_argument(
         "--line-speeds",
         type=float,
         nargs="+",
@@ -66,6 +79,23 @@ def _bench(args: argparse.Namespace) -> BenchConfig:
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
+    if args.resume is not None:
+        given = [
+            o
+            for o, v in (
+                ("CONFIG", args.config),
+                ("--plant", args.plant),
+                ("--line-speeds", args.line_speeds),
+                ("--name", args.name),
+            )
+            if v
+        ]
+        if given:
+            raise RigError(f"--resume continues the campaign as it was: drop {', '.join(given)}")
+        result = resume_campaign(
+            args.resume, progress=None if args.quiet else sys.stderr, spawn=args.spawn
+        )
+        return _report(result, load_snapshot(args.resume))
     speeds = tuple(args.line_speeds) if args.line_speeds else None
     return _execute(args, speeds)
 
@@ -86,6 +116,10 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
         progress=None if args.quiet else sys.stderr,
         spawn=args.spawn,
     )
+    return _report(result, bench)
+
+
+def _report(result: CampaignResult, bench: BenchConfig) -> int:
     print(format_summary(result.rows, bench.campaign.design_t_eq_s))
     print(f"campaign folder: {result.folder}")
     return EXIT_OK if result.all_ok else EXIT_RUN_FAILED

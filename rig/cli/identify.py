@@ -77,6 +77,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="bench config for a bare log's settings (default configs/bench.toml)",
     )
     frames.add_argument("--node-id", type=int, help="the drive's node id (default: the run's)")
+    frames.add_argument("--dbc", type=Path, help="the protocol (default configs/drive.dbc)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
 
@@ -121,8 +122,14 @@ def _run_frames(args: argparse.Namespace) -> int:
         for k, v in (("max_order", args.max_order), ("tail_tolerance", args.tail_tolerance))
         if v is not None
     }
-    result, rec, _ = identify_path(args.file, fallback, args.node_id, overrides)
+    result, rec, _ = identify_path(args.file, fallback, args.node_id, overrides, dbc=args.dbc)
     source = f"{rec.source} ({rec.commands} commands, {rec.feedback} feedback frames)"
+    if rec.damaged:
+        print(
+            f"warning: {rec.source} ends damaged ({rec.damaged}); identified from the "
+            f"{rec.commands + rec.feedback} frames before it",
+            file=sys.stderr,
+        )
     if args.json:
         json.dump({"file": str(rec.source), **result.as_dict()}, sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -1,0 +1,53 @@
+"""The frame log: a python-can writer chosen by suffix, flushed as frames flow, never fatal.
+
+A writer that fails (disk full) must not stop the run mid-ramp: the error is kept, logging
+stops, and the loop aborts the run through the safe ramp-down. Flushing every
+``FLUSH_EVERY`` frames (and BLF containers of 2 KB) keeps all but the last few dozen frames
+readable even if the process is killed outright.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+from typing import Any
+
+import can
+
+FLUSH_EVERY = 40
+BLF_CONTAINER_BYTES = 2048
+
+
+class FrameLog:
+    def __init__(self, path: Path) -> None:
+        options: dict[str, Any] = {}
+        if path.suffix.lower() == ".blf":
+            options["max_container_size"] = BLF_CONTAINER_BYTES
+        self.path = path
+        self.writer = can.Logger(str(path), **options)
+        self.error: str | None = None
+        self.written = 0
+
+    def __call__(self, frame: can.Message) -> None:
+        if self.error is not None:
+            return
+        if isinstance(frame.channel, str):
+            # BLF keeps channel numbers only, taken from the digits of a name: a virtual
+            # channel "bench_20261214" would overflow the field. One bus per log anyway.
+            frame.channel = None
+        try:
+            self.writer(frame)
+            self.written += 1
+            if self.written % FLUSH_EVERY == 0:
+                file = getattr(self.writer, "file", None)
+                if file is not None:
+                    file.flush()
+        except (OSError, ValueError, struct.error) as exc:
+            self.error = f"frame log {self.path.name}: {' '.join(str(exc).split())}"
+
+    def stop(self) -> None:
+        try:
+            self.writer.stop()
+        except (OSError, ValueError) as exc:
+            if self.error is None:
+                self.error = f"frame log {self.path.name}: {' '.join(str(exc).split())}"

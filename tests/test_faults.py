@@ -1,0 +1,228 @@
+"""Faults, safety and bad input: no data lost, no drive left moving, never a traceback."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import ident
+from ident import IdentError
+from rig.cli import main
+from rig.faultmatrix import CASES, FaultCase, run_case
+
+ROOT = Path(__file__).parent.parent
+_channels = itertools.count()
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
+def test_fault_matrix(case: FaultCase, tmp_path: Path) -> None:
+    row = run_case(case, tmp_path, channel=f"test_faults_{next(_channels)}")
+    assert row.held, row.why
+    assert row.drive == "at rest, disabled"
+    assert row.frames_kept == row.frames_logged
+
+
+# -- SIGKILL in the middle of a campaign, then --resume --------------------------------------
+
+
+def _bench_file(tmp_path: Path) -> Path:
+    plant = tmp_path / "plant.toml"
+    plant.write_text('kind = "linear"\na = [1.0, 0.2, 0.01]\n')
+    bench = tmp_path / "bench.toml"
+    bench.write_text(
+        '[bus]\ninterface = "virtual"\nchannel = "test_sigkill"\n'
+        f'[plant]\npath = "{plant}"\n'
+        "[campaign]\nline_speeds_m_min = [30.0, 45.0, 60.0]\nclock = 'realtime'\n"
+        "hold_before_s = 0.2\nmin_record_s = 1.5\n"
+    )
+    return bench
+
+
+def _rig(*args: str) -> list[str]:
+    return [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())", *args]
+
+
+def test_sigkill_then_resume_keeps_finished_runs(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        _rig("campaign", str(_bench_file(tmp_path)), "--out", str(out), "--name", "c"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    folder = out / "c"
+    first = folder / "01_30mpm" / "result.json"
+    deadline = time.monotonic() + 60
+    while not first.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert first.exists(), "the first run did not finish"
+    time.sleep(1.0)  # well into the second run (realtime: about 3 s per run)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    killed = folder / "02_45mpm"
+    assert not (killed / "result.json").exists()
+    before = first.read_bytes(), first.stat().st_mtime_ns
+    partial = _frames(killed / "frames.blf")
+    assert partial > 100  # what was received before the kill is readable
+
+    done = subprocess.run(
+        _rig("campaign", "--resume", str(folder), "--quiet"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert (first.read_bytes(), first.stat().st_mtime_ns) == before  # untouched
+    assert _frames(folder / "02_45mpm.interrupted" / "frames.blf") == partial
+    summary = json.loads((folder / "summary.json").read_text())["runs"]
+    assert [(r["line_speed_m_min"], r["status"]) for r in summary] == [
+        (30.0, "ok"),
+        (45.0, "ok"),
+        (60.0, "ok"),
+    ]
+
+
+def _frames(path: Path) -> int:
+    import can
+
+    with can.LogReader(str(path)) as reader:
+        return sum(1 for _ in reader)
+
+
+def test_resume_refuses_what_is_not_a_campaign(tmp_path: Path, capsys) -> None:
+    assert main(["campaign", "--resume", str(tmp_path)]) == 2
+    assert "not a campaign folder" in capsys.readouterr().err
+    assert main(["campaign", "cfg.toml", "--resume", str(tmp_path)]) == 2
+    assert "drop CONFIG" in capsys.readouterr().err
+
+
+# -- ident on arbitrary records: a result or a typed error, nothing else --------------------
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+anything = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@st.composite
+def records(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = draw(st.integers(min_value=0, max_value=400))
+    kind = draw(st.sampled_from(["ramp", "random", "constant", "huge", "reversed"]))
+    values = anything if draw(st.booleans()) else finite
+    if kind == "random":
+        t = np.asarray(draw(st.lists(values, min_size=n, max_size=n)), dtype=float)
+        u = np.asarray(draw(st.lists(values, min_size=n, max_size=n)), dtype=float)
+        y = np.asarray(draw(st.lists(values, min_size=n, max_size=n)), dtype=float)
+        return t, u, y
+    dt = draw(st.floats(min_value=1e-6, max_value=10.0))
+    scale = draw(st.sampled_from([1.0, 1e-300, 1e300, -1.0]))
+    tau = draw(st.floats(min_value=1e-3, max_value=1e3))
+    with np.errstate(all="ignore"):  # the generator may overflow: inf is a fair input too
+        t = np.arange(n) * dt
+        u = scale * np.clip(t / max(t[-1] / 4, 1e-12), 0, 1) if n else t
+        y = u * (1 - np.exp(-t / tau)) if kind != "constant" else np.full(n, 2.0)
+        if kind == "reversed":
+            t = t[::-1].copy()
+        if kind == "huge":
+            y = y * 1e308
+    return t, u, y
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(records())
+def test_ident_ends_in_a_result_or_a_typed_error(rec) -> None:
+    t, u, y = rec
+    try:
+        result = ident.identify(ident.Record(t, u, y))
+    except IdentError as exc:
+        assert str(exc) and "\n" not in str(exc)
+        return
+    assert all(np.isfinite(result.model.a))
+    assert result.model.is_stable()
+
+
+# -- bad log files for rig identify -------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def good_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("good")
+    plant = out / "plant.toml"
+    plant.write_text('kind = "linear"\na = [1.0, 0.2, 0.01]\n')
+    assert main(["run", "--line-speed", "30", "--plant", str(plant), "--out", str(out),
+                 "--name", "c", "--quiet"]) == 0  # fmt: skip
+    return out / "c" / "01_30mpm"
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda run, p: p.write_bytes(b""), "no ramp run|cannot read|damaged"),
+        (
+            lambda run, p: p.write_bytes((run / "frames.blf").read_bytes()[:300]),
+            "no ramp run|damaged",
+        ),
+        (lambda run, p: p.write_bytes(os.urandom(5000)), "damaged|cannot read|no ramp run"),
+    ],
+    ids=["empty", "truncated", "garbage"],
+)
+def test_damaged_logs_are_one_line_errors(good_run: Path, tmp_path: Path, capsys, make, message):
+    log = tmp_path / "frames.blf"
+    make(good_run, log)
+    assert main(["identify", str(log)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+    import re
+
+    assert re.search(message, err), err
+
+
+def test_a_truncated_log_still_identifies_when_the_run_is_in_it(good_run: Path, tmp_path: Path):
+    """Cut after most of the run: what is there is read (the record just ends earlier)."""
+    text = (good_run / "frames.blf").read_bytes()
+    log = tmp_path / "frames.blf"
+    log.write_bytes(text[: int(len(text) * 0.9)])
+    code = main(["identify", str(log), "--tail-tolerance", "0.5"])
+    assert code in (0, 2)  # identified, or a one-line error: never a traceback
+
+
+def test_wrong_dbc_and_another_node(good_run: Path, tmp_path: Path, capsys) -> None:
+    dbc = tmp_path / "other.dbc"
+    dbc.write_text(
+        'VERSION ""\n\nBU_: A\n\nBO_ 16 Other: 1 A\n SG_ X : 0|8@1+ (1,0) [0|255] "" A\n'
+    )
+    assert main(["identify", str(good_run / "frames.blf"), "--dbc", str(dbc)]) == 2
+    assert "not the drive's DBC" in capsys.readouterr().err
+    assert main(["identify", str(good_run / "frames.blf"), "--node-id", "7"]) == 2
+    assert "no ramp run of node 7" in capsys.readouterr().err
+
+
+# -- security ----------------------------------------------------------------------------
+
+
+def test_names_never_escape_the_output_folder(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    plant = tmp_path / "plant.toml"
+    plant.write_text('kind = "linear"\na = [1.0, 0.2, 0.01]\n')
+    argv = ["run", "--line-speed", "30", "--plant", str(plant), "--out", str(out), "--quiet"]
+    assert main([*argv, "--name", "../../escape"]) == 0
+    made = [p for p in tmp_path.rglob("result.json")]
+    assert made and all(out in p.parents for p in made)
+    assert not (tmp_path.parent / "escape").exists()
+
+
+def test_no_pickle_or_eval_in_the_code() -> None:
+    for path in itertools.chain(
+        *(ROOT.joinpath(p).rglob("*.py") for p in ("ident", "rig", "plant_sim"))
+    ):
+        text = path.read_text()
+        for word in ("import pickle", "eval(", "exec("):
+            assert word not in text, f"{path}: {word}"
