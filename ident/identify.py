@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from ident import moments as mom
+from ident import refine as ref
 from ident.errors import IdentError, ModelError, NotSettledError, OutputError, RecordError
 from ident.fit import Fit, fit_metrics
 from ident.inputs import InputFacts, InputKind, analyse_input, from_ramp
@@ -22,6 +23,11 @@ from ident.model import AllPoleModel
 from ident.order import DEFAULT_THRESHOLD, NO_NOISE, NoiseFloor, choose_order, significance
 from ident.record import Record
 
+METHODS = ("refined", "moments")
+EXTRAPOLATE_LIMIT = 0.1
+"""The refined method accepts a tail that changes the moment coefficients by up to this."""
+DELAY_BIC_MARGIN = 10.0
+"""A dead time is kept only when it lowers BIC by this much (strong evidence)."""
 MAX_ORDER_LIMIT = 6
 """Beyond this the t^k/k! weights turn the moments into noise for any real record."""
 
@@ -72,6 +78,41 @@ class Rung:
     stable: bool
     fit: Fit | None
     """None when the model is unstable: its response is not a fit to anything."""
+    refined_a: tuple[float, ...] | None = None
+    """The output-error refinement of this order (method "refined")."""
+    refined_fit: Fit | None = None
+    aic: float | None = None
+    bic: float | None = None
+    """Information criteria of the refined fit; the refined method takes the lowest BIC."""
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Standard errors from the refined fit's covariance (delta method for K, T_eq, wn,
+    zeta); a 95% interval is the estimate +- 1.96 standard errors."""
+
+    a_std: tuple[float, ...]
+    K_std: float
+    t_eq_std_s: float
+    """Of the equivalent lag a_1/a_0 + Td."""
+    wn_std_rad_s: float | None
+    zeta_std: float | None
+    delay_std_s: float | None
+    covariance: np.ndarray
+
+    Z95 = 1.96
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "a_std": list(self.a_std),
+            "gain_std": self.K_std,
+            "t_eq_std_s": self.t_eq_std_s,
+            "wn_std": self.wn_std_rad_s,
+            "zeta_std": self.zeta_std,
+            "delay_std_s": self.delay_std_s,
+            "z95": self.Z95,
+            "covariance": self.covariance.tolist(),
+        }
 
 
 @dataclass(frozen=True)
@@ -89,6 +130,16 @@ class IdentResult:
     y: np.ndarray
     """Response minus its offset."""
     y_model: np.ndarray
+    method: str = "moments"
+    """"moments" (the paper's) or "refined" (output error from the moment start)."""
+    delay_s: float = 0.0
+    """Dead time Td of the model W(s) e^(-s Td); 0 unless the refinement found one."""
+    uncertainty: Uncertainty | None = None
+
+    @property
+    def lag_s(self) -> float:
+        """Equivalent lag of W(s) e^(-s Td) behind K x(t) on a steady ramp: a_1/a_0 + Td."""
+        return self.model.t_eq_s + self.delay_s
 
     @property
     def order(self) -> int:
@@ -130,9 +181,19 @@ class IdentResult:
                     "significance": r.significance,
                     "stable": r.stable,
                     "fit_percent": None if r.fit is None else r.fit.fit_percent,
+                    "refined_a": None if r.refined_a is None else list(r.refined_a),
+                    "refined_fit_percent": None
+                    if r.refined_fit is None
+                    else r.refined_fit.fit_percent,
+                    "aic": r.aic,
+                    "bic": r.bic,
                 }
                 for r in self.ladder
             ],
+            "method": self.method,
+            "delay_s": self.delay_s,
+            "lag_s": self.lag_s,
+            "uncertainty": None if self.uncertainty is None else self.uncertainty.as_dict(),
             "warnings": list(self.warnings),
         }
 
@@ -146,9 +207,17 @@ def identify(
     tail_window_s: float | None = None,
     tail_tolerance: float = DEFAULT_TAIL_TOLERANCE,
     estimate_required_length: bool = True,
+    method: str = "refined",
 ) -> IdentResult:
-    """Identify W(s) = 1/(a_n s^n + ... + a_0) from ``record`` (``_identify`` has the
-    details); floating-point overflow on extreme records ends in a ``RecordError``."""
+    """Identify W(s) e^(-s Td) = e^(-s Td) / (a_n s^n + ... + a_0) from ``record``.
+
+    ``method="moments"``: the paper's moment method alone. ``"refined"`` (default): the
+    moment estimate refined by output error for every order of the ladder, the order with
+    the lowest BIC, a dead time kept when BIC supports it, and the covariance; if the
+    refinement fails, the moment estimate with a warning. ``_identify`` has the details;
+    floating-point overflow on extreme records ends in a ``RecordError``."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     with np.errstate(over="raise", invalid="raise"):
         try:
             return _identify(
@@ -159,6 +228,7 @@ def identify(
                 tail_window_s=tail_window_s,
                 tail_tolerance=tail_tolerance,
                 estimate_required_length=estimate_required_length,
+                method=method,
             )
         except FloatingPointError as exc:
             raise RecordError(
@@ -176,6 +246,7 @@ def _identify(
     tail_window_s: float | None = None,
     tail_tolerance: float = DEFAULT_TAIL_TOLERANCE,
     estimate_required_length: bool = True,
+    method: str = "refined",
 ) -> IdentResult:
     """Identify W(s) = 1/(a_n s^n + ... + a_0) from ``record`` by the paper's moment method.
 
@@ -266,16 +337,36 @@ def _identify(
     rungs = [_rung(a_all, n, t, u_model, ys, j0) for n in range(1, max_order + 2)]
     ladder = tuple(rungs[:max_order])
     noise = _noise_floor(noise_rms, int(np.count_nonzero(pre)), ys)
-    chosen = _choose(rungs, order, order_threshold, warnings, noise)
+    try:
+        chosen = _choose(rungs, order, order_threshold, warnings, noise)
+    except ModelError:
+        if method != "refined" or order is None:
+            raise
+        # The refinement reaches a fixed order from the stable rungs below it.
+        chosen = _choose(rungs, None, order_threshold, warnings, noise)
     model = AllPoleModel(chosen.a)
     assert chosen.fit is not None
     y_model = model.simulate(t, u_model)[j0:]
 
     tail_ts = slice(tail.start - j0, None)
+    # Whether the record has settled is the record's property: for the refined method it is
+    # judged on the rule's moment model, whatever order is asked for in the end.
+    judge, y_judge = model, y_model
+    if method == "refined" and order is not None:
+        ruled = _choose(rungs, None, order_threshold, [], noise)
+        judge = AllPoleModel(ruled.a)
+        y_judge = judge.simulate(t, u_model)[j0:]
     remainder, a_uncut = _tail_remainder(
-        model, m, p, x_final, y_final, ts, weights, y_model, tail_ts
+        judge, m, p, x_final, y_final, ts, weights, y_judge, tail_ts
     )
-    if remainder > tail_tolerance:
+    extrapolate = method == "refined" and remainder <= EXTRAPOLATE_LIMIT
+    if remainder > tail_tolerance and extrapolate:
+        warnings.append(
+            f"the record ends before the response has quite settled (the cut-off tail changes "
+            f"the moment coefficients by {100 * remainder:.2g}%); the refined fit extrapolates "
+            "the tail through the model"
+        )
+    elif remainder > tail_tolerance:
         # The uncut coefficients describe the slower tail better than the cut ones.
         try:
             ahead = AllPoleModel(tuple(a_uncut))
@@ -307,9 +398,15 @@ def _identify(
         samples=len(record),
         resampled=record.resampled,
     )
+    fit = chosen.fit
+    delay_s, uncertainty = 0.0, None
+    if method == "refined":
+        refined = _refine_ladder(rungs[:max_order], chosen, order, h, u_model, ys, j0, warnings)
+        if refined is not None:
+            ladder, model, delay_s, fit, y_model, uncertainty = refined
     return IdentResult(
         model=model,
-        fit=chosen.fit,
+        fit=fit,
         ladder=ladder,
         order_threshold=order_threshold,
         facts=facts,
@@ -318,7 +415,97 @@ def _identify(
         u=u_model[j0:],
         y=ys,
         y_model=y_model,
+        method=method,
+        delay_s=delay_s,
+        uncertainty=uncertainty,
     )
+
+
+def _refine_ladder(
+    rungs: list[Rung],
+    moment_choice: Rung,
+    order: int | None,
+    h: float,
+    u_model: np.ndarray,
+    ys: np.ndarray,
+    j0: int,
+    warnings: list[str],
+) -> tuple[tuple[Rung, ...], AllPoleModel, float, Fit, np.ndarray, Uncertainty] | None:
+    """Refine every order from its moment rung (an unstable rung starts from the order
+    below with a fast pole added), take the lowest BIC (or the fixed order), then try a dead
+    time. None, with a warning, if the refinement fails: the moment result stands."""
+    try:
+        results: dict[int, ref.Refined] = {}
+        previous: tuple[float, ...] | None = None
+        for rung in rungs:
+            start = rung.a if rung.stable else _pad(previous, h)
+            if start is None:
+                continue
+            try:
+                results[rung.order] = ref.refine(start, h, u_model, ys, j0)
+            except (FloatingPointError, np.linalg.LinAlgError):
+                continue  # over-parameterised for these data: this order is out
+            previous = results[rung.order].a
+        if not results:
+            raise ValueError("no stable starting point")
+        if order is not None:
+            n = order
+            if n not in results:
+                raise ValueError(f"order {n} could not be refined")
+        else:
+            n = min(results, key=lambda k: results[k].criteria()[1])
+        best = results[n]
+        with_delay = ref.refine(best.a, h, u_model, ys, j0, delay=True, delay_start_s=h)
+        if with_delay.delay_s > 0 and (
+            with_delay.criteria()[1] < best.criteria()[1] - DELAY_BIC_MARGIN
+        ):
+            best = with_delay
+    except (FloatingPointError, np.linalg.LinAlgError, ValueError, ModelError) as exc:
+        warnings.append(
+            f"the output-error refinement failed ({exc}); the moment estimate is reported"
+        )
+        return None
+    if not best.converged:
+        warnings.append("the output-error refinement stopped before converging")
+    model = AllPoleModel(best.a)
+    u_d = ref.delayed(u_model, h, best.delay_s)
+    y_model = model.simulate(np.arange(u_model.size) * h, u_d)[j0:]
+    fit = fit_metrics(ys, y_model)
+    ladder = []
+    for rung in rungs:
+        r = results.get(rung.order)
+        if r is None:
+            ladder.append(rung)
+            continue
+        y_r = AllPoleModel(r.a).simulate(np.arange(u_model.size) * h, u_model)[j0:]
+        aic, bic = r.criteria()
+        ladder.append(replace(rung, refined_a=r.a, refined_fit=fit_metrics(ys, y_r),
+                              aic=aic, bic=bic))  # fmt: skip
+    std = np.sqrt(np.maximum(np.diag(best.covariance), 0.0))
+    derived = ref.derived_std(best.a, best.covariance)
+    uncertainty = Uncertainty(
+        a_std=tuple(float(v) for v in std[: len(best.a)]),
+        K_std=float(derived["K"] or 0.0),
+        t_eq_std_s=float(derived["T_eq_s"] or 0.0),
+        wn_std_rad_s=derived["wn_rad_s"],
+        zeta_std=derived["zeta"],
+        delay_std_s=float(std[-1]) if best.has_delay else None,
+        covariance=best.covariance,
+    )
+    if moment_choice.order != n and order is None:
+        warnings.append(
+            f"the paper's rule on the moment ladder picks order {moment_choice.order}; "
+            f"the refined fits' BIC picks order {n}"
+        )
+    return tuple(ladder), model, best.delay_s, fit, y_model, uncertainty
+
+
+def _pad(a: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:
+    """One order more: a pole well above the sampling rate's reach, so the response hardly
+    changes and Gauss-Newton can move it where the data want."""
+    if a is None:
+        return None
+    return (*a, a[-1] * h)
 
 
 def _check_int(name: str, value: object, lo: int, hi: int) -> int:

@@ -101,15 +101,26 @@ class AllPoleModel:
 
 
 def simulate_foh(a: tuple[float, ...], h: float, u: np.ndarray) -> np.ndarray:
-    """Exact discretisation of 1/A(s) for a piecewise-linear input, from rest.
+    """Response of 1/A(s) to the piecewise-linear input ``u``, from rest (the first of
+    ``simulate_foh_states``)."""
+    return simulate_foh_states(a, h, u, states=1)[0]
+
+
+def simulate_foh_states(
+    a: tuple[float, ...] | np.ndarray, h: float, u: np.ndarray, states: int | None = None
+) -> np.ndarray:
+    """Exact discretisation of 1/A(s) for a piecewise-linear input, from rest: the first
+    ``states`` companion states (y, y', ..., y^(n-1)), one row each.
 
     With the companion state z and F = [[A, B, 0], [0, 0, 1], [0, 0, 0]], expm(F h) gives
     z_{k+1} = Phi z_k + G1 u_k + G2 (u_{k+1} - u_k). In the complex Schur basis of Phi the
     recursion is triangular: n first-order ``lfilter`` runs, each well conditioned, where one
     polynomial filter of order 4 with poles clustered near z = 1 (fast sampling, repeated
-    poles) would lose most of its digits.
+    poles) would lose most of its digits. The derivatives s^i y are what the refinement's
+    sensitivities need (``ident.refine``).
     """
     n = len(a) - 1
+    k = n if states is None else states
     an = a[-1]
     F = np.zeros((n + 2, n + 2))
     F[: n - 1, 1:n] = np.eye(n - 1) * h
@@ -131,7 +142,10 @@ def simulate_foh(a: tuple[float, ...], h: float, u: np.ndarray) -> np.ndarray:
         for j in range(i + 1, n):
             drive = drive + T[i, j] * xi[j]
         xi[i] = lfilter([0.0, 1.0], [1.0, -T[i, i]], drive, zi=[x0[i]])[0]
-    y = q[0] * u
-    for j in range(n):
-        y = y + (U[0, j] * xi[j]).real
-    return y
+    out = np.empty((k, u.size))
+    for r in range(k):
+        z = q[r] * u
+        for j in range(n):
+            z = z + (U[r, j] * xi[j]).real
+        out[r] = z
+    return out

@@ -235,9 +235,19 @@ def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
         "K": model.gain if model else None,
         "wn_rad_s": model.wn_rad_s if model else None,
         "zeta": model.zeta if model else None,
-        "T_eq_s": model.t_eq_s if model else None,
+        "T_eq_s": run.ident.lag_s if run.ident else None,
         "fit_percent": run.ident.fit.fit_percent if run.ident else None,
-        "dL_mm": 1e3 * run.setpoint_m_s * (model.t_eq_s - design) if model else None,
+        "dL_mm": 1e3 * run.setpoint_m_s * (run.ident.lag_s - design) if run.ident else None,
+        "Td_s": run.ident.delay_s if run.ident else None,
+        "method": run.ident.method if run.ident else None,
+    }
+    unc = run.ident.uncertainty if run.ident else None
+    row |= {
+        "K_std": unc.K_std if unc else None,
+        "wn_std_rad_s": unc.wn_std_rad_s if unc else None,
+        "zeta_std": unc.zeta_std if unc else None,
+        "T_eq_std_s": unc.t_eq_std_s if unc else None,
+        "Td_std_s": unc.delay_std_s if unc else None,
     }
     for i in range(bench.campaign.max_order + 1):
         row[f"a{i}"] = model.a[i] if model and i < len(model.a) else None
@@ -251,25 +261,35 @@ def write_summary(folder: Path, rows: list[dict[str, Any]]) -> None:
 
 def format_summary(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
     head = (
-        f"{'v_line m/min':>12} {'status':<8} {'n':>2} {'K':>7} {'wn rad/s':>9} {'zeta':>6} "
-        f"{'T_eq s':>7} {'fit %':>6} {'dL mm':>7}"
+        f"{'v_line m/min':>12} {'status':<8} {'n':>2} {'K':>7} {'wn rad/s':>15} "
+        f"{'zeta':>13} {'Td ms':>6} {'T_eq s':>7} {'fit %':>6} {'dL mm':>7}"
     )
     lines = [head]
     for r in rows:
         if r["order"] is None:
             lines.append(f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['reason']}")
             continue
-        wn = "-" if r["wn_rad_s"] is None else f"{r['wn_rad_s']:.3f}"
-        zeta = "-" if r["zeta"] is None else f"{r['zeta']:.3f}"
+        wn = _pm(r["wn_rad_s"], r.get("wn_std_rad_s"), 3)
+        zeta = _pm(r["zeta"], r.get("zeta_std"), 3)
+        td = "-" if not r.get("Td_s") else f"{1e3 * r['Td_s']:.1f}"
         lines.append(
             f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['order']:>2} {r['K']:>7.4f} "
-            f"{wn:>9} {zeta:>6} {r['T_eq_s']:>7.4f} {r['fit_percent']:>6.2f} "
+            f"{wn:>15} {zeta:>13} {td:>6} {r['T_eq_s']:>7.4f} {r['fit_percent']:>6.2f} "
             f"{r['dL_mm']:>7.2f}"
         )
     lines.append(
         f"dL: cut-length error v_line (T_eq - T_eq_design), T_eq_design {design_t_eq_s:.4f} s"
     )
     return "\n".join(lines)
+
+
+def _pm(value: float | None, std: float | None, digits: int) -> str:
+    """value +- 1.96 std (the 95% interval), or the value alone."""
+    if value is None:
+        return "-"
+    if std is None:
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f}+-{1.96 * std:.{digits}f}"
 
 
 class _Progress:

@@ -78,6 +78,12 @@ class CampaignConfig:
     node_id: int = bounded(1, min=1, max=127)
     frames_suffix: str = ".blf"
     max_order: int = bounded(4, min=1, max=6)
+    method: Literal["refined", "moments"] = "refined"
+    """refined: output error from the moment start, with covariance and dead time;
+    moments: the paper's method alone."""
+    order: int | None = bounded(2, min=1, max=6)
+    """The order identified: 2 by default, as the flying saw's controller is designed on a
+    2nd-order model (paper eqs. 40-41); omit it to let the ladder choose."""
     tail_tolerance: float = bounded(1e-3, min=1e-9, max=1.0)
     design_wn_rad_s: float = bounded(12.55, min=1e-3, max=1e5)
     """The flying saw's design pair (paper eq. 41): T_eq_design = 2 zeta / wn."""
@@ -100,6 +106,8 @@ class CampaignConfig:
                 f"campaign.frames_suffix: {self.frames_suffix!r} is not one of "
                 + ", ".join(LOG_SUFFIXES)
             )
+        if self.order is not None and self.order > self.max_order:
+            raise ConfigError(f"campaign.order: {self.order} is above max_order = {self.max_order}")
         if self.min_record_s > self.max_record_s:
             raise ConfigError("campaign.min_record_s: larger than max_record_s")
 

@@ -67,12 +67,15 @@ def identify_record(
     t_s: np.ndarray, u: np.ndarray, y: np.ndarray, cfg: CampaignConfig, *, quick: bool = False
 ) -> IdentResult:
     """The one identification both the campaign and ``rig identify`` use; ``quick`` for the
-    settling check while recording (no required-length estimate on failure)."""
+    settling check while recording: the moment method's strict truncation condition, no
+    required-length estimate on failure."""
     return ident.identify(
         ident.Record(t_s, u, y),
+        order=None if quick else cfg.order,
         max_order=cfg.max_order,
         tail_tolerance=cfg.tail_tolerance,
         estimate_required_length=not quick,
+        method="moments" if quick else cfg.method,
     )
 
 

@@ -44,6 +44,14 @@ def default_campaign(tmp_path_factory: pytest.TempPathFactory):
     return run_campaign(bench(line_speeds_m_min=(30.0, 90.0)), out, progress=None)
 
 
+@pytest.fixture(scope="module")
+def moments_campaign(tmp_path_factory: pytest.TempPathFactory):
+    """The same with the paper's method, as the paper identified its drive."""
+    out = tmp_path_factory.mktemp("campaign")
+    cfg = bench(line_speeds_m_min=(30.0, 90.0), method="moments")
+    return run_campaign(cfg, out, progress=None)
+
+
 @pytest.mark.parametrize("row", read_table("paper_table2_systems.csv"), ids=lambda r: str(r))
 def test_table2_systems_over_the_virtual_bus(row: dict[str, float], tmp_path: Path) -> None:
     """Each row of the paper's Table 2 as a linear plant behind the CAN node: a_0..a_2 within
@@ -63,8 +71,8 @@ def test_table2_systems_over_the_virtual_bus(row: dict[str, float], tmp_path: Pa
     np.testing.assert_allclose(run.ident.model.a[:3], a, rtol=5e-3)
 
 
-def test_default_drive_small_signal_and_slew_limited(default_campaign) -> None:
-    small, fast = default_campaign.runs
+def test_default_drive_small_signal_and_slew_limited(moments_campaign) -> None:
+    small, fast = moments_campaign.runs
     assert small.outcome.status == fast.outcome.status == "ok"
     m = small.ident.model
     assert m.order == 2
@@ -72,8 +80,23 @@ def test_default_drive_small_signal_and_slew_limited(default_campaign) -> None:
     assert m.zeta == pytest.approx(0.6928, abs=0.03)
     # 90 m/min ramps at 4.3 m/s^2, beyond the pump's slew limit: a slower drive.
     assert fast.ident.model.t_eq_s > 1.3 * m.t_eq_s
-    rows = default_campaign.rows
+    rows = moments_campaign.rows
     assert rows[1]["dL_mm"] > 5 * rows[0]["dL_mm"] > 0
+
+
+def test_default_campaign_refined_with_uncertainty(default_campaign) -> None:
+    """The default method: the 2nd-order-plus-dead-time fit finds the design pair (eq. 41)
+    at small signal, with 95% intervals that cover it, and the slew limit at 90 m/min."""
+    small, fast = default_campaign.runs
+    res = small.ident
+    assert res.method == "refined" and res.model.order == 2
+    unc = res.uncertainty
+    assert abs(res.model.wn_rad_s - 12.55) < max(3 * 1.96 * unc.wn_std_rad_s, 0.03 * 12.55)
+    assert res.model.zeta == pytest.approx(0.70, abs=0.03)
+    assert 0.010 < res.delay_s < 0.030
+    assert fast.ident.lag_s > 1.3 * res.lag_s
+    row = default_campaign.rows[0]
+    assert row["wn_std_rad_s"] == unc.wn_std_rad_s and row["Td_s"] == res.delay_s
 
 
 def test_offline_reidentification_equals_online(default_campaign) -> None:

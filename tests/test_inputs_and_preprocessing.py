@@ -94,7 +94,7 @@ def test_unsettled_record_says_how_much_longer() -> None:
         t = np.arange(0.0, length + DT / 2, DT)
         y = control_response(A2, t, ramp(t, 0.5, 1.0))
         try:
-            result = ident.identify(ident.Record.with_ramp_input(t, y, 0.5, 1.0))
+            result = ident.identify(ident.Record.with_ramp_input(t, y, 0.5, 1.0), method="moments")
         except NotSettledError as exc:
             assert "record at least" in str(exc)
             assert exc.required_s is not None and exc.required_s > length
@@ -112,7 +112,9 @@ def test_tail_remainder_estimate_matches_the_actual_error() -> None:
     """Eq. (16) estimated from the model agrees with the coefficient error it predicts."""
     t = np.arange(0.0, 35.0, DT)
     y = control_response(A2, t, ramp(t, 0.5, 1.0))
-    result = ident.identify(ident.Record.with_ramp_input(t, y, 0.5, 1.0), tail_tolerance=0.05)
+    result = ident.identify(
+        ident.Record.with_ramp_input(t, y, 0.5, 1.0), tail_tolerance=0.05, method="moments"
+    )
     actual = np.max(np.abs(np.array(result.model.a[1:]) / A2[1:] - 1))
     assert actual > 1e-6
     assert result.facts.tail_remainder == pytest.approx(actual, rel=0.5)

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from conftest import control_response, ramp
 
 import ident
+
+# The paper's method and order rule are what these tests are about.
+identify_moments = functools.partial(ident.identify, method="moments")
 
 SYSTEMS = {
     "order1": (2.0, 0.5),  # 1/(0.5 s + 2)
@@ -30,7 +35,7 @@ def test_order_and_coefficients_found(name: str, tau: float) -> None:
     dt = 0.005
     t = np.arange(0.0, settle_s(a_true) + dt / 2, dt)
     y = control_response(a_true, t, ramp(t, tau, 1.5))
-    result = ident.identify(ident.Record.with_ramp_input(t, y, tau, 1.5))
+    result = identify_moments(ident.Record.with_ramp_input(t, y, tau, 1.5))
     assert result.order == len(a_true) - 1
     np.testing.assert_allclose(result.model.a, a_true, rtol=1e-3)
     assert result.fit.fit_percent > 99.9
@@ -43,7 +48,7 @@ def test_odd_and_even_sample_counts(n_extra: int) -> None:
     t = np.arange(0.0, 60.0 + 0.01 * n_extra + 0.005, 0.01)
     assert (t.size - 1) % 2 == (0 if n_extra == 0 else 1)
     y = control_response(a_true, t, ramp(t, 0.5, 1.0))
-    result = ident.identify(ident.Record.with_ramp_input(t, y, 0.5, 1.0))
+    result = identify_moments(ident.Record.with_ramp_input(t, y, 0.5, 1.0))
     np.testing.assert_allclose(result.model.a, a_true, rtol=1e-4)
 
 
@@ -51,7 +56,7 @@ def test_ladder_shows_why_the_order_was_chosen() -> None:
     a_true = (6.0, 11.0, 6.0, 1.0)
     t = np.arange(0.0, 40.0, 0.01)
     y = control_response(a_true, t, ramp(t, 0.5, 1.0))
-    result = ident.identify(ident.Record.with_ramp_input(t, y, 0.5, 1.0), max_order=4)
+    result = identify_moments(ident.Record.with_ramp_input(t, y, 0.5, 1.0), max_order=4)
     assert [r.order for r in result.ladder] == [1, 2, 3, 4]
     fits = [r.fit.fit_percent for r in result.ladder if r.fit is not None]
     misfit = [1 - f / 100 for f in fits]
@@ -68,16 +73,16 @@ def test_fixed_order_and_threshold() -> None:
     t = np.arange(0.0, 40.0, 0.01)
     y = control_response(a_true, t, ramp(t, 0.5, 1.0))
     record = ident.Record.with_ramp_input(t, y, 0.5, 1.0)
-    two = ident.identify(record, order=2)
+    two = identify_moments(record, order=2)
     assert two.order == 2 and two.model.a == two.ladder[1].a
     # A threshold so strict that no step gains enough stops at the first order.
-    assert ident.identify(record, order_threshold=1e-12).order == 1
+    assert identify_moments(record, order_threshold=1e-12).order == 1
 
 
 def test_max_order_too_low_warns() -> None:
     a_true = (1.0, 4.0, 6.0, 4.0, 1.0)
     t = np.arange(0.0, 60.0, 0.01)
     y = control_response(a_true, t, ramp(t, 0.5, 1.0))
-    result = ident.identify(ident.Record.with_ramp_input(t, y, 0.5, 1.0), max_order=3)
+    result = identify_moments(ident.Record.with_ramp_input(t, y, 0.5, 1.0), max_order=3)
     assert result.order == 3
     assert any("larger max_order" in w for w in result.warnings)

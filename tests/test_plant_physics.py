@@ -41,9 +41,17 @@ def test_second_order_identification_lands_on_eq_40() -> None:
     plant = small_signal_plant()
     t = np.arange(0.0, 4.0, 0.005)
     u = ramp(t, 0.35, 0.05)
-    result = ident.identify(ident.Record(t, u, plant.simulate(t, u)), order=2)
+    y = plant.simulate(t, u)
+    result = ident.identify(ident.Record(t, u, y), order=2, method="moments")
     assert result.model.wn_rad_s == pytest.approx(10.847, rel=0.03)
     assert result.model.zeta == pytest.approx(0.6928, abs=0.03)
+    # The refined 2nd-order fit with dead time separates the valve, pump and sensor lags
+    # (about 17 ms) from the load mode: what is left is the design pair of eq. (41).
+    refined = ident.identify(ident.Record(t, u, y), order=2)
+    assert refined.model.wn_rad_s == pytest.approx(12.55, rel=0.03)
+    assert refined.model.zeta == pytest.approx(0.70, abs=0.03)
+    assert 0.010 < refined.delay_s < 0.025
+    assert refined.lag_s == pytest.approx(result.model.t_eq_s, rel=0.02)
 
 
 def test_simulation_matches_python_control_on_the_linearisation() -> None:
@@ -118,7 +126,12 @@ def test_slew_rate_limit_on_a_step_and_its_effect_on_the_model() -> None:
     fast = ramp(t, 0.05, 1.2, start_s=0.1)
     unlimited = dataclasses.replace(cfg.effects, slew_rate_limit=False)
     models = [
-        ident.identify(ident.Record(t, fast, p.simulate(t, fast)), order=2, tail_tolerance=1e-2)
+        ident.identify(
+            ident.Record(t, fast, p.simulate(t, fast)),
+            order=2,
+            tail_tolerance=1e-2,
+            method="moments",
+        )
         for p in (plant, Plant.from_config(dataclasses.replace(cfg, effects=unlimited)))
     ]
     assert models[0].model.t_eq_s > 1.3 * models[1].model.t_eq_s

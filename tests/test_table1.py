@@ -9,11 +9,16 @@ value is taken as 1.5 m/s (90 m/min line speed).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
 import ident
 from ident.errors import NotSettledError
+
+# The paper's method and order rule are what these tests are about.
+identify_moments = functools.partial(ident.identify, method="moments")
 
 DT_S, TAU_S, X_FINAL = 0.02, 0.35, 1.5
 VOLT_PER_M_S = 6.0
@@ -27,7 +32,7 @@ def table1_record(volts: np.ndarray) -> ident.Record:
 def test_second_order_with_fit_above_95_percent(table1_volts: np.ndarray) -> None:
     # The recording ends 0.5 s after the ramp: the paper's own record is short, so the
     # truncation condition is relaxed to 5% here (see the next test for the default).
-    result = ident.identify(table1_record(table1_volts), tail_tolerance=0.05)
+    result = identify_moments(table1_record(table1_volts), tail_tolerance=0.05)
     assert result.order == 2
     assert result.fit.fit_percent >= 95.0
     assert result.facts.y_final == pytest.approx(8.86 / VOLT_PER_M_S, rel=0.01)
@@ -39,6 +44,6 @@ def test_second_order_with_fit_above_95_percent(table1_volts: np.ndarray) -> Non
 def test_default_tolerance_asks_for_a_longer_record(table1_volts: np.ndarray) -> None:
     record = table1_record(table1_volts)
     with pytest.raises(NotSettledError, match="record at least") as info:
-        ident.identify(record)
+        identify_moments(record)
     assert info.value.required_s is not None
     assert info.value.required_s > record.t_s[-1]

@@ -41,6 +41,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "--ramp-start", type=float, default=0.0, metavar="S", help="ramp start in s (default 0)"
     )
     method = p.add_argument_group("method")
+    method.add_argument(
+        "--method",
+        choices=("refined", "moments"),
+        help="refined (default): output error from the moment start, with covariance and "
+        "dead time; moments: the paper's method alone",
+    )
     method.add_argument("--order", type=int, help="fix the order instead of the rule choosing")
     method.add_argument(
         "--max-order", type=int, help="highest order in the ladder (default 4, or the run's)"
@@ -102,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         order_threshold=args.order_threshold,
         tail_window_s=args.tail_window,
         tail_tolerance=1e-3 if args.tail_tolerance is None else args.tail_tolerance,
+        method=args.method or "refined",
     )
     if args.json:
         json.dump({"file": str(args.file), **result.as_dict()}, sys.stdout, indent=2)
@@ -119,7 +126,11 @@ def _run_frames(args: argparse.Namespace) -> int:
     fallback = load_bench(args.config).campaign
     overrides = {
         k: v
-        for k, v in (("max_order", args.max_order), ("tail_tolerance", args.tail_tolerance))
+        for k, v in (
+            ("max_order", args.max_order),
+            ("tail_tolerance", args.tail_tolerance),
+            ("method", args.method),
+        )
         if v is not None
     }
     result, rec, _ = identify_path(args.file, fallback, args.node_id, overrides, dbc=args.dbc)

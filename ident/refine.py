@@ -1,0 +1,214 @@
+"""Output-error refinement of the moment estimate, its covariance, and the Cramer-Rao bound.
+
+The moment method weights the noisy tail by t^k / k!, so under noise its a_2..a_n are far
+from the best an unbiased estimator can do. Minimising the output error ||y - y(theta)||^2
+instead is the maximum-likelihood estimate for white Gaussian noise, which reaches the
+Cramer-Rao bound asymptotically. Gauss-Newton, started from the moment estimate:
+
+    y(theta)        response of 1/A(s) to the input delayed by Td (exact for a
+                    piecewise-linear input, ``ident.model.simulate_foh_states``)
+    dy/da_i         = -s^i / A(s)^2 u  : the states of one simulation of 1/A(s)^2
+    dy/dTd          = -y'              : a state of the model's own simulation
+
+so one iteration costs two linear simulations, whatever the order. A step that would leave
+A(s) non-Hurwitz (or make a coefficient non-positive) is halved until it does not; a step that
+does not lower the cost is halved too. The covariance is sigma^2 (J^T J)^-1 with sigma^2 from
+the residual; ``crlb`` is the same Fisher information for a given model and noise level.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ident.model import AllPoleModel, simulate_foh_states
+
+MAX_ITERATIONS = 40
+MAX_HALVINGS = 30
+REL_TOL = 1e-10
+ROUND_OFF = 1e-8
+"""Relative output error that counts as exact (simulation and sampling round-off)."""
+
+
+@dataclass(frozen=True)
+class Refined:
+    a: tuple[float, ...]
+    delay_s: float
+    rss: float
+    """Sum of squared output errors at the estimate."""
+    covariance: np.ndarray
+    """Of (a_0, ..., a_n[, Td]), from the residual's variance."""
+    iterations: int
+    converged: bool
+    samples: int
+
+    @property
+    def parameters(self) -> int:
+        return len(self.a) + (1 if self.has_delay else 0)
+
+    @property
+    def has_delay(self) -> bool:
+        return self.covariance.shape[0] > len(self.a)
+
+    rss_floor: float = 0.0
+    """Below this the RSS is round-off (a noise-free record): orders that reach it tie."""
+
+    def criteria(self) -> tuple[float, float]:
+        """(AIC, BIC) for Gaussian errors: N ln(RSS/N) + 2p and + p ln N."""
+        n, p = self.samples, self.parameters
+        base = n * np.log(max(self.rss, self.rss_floor, np.finfo(float).tiny) / n)
+        return float(base + 2 * p), float(base + p * np.log(n))
+
+
+def delayed(u: np.ndarray, h: float, delay_s: float) -> np.ndarray:
+    """u(t - Td) on the same grid, linear between samples, at rest before the start."""
+    if delay_s <= 0:
+        return u
+    t = np.arange(u.size) * h
+    return np.interp(t - delay_s, t, u, left=u[0])
+
+
+def response_and_jacobian(
+    a: np.ndarray, h: float, u: np.ndarray, delay_s: float | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """y(theta) and dy/dtheta (one column per a_i, then Td if ``delay_s`` is not None)."""
+    ud = delayed(u, h, delay_s or 0.0)
+    n = a.size - 1
+    own = simulate_foh_states(tuple(a), h, ud, states=min(2, n))
+    y = own[0]
+    sq = simulate_foh_states(tuple(np.convolve(a, a)), h, ud, states=n + 1)
+    cols = [-sq[i] for i in range(n + 1)]
+    if delay_s is not None:
+        dy = own[1] if n >= 2 else (ud - a[0] * y) / a[1]
+        cols.append(-dy)
+    return y, np.column_stack(cols)
+
+
+def _gram(J: np.ndarray, e: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """J^T J and J^T e by elementwise sums: BLAS's thread pool costs more than it saves here."""
+    p = J.shape[1]
+    G = np.empty((p, p))
+    for i in range(p):
+        for j in range(i, p):
+            G[i, j] = G[j, i] = float(np.sum(J[:, i] * J[:, j]))
+    g = None if e is None else np.array([float(np.sum(J[:, i] * e)) for i in range(p)])
+    return G, g
+
+
+def _admissible(a: np.ndarray, delay_s: float | None) -> bool:
+    if not np.all(np.isfinite(a)) or np.any(a <= 0) or (delay_s is not None and delay_s < 0):
+        return False
+    return bool(np.all(np.roots(a[::-1]).real < 0))
+
+
+def refine(
+    a_start: tuple[float, ...],
+    h: float,
+    u: np.ndarray,
+    y: np.ndarray,
+    j0: int,
+    *,
+    delay: bool = False,
+    delay_start_s: float = 0.0,
+) -> Refined:
+    """Gauss-Newton on ||y - y(theta)[j0:]||^2 from ``a_start`` (and ``delay_start_s``).
+
+    ``u`` is the model input over the whole record (at rest before the ramp), ``y`` the
+    response from sample ``j0`` on, offsets removed. Raises ``FloatingPointError`` or
+    ``np.linalg.LinAlgError`` when the problem is degenerate: the caller falls back.
+    """
+    a = np.asarray(a_start, dtype=float)
+    td: float | None = delay_start_s if delay else None
+    scale = np.abs(np.concatenate([a, [max(delay_start_s, h)] if delay else []]))
+    yhat, J = response_and_jacobian(a, h, u, td)
+    e = y - yhat[j0:]
+    cost = float(np.sum(e * e))
+    converged = False
+    it = 0
+    for it in range(1, MAX_ITERATIONS + 1):  # noqa: B007 - reported after the loop
+        Js = J[j0:] * scale
+        G, g = _gram(Js, e)
+        assert g is not None
+        d = np.sqrt(np.diag(G))
+        d[d == 0] = 1.0
+        step = np.linalg.solve(G / np.outer(d, d) + 1e-12 * np.eye(d.size), g / d) / d * scale
+        lam = 1.0
+        for _ in range(MAX_HALVINGS):
+            a_new = a + lam * step[: a.size]
+            td_new = None if td is None else td + lam * step[-1]
+            if _admissible(a_new, td_new):
+                try:
+                    y_new, J_new = response_and_jacobian(a_new, h, u, td_new)
+                except (FloatingPointError, np.linalg.LinAlgError):
+                    lam *= 0.5  # a step into numerically wild territory: shorter
+                    continue
+                e_new = y - y_new[j0:]
+                cost_new = float(np.sum(e_new * e_new))
+                if cost_new <= cost:
+                    break
+            lam *= 0.5
+        else:
+            break  # no step lowers the cost: at the minimum to working precision
+        change = float(np.max(np.abs(lam * step) / scale))
+        a, td, J, e, improvement = a_new, td_new, J_new, e_new, cost - cost_new
+        cost = cost_new
+        if change < REL_TOL or improvement <= REL_TOL * cost:
+            converged = True
+            break
+    n_samples = y.size
+    p = a.size + (1 if td is not None else 0)
+    sigma2 = cost / max(n_samples - p, 1)
+    G, _ = _gram(J[j0:])
+    cov = sigma2 * np.linalg.inv(G)
+    floor = float(np.sum(y * y)) * ROUND_OFF**2
+    return Refined(tuple(float(v) for v in a), float(td or 0.0), cost, cov, it,
+                   converged or it < MAX_ITERATIONS, n_samples, floor)  # fmt: skip
+
+
+def crlb(
+    model: AllPoleModel,
+    t_s: np.ndarray,
+    u: np.ndarray,
+    noise_std: float,
+    delay_s: float | None = None,
+) -> np.ndarray:
+    """Cramer-Rao bound (covariance) for (a_0, ..., a_n[, Td]) from white Gaussian noise of
+    ``noise_std`` on the response to ``u`` at the equally spaced ``t_s``, from rest."""
+    t = np.asarray(t_s, dtype=float)
+    h = float(t[1] - t[0])
+    _, J = response_and_jacobian(np.asarray(model.a), h, np.asarray(u, dtype=float), delay_s)
+    G, _ = _gram(J)
+    return noise_std**2 * np.linalg.inv(G)
+
+
+def derived_std(a: tuple[float, ...], cov: np.ndarray) -> dict[str, float | None]:
+    """Standard errors of K, T_eq, wn and zeta by the delta method."""
+    a0, a1 = a[0], a[1]
+    n = len(a)
+    C = cov[:n, :n]
+
+    def std(grad: np.ndarray) -> float:
+        return float(np.sqrt(max(grad @ C @ grad, 0.0)))
+
+    out: dict[str, float | None] = {}
+    g = np.zeros(n)
+    g[0] = -1 / a0**2
+    out["K"] = std(g)
+    # The equivalent lag a_1/a_0 + Td: a dead time adds to the lag one for one.
+    g = np.zeros(cov.shape[0])
+    g[0], g[1] = -a1 / a0**2, 1 / a0
+    if g.size > n:
+        g[n] = 1.0
+    out["T_eq_s"] = float(np.sqrt(max(g @ cov @ g, 0.0)))
+    if n == 3:
+        a2 = a[2]
+        wn = np.sqrt(a0 / a2)
+        g = np.array([wn / (2 * a0), 0.0, -wn / (2 * a2)])
+        out["wn_rad_s"] = std(g)
+        zeta = a1 / (2 * np.sqrt(a0 * a2))
+        g = np.array([-zeta / (2 * a0), zeta / a1, -zeta / (2 * a2)])
+        out["zeta"] = std(g)
+    else:
+        out["wn_rad_s"] = out["zeta"] = None
+    return out
