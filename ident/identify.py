@@ -446,6 +446,14 @@ def _refine_ladder(
             except (FloatingPointError, np.linalg.LinAlgError):
                 continue  # over-parameterised for these data: this order is out
             previous = results[rung.order].a
+            if order is not None and rung.order >= order:
+                break  # the orders above a fixed one are not needed
+            below = results.get(rung.order - 1)
+            turned_up = below is not None and (
+                results[rung.order].criteria()[1] > below.criteria()[1]
+            )
+            if order is None and turned_up:
+                break  # BIC has turned up: higher orders only fit noise
         if not results:
             raise ValueError("no stable starting point")
         if order is not None:
@@ -455,11 +463,12 @@ def _refine_ladder(
         else:
             n = min(results, key=lambda k: results[k].criteria()[1])
         best = results[n]
-        with_delay = ref.refine(best.a, h, u_model, ys, j0, delay=True, delay_start_s=h)
-        if with_delay.delay_s > 0 and (
-            with_delay.criteria()[1] < best.criteria()[1] - DELAY_BIC_MARGIN
-        ):
-            best = with_delay
+        if ref.delay_would_help(best.a, h, u_model, ys, j0):
+            with_delay = ref.refine(best.a, h, u_model, ys, j0, delay=True, delay_start_s=h)
+            if with_delay.delay_s > 0 and (
+                with_delay.criteria()[1] < best.criteria()[1] - DELAY_BIC_MARGIN
+            ):
+                best = with_delay
     except (FloatingPointError, np.linalg.LinAlgError, ValueError, ModelError) as exc:
         warnings.append(
             f"the output-error refinement failed ({exc}); the moment estimate is reported"

@@ -26,7 +26,12 @@ from ident.model import AllPoleModel, simulate_foh_states
 
 MAX_ITERATIONS = 40
 MAX_HALVINGS = 30
-REL_TOL = 1e-10
+MIN_STEP = 1e-6
+"""A step below this share of every parameter counts as none."""
+REL_TOL = 1e-7
+COST_TOL = 1e-7
+"""Stop when a step lowers the cost by less than this share: with N samples the parameters
+are then within about sqrt(COST_TOL N) of their standard errors' 3% of the minimum."""
 ROUND_OFF = 1e-8
 """Relative output error that counts as exact (simulation and sampling round-off)."""
 
@@ -133,10 +138,19 @@ def refine(
         d = np.sqrt(np.diag(G))
         d[d == 0] = 1.0
         step = np.linalg.solve(G / np.outer(d, d) + 1e-12 * np.eye(d.size), g / d) / d * scale
+        # The Gauss-Newton model predicts a cost reduction of g.delta / 2: below the
+        # tolerance there is nothing left to gain but round-off.
+        if 0.5 * float(g @ (step / scale)) <= COST_TOL * cost:
+            converged = True
+            break
         lam = 1.0
+        relative = float(np.max(np.abs(step) / scale))
         for _ in range(MAX_HALVINGS):
+            if lam * relative < MIN_STEP:
+                break  # steps this small no longer change the fit: at the minimum
             a_new = a + lam * step[: a.size]
-            td_new = None if td is None else td + lam * step[-1]
+            # A dead time is projected onto Td >= 0 rather than halved towards it.
+            td_new = None if td is None else max(td + lam * step[-1], 0.0)
             if _admissible(a_new, td_new):
                 try:
                     y_new, J_new = response_and_jacobian(a_new, h, u, td_new)
@@ -149,11 +163,14 @@ def refine(
                     break
             lam *= 0.5
         else:
+            lam = 0.0
+        if lam * relative < MIN_STEP:
+            converged = True
             break  # no step lowers the cost: at the minimum to working precision
         change = float(np.max(np.abs(lam * step) / scale))
         a, td, J, e, improvement = a_new, td_new, J_new, e_new, cost - cost_new
         cost = cost_new
-        if change < REL_TOL or improvement <= REL_TOL * cost:
+        if change < REL_TOL or improvement <= COST_TOL * cost:
             converged = True
             break
     n_samples = y.size
@@ -164,6 +181,15 @@ def refine(
     floor = float(np.sum(y * y)) * ROUND_OFF**2
     return Refined(tuple(float(v) for v in a), float(td or 0.0), cost, cov, it,
                    converged or it < MAX_ITERATIONS, n_samples, floor)  # fmt: skip
+
+
+def delay_would_help(a: tuple[float, ...], h: float, u: np.ndarray, y: np.ndarray, j0: int) -> bool:
+    """Whether the cost falls as a dead time grows from 0 at the no-delay fit ``a``: the
+    one-sided derivative 2 sum(e y'), e = y - y(a). If not, Td = 0 is the constrained optimum
+    (locally), and the delay fit is not worth its cost."""
+    yhat, J = response_and_jacobian(np.asarray(a), h, u, 0.0)
+    e = y - yhat[j0:]
+    return float(np.sum(e * J[j0:, -1])) > 0.0
 
 
 def crlb(
