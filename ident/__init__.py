@@ -11,6 +11,7 @@ from ident.identify import Facts, IdentResult, Rung, identify
 from ident.inputs import InputFacts, InputKind, analyse_input
 from ident.model import AllPoleModel
 from ident.record import Ramp, Record
+from ident.refine import crlb
 
 __all__ = [
     "AllPoleModel",
@@ -24,6 +25,7 @@ __all__ = [
     "Record",
     "Rung",
     "analyse_input",
+    "crlb",
     "errors",
     "fit_metrics",
     "identify",

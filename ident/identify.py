@@ -401,9 +401,13 @@ def _identify(
     fit = chosen.fit
     delay_s, uncertainty = 0.0, None
     if method == "refined":
-        refined = _refine_ladder(rungs[:max_order], chosen, order, h, u_model, ys, j0, warnings)
+        refined = _refine_ladder(
+            rungs[:max_order], chosen, order, h, u_model, y, y_offset, j0, warnings
+        )
         if refined is not None:
-            ladder, model, delay_s, fit, y_model, uncertainty = refined
+            ladder, model, delay_s, fit, y_model, uncertainty, y_offset = refined
+            facts = replace(facts, y_offset=y_offset)
+            ys = y[j0:] - y_offset
     return IdentResult(
         model=model,
         fit=fit,
@@ -427,13 +431,19 @@ def _refine_ladder(
     order: int | None,
     h: float,
     u_model: np.ndarray,
-    ys: np.ndarray,
+    y: np.ndarray,
+    y_offset: float,
     j0: int,
     warnings: list[str],
-) -> tuple[tuple[Rung, ...], AllPoleModel, float, Fit, np.ndarray, Uncertainty] | None:
+) -> tuple[tuple[Rung, ...], AllPoleModel, float, Fit, np.ndarray, Uncertainty, float] | None:
     """Refine every order from its moment rung (an unstable rung starts from the order
-    below with a fast pole added), take the lowest BIC (or the fixed order), then try a dead
-    time. None, with a warning, if the refinement fails: the moment result stands."""
+    below with a fast pole added), with the output offset as a parameter over the whole
+    record; take the lowest BIC (or the fixed order), then try a dead time. None, with a
+    warning, if the refinement fails: the moment result stands."""
+
+    def fit(start: tuple[float, ...], **kw: Any) -> ref.Refined:
+        return ref.refine(start, h, u_model, y, 0, offset_start=y_offset, **kw)
+
     try:
         results: dict[int, ref.Refined] = {}
         previous: tuple[float, ...] | None = None
@@ -442,7 +452,7 @@ def _refine_ladder(
             if start is None:
                 continue
             try:
-                results[rung.order] = ref.refine(start, h, u_model, ys, j0)
+                results[rung.order] = fit(start)
             except (FloatingPointError, np.linalg.LinAlgError):
                 continue  # over-parameterised for these data: this order is out
             previous = results[rung.order].a
@@ -463,8 +473,8 @@ def _refine_ladder(
         else:
             n = min(results, key=lambda k: results[k].criteria()[1])
         best = results[n]
-        if ref.delay_would_help(best.a, h, u_model, ys, j0):
-            with_delay = ref.refine(best.a, h, u_model, ys, j0, delay=True, delay_start_s=h)
+        if ref.delay_would_help(best, h, u_model, y, 0):
+            with_delay = fit(best.a, delay=True, delay_start_s=h)
             if with_delay.delay_s > 0 and (
                 with_delay.criteria()[1] < best.criteria()[1] - DELAY_BIC_MARGIN
             ):
@@ -476,37 +486,48 @@ def _refine_ladder(
         return None
     if not best.converged:
         warnings.append("the output-error refinement stopped before converging")
+    offset = float(best.offset if best.offset is not None else y_offset)
+    ys = y[j0:] - offset
+    t_all = np.arange(u_model.size) * h
     model = AllPoleModel(best.a)
-    u_d = ref.delayed(u_model, h, best.delay_s)
-    y_model = model.simulate(np.arange(u_model.size) * h, u_d)[j0:]
-    fit = fit_metrics(ys, y_model)
+    y_model = model.simulate(t_all, ref.delayed(u_model, h, best.delay_s))[j0:]
     ladder = []
     for rung in rungs:
         r = results.get(rung.order)
         if r is None:
             ladder.append(rung)
             continue
-        y_r = AllPoleModel(r.a).simulate(np.arange(u_model.size) * h, u_model)[j0:]
+        y_r = AllPoleModel(r.a).simulate(t_all, u_model)[j0:]
         aic, bic = r.criteria()
-        ladder.append(replace(rung, refined_a=r.a, refined_fit=fit_metrics(ys, y_r),
-                              aic=aic, bic=bic))  # fmt: skip
+        r_fit = fit_metrics(y[j0:] - (r.offset or 0.0), y_r)
+        ladder.append(replace(rung, refined_a=r.a, refined_fit=r_fit, aic=aic, bic=bic))
     std = np.sqrt(np.maximum(np.diag(best.covariance), 0.0))
-    derived = ref.derived_std(best.a, best.covariance)
+    n_a = len(best.a)
+    cov_a_td = best.covariance[: n_a + best.has_delay, : n_a + best.has_delay]
+    derived = ref.derived_std(best.a, cov_a_td)
     uncertainty = Uncertainty(
-        a_std=tuple(float(v) for v in std[: len(best.a)]),
+        a_std=tuple(float(v) for v in std[:n_a]),
         K_std=float(derived["K"] or 0.0),
         t_eq_std_s=float(derived["T_eq_s"] or 0.0),
         wn_std_rad_s=derived["wn_rad_s"],
         zeta_std=derived["zeta"],
-        delay_std_s=float(std[-1]) if best.has_delay else None,
-        covariance=best.covariance,
+        delay_std_s=float(std[n_a]) if best.has_delay else None,
+        covariance=cov_a_td,
     )
     if moment_choice.order != n and order is None:
         warnings.append(
             f"the paper's rule on the moment ladder picks order {moment_choice.order}; "
             f"the refined fits' BIC picks order {n}"
         )
-    return tuple(ladder), model, best.delay_s, fit, y_model, uncertainty
+    return (
+        tuple(ladder),
+        model,
+        best.delay_s,
+        fit_metrics(ys, y_model),
+        y_model,
+        uncertainty,
+        offset,
+    )
 
 
 def _pad(a: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:

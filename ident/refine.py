@@ -50,14 +50,16 @@ class Refined:
 
     @property
     def parameters(self) -> int:
-        return len(self.a) + (1 if self.has_delay else 0)
+        return self.covariance.shape[0]
 
     @property
     def has_delay(self) -> bool:
-        return self.covariance.shape[0] > len(self.a)
+        return self.parameters > len(self.a) + (self.offset is not None)
 
     rss_floor: float = 0.0
     """Below this the RSS is round-off (a noise-free record): orders that reach it tie."""
+    offset: float | None = None
+    """The fitted output offset, when it was a parameter (last in the covariance)."""
 
     def criteria(self) -> tuple[float, float]:
         """(AIC, BIC) for Gaussian errors: N ln(RSS/N) + 2p and + p ln N."""
@@ -75,9 +77,10 @@ def delayed(u: np.ndarray, h: float, delay_s: float) -> np.ndarray:
 
 
 def response_and_jacobian(
-    a: np.ndarray, h: float, u: np.ndarray, delay_s: float | None
+    a: np.ndarray, h: float, u: np.ndarray, delay_s: float | None, offset: float | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """y(theta) and dy/dtheta (one column per a_i, then Td if ``delay_s`` is not None)."""
+    """y(theta) and dy/dtheta: one column per a_i, then Td if ``delay_s`` is not None, then
+    the output offset if ``offset`` is not None."""
     ud = delayed(u, h, delay_s or 0.0)
     n = a.size - 1
     own = simulate_foh_states(tuple(a), h, ud, states=min(2, n))
@@ -87,6 +90,9 @@ def response_and_jacobian(
     if delay_s is not None:
         dy = own[1] if n >= 2 else (ud - a[0] * y) / a[1]
         cols.append(-dy)
+    if offset is not None:
+        y = y + offset
+        cols.append(np.ones_like(y))
     return y, np.column_stack(cols)
 
 
@@ -116,17 +122,27 @@ def refine(
     *,
     delay: bool = False,
     delay_start_s: float = 0.0,
+    offset_start: float | None = None,
 ) -> Refined:
     """Gauss-Newton on ||y - y(theta)[j0:]||^2 from ``a_start`` (and ``delay_start_s``).
 
     ``u`` is the model input over the whole record (at rest before the ramp), ``y`` the
-    response from sample ``j0`` on, offsets removed. Raises ``FloatingPointError`` or
+    response from sample ``j0`` on. With ``offset_start`` the output offset is a parameter
+    too (``y`` then raw, the offset not removed): one noisy sample before a ramp is a poor
+    offset, and a biased offset biases a_0. Raises ``FloatingPointError`` or
     ``np.linalg.LinAlgError`` when the problem is degenerate: the caller falls back.
     """
     a = np.asarray(a_start, dtype=float)
     td: float | None = delay_start_s if delay else None
-    scale = np.abs(np.concatenate([a, [max(delay_start_s, h)] if delay else []]))
-    yhat, J = response_and_jacobian(a, h, u, td)
+    c = offset_start
+    span = max(float(np.max(np.abs(y))), np.finfo(float).tiny)
+    scale = np.abs(
+        np.concatenate(
+            [a, [max(delay_start_s, h)] if delay else [], [span] if c is not None else []]
+        )
+    )
+    n_a = a.size
+    yhat, J = response_and_jacobian(a, h, u, td, c)
     e = y - yhat[j0:]
     cost = float(np.sum(e * e))
     converged = False
@@ -148,12 +164,13 @@ def refine(
         for _ in range(MAX_HALVINGS):
             if lam * relative < MIN_STEP:
                 break  # steps this small no longer change the fit: at the minimum
-            a_new = a + lam * step[: a.size]
+            a_new = a + lam * step[:n_a]
             # A dead time is projected onto Td >= 0 rather than halved towards it.
-            td_new = None if td is None else max(td + lam * step[-1], 0.0)
+            td_new = None if td is None else max(td + lam * step[n_a], 0.0)
+            c_new = None if c is None else c + lam * step[-1]
             if _admissible(a_new, td_new):
                 try:
-                    y_new, J_new = response_and_jacobian(a_new, h, u, td_new)
+                    y_new, J_new = response_and_jacobian(a_new, h, u, td_new, c_new)
                 except (FloatingPointError, np.linalg.LinAlgError):
                     lam *= 0.5  # a step into numerically wild territory: shorter
                     continue
@@ -168,28 +185,29 @@ def refine(
             converged = True
             break  # no step lowers the cost: at the minimum to working precision
         change = float(np.max(np.abs(lam * step) / scale))
-        a, td, J, e, improvement = a_new, td_new, J_new, e_new, cost - cost_new
+        a, td, c, J, e, improvement = a_new, td_new, c_new, J_new, e_new, cost - cost_new
         cost = cost_new
         if change < REL_TOL or improvement <= COST_TOL * cost:
             converged = True
             break
     n_samples = y.size
-    p = a.size + (1 if td is not None else 0)
+    p = J.shape[1]
     sigma2 = cost / max(n_samples - p, 1)
     G, _ = _gram(J[j0:])
     cov = sigma2 * np.linalg.inv(G)
-    floor = float(np.sum(y * y)) * ROUND_OFF**2
+    floor = float(np.sum((y - (c or 0.0)) ** 2)) * ROUND_OFF**2
     return Refined(tuple(float(v) for v in a), float(td or 0.0), cost, cov, it,
-                   converged or it < MAX_ITERATIONS, n_samples, floor)  # fmt: skip
+                   converged or it < MAX_ITERATIONS, n_samples, floor,
+                   None if c is None else float(c))  # fmt: skip
 
 
-def delay_would_help(a: tuple[float, ...], h: float, u: np.ndarray, y: np.ndarray, j0: int) -> bool:
-    """Whether the cost falls as a dead time grows from 0 at the no-delay fit ``a``: the
+def delay_would_help(fit: Refined, h: float, u: np.ndarray, y: np.ndarray, j0: int) -> bool:
+    """Whether the cost falls as a dead time grows from 0 at the no-delay ``fit``: the
     one-sided derivative 2 sum(e y'), e = y - y(a). If not, Td = 0 is the constrained optimum
     (locally), and the delay fit is not worth its cost."""
-    yhat, J = response_and_jacobian(np.asarray(a), h, u, 0.0)
+    yhat, J = response_and_jacobian(np.asarray(fit.a), h, u, 0.0, fit.offset)
     e = y - yhat[j0:]
-    return float(np.sum(e * J[j0:, -1])) > 0.0
+    return float(np.sum(e * J[j0:, len(fit.a)])) > 0.0
 
 
 def crlb(
@@ -198,12 +216,15 @@ def crlb(
     u: np.ndarray,
     noise_std: float,
     delay_s: float | None = None,
+    offset: bool = True,
 ) -> np.ndarray:
-    """Cramer-Rao bound (covariance) for (a_0, ..., a_n[, Td]) from white Gaussian noise of
-    ``noise_std`` on the response to ``u`` at the equally spaced ``t_s``, from rest."""
+    """Cramer-Rao bound (covariance) for (a_0, ..., a_n[, Td][, offset]) from white Gaussian
+    noise of ``noise_std`` on the response to ``u`` at the equally spaced ``t_s``, from rest.
+    ``offset=True`` counts the output offset as unknown, as ``identify`` does."""
     t = np.asarray(t_s, dtype=float)
     h = float(t[1] - t[0])
-    _, J = response_and_jacobian(np.asarray(model.a), h, np.asarray(u, dtype=float), delay_s)
+    a = np.asarray(model.a)
+    _, J = response_and_jacobian(a, h, np.asarray(u, dtype=float), delay_s, 0.0 if offset else None)
     G, _ = _gram(J)
     return noise_std**2 * np.linalg.inv(G)
 
