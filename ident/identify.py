@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from scipy.ndimage import median_filter
 
 from ident import moments as mom
 from ident import refine as ref
@@ -36,6 +37,9 @@ DEFAULT_TAIL_FRACTION = 0.1
 
 MIN_TAIL_SAMPLES = 5
 MIN_NOISE_SAMPLES = 10
+MIN_DRIFT_SAMPLES = 20
+DRIFT_T = 6.0
+OUTLIER_SIGMAS = 8.0
 """Samples before the ramp needed to take their spread as the noise level."""
 DEFAULT_TAIL_TOLERANCE = 1e-3
 """Largest relative change of any coefficient that the part beyond the record may cause."""
@@ -273,6 +277,12 @@ def _identify(
     warnings: list[str] = []
     if record.resampled:
         warnings.append("time steps were uneven (jitter > 1%); resampled to a uniform grid")
+    y, outliers = _repair_outliers(y)
+    if outliers:
+        warnings.append(
+            f"{outliers} outlier sample(s) in the response (spikes far off the running "
+            "median) replaced by the median of their neighbours"
+        )
 
     # Input: analytic when known, else found in the measured samples.
     default_tail = slice(-max(MIN_TAIL_SAMPLES, round(DEFAULT_TAIL_FRACTION * t.size)), None)
@@ -292,6 +302,12 @@ def _identify(
         inp = replace(inp, final=float(np.mean(u[tail])))
 
     pre = t <= t0 + 1e-9 * h
+    y, drift = _remove_drift(t, y, pre)
+    if drift:
+        warnings.append(
+            f"the response drifts by {drift:.3g} per s before the ramp; that drift was "
+            "taken off the whole record"
+        )
     noise_rms = None
     if np.any(pre):
         y_offset = float(np.mean(y[pre]))
@@ -528,6 +544,44 @@ def _refine_ladder(
         uncertainty,
         offset,
     )
+
+
+def _repair_outliers(y: np.ndarray) -> tuple[np.ndarray, int]:
+    """Spikes: samples further than OUTLIER_SIGMAS robust standard deviations (and 2% of the
+    span) from the median of five around them take that median. A smooth response, a ramp
+    corner or quantisation steps stay well inside."""
+    if y.size < 7:
+        return y, 0
+    med = median_filter(y, size=5, mode="nearest")
+    r = y - med
+    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    span = float(np.max(y) - np.min(y))
+    bad = np.abs(r) > max(OUTLIER_SIGMAS * sigma, 0.02 * span)
+    if not np.any(bad):
+        return y, 0
+    out = y.copy()
+    out[bad] = med[bad]
+    return out, int(np.count_nonzero(bad))
+
+
+def _remove_drift(t: np.ndarray, y: np.ndarray, pre: np.ndarray) -> tuple[np.ndarray, float]:
+    """A slow linear drift measured on the samples before the ramp, taken off the record
+    when it is clearly there (t-statistic above DRIFT_T) and matters over the record (more
+    than three noise standard deviations)."""
+    n = int(np.count_nonzero(pre))
+    if n < MIN_DRIFT_SAMPLES:
+        return y, 0.0
+    tp, yp = t[pre], y[pre]
+    slope, intercept = np.polyfit(tp, yp, 1)
+    resid = yp - (slope * tp + intercept)
+    sigma = float(np.std(resid, ddof=2))
+    spread = float(np.sqrt(np.sum((tp - tp.mean()) ** 2)))
+    if sigma == 0 or spread == 0:
+        return y, 0.0
+    t_stat = abs(slope) * spread / sigma
+    if t_stat < DRIFT_T or abs(slope) * (t[-1] - t[0]) < 3 * sigma:
+        return y, 0.0
+    return y - slope * (t - tp.mean()), float(slope)
 
 
 def _pad(a: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:
