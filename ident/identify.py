@@ -9,6 +9,8 @@ input; the recursion (6), (13) for a_0..a_(max_order+1); one model per order; th
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -202,6 +204,24 @@ class IdentResult:
         }
 
 
+def _overflow_is_a_record_error(fn: Callable[..., IdentResult]) -> Callable[..., IdentResult]:
+    """Floating-point overflow on an extreme record ends in a ``RecordError``, not a NaN."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> IdentResult:
+        with np.errstate(over="raise", invalid="raise"):
+            try:
+                return fn(*args, **kwargs)
+            except FloatingPointError as exc:
+                raise RecordError(
+                    f"the moment integrals overflow ({exc}); the record's values or time span "
+                    "are too large or too far apart in scale to identify; rescale it"
+                ) from None
+
+    return wrapper
+
+
+@_overflow_is_a_record_error
 def identify(
     record: Record,
     order: int | None = None,
@@ -218,41 +238,7 @@ def identify(
     ``method="moments"``: the paper's moment method alone. ``"refined"`` (default): the
     moment estimate refined by output error for every order of the ladder, the order with
     the lowest BIC, a dead time kept when BIC supports it, and the covariance; if the
-    refinement fails, the moment estimate with a warning. ``_identify`` has the details;
-    floating-point overflow on extreme records ends in a ``RecordError``."""
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    with np.errstate(over="raise", invalid="raise"):
-        try:
-            return _identify(
-                record,
-                order,
-                max_order,
-                order_threshold=order_threshold,
-                tail_window_s=tail_window_s,
-                tail_tolerance=tail_tolerance,
-                estimate_required_length=estimate_required_length,
-                method=method,
-            )
-        except FloatingPointError as exc:
-            raise RecordError(
-                f"the moment integrals overflow ({exc}); the record's values or time span are "
-                "too large or too far apart in scale to identify; rescale it"
-            ) from None
-
-
-def _identify(
-    record: Record,
-    order: int | None = None,
-    max_order: int = 4,
-    *,
-    order_threshold: float = DEFAULT_THRESHOLD,
-    tail_window_s: float | None = None,
-    tail_tolerance: float = DEFAULT_TAIL_TOLERANCE,
-    estimate_required_length: bool = True,
-    method: str = "refined",
-) -> IdentResult:
-    """Identify W(s) = 1/(a_n s^n + ... + a_0) from ``record`` by the paper's moment method.
+    refinement fails, the moment estimate with a warning.
 
     ``order`` fixes the order; by default it is chosen by the rule of ``ident.order`` with
     ``order_threshold``. ``tail_window_s`` is the stretch at the end averaged for y(inf)
@@ -263,6 +249,8 @@ def _identify(
     """
     if not isinstance(record, Record):
         raise TypeError(f"record must be an ident.Record, got {type(record).__name__}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     max_order = _check_int("max_order", max_order, 1, MAX_ORDER_LIMIT)
     if order is not None:
         order = _check_int("order", order, 1, max_order)
