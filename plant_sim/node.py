@@ -27,6 +27,7 @@ from plant_sim.faults import FaultInjector
 from plant_sim.plant import Plant
 from plant_sim.protocol import Codec, CounterCheck, FrameError
 
+NMT_RESET_NODE = 0x81
 EMCY_NO_ERROR = 0x0000
 EMCY_COMMAND_TIMEOUT = 0x8130
 ERROR_REGISTER_COMMUNICATION = 0x10
@@ -66,6 +67,7 @@ class DriveNode:
         self._pending: list[can.Message] = []
         self._faults = FaultInjector(plant.config.faults, plant.config.seed, self.codec)
         self._t0_s = 0.0
+        self.run = 0
         self._sync_id = self.codec.frame_id("SYNC")
         self._started = False
         self._boot(0.0)
@@ -88,12 +90,22 @@ class DriveNode:
 
     def start(self, now_s: float = 0.0, run: int = 0) -> list[can.Message]:
         """Power on: the plant at rest, the boot-up heartbeat sent."""
+        self.run = run
         self.plant.reset(run)
         self._faults.reset(run)
         self._t0_s = now_s if self.config.mode == "free" else 0.0
         self._boot(self._clock(now_s))
         self._started = True
         return self.poll(now_s)
+
+    def _reset_node(self, now_s: float) -> None:
+        """NMT reset node: the drive restarts as at power-on, with the next run's seed and oil
+        temperature (what ``start`` gives run ``k``), and boots again."""
+        self.run += 1
+        self.plant.reset(self.run)
+        self._faults.reset(self.run)
+        self._t0_s = now_s if self.config.mode == "free" else 0.0
+        self._boot(self._clock(now_s))
 
     @property
     def injected(self) -> dict[str, int]:
@@ -114,14 +126,20 @@ class DriveNode:
                 self._last_sync_s = now_s
                 out += self._cycle()
         else:
-            self._on_command(frame)
+            self._on_command(frame, now_s)
         return self._faults.filter(out + self._due(now_s), self._clock(now_s))
 
-    def _on_command(self, frame: can.Message) -> None:
+    def _on_command(self, frame: can.Message, now_s: float) -> None:
         try:
             name, signals = self.codec.decode(frame)
         except FrameError as exc:
             self.status.rejected[exc.reason] += 1
+            return
+        if name == "NMT":
+            if int(signals["NodeId"]) in (0, self.config.node_id) and (
+                int(signals["Command"]) == NMT_RESET_NODE
+            ):
+                self._reset_node(now_s)
             return
         if name != "RigCommand":
             return  # our own frames echoed, or another node's traffic of the same protocol

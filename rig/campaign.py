@@ -75,7 +75,7 @@ def open_buses(bench: BenchConfig) -> Iterator[tuple[can.BusABC, LocalDrive | No
             )
             plant = Plant.from_config(dataclasses.replace(plant.config, node=node_cfg))
             drive_bus = can.Bus(**kwargs)
-            local = LocalDrive(drive_bus, DriveNode(plant))
+            local = LocalDrive(drive_bus, DriveNode(plant), reset_by_rig=bench.campaign.reset_drive)
         yield bus, local
     finally:
         bus.shutdown()

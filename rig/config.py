@@ -76,6 +76,9 @@ class CampaignConfig:
     max_setpoint_m_s: float = bounded(1.6, min=0.001, max=3.2)
     max_slope_m_s2: float = bounded(20.0, min=0.001, max=1e4)
     node_id: int = bounded(1, min=1, max=127)
+    reset_drive: bool = True
+    """CANopen NMT reset node before each run: every run starts from the drive's power-on
+    state (and the simulated drive from run k's seed), on any bus."""
     frames_suffix: str = ".blf"
     max_order: int = bounded(4, min=1, max=6)
     method: Literal["refined", "moments"] = "refined"

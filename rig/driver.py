@@ -191,6 +191,7 @@ class Driver:
         watchdog_cycles: int = 20,
         boot_timeout_s: float = 5.0,
         timestamped: bool = False,
+        reset_drive: bool = True,
     ) -> None:
         self.profile = profile
         self.codec = codec
@@ -214,6 +215,9 @@ class Driver:
         self._record_end: int | None = None
         self._ramp_cycle: int | None = None
         self.drive_operational = False
+        self.reset_drive = reset_drive
+        self._rebooted = not reset_drive
+        """After our NMT reset only heartbeats after the drive's boot-up count."""
 
     # -- what the loop calls ------------------------------------------------------------
 
@@ -251,6 +255,8 @@ class Driver:
         self._setpoint = quantise(self._setpoint if enable else 0.0)
         self.book.command(self.cycle, self._setpoint, enable)
         frames = [self.codec.command(self._setpoint, enable, self.cycle), self.codec.sync()]
+        if self.cycle == 0 and self.reset_drive:
+            frames.insert(0, self.codec.reset_node())
         self.counters.sent += len(frames)
         return frames
 
@@ -280,12 +286,13 @@ class Driver:
         return self.phase not in (Phase.WAIT_DRIVE, Phase.DONE)
 
     def _on_heartbeat(self, hb: Heartbeat) -> None:
-        if hb.nmt_state == NMT_OPERATIONAL:
+        if hb.nmt_state == NMT_OPERATIONAL and self._rebooted:
             self.drive_operational = True
         elif hb.nmt_state == NMT_BOOT_UP:
             self.drive_operational = False
             if self._armed:
                 self._fail_safe("drive rebooted during the run (boot-up heartbeat)")
+            self._rebooted = True
 
     def _on_feedback(self, fb: Feedback, timestamp: float) -> None:
         if self.phase is Phase.WAIT_DRIVE:

@@ -24,12 +24,19 @@ from rig.driver import Driver
 class LocalDrive:
     """The simulated drive on its own handle of the same virtual channel, pumped in-thread."""
 
-    def __init__(self, bus: can.BusABC, node: DriveNode) -> None:
+    def __init__(self, bus: can.BusABC, node: DriveNode, reset_by_rig: bool = True) -> None:
         self.bus = bus
         self.node = node
+        self.reset_by_rig = reset_by_rig
+        self._started = False
 
     def start(self, run: int) -> None:
-        for frame in self.node.start(run=run):
+        """Power the drive on for the first run; later runs start with the rig's NMT reset
+        (``Driver``), as a drive in another process or on a bench does."""
+        if self._started:
+            return
+        self._started = True
+        for frame in self.node.start(run=run - 1 if self.reset_by_rig else run):
             self.bus.send(frame)
 
     def pump(self, now_s: float) -> None:
@@ -76,7 +83,7 @@ def run_lockstep(
         _send(bus, frames, log)
         if driver.done:
             break
-        driver.mark_sent(frames[0].timestamp)
+        driver.mark_sent(frames[-2].timestamp)
         cycle = driver.cycle
         sim_now = cycle * driver.profile.cycle_s
         if local is not None:
@@ -118,7 +125,7 @@ def run_realtime(
         _send(bus, frames, log)
         if driver.done:
             break
-        driver.mark_sent(frames[0].timestamp)
+        driver.mark_sent(frames[-2].timestamp)
         k += 1
         next_tick = start + k * period
         while True:

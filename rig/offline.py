@@ -23,7 +23,7 @@ import numpy as np
 from ident import IdentResult
 from plant_sim.tomlconfig import from_table
 from rig.config import LOG_SUFFIXES, CampaignConfig
-from rig.driver import NMT_OPERATIONAL, Book, build_record, build_timed_record
+from rig.driver import NMT_BOOT_UP, NMT_OPERATIONAL, Book, build_record, build_timed_record
 from rig.errors import RigError
 from rig.protocol import Feedback, Heartbeat, RigCodec
 from rig.run import RESULT_FILE, identify_record
@@ -73,6 +73,7 @@ def read_frames(
     book = Book(timestamped)
     operational = False
     armed = False
+    booted = True  # after one of our NMT resets, only heartbeats after the boot-up count
     n_cmd = n_fb = 0
     damaged = None
     # python-can's parsers meet damaged files with assorted exception types (struct.error,
@@ -83,6 +84,9 @@ def read_frames(
         raise LogFileError(f"{path}: cannot read as a CAN log: {_text(exc)}") from None
     try:
         for frame in reader:
+            if codec.is_reset(frame):
+                booted = False
+                continue
             cmd = codec.decode_command(frame)
             if cmd is not None:
                 cycle, setpoint, enable = cmd
@@ -92,7 +96,9 @@ def read_frames(
                 armed = armed or operational  # the driver arms at the tick after the heartbeat
                 continue
             event = codec.decode(frame)
-            if isinstance(event, Heartbeat) and event.nmt_state == NMT_OPERATIONAL:
+            if isinstance(event, Heartbeat) and event.nmt_state == NMT_BOOT_UP:
+                booted = True
+            elif isinstance(event, Heartbeat) and event.nmt_state == NMT_OPERATIONAL and booted:
                 operational = True
             elif isinstance(event, Feedback) and armed:
                 book.add(event, frame.timestamp)

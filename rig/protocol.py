@@ -20,6 +20,7 @@ from rig.errors import RigError
 
 DEFAULT_DBC = Path(__file__).resolve().parent.parent / "configs" / "drive.dbc"
 SETPOINT_RESOLUTION_M_S = 1e-4
+NMT_RESET_NODE = 0x81
 
 
 class Rejected(Enum):
@@ -70,6 +71,7 @@ class RigCodec:
             self._heartbeat = self.db.get_message_by_name("Heartbeat")
             self._emergency = self.db.get_message_by_name("Emergency")
             self._sync = self.db.get_message_by_name("SYNC")
+            self._nmt = self.db.get_message_by_name("NMT")
         except (OSError, KeyError, cantools.database.UnsupportedDatabaseFormatError) as exc:
             raise DbcError(f"{dbc_path}: not the drive's DBC: {exc}") from None
         self.node_id = node_id
@@ -78,6 +80,7 @@ class RigCodec:
         self.heartbeat_id = self._scoped(self._heartbeat)
         self.emergency_id = self._scoped(self._emergency)
         self.sync_id = self._sync.frame_id
+        self.nmt_id = self._nmt.frame_id
         self._command_counter = 0
 
     def _scoped(self, msg: Any) -> int:
@@ -108,6 +111,17 @@ class RigCodec:
     def sync(self) -> can.Message:
         return can.Message(arbitration_id=self.sync_id, data=b"", is_extended_id=False)
 
+    def reset_node(self) -> can.Message:
+        """CANopen NMT reset node for our drive: it restarts as at power-on."""
+        data = self._nmt.encode({"Command": NMT_RESET_NODE, "NodeId": self.node_id})
+        return can.Message(arbitration_id=self.nmt_id, data=data, is_extended_id=False)
+
+    def is_reset(self, frame: can.Message) -> bool:
+        """One of our NMT resets, read back from a log."""
+        if frame.arbitration_id != self.nmt_id or frame.is_extended_id or len(frame.data) != 2:
+            return False
+        return frame.data[0] == NMT_RESET_NODE and frame.data[1] in (0, self.node_id)
+
     # -- receiving ----------------------------------------------------------------------
 
     def decode(self, frame: can.Message) -> Event | Rejected | None:
@@ -116,7 +130,7 @@ class RigCodec:
         if frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame:
             return Rejected.FOREIGN
         fid = frame.arbitration_id
-        if fid in (self.command_id, self.sync_id):
+        if fid in (self.command_id, self.sync_id, self.nmt_id):
             return None
         msg = {
             self.feedback_id: self._feedback,

@@ -109,6 +109,7 @@ def run_one(
         watchdog_cycles=cfg.watchdog_cycles,
         boot_timeout_s=cfg.boot_timeout_s,
         timestamped=cfg.clock == "free",
+        reset_drive=cfg.reset_drive,
     )
     writer = frame_log(folder / f"frames{cfg.frames_suffix}")
 
