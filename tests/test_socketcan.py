@@ -1,0 +1,207 @@
+"""Real SocketCAN: the rig and the plant as two processes on vcan0, can-utils as outside peers.
+
+These need a ``vcan0`` interface. On this project's machines the kernel has none, so CI runs
+them inside a virtme-ng VM (``.ci/vm-tests``); on any Linux box with vcan:
+
+    sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0
+    .venv/bin/python -m pytest -m socketcan
+
+Without vcan0 they are skipped, except where RAMPRIG_REQUIRE_VCAN=1 (inside the CI VM),
+where a missing vcan0 is a failure: these tests must never pass by being skipped there.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from rig.campaign import run_campaign
+from rig.config import BenchConfig, BusConfig, CampaignConfig, PlantRef
+from rig.offline import identify_path
+
+ROOT = Path(__file__).parent.parent
+PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
+CHANNEL = "vcan0"
+HOW = "run them with .ci/vm-tests, or create vcan0 (see this file's docstring)"
+
+pytestmark = pytest.mark.socketcan
+
+
+@pytest.fixture(scope="module", autouse=True)
+def vcan() -> None:
+    if Path(f"/sys/class/net/{CHANNEL}").exists():
+        return
+    if os.environ.get("RAMPRIG_REQUIRE_VCAN") == "1":
+        pytest.fail(f"{CHANNEL} is missing inside the VM: the socketcan tests did not run")
+    pytest.skip(f"no {CHANNEL} on this machine: {HOW}")
+
+
+def _rig(*args: str) -> list[str]:
+    return [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())", *args]
+
+
+class PlantProcess:
+    """``python -m plant_sim`` on vcan0 in its own process, as a drive on a bench."""
+
+    def __init__(self, *extra: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "plant_sim", "--interface", "socketcan", "--channel",
+             CHANNEL, "--plant", str(PLANT), "--quiet", *extra],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        self._wait_for_heartbeat()
+
+    def _wait_for_heartbeat(self) -> None:
+        with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
+            deadline = time.monotonic() + 120  # an emulated VM imports numpy slowly
+            while time.monotonic() < deadline:
+                frame = bus.recv(timeout=1.0)
+                if frame is not None and frame.arbitration_id == 0x701:
+                    return
+                if self.proc.poll() is not None:
+                    raise RuntimeError(f"plant process died: {self.proc.stderr.read()}")
+        raise RuntimeError("no heartbeat from the plant process")
+
+    def kill(self) -> None:
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+
+@pytest.fixture
+def plant():
+    p = PlantProcess()
+    yield p
+    p.stop()
+
+
+def socketcan_bench(**campaign) -> BenchConfig:
+    return BenchConfig(
+        bus=BusConfig(interface="socketcan", channel=CHANNEL),
+        plant=PlantRef(path=str(PLANT)),
+        campaign=CampaignConfig(**campaign),
+    )
+
+
+def virtual_bench(**campaign) -> BenchConfig:
+    return BenchConfig(
+        bus=BusConfig(interface="virtual", channel="socketcan_reference"),
+        plant=PlantRef(path=str(PLANT)),
+        campaign=CampaignConfig(**campaign),
+    )
+
+
+def test_lockstep_campaign_matches_the_virtual_bus(plant: PlantProcess, tmp_path: Path) -> None:
+    speeds = (30.0, 90.0)
+    over_vcan = run_campaign(socketcan_bench(line_speeds_m_min=speeds), tmp_path, progress=None)
+    reference = run_campaign(virtual_bench(line_speeds_m_min=speeds), tmp_path, progress=None)
+    for a, b in zip(over_vcan.runs, reference.runs, strict=True):
+        assert a.outcome.status == b.outcome.status == "ok", (a.outcome, b.outcome)
+        assert a.ident.model.a == b.ident.model.a
+        assert a.ident.delay_s == b.ident.delay_s
+
+
+def test_candump_log_gives_the_same_model(plant: PlantProcess, tmp_path: Path) -> None:
+    if shutil.which("candump") is None:
+        pytest.fail("candump (can-utils) is not installed")
+    dump = subprocess.Popen(["candump", "-l", CHANNEL], cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    try:
+        time.sleep(0.5)
+        run = run_campaign(
+            socketcan_bench(line_speeds_m_min=(30.0,)), tmp_path / "out", progress=None
+        ).runs[0]
+        time.sleep(0.5)
+    finally:
+        dump.send_signal(signal.SIGINT)
+        dump.wait(timeout=10)
+    (log,) = tmp_path.glob("candump-*.log")
+    result, rec, _ = identify_path(log, CampaignConfig())
+    assert rec.commands > 100
+    assert result.model.a == run.ident.model.a
+
+
+def test_foreign_frames_from_cansend_are_counted_and_ignored(
+    plant: PlantProcess, tmp_path: Path
+) -> None:
+    if shutil.which("cansend") is None:
+        pytest.fail("cansend (can-utils) is not installed")
+    stop = threading.Event()
+
+    def chatter() -> None:
+        while not stop.is_set():
+            for frame in ("5A5#DEADBEEF", "12345678#0102", "181#01"):  # unknown, extended, DLC
+                subprocess.run(["cansend", CHANNEL, frame], check=False)
+            time.sleep(0.01)
+
+    thread = threading.Thread(target=chatter)
+    thread.start()
+    try:
+        run = run_campaign(
+            socketcan_bench(line_speeds_m_min=(30.0,)), tmp_path, progress=None
+        ).runs[0]
+    finally:
+        stop.set()
+        thread.join()
+    assert run.outcome.status == "ok", run.outcome.reason
+    assert run.counters["rejected"].get("foreign", 0) > 0
+    assert run.counters["rejected"].get("dlc", 0) > 0
+
+
+def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
+    plant = PlantProcess()
+    bench_toml = tmp_path / "bench.toml"
+    bench_toml.write_text(
+        f'[bus]\ninterface = "socketcan"\nchannel = "{CHANNEL}"\n'
+        "[campaign]\nline_speeds_m_min = [30.0]\nmin_record_s = 5.0\n"
+    )
+    rig = subprocess.Popen(
+        _rig("campaign", str(bench_toml), "--out", str(tmp_path), "--name", "c", "--quiet"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    frames = tmp_path / "c" / "01_30mpm" / "frames.blf"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not frames.exists() or frames.stat().st_size < 8000):
+        time.sleep(0.2)
+    plant.kill()
+    assert rig.wait(timeout=300) == 1  # the run was aborted
+    doc = json.loads((tmp_path / "c" / "01_30mpm" / "result.json").read_text())
+    assert doc["status"] == "aborted" and doc["reason"].startswith("watchdog")
+    with can.LogReader(str(frames)) as reader:
+        assert sum(1 for _ in reader) == doc["frames"]["log_written"]
+
+
+def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) -> None:
+    """Measured and printed, not asserted: an emulated VM's timing says little."""
+    run = run_campaign(
+        socketcan_bench(line_speeds_m_min=(30.0,), clock="realtime", watchdog_cycles=200),
+        tmp_path,
+        progress=None,
+    ).runs[0]
+    doc = json.loads((run.folder / "result.json").read_text())
+    dev = doc["cycle_period_deviation_s"]
+    print(
+        f"\nrealtime over vcan0, plant in another process: cycle-period deviation "
+        f"p50 {1e3 * dev['p50']:.3f} ms, p99 {1e3 * dev['p99']:.3f} ms; run {doc['status']}"
+    )
+    assert dev["p50"] >= 0 and dev["p99"] >= dev["p50"]
