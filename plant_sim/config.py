@@ -139,6 +139,8 @@ class Node:
     cycle_s: float = bounded(0.005, min=1e-4, max=1.0)
     command_timeout_cycles: int = bounded(20, min=1, max=100000)
     """Cycles without a valid command before the drive goes to its safe state."""
+    sync_timeout_s: float = bounded(0.5, min=0.01, max=60.0)
+    """sync mode: no SYNC for this long (the rig died) -> safe state, then on to rest."""
     heartbeat_s: float = bounded(0.1, min=0.01, max=60.0)
     boot_time_s: float = bounded(0.2, min=0.0, max=60.0)
     """After a (re)boot the drive ignores commands this long; it needs Enable low, then high."""

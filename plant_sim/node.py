@@ -204,7 +204,7 @@ class DriveNode:
         """SYNC lost (the rig died, the bus broke): after the command timeout the drive goes
         to its safe state and runs on its own clock to rest, instead of holding the last
         setpoint for ever."""
-        timeout = self.config.command_timeout_cycles * self.config.cycle_s
+        timeout = self.config.sync_timeout_s
         if self._last_sync_s is None or now_s - self._last_sync_s <= timeout:
             return []
         out: list[can.Message] = []

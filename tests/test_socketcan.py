@@ -30,7 +30,12 @@ from rig.config import BenchConfig, BusConfig, CampaignConfig, PlantRef
 from rig.offline import identify_path
 
 ROOT = Path(__file__).parent.parent
-PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
+DEFAULT_PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
+# An emulated VM runs Python some 30x slower: a settle check can hold the rig longer than a
+# real drive's SYNC timeout. Both sides get time to spare; nothing else changes.
+PLANT = Path(os.environ.get("TMPDIR", "/tmp")) / "ramprig_socketcan_plant.toml"
+PLANT.write_text(DEFAULT_PLANT.read_text() + "\n[node]\nsync_timeout_s = 10.0\n")
+SLOW = {"feedback_timeout_s": 2.0}
 CHANNEL = "vcan0"
 HOW = "run them with .ci/vm-tests, or create vcan0 (see this file's docstring)"
 
@@ -98,7 +103,7 @@ def socketcan_bench(**campaign) -> BenchConfig:
     return BenchConfig(
         bus=BusConfig(interface="socketcan", channel=CHANNEL),
         plant=PlantRef(path=str(PLANT)),
-        campaign=CampaignConfig(**campaign),
+        campaign=CampaignConfig(**(SLOW | campaign)),
     )
 
 
@@ -172,7 +177,7 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
     bench_toml = tmp_path / "bench.toml"
     bench_toml.write_text(
         f'[bus]\ninterface = "socketcan"\nchannel = "{CHANNEL}"\n'
-        "[campaign]\nline_speeds_m_min = [30.0]\nmin_record_s = 5.0\n"
+        "[campaign]\nline_speeds_m_min = [30.0]\nmin_record_s = 5.0\nfeedback_timeout_s = 0.2\n"
     )
     rig = subprocess.Popen(
         _rig("campaign", str(bench_toml), "--out", str(tmp_path), "--name", "c", "--quiet"),
