@@ -278,7 +278,8 @@ def format_summary(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
             f"{r['dL_mm']:>7.2f}"
         )
     lines.append(
-        f"dL: cut-length error v_line (T_eq - T_eq_design), T_eq_design {design_t_eq_s:.4f} s"
+        f"+-: 95% intervals. T_eq = a_1/a_0 + Td. dL: cut-length error v_line (T_eq - "
+        f"T_eq_design), T_eq_design {design_t_eq_s:.4f} s"
     )
     return "\n".join(lines)
 
