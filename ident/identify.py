@@ -358,8 +358,9 @@ def identify(
     judge, y_judge = model, y_model
     if method == "refined" and order is not None:
         ruled = _choose(rungs, None, order_threshold, [], noise)
-        judge = AllPoleModel(ruled.a)
-        y_judge = judge.simulate(t, u_model)[j0:]
+        if ruled.order != chosen.order:
+            judge = AllPoleModel(ruled.a)
+            y_judge = judge.simulate(t, u_model)[j0:]
     remainder, a_uncut = _tail_remainder(
         judge, m, p, x_final, y_final, ts, weights, y_judge, tail_ts
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 
@@ -37,7 +38,7 @@ class Tacho:
         points = self._history
         if target <= points[0][0]:
             return points[0][1]
-        for (t0, v0), (t1, v1) in zip(points, list(points)[1:], strict=False):
+        for (t0, v0), (t1, v1) in itertools.pairwise(points):
             if target <= t1:
                 return v0 + (v1 - v0) * (target - t0) / (t1 - t0)
         return points[-1][1]

@@ -168,14 +168,12 @@ def test_transport_delay_shifts_the_response() -> None:
     t = np.arange(0.0, 2.0, 0.005)
     u = ramp(t, 0.2, 1.0)
     y = plant.simulate(t, u)
-    y_ref = control.forced_response(control.tf([1.0], list(a[::-1])), T=t - 0.02, U=u).outputs
     shifted = np.interp(
         t - 0.02,
         t,
         control.forced_response(control.tf([1.0], list(a[::-1])), T=t, U=u).outputs,
         left=0.0,
     )
-    assert y_ref.shape == y.shape
     np.testing.assert_allclose(y, shifted, atol=1e-9)
 
 
