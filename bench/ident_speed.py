@@ -13,8 +13,8 @@ zeta = 0.70 (the paper's design pair, eq. 41), sampled at 1 kHz (10,001 samples)
   0.1).
 
 Accuracy beside the times: on the noise-free record the worst relative coefficient error; on
-the noisy one the distance of each estimate from the naive fit's (the same output-error
-minimum, "equal accuracy") in the refined fit's standard errors.
+the noisy one the distance of each estimate from the naive fit's in the refined fit's
+standard errors (refined also fits the output offset, so the two need not coincide).
 Run: ``.venv/bin/python bench/ident_speed.py`` (``--repeat N`` for more timings).
 """
 
@@ -115,7 +115,8 @@ def main() -> None:
     speedup = times["least_squares + lsim"] / times["refined (default)"]
     print(
         f"refined on the noisy record: {times['refined (default)'] * 1e3:.1f} ms (target <= 50), "
-        f"{speedup:.0f}x faster than least_squares + lsim at the same minimum (target >= 10x); "
+        f"{speedup:.0f}x faster than least_squares + lsim (target >= 10x; the two differ by the "
+        "column above, in standard errors: refined also fits the output offset); "
         f"moments {times['least_squares + lsim'] / times['moments (paper)']:.0f}x"
     )
 
