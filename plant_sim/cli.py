@@ -145,8 +145,8 @@ def run(args: argparse.Namespace) -> int:
     code = EXIT_OK
     try:
         serve(bus, node, duration_s=args.duration, on_status=on_status)
-    except KeyboardInterrupt:  # the normal way to stop it: report, then exit 130
-        code = EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:  # the normal way to stop it: report, then 128 + N
+        code = 128 + getattr(exc, "signum", EXIT_INTERRUPTED - 128)
     finally:
         bus.shutdown()
         if show:

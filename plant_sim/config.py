@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -168,6 +169,9 @@ class Faults:
     """CANopen error code of the injected emergency (default 0x5000, hardware)."""
     foreign_frames_per_cycle: int = bounded(0, min=0, max=100)
     """Another node's traffic on the bus: unknown and extended ids, wrong lengths."""
+    creep_m_s: float = bounded(0.0, min=-1.0, max=1.0)
+    """An uncompensated valve null offset: while enabled the drive adds this to every
+    setpoint, so it creeps at a zero setpoint and only Enable low stops it."""
 
     @property
     def any(self) -> bool:
@@ -202,6 +206,11 @@ class HydraulicConfig:
     node: Node = field(default_factory=Node)
     faults: Faults = field(default_factory=Faults)
 
+    @property
+    def travel_ahead_m(self) -> float:
+        """Stroke left in the positive direction from the start position to the end stop."""
+        return self.cylinder.stroke_m / 2 - self.cylinder.initial_position_m
+
 
 @dataclass(frozen=True)
 class LinearConfig:
@@ -214,6 +223,11 @@ class LinearConfig:
     sensor: Sensor = field(default_factory=Sensor)
     node: Node = field(default_factory=Node)
     faults: Faults = field(default_factory=Faults)
+
+    @property
+    def travel_ahead_m(self) -> float:
+        """A transfer function has no end stops."""
+        return math.inf
 
 
 PlantConfig = HydraulicConfig | LinearConfig

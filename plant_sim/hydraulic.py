@@ -26,16 +26,25 @@ setpoint.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import control
 import numpy as np
 from scipy import optimize
 
-from plant_sim.config import HydraulicConfig
+from plant_sim.config import HydraulicConfig, Integration
 from plant_sim.plant import Plant
+from plant_sim.tomlconfig import ConfigError
 
 _STATES = ("spool", "spool_rate", "swash", "position_m", "velocity_m_s", "p1_pa", "p2_pa")
+_JACOBIAN_STATES = (0, 1, 2, 4, 5, 6)
+_JACOBIAN_SCALES = (1.0, 100.0, 1.0, 1.0, 1e6, 1e6)
+MIN_STEP_S = next(f.metadata["min"] for f in dataclasses.fields(Integration) if f.name == "step_s")
+
+
+class PlantDivergedError(RuntimeError):
+    """The integration produced a non-finite state: a simulator failure, not a drive's."""
 
 
 class HydraulicPlant(Plant):
@@ -44,6 +53,7 @@ class HydraulicPlant(Plant):
     def __init__(self, config: HydraulicConfig) -> None:
         super().__init__(config)
         self.reset()
+        self._check_integration()
 
     # -- parameters at the run's oil temperature ------------------------------------------
 
@@ -201,6 +211,11 @@ class HydraulicPlant(Plant):
                 sat.end_stop = True
             t += h
             tacho.record(t, s[4])
+        if not all(map(math.isfinite, s)):
+            raise PlantDivergedError(
+                f"the simulation diverged at t = {t:.4g} s (a state is not finite); "
+                f"integration.step_s = {self.config.integration.step_s:g} s is too long here"
+            )
         self.state = s
         self.time_s = t
 
@@ -226,6 +241,19 @@ class HydraulicPlant(Plant):
         u, sw, p1, p2 = sol.x
         return [u * self._input_scale, 0.0, sw, s0[3], velocity_m_s, p1, p2], float(u)
 
+    def _jacobian(self, s_eq: list[float], i_eq: float) -> np.ndarray:
+        """d(rhs)/d(state) by central differences, the piston's position left out (it only
+        moves the chamber volumes, slowly): states spool, rate, swash, v, p1, p2."""
+        A = np.zeros((len(_JACOBIAN_STATES), len(_JACOBIAN_STATES)))
+        for col, (j, sc) in enumerate(zip(_JACOBIAN_STATES, _JACOBIAN_SCALES, strict=True)):
+            d = 1e-6 * sc
+            hi, lo = list(s_eq), list(s_eq)
+            hi[j] += d
+            lo[j] -= d
+            fh, fl = self._rhs(hi, i_eq), self._rhs(lo, i_eq)
+            A[:, col] = [(fh[r] - fl[r]) / (2 * d) for r in _JACOBIAN_STATES]
+        return A
+
     def linearize(self, velocity_m_s: float = 0.0) -> control.TransferFunction:
         """Jacobian of the equations about the steady state, the piston's position frozen
         (it only moves the chamber volumes, slowly). Coulomb friction enters only by its
@@ -238,20 +266,10 @@ class HydraulicPlant(Plant):
         k[25] = s_eq[3]
         self._k = tuple(k)
         try:
-            idx = [0, 1, 2, 4, 5, 6]  # position is not a state of the small-signal model
-            scales = [1.0, 100.0, 1.0, 1.0, 1e6, 1e6]
-            n = len(idx)
-            A = np.zeros((n, n))
-            i_eq = u_eq * self._input_scale
-            for col, (j, sc) in enumerate(zip(idx, scales, strict=True)):
-                d = 1e-6 * sc
-                hi, lo = list(s_eq), list(s_eq)
-                hi[j] += d
-                lo[j] -= d
-                fh, fl = self._rhs(hi, i_eq), self._rhs(lo, i_eq)
-                A[:, col] = [(fh[r] - fl[r]) / (2 * d) for r in idx]
+            A = self._jacobian(s_eq, u_eq * self._input_scale)
         finally:
             self._k = saved
+        n = A.shape[0]
         # Central differences leave round-off where a term is exactly zero; drop it so the
         # transfer function carries no phantom numerator terms.
         A[np.abs(A) < 1e-9 * np.max(np.abs(A), axis=1, keepdims=True)] = 0.0
@@ -264,6 +282,35 @@ class HydraulicPlant(Plant):
         # setpoint: minreal cancels it.
         tf = control.ss2tf(control.ss(A, B.reshape(-1, 1), C, 0.0))
         return _drop_roundoff(control.minreal(tf, verbose=False))
+
+    def _check_integration(self) -> None:
+        """Refuse a drive that Heun's method would blow up at ``integration.step_s``.
+
+        Heun multiplies a mode e^(lambda t) by R(z) = 1 + z + z^2 / 2 per step, z = lambda h:
+        the fastest modes (at rest with the smoothed friction's steep slope, and pressed
+        into an end stop) must have |R| <= 1. A very light carriage or a very stiff end stop
+        fails this and the simulation would turn to NaN mid-run."""
+        step = self.config.integration.step_s
+        at_rest = np.linalg.eigvals(self._jacobian(list(self.state), 0.0))
+        m, kstop, cstop = 1.0 / self._k[16], self._k[22], self._k[23]
+        contact = np.roots([m, cstop, kstop]) if kstop or cstop else np.empty(0)
+        for modes, what in (
+            (at_rest, "load.mass_kg with the friction, oil and valve parameters"),
+            (contact, "load.end_stop_stiffness_n_m and end_stop_damping_n_s_m over load.mass_kg"),
+        ):
+            if modes.size and _heun_gain(modes, step) > 1.0 + 1e-9:
+                fastest = float(np.max(np.abs(modes)))
+                stable = _stable_step(modes)
+                fix = (
+                    f"set integration.step_s <= {stable:.2g} s, or make that mode slower"
+                    if stable >= MIN_STEP_S
+                    else f"no integration.step_s >= {MIN_STEP_S:g} s is stable: make that "
+                    "mode slower"
+                )
+                raise ConfigError(
+                    f"integration.step_s = {step:g} s: the simulation would diverge, this "
+                    f"drive's fastest mode ({what}) has |lambda| = {fastest:.3g} 1/s; {fix}"
+                )
 
     def _friction_slope(self, v: float) -> float:
         """d F_f / dv of the unsmoothed Coulomb/Stribeck curve, zero at rest."""
@@ -290,6 +337,20 @@ class HydraulicPlant(Plant):
         a2, a1, a0 = m * cap, m * c + b * cap, area**2 + b * c
         wn = math.sqrt(a0 / a2)
         return wn, a1 / (2 * math.sqrt(a0 * a2))
+
+
+def _heun_gain(modes: np.ndarray, h: float) -> float:
+    z = modes * h
+    return float(np.max(np.abs(1 + z + 0.5 * z * z)))
+
+
+def _stable_step(modes: np.ndarray) -> float:
+    """The longest step with |R| <= 1 for every mode (bisection; the region is bounded)."""
+    lo, hi = 0.0, 2.0 / float(np.max(np.abs(modes)))
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _heun_gain(modes, mid) <= 1.0 + 1e-9 else (lo, mid)
+    return lo
 
 
 def _drop_roundoff(tf: control.TransferFunction) -> control.TransferFunction:

@@ -160,7 +160,8 @@ class DriveNode:
                 self.fault = False
                 self._pending.append(self._emcy(EMCY_NO_ERROR, 0))
         self.enabled = enable and self._enable_seen_low and not self.fault
-        self.setpoint_m_s = float(signals["VelocitySetpoint"]) if self.enabled else 0.0
+        creep = self._faults.config.creep_m_s
+        self.setpoint_m_s = float(signals["VelocitySetpoint"]) + creep if self.enabled else 0.0
 
     # -- time -----------------------------------------------------------------------------
 

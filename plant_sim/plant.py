@@ -16,6 +16,7 @@ import numpy as np
 
 from plant_sim.config import HydraulicConfig, LinearConfig, PlantConfig, Sensor, load_config
 from plant_sim.sensor import Tacho
+from plant_sim.tomlconfig import ConfigError
 
 
 @dataclass
@@ -47,7 +48,11 @@ class Plant(ABC):
 
     @staticmethod
     def from_toml(path: str | Path) -> Plant:
-        return Plant.from_config(load_config(path))
+        try:
+            return Plant.from_config(load_config(path))
+        except ConfigError as exc:
+            text = str(exc)
+            raise ConfigError(text if text.startswith(str(path)) else f"{path}: {text}") from None
 
     @staticmethod
     def from_config(config: PlantConfig) -> Plant:

@@ -1,9 +1,15 @@
 """A campaign: one ramp run per line speed, then the gain schedule over line speeds.
 
-On a virtual bus the plant named in the config runs in this process (``LocalDrive``); on any
-other bus the rig talks to whatever drive answers. Each run starts the simulated drive
-afresh (run k's seed, oil temperature and mid-stroke position), as a bench would home the
+On a virtual bus the plant named in the config runs in this process (``rig.embedded``); on
+any other bus the rig talks to whatever drive answers. Each run starts the simulated drive
+afresh (run k's seed, oil temperature and start position), as a bench would home the
 carriage between runs.
+
+Before the first command: every profile is checked (speeds, limits, the travel budget), the
+campaign folder is locked against a second rig, and the bus is listened to for another
+master. The campaign stops after a run that says it must (a stop signal, a drive that did
+not come to rest, another master, files that cannot be written); the summary and the Rerun
+recording are written whole, at the end, whatever stopped it.
 """
 
 from __future__ import annotations
@@ -12,32 +18,35 @@ import contextlib
 import dataclasses
 import json
 import sys
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 import can
 import numpy as np
 
-from plant_sim import Plant
-from plant_sim.node import DriveNode
 from plant_sim.tomlconfig import ConfigError, from_table
+from rig import signals
 from rig.config import BenchConfig
 from rig.driver import Driver, Outcome
-from rig.errors import RigError
-from rig.loop import LocalDrive
+from rig.embedded import BusError, open_buses, travel_budget_m
+from rig.errors import RigError, RunRefusedError, StorageError, one_line
 from rig.offline import identify_path
+from rig.protocol import RigCodec
 from rig.run import RECORD_FILE, RESULT_FILE, RunResult, profile_for, run_one
-from rig.storage import new_campaign_dir, run_dir_name, write_json, write_table_csv
+from rig.storage import (
+    campaign_lock,
+    new_campaign_dir,
+    run_dir_name,
+    write_json,
+    write_table_csv,
+)
 from rig.viz import CampaignRecording
 
 SUMMARY_JSON, SUMMARY_CSV = "summary.json", "summary.csv"
 CAMPAIGN_FILE = "campaign.json"
-
-
-class BusError(RigError):
-    """The CAN bus cannot be opened as configured."""
 
 
 @dataclass
@@ -45,42 +54,32 @@ class CampaignResult:
     folder: Path
     runs: list[RunResult]
     rows: list[dict[str, Any]]
+    stopped_by: int | None = None
+    """The stop signal that ended the campaign (after the drive was brought to rest)."""
+    halted: str | None = None
+    """Why the campaign stopped before its last run, if it did."""
+    problems: list[str] = field(default_factory=list)
+    """Campaign files that could not be written (summary, recording)."""
 
     @property
     def all_ok(self) -> bool:
-        return all(r.outcome.status == "ok" for r in self.runs)
+        return (
+            all(r.outcome.status == "ok" for r in self.runs)
+            and self.halted is None
+            and not self.problems
+        )
 
 
-@contextlib.contextmanager
-def open_buses(bench: BenchConfig) -> Iterator[tuple[can.BusABC, LocalDrive | None]]:
-    """The rig's bus and, on a virtual bus, the in-process drive on a second handle."""
-    kwargs = bench.bus.bus_kwargs()
-    try:
-        bus = can.Bus(**kwargs)
-    except (can.CanError, ValueError, OSError, ImportError) as exc:
-        what = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
-        raise BusError(f"cannot open the CAN bus ({what}): {' '.join(str(exc).split())}") from None
-    drive_bus = None
-    try:
-        local = None
-        if bench.embedded:
-            plant = Plant.from_toml(bench.plant_path)
-            # The embedded drive follows the campaign: its node id, its cycle, and SYNC-driven
-            # unless the campaign is for a free-running drive.
-            node_cfg = dataclasses.replace(
-                plant.config.node,
-                node_id=bench.campaign.node_id,
-                cycle_s=bench.campaign.cycle_s,
-                mode="free" if bench.campaign.clock == "free" else "sync",
-            )
-            plant = Plant.from_config(dataclasses.replace(plant.config, node=node_cfg))
-            drive_bus = can.Bus(**kwargs)
-            local = LocalDrive(drive_bus, DriveNode(plant), reset_by_rig=bench.campaign.reset_drive)
-        yield bus, local
-    finally:
-        bus.shutdown()
-        if drive_bus is not None:
-            drive_bus.shutdown()
+@dataclass(frozen=True)
+class Hooks:
+    """What a caller watches while a campaign runs."""
+
+    progress: TextIO | None = sys.stderr
+    on_run: Callable[[RunResult], None] | None = None
+    on_cycle: Callable[[Driver], None] | None = None
+    """Called after every cycle of every run (the driver, sans-IO, read-only)."""
+    spawn: bool = False
+    """Stream the recording to a live Rerun viewer too."""
 
 
 def run_campaign(
@@ -91,17 +90,19 @@ def run_campaign(
     line_speeds_m_min: tuple[float, ...] | None = None,
     progress: TextIO | None = sys.stderr,
     on_run: Callable[[RunResult], None] | None = None,
+    on_cycle: Callable[[Driver], None] | None = None,
     spawn: bool = False,
 ) -> CampaignResult:
     speeds = line_speeds_m_min or bench.campaign.line_speeds_m_min
     bench = dataclasses.replace(
         bench, campaign=dataclasses.replace(bench.campaign, line_speeds_m_min=tuple(speeds))
     )
-    for v in speeds:  # every profile is checked before the first frame
-        profile_for(bench.campaign, v)
+    travel = _check_profiles(bench)  # before any folder or frame
     folder = new_campaign_dir(out, name)
-    write_json(folder / CAMPAIGN_FILE, snapshot(bench))
-    return _run_speeds(bench, folder, progress, on_run, spawn)
+    hooks = Hooks(progress, on_run, on_cycle, spawn)
+    with campaign_lock(folder):
+        write_json(folder / CAMPAIGN_FILE, snapshot(bench))
+        return _run_speeds(bench, folder, travel, hooks, resuming=False)
 
 
 def resume_campaign(
@@ -109,53 +110,112 @@ def resume_campaign(
     *,
     progress: TextIO | None = sys.stderr,
     on_run: Callable[[RunResult], None] | None = None,
+    on_cycle: Callable[[Driver], None] | None = None,
     spawn: bool = False,
 ) -> CampaignResult:
     """Continue a campaign that was killed: finished runs (those with a result.json) stay as
     they are; an unfinished run's folder is kept beside as ``<run>.interrupted``; the rest
-    runs as it would have."""
+    runs as it would have. A finished run that cannot be read stops the resume before
+    anything is touched, with its name."""
     bench = load_snapshot(folder)
+    travel = _check_profiles(bench)
+    with campaign_lock(folder):
+        return _run_speeds(
+            bench, folder, travel, Hooks(progress, on_run, on_cycle, spawn), resuming=True
+        )
+
+
+def _check_profiles(bench: BenchConfig) -> float:
+    travel = travel_budget_m(bench)
     for v in bench.campaign.line_speeds_m_min:
-        profile_for(bench.campaign, v)
-    return _run_speeds(bench, folder, progress, on_run, spawn)
+        profile_for(bench.campaign, v, travel)
+    return travel
 
 
 def _run_speeds(
     bench: BenchConfig,
     folder: Path,
-    progress: TextIO | None,
-    on_run: Callable[[RunResult], None] | None,
-    spawn: bool,
+    travel_m: float,
+    hooks: Hooks,
+    resuming: bool,
 ) -> CampaignResult:
     speeds = bench.campaign.line_speeds_m_min
-    runs: list[RunResult] = []
-    rows: list[dict[str, Any]] = []
-    show = _Progress(progress, len(speeds))
     names = [run_dir_name(i, v) for i, v in enumerate(speeds, start=1)]
-    recording = CampaignRecording(folder, folder.name, names, spawn=spawn)
+    finished = {
+        i: load_finished_run(folder / names[i - 1], i, v, bench)
+        for i, v in enumerate(speeds, start=1)
+        if (folder / names[i - 1] / RESULT_FILE).exists()
+    }  # every finished run readable, or a one-line error before anything changes
+    result = CampaignResult(folder, [], [])
+    show = _Progress(hooks.progress, len(speeds))
+    recording = CampaignRecording(folder, folder.name, names, spawn=hooks.spawn)
+
+    def on_cycle(driver: Driver) -> None:
+        show.cycle(driver)
+        if hooks.on_cycle is not None:
+            hooks.on_cycle(driver)
+
     try:
-        with open_buses(bench) as (bus, local):
+        with signals.guarded(), open_buses(bench) as (bus, local):
+            if any(i not in finished for i in range(1, len(speeds) + 1)):
+                refuse_if_bus_has_a_master(bus, RigCodec(node_id=bench.campaign.node_id),
+                                           bench.campaign.listen_s)  # fmt: skip
             for i, v in enumerate(speeds, start=1):
-                run_folder = folder / names[i - 1]
+                if signals.requested() is not None:
+                    result.stopped_by = signals.requested()
+                    result.halted = f"stopped by {signals.name(result.stopped_by)}"
+                    break
                 show.start(i, v)
-                if (run_folder / RESULT_FILE).exists():
-                    run = load_finished_run(run_folder, i, v, bench)
+                if i in finished:
+                    run = finished[i]
                     show.kept(run)
                 else:
+                    run_folder = folder / names[i - 1]
                     _set_aside(run_folder)
-                    run = run_one(bench, v, i, run_folder, bus, local=local, on_cycle=show.cycle)
+                    run = run_one(bench, v, i, run_folder, bus, local=local,
+                                  on_cycle=on_cycle, travel_m=travel_m)  # fmt: skip
                     show.done(run)
-                runs.append(run)
-                rows.append(summary_row(run, bench))
+                result.runs.append(run)
+                result.rows.append(summary_row(run, bench))
                 recording.add_run(run)
-                if on_run is not None:
-                    on_run(run)
-                if run.interrupted:
-                    raise KeyboardInterrupt
+                if hooks.on_run is not None:
+                    hooks.on_run(run)
+                if run.halt is not None:
+                    result.stopped_by = run.stopped_by
+                    result.halted = run.halt
+                    break
     finally:
-        write_summary(folder, rows)
+        _write_campaign_files(result, recording, resuming)
+    return result
+
+
+def _write_campaign_files(
+    result: CampaignResult, recording: CampaignRecording, resuming: bool
+) -> None:
+    """The summary and the recording, each whole or not at all; a resume that did not get
+    as far as the runs (a damaged run, a busy bus) leaves the old ones as they are."""
+    try:
+        if result.runs or not resuming:
+            for write in (lambda: write_summary(result.folder, result.rows), recording.save):
+                try:
+                    write()
+                except StorageError as exc:
+                    result.problems.append(str(exc))
+    finally:
         recording.close()
-    return CampaignResult(folder, runs, rows)
+
+
+def refuse_if_bus_has_a_master(bus: can.BusABC, codec: RigCodec, listen_s: float) -> None:
+    """Listen before the first command: SYNC, NMT or this node's commands from anyone else
+    mean a second master would command the drive alongside this rig."""
+    deadline = time.monotonic() + listen_s
+    while (left := deadline - time.monotonic()) > 0:
+        frame = bus.recv(timeout=left)
+        if frame is not None and frame.is_rx and codec.is_master_frame(frame):
+            raise RunRefusedError(
+                f"another master is on the bus (frame 0x{frame.arbitration_id:03X} heard "
+                f"within {listen_s:g} s, before this rig sent anything); stop it first"
+            )
 
 
 def snapshot(bench: BenchConfig) -> dict[str, Any]:
@@ -173,13 +233,21 @@ def load_snapshot(folder: Path) -> BenchConfig:
     if not path.is_file():
         raise RigError(f"{folder}: not a campaign folder (no {CAMPAIGN_FILE})")
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(path.read_text(encoding="utf-8"))
         table = {k: _drop_none(doc[k]) for k in ("bus", "plant", "campaign")}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise RigError(f"{path}: unreadable campaign snapshot: {exc}") from None
-    return dataclasses.replace(
-        from_table(BenchConfig, table, f"{path}:"), source=Path(doc.get("source", path))
-    )
+        source = Path(doc.get("source", path))
+        bench = from_table(BenchConfig, table, f"{path}:")
+    except ConfigError as exc:
+        raise RigError(f"damaged campaign snapshot: {one_line(exc)}") from None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise RigError(f"{path}: unreadable campaign snapshot: {_what(exc)}") from None
+    return dataclasses.replace(bench, source=source)
+
+
+def _what(exc: BaseException) -> str:
+    if isinstance(exc, KeyError):
+        return f"no key {exc}"
+    return one_line(exc)
 
 
 def _drop_none(table: Any) -> Any:
@@ -202,23 +270,38 @@ def _set_aside(run_folder: Path) -> None:
 
 
 def load_finished_run(run_folder: Path, index: int, v: float, bench: BenchConfig) -> RunResult:
+    """A run that has its result.json; a damaged one is a one-line error naming it."""
+    path = run_folder / RESULT_FILE
     try:
-        doc = json.loads((run_folder / RESULT_FILE).read_text())
-        data = np.genfromtxt(run_folder / RECORD_FILE, delimiter=",", names=True, ndmin=1)
-    except (OSError, ValueError) as exc:
-        raise RigError(f"{run_folder}: unreadable finished run: {exc}") from None
-    record = (
-        (np.atleast_1d(data["t"]), np.atleast_1d(data["u"]), np.atleast_1d(data["y"]))
-        if data.size
-        else (np.empty(0), np.empty(0), np.empty(0))
-    )
-    outcome = Outcome(doc["status"], doc.get("reason", ""))
-    result = None
-    if outcome.status == "ok":
-        # The exact online model, from the frames (record.csv is rounded to 10 digits).
-        result, rec, _ = identify_path(run_folder, bench.campaign)
-        record = (rec.t_s, rec.u, rec.y)
-    return RunResult(index, v, run_folder, outcome, result, record, doc.get("frames", {}), [])
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        outcome = Outcome(str(doc["status"]), str(doc.get("reason", "")))
+        if outcome.status not in ("ok", "failed", "aborted"):
+            raise ValueError(f"status {outcome.status!r}")
+        record = _read_record(run_folder / RECORD_FILE, required=outcome.status == "ok")
+        result = None
+        if outcome.status == "ok":
+            # The exact online model, from the frames (record.csv is rounded to 10 digits).
+            result, rec, _ = identify_path(run_folder, bench.campaign)
+            record = (rec.t_s, rec.u, rec.y)
+        frames = doc.get("frames", {})
+        if not isinstance(frames, dict):
+            raise ValueError("frames is not a table")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RigError) as exc:
+        raise RigError(
+            f"{run_folder}: damaged finished run ({_what(exc)}); it is left as it is: move it "
+            "aside to run that line speed again"
+        ) from None
+    return RunResult(index, v, run_folder, outcome, result, record, frames, [])
+
+
+def _read_record(path: Path, required: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    empty = (np.empty(0), np.empty(0), np.empty(0))
+    if not path.exists() and not required:
+        return empty  # an aborted run on a full disk may have none
+    data = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
+    if not data.size:
+        return empty
+    return (np.atleast_1d(data["t"]), np.atleast_1d(data["u"]), np.atleast_1d(data["y"]))
 
 
 def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
@@ -294,12 +377,14 @@ def _pm(value: float | None, std: float | None, digits: int) -> str:
 
 
 class _Progress:
-    """One line per run that updates while the run goes: phase, time, setpoint, velocity."""
+    """One line per run that updates while the run goes: phase, time, setpoint, velocity.
+
+    A terminal that goes away (SIGHUP, a closed pipe) silences it; it never stops a run."""
 
     def __init__(self, stream: TextIO | None, total: int) -> None:
         self.stream = stream
         self.total = total
-        self.live = stream is not None and stream.isatty()
+        self.live = stream is not None and _isatty(stream)
         self._count = 0
         self._label = ""
 
@@ -314,31 +399,40 @@ class _Progress:
         t = driver.cycle * driver.profile.cycle_s
         fb = driver.last_velocity_m_s
         v = "-" if fb is None else f"{fb:+.4f}"
-        assert self.stream is not None
-        print(
+        self._print(
             f"\r{self._label}: {driver.phase.value:<13} t {t:7.2f} s  "
             f"setpoint {driver.setpoint_m_s:+.4f}  v {v} m/s ",
             end="",
-            file=self.stream,
-            flush=True,
         )
 
     def kept(self, run: RunResult) -> None:
-        if self.stream is not None:
-            print(f"{self._label}: {run.outcome.status}, kept from before", file=self.stream)
+        self._print(f"{self._label}: {run.outcome.status}, kept from before")
 
     def done(self, run: RunResult) -> None:
-        if self.stream is None:
-            return
         if self.live:
-            print("\r\033[K", end="", file=self.stream)
+            self._print("\r\033[K", end="")
         model = run.ident.model if run.ident else None
         what = (
             f"order {model.order}, wn {model.wn_rad_s:.3f} rad/s, zeta {model.zeta:.3f}"
             if model and model.wn_rad_s is not None
             else (f"order {model.order}" if model else run.outcome.reason)
         )
-        print(f"{self._label}: {run.outcome.status} ({what}) -> {run.folder}", file=self.stream)
+        self._print(f"{self._label}: {run.outcome.status} ({what}) -> {run.folder}")
+
+    def _print(self, text: str, end: str = "\n") -> None:
+        if self.stream is None:
+            return
+        try:
+            print(text, end=end, file=self.stream, flush=True)
+        except (OSError, ValueError):
+            self.stream = None
+            self.live = False
+
+
+def _isatty(stream: TextIO) -> bool:
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        return stream.isatty()
+    return False
 
 
 __all__ = ["BusError", "CampaignResult", "ConfigError", "format_summary", "run_campaign"]

@@ -91,14 +91,32 @@ class CampaignConfig:
     design_wn_rad_s: float = bounded(12.55, min=1e-3, max=1e5)
     """The flying saw's design pair (paper eq. 41): T_eq_design = 2 zeta / wn."""
     design_zeta: float = bounded(0.70, min=1e-3, max=10.0)
+    rest_band_m_s: float = bounded(0.005, min=1e-4, max=0.5)
+    """After the ramp-down the drive is disabled only once its measured speed has stayed
+    inside this band for ``rest_hold_s``."""
+    rest_hold_s: float = bounded(0.05, min=0.0, max=10.0)
+    rest_timeout_s: float = bounded(5.0, min=0.1, max=600.0)
+    """A drive not at rest this long after the ramp-down is disabled; the run is aborted."""
+    travel_m: float | None = bounded(None, min=0.01, max=1e4)
+    """Travel ahead of the carriage at each run's start; or ``stroke_m`` and
+    ``start_position_m``; on the virtual bus the simulated drive's own by default."""
+    stroke_m: float | None = bounded(None, min=0.01, max=1e4)
+    start_position_m: float | None = bounded(None, min=-5e3, max=5e3)
+    """From mid-stroke, negative towards the rear end stop."""
+    travel_margin_m: float = bounded(0.2, min=0.0, max=100.0)
+    """Kept clear of the end stop: the budget is the travel less this."""
+    listen_s: float = bounded(0.2, min=0.0, max=10.0)
+    """Before the first command: listen this long and refuse to start if another master
+    (SYNC, NMT or this node's commands) is on the bus."""
 
     def __post_init__(self) -> None:
         if not self.line_speeds_m_min:
             raise ConfigError("campaign.line_speeds_m_min: give at least one line speed")
         for i, v in enumerate(self.line_speeds_m_min):
-            if not 0 < abs(v) <= 600:
+            if not 0 < v <= 600:
                 raise ConfigError(
-                    f"campaign.line_speeds_m_min[{i}]: {v} is outside 0 < |v| <= 600 m/min"
+                    f"campaign.line_speeds_m_min[{i}]: {v} is outside 0 < v <= 600 m/min "
+                    "(runs go forward from the start position)"
                 )
         if self.ramp_time_s is not None and self.acceleration_m_s2 is not None:
             raise ConfigError("campaign: give one of ramp_time_s and acceleration_m_s2, not both")
@@ -113,6 +131,25 @@ class CampaignConfig:
             raise ConfigError(f"campaign.order: {self.order} is above max_order = {self.max_order}")
         if self.min_record_s > self.max_record_s:
             raise ConfigError("campaign.min_record_s: larger than max_record_s")
+        if (self.stroke_m is None) != (self.start_position_m is None):
+            raise ConfigError("campaign: give stroke_m and start_position_m together")
+        if self.travel_m is not None and self.stroke_m is not None:
+            raise ConfigError("campaign: give travel_m or stroke_m, not both")
+        stroke, start = self.stroke_m, self.start_position_m
+        if stroke is not None and start is not None and not abs(start) < stroke / 2:
+            raise ConfigError(
+                f"campaign.start_position_m: {start} is outside the stroke "
+                f"(+-{stroke / 2:g} m from mid-stroke)"
+            )
+
+    @property
+    def travel_ahead_m(self) -> float | None:
+        """Travel ahead of the carriage at each run's start, if the config says."""
+        if self.travel_m is not None:
+            return self.travel_m
+        if self.stroke_m is not None and self.start_position_m is not None:
+            return self.stroke_m / 2 - self.start_position_m
+        return None
 
     @property
     def design_t_eq_s(self) -> float:

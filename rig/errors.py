@@ -1,9 +1,36 @@
-"""The rig's error tree: one base the CLI turns into ``error: <one line>`` and exit 2."""
+"""The rig's error tree: the CLI prints each as ``error: <one line>`` with its exit code.
+
+``RigError`` (exit 2): bad input, refused before anything is sent. ``RunRefusedError`` (exit 1):
+the input is fine but the bench is not (another master on the bus, a campaign folder in use
+by another rig). ``StorageError`` (exit 1): a file the rig must write cannot be written (a
+full disk); the drive was brought to rest first.
+"""
+
+EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
 class RigError(Exception):
     """Base of errors the rig raises on purpose about its inputs (files, options, configs)."""
 
+    exit_code = EXIT_BAD_INPUT
+
 
 class RecordFileError(RigError):
     """A record file that cannot be read as asked: missing, no header, unknown column."""
+
+
+class RunRefusedError(RigError):
+    """The bench is not safe to command: nothing was sent."""
+
+    exit_code = EXIT_RUN_FAILED
+
+
+class StorageError(RigError):
+    """A file of the campaign cannot be written."""
+
+    exit_code = EXIT_RUN_FAILED
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception's text on one line, or its type's name when it has none."""
+    return " ".join(str(exc).split()) or type(exc).__name__

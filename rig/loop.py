@@ -1,12 +1,15 @@
-"""The loops that own the bus and the clock around the sans-IO ``Driver``.
+"""The loops that own the bus and the clock around the sans-IO ``Driver``, one cycle a call.
 
-``lockstep``: command and SYNC, then wait for that cycle's feedback (up to a timeout) before
-the next cycle; the run's time is the cycle count, whatever the wall clock does.
-``realtime``: the same frames on a wall-clock period; feedback that arrives after its
-cycle is counted late, none at all lost; the actual cycle periods are kept for the report.
+``Lockstep``: command and SYNC, then wait for that cycle's feedback (up to a timeout) before
+the next cycle; the run's time is the cycle count, whatever the wall clock does. With the
+drive in this process nothing waits on the wall clock at all.
+``Realtime``: the same frames on a wall-clock period; every frame that has arrived is taken
+before each tick, however late the loop is, so a slow cycle never looks like a silent drive;
+feedback after its cycle is counted late, none at all lost; the actual periods are kept.
 
 Every frame sent or received goes to the frame log as it flows. On a virtual bus the
 simulated drive runs in this thread (``LocalDrive``), so no GIL hand-offs enter the timing.
+The loop that calls ``cycle`` (``rig.run``) owns what happens when one raises.
 """
 
 from __future__ import annotations
@@ -14,20 +17,41 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import can
 
-from plant_sim.node import DriveNode
 from rig.driver import Driver
+
+MAX_FRAMES_PER_CYCLE = 2000
+"""A flood of frames cannot hold the cycle back beyond this many per cycle."""
+
+
+class EmbeddedDrive(Protocol):
+    """The simulated drive's node, sans-IO: what ``LocalDrive`` pumps."""
+
+    def start(self, now_s: float = 0.0, run: int = 0) -> list[can.Message]: ...
+
+    def on_frame(self, frame: can.Message, now_s: float) -> list[can.Message]: ...
+
+    def poll(self, now_s: float) -> list[can.Message]: ...
 
 
 class LocalDrive:
     """The simulated drive on its own handle of the same virtual channel, pumped in-thread."""
 
-    def __init__(self, bus: can.BusABC, node: DriveNode, reset_by_rig: bool = True) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        node: EmbeddedDrive,
+        reset_by_rig: bool = True,
+        travel_m: float = float("inf"),
+    ) -> None:
         self.bus = bus
         self.node = node
         self.reset_by_rig = reset_by_rig
+        self.travel_m = travel_m
+        """Travel ahead of the simulated carriage at each run's start."""
         self._started = False
 
     def start(self, run: int) -> None:
@@ -47,18 +71,18 @@ class LocalDrive:
             self.bus.send(out)
 
 
-@dataclass
-class Timing:
-    """Wall-clock cycle periods of a realtime run, in s."""
-
-    periods_s: list[float] = field(default_factory=list)
-
-
 class SendError(Exception):
-    pass
+    """The bus refused a frame: nothing more can be commanded."""
 
 
-def _send(bus: can.BusABC, frames: list[can.Message], log: Callable[[can.Message], None]) -> None:
+class DriverError(Exception):
+    """The driver's own state machine raised: its commands cannot be trusted any more."""
+
+
+Log = Callable[[can.Message], None]
+
+
+def send_frames(bus: can.BusABC, frames: list[can.Message], log: Log) -> None:
     for frame in frames:
         frame.timestamp = time.time()
         frame.is_rx = False
@@ -69,75 +93,97 @@ def _send(bus: can.BusABC, frames: list[can.Message], log: Callable[[can.Message
         log(frame)
 
 
-def run_lockstep(
-    driver: Driver,
-    bus: can.BusABC,
-    log: Callable[[can.Message], None],
-    *,
-    local: LocalDrive | None = None,
-    feedback_timeout_s: float = 0.05,
-    on_cycle: Callable[[Driver], None] | None = None,
-) -> None:
-    while not driver.done:
-        frames = driver.tick()
-        _send(bus, frames, log)
+def _tick(driver: Driver, now_s: float = 0.0) -> list[can.Message]:
+    try:
+        return driver.tick(now_s)
+    except Exception as exc:
+        raise DriverError(f"{type(exc).__name__}: {' '.join(str(exc).split())}") from exc
+
+
+class Lockstep:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        log: Log,
+        *,
+        local: LocalDrive | None = None,
+        feedback_timeout_s: float = 0.05,
+    ) -> None:
+        self.bus, self.log, self.local = bus, log, local
+        self.feedback_timeout_s = feedback_timeout_s
+
+    @property
+    def periods_s(self) -> list[float]:
+        return []
+
+    def cycle(self, driver: Driver) -> None:
+        frames = _tick(driver)
+        send_frames(self.bus, frames, self.log)
         if driver.done:
-            break
+            return
         driver.mark_sent(frames[-2].timestamp)
         cycle = driver.cycle
         sim_now = cycle * driver.profile.cycle_s
-        if local is not None:
-            local.pump(sim_now)
-        deadline = time.monotonic() + feedback_timeout_s
-        while True:
+        if self.local is not None:
+            self.local.pump(sim_now)
+        deadline = time.monotonic() + self.feedback_timeout_s
+        for _ in range(MAX_FRAMES_PER_CYCLE):
             # Wait only while this cycle's feedback is missing; then take what is queued.
-            waiting = local is None and not driver.has_feedback(cycle)
+            waiting = self.local is None and not driver.has_feedback(cycle)
             wait = max(deadline - time.monotonic(), 0.0) if waiting else 0.0
-            frame = bus.recv(timeout=wait)
+            frame = self.bus.recv(timeout=wait)
             if frame is None:
                 break
-            log(frame)
+            self.log(frame)
             driver.on_frame(frame, sim_now)
-        if on_cycle is not None:
-            on_cycle(driver)
+
+    def after_error(self, driver: Driver) -> None:
+        """A cycle that raised: a drive on the bus keeps its own time, so do not race it."""
+        if self.local is None:
+            time.sleep(driver.profile.cycle_s)
 
 
-def run_realtime(
-    driver: Driver,
-    bus: can.BusABC,
-    log: Callable[[can.Message], None],
-    *,
-    local: LocalDrive | None = None,
-    on_cycle: Callable[[Driver], None] | None = None,
-    clock: Callable[[], float] = time.monotonic,
-) -> Timing:
-    timing = Timing()
-    period = driver.profile.cycle_s
-    start = clock()
-    k = 0
-    last_tick: float | None = None
-    while not driver.done:
+@dataclass
+class Realtime:
+    bus: can.BusABC
+    log: Log
+    local: LocalDrive | None = None
+    clock: Callable[[], float] = time.monotonic
+    periods_s: list[float] = field(default_factory=list)
+    """Wall-clock periods between the run's ticks, in s."""
+    _start: float | None = None
+    _k: int = 0
+    _last_tick: float | None = None
+
+    def cycle(self, driver: Driver) -> None:
+        clock = self.clock
         now = clock()
-        if last_tick is not None:
-            timing.periods_s.append(now - last_tick)
-        last_tick = now
-        frames = driver.tick(now - start)
-        _send(bus, frames, log)
+        if self._start is None:
+            self._start = now
+        if self._last_tick is not None:
+            self.periods_s.append(now - self._last_tick)
+        self._last_tick = now
+        frames = _tick(driver, now - self._start)
+        send_frames(self.bus, frames, self.log)
         if driver.done:
-            break
+            return
         driver.mark_sent(frames[-2].timestamp)
-        k += 1
-        next_tick = start + k * period
-        while True:
-            if local is not None:
-                local.pump(clock() - start)
+        self._k += 1
+        next_tick = self._start + self._k * driver.profile.cycle_s
+        for _ in range(MAX_FRAMES_PER_CYCLE):
+            if self.local is not None:
+                self.local.pump(clock() - self._start)
             remaining = next_tick - clock()
-            if remaining <= 0:
-                break
-            frame = bus.recv(timeout=min(remaining, 0.001) if local is not None else remaining)
+            step = min(remaining, 0.001) if self.local is not None else remaining
+            frame = self.bus.recv(timeout=max(step, 0.0))
             if frame is not None:
-                log(frame)
-                driver.on_frame(frame, clock() - start)
-        if on_cycle is not None:
-            on_cycle(driver)
-    return timing
+                self.log(frame)
+                driver.on_frame(frame, clock() - self._start)
+            elif remaining <= 0:
+                break  # due, and nothing more has arrived
+
+    def after_error(self, driver: Driver) -> None:
+        """The next tick keeps the period whatever the failed cycle did."""
+
+
+Loop = Lockstep | Realtime

@@ -116,6 +116,14 @@ class RigCodec:
         data = self._nmt.encode({"Command": NMT_RESET_NODE, "NodeId": self.node_id})
         return can.Message(arbitration_id=self.nmt_id, data=data, is_extended_id=False)
 
+    def is_master_frame(self, frame: can.Message) -> bool:
+        """SYNC, NMT or this node's command: frames only a bus master sends."""
+        return not frame.is_extended_id and frame.arbitration_id in (
+            self.sync_id,
+            self.nmt_id,
+            self.command_id,
+        )
+
     def is_reset(self, frame: can.Message) -> bool:
         """One of our NMT resets, read back from a log."""
         if frame.arbitration_id != self.nmt_id or frame.is_extended_id or len(frame.data) != 2:

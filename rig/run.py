@@ -1,16 +1,26 @@
-"""One ramp run: profile, frames on the bus and in the log, record, identification, files.
+"""One ramp run inside the safety net: profile, frames on the bus and in the log, record,
+identification, files.
+
+The net: whatever happens inside the cycle loop (an exception of any type from the bus, the
+simulated drive, the settling check or the progress display; SIGINT, SIGTERM, SIGHUP), the
+driver is told to stop and the loop goes on cycling it through ramp-down, rest and disable.
+Only two things end the loop early: the bus refusing frames (one last disable is tried; the
+drive's own command timeout does the rest) and the driver itself failing (the loop then
+ramps the drive down without it). The drive's command and SYNC timeouts stay the last line.
 
 Nothing is lost: the frame log is written while frames flow and closed whatever happens;
 ``record.csv`` and ``result.json`` are written atomically, also for a run that failed or was
-aborted, with the reason.
+aborted, with the reason; when the disk is full a short ``result.json`` is still tried.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
+import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,14 +29,27 @@ import numpy as np
 
 import ident
 from ident import IdentError, IdentResult
+from rig import signals
 from rig.config import BenchConfig, CampaignConfig
-from rig.driver import MAX_GAP_SHARE, Driver, Outcome, Profile
+from rig.driver import DISABLE_CYCLES, MAX_GAP_SHARE, Driver, Outcome, Profile
+from rig.errors import StorageError, one_line
 from rig.framelog import FrameLog
-from rig.loop import LocalDrive, SendError, run_lockstep, run_realtime
+from rig.loop import (
+    DriverError,
+    LocalDrive,
+    Lockstep,
+    Log,
+    Loop,
+    Realtime,
+    SendError,
+    send_frames,
+)
 from rig.protocol import RigCodec
-from rig.storage import versions, write_json, write_record_csv
+from rig.settle import InlineCheck, ThreadedCheck, worker_switch_interval
+from rig.storage import to_json, versions, write_json, write_record_csv
 
 RECORD_FILE, RESULT_FILE = "record.csv", "result.json"
+MAX_ERRORS_KEPT = 20
 
 
 @dataclass
@@ -39,15 +62,22 @@ class RunResult:
     record: tuple[np.ndarray, np.ndarray, np.ndarray]
     counters: dict[str, Any]
     periods_s: list[float]
-    interrupted: bool = False
-    """Ctrl-C ended it (after the safe ramp-down): the campaign stops after this run."""
+    stopped_by: int | None = None
+    """The stop signal (SIGINT, SIGTERM, SIGHUP) that ended it, after the safe ramp-down."""
+    halt: str | None = None
+    """Why the campaign must not go on after this run (the drive did not come to rest,
+    another master, a signal, files that cannot be written)."""
+    errors: list[str] = field(default_factory=list)
+    """Exceptions the safety net caught in the cycle loop."""
 
     @property
     def setpoint_m_s(self) -> float:
         return self.line_speed_m_min / 60.0
 
 
-def profile_for(cfg: CampaignConfig, line_speed_m_min: float) -> Profile:
+def profile_for(
+    cfg: CampaignConfig, line_speed_m_min: float, travel_m: float = math.inf
+) -> Profile:
     setpoint = line_speed_m_min / 60.0
     profile = Profile(
         setpoint_m_s=setpoint,
@@ -58,6 +88,10 @@ def profile_for(cfg: CampaignConfig, line_speed_m_min: float) -> Profile:
         max_record_s=cfg.max_record_s,
         deceleration_m_s2=cfg.deceleration_m_s2,
         settle_check_s=cfg.settle_check_s,
+        rest_band_m_s=cfg.rest_band_m_s,
+        rest_hold_s=cfg.rest_hold_s,
+        rest_timeout_s=cfg.rest_timeout_s,
+        travel_m=travel_m,
     )
     profile.check(cfg.max_setpoint_m_s, cfg.max_slope_m_s2)
     return profile
@@ -87,12 +121,17 @@ def run_one(
     bus: can.BusABC,
     *,
     local: LocalDrive | None = None,
-    on_cycle: Any = None,
+    on_cycle: Callable[[Driver], None] | None = None,
     frame_log: Callable[[Path], FrameLog] = FrameLog,
+    travel_m: float = math.inf,
 ) -> RunResult:
     cfg = bench.campaign
-    profile = profile_for(cfg, line_speed_m_min)  # refused before any frame is sent
-    folder.mkdir(parents=True, exist_ok=True)
+    profile = profile_for(cfg, line_speed_m_min, travel_m)  # refused before any frame is sent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        writer = frame_log(folder / f"frames{cfg.frames_suffix}")
+    except OSError as exc:
+        raise StorageError(f"cannot start the run in {folder}: {one_line(exc)}") from exc
     codec = RigCodec(node_id=cfg.node_id)
 
     def settled(t: np.ndarray, u: np.ndarray, y: np.ndarray) -> bool:
@@ -102,16 +141,22 @@ def run_one(
             return False
         return True
 
+    realtime = cfg.clock != "lockstep"
+    check = ThreadedCheck(settled) if realtime else InlineCheck(settled)
     driver = Driver(
         profile,
         codec,
-        settled=settled,
+        settle=check,
         watchdog_cycles=cfg.watchdog_cycles,
         boot_timeout_s=cfg.boot_timeout_s,
         timestamped=cfg.clock == "free",
         reset_drive=cfg.reset_drive,
     )
-    writer = frame_log(folder / f"frames{cfg.frames_suffix}")
+    loop: Loop = (
+        Realtime(bus, writer, local=local)
+        if realtime
+        else Lockstep(bus, writer, local=local, feedback_timeout_s=cfg.feedback_timeout_s)
+    )
 
     def cycle_hook(d: Driver) -> None:
         if writer.error is not None:
@@ -119,57 +164,26 @@ def run_one(
         if on_cycle is not None:
             on_cycle(d)
 
-    periods: list[float] = []
-    interrupted = False
+    errors: list[str] = []
+    halt: str | None = None
+    switch = worker_switch_interval() if realtime else contextlib.nullcontext()
     try:
-        if local is not None:
-            local.start(run=index)
-        while True:
-            try:
-                if cfg.clock == "lockstep":
-                    run_lockstep(
-                        driver,
-                        bus,
-                        writer,
-                        local=local,
-                        feedback_timeout_s=cfg.feedback_timeout_s,
-                        on_cycle=cycle_hook,
-                    )
-                else:
-                    periods += run_realtime(
-                        driver, bus, writer, local=local, on_cycle=cycle_hook
-                    ).periods_s
-                break
-            except KeyboardInterrupt:
-                # Bring the drive to rest first; the campaign then stops with exit 130.
-                interrupted = True
-                driver.abort("interrupted (Ctrl-C)")
-            except SendError as exc:
-                # Nothing more can be commanded: one last try to disable, then the drive's
-                # own command timeout takes it to rest.
-                _last_disable(bus, codec, driver)
-                driver.abort(str(exc))
-                driver.outcome = Outcome(
-                    "aborted", f"{exc}; the drive's command timeout brings it to rest"
-                )
-                break
+        with signals.guarded(), switch:
+            if local is not None:
+                local.start(run=index)
+            halt = drive(driver, loop, bus, codec, writer, cycle_hook, errors)
+    except Exception as exc:  # starting the embedded drive failed: nothing was commanded
+        errors.append(f"{type(exc).__name__}: {one_line(exc)}")
+        if not driver.done:
+            driver.halt(f"the run could not start: {errors[-1]}")
     finally:
+        check.close()
         writer.stop()
     outcome = driver.outcome or Outcome("aborted", "the run ended early")
     t, u, y = driver.record()
     result_ident: IdentResult | None = None
     if outcome.status == "ok":
-        if driver.record_cycles and driver.gaps > MAX_GAP_SHARE * driver.record_cycles:
-            outcome = Outcome(
-                "failed",
-                f"{driver.gaps} of {driver.record_cycles} feedback samples missing "
-                f"(more than {100 * MAX_GAP_SHARE:g}%): not identified",
-            )
-        else:
-            try:
-                result_ident = identify_record(t, u, y, cfg)
-            except IdentError as exc:
-                outcome = Outcome("failed", f"identification: {exc}")
+        outcome, result_ident = _identify(driver, t, u, y, cfg)
     counters = dataclasses.asdict(driver.counters) | {
         "lost": driver.lost,
         "gaps": driver.gaps,
@@ -179,24 +193,146 @@ def run_one(
         "log_written": writer.written,
         "log_error": writer.error,
     }
+    stopped_by = signals.requested()
+    if stopped_by is not None:
+        halt = f"stopped by {signals.name(stopped_by)}"
+    elif driver.rest_problem is not None:
+        halt = driver.rest_problem
+    elif driver.counters.foreign_master:
+        halt = "another master is on the bus"
     run = RunResult(index, line_speed_m_min, folder, outcome, result_ident, (t, u, y), counters,
-                    periods, interrupted)  # fmt: skip
-    write_run_files(run, bench, profile)
+                    loop.periods_s, stopped_by, halt, errors)  # fmt: skip
+    write_run_files(run, bench, profile, driver)
     return run
 
 
-def _last_disable(bus: can.BusABC, codec: RigCodec, driver: Driver) -> None:
-    with contextlib.suppress(can.CanError):
-        bus.send(codec.command(0.0, False, driver.cycle + 1))
+def drive(
+    driver: Driver,
+    loop: Loop,
+    bus: can.BusABC,
+    codec: RigCodec,
+    log: Log,
+    hook: Callable[[Driver], None],
+    errors: list[str],
+) -> str | None:
+    """Cycle the driver until it is done, whatever a cycle raises (the module's net).
+    Returns why the campaign must stop when the driver itself failed."""
+    while not driver.done:
+        try:
+            loop.cycle(driver)
+            signum = signals.requested()
+            if signum is not None:
+                driver.abort(f"stopped by {signals.name(signum)}")
+            hook(driver)
+        except SendError as exc:
+            # Nothing more can be commanded: one last try to disable, then the drive's
+            # own command timeout takes it to rest.
+            with contextlib.suppress(can.CanError):
+                bus.send(codec.command(0.0, False, driver.cycle + 1))
+            driver.halt(f"{exc}; the drive's command timeout brings it to rest")
+        except DriverError as exc:
+            errors.append(f"driver: {exc}")
+            emergency_stop(bus, codec, driver, log, loop)
+            reason = (
+                f"internal error in the driver ({exc}); the drive was ramped down and "
+                "disabled without it, its rest not confirmed"
+            )
+            driver.halt(reason)
+            return reason
+        except BaseException as exc:  # anything at all: the drive comes to rest first
+            if len(errors) < MAX_ERRORS_KEPT:
+                errors.append(f"{type(exc).__name__}: {one_line(exc)}")
+            driver.abort(f"error in the run loop: {type(exc).__name__}: {one_line(exc)}")
+            loop.after_error(driver)
+    return None
 
 
-def write_run_files(run: RunResult, bench: BenchConfig, profile: Profile) -> None:
+def emergency_stop(bus: can.BusABC, codec: RigCodec, driver: Driver, log: Log, loop: Loop) -> None:
+    """Ramp the setpoint down and disable with the codec alone, at the configured
+    deceleration, one command and SYNC a cycle (the driver's own state is not trusted)."""
+    p = driver.profile
+    step = p.deceleration_m_s2 * p.cycle_s
+    setpoint = driver.setpoint_m_s
+    cycle = driver.cycle
+    disable_left = DISABLE_CYCLES
+    local = loop.local
+    while disable_left > 0:
+        cycle += 1
+        setpoint = math.copysign(max(abs(setpoint) - step, 0.0), setpoint)
+        enable = setpoint != 0.0
+        if not enable:
+            disable_left -= 1
+        try:
+            send_frames(bus, [codec.command(setpoint, enable, cycle), codec.sync()], log)
+        except SendError:
+            return
+        if local is not None:
+            with contextlib.suppress(Exception):
+                local.pump(cycle * p.cycle_s)
+        else:
+            time.sleep(p.cycle_s)
+        with contextlib.suppress(Exception):
+            while (frame := bus.recv(timeout=0.0)) is not None:
+                log(frame)
+
+
+def _identify(
+    driver: Driver, t: np.ndarray, u: np.ndarray, y: np.ndarray, cfg: CampaignConfig
+) -> tuple[Outcome, IdentResult | None]:
+    if driver.record_cycles and driver.gaps > MAX_GAP_SHARE * driver.record_cycles:
+        return Outcome(
+            "failed",
+            f"{driver.gaps} of {driver.record_cycles} feedback samples missing "
+            f"(more than {100 * MAX_GAP_SHARE:g}%): not identified",
+        ), None
+    try:
+        return Outcome("ok"), identify_record(t, u, y, cfg)
+    except IdentError as exc:
+        return Outcome("failed", f"identification: {exc}"), None
+    except Exception as exc:  # a bug in identification must not lose the run's files
+        return Outcome("failed", f"identification: internal error {type(exc).__name__}: "
+                       f"{one_line(exc)}"), None  # fmt: skip
+
+
+def write_run_files(run: RunResult, bench: BenchConfig, profile: Profile, driver: Driver) -> None:
+    """record.csv, then result.json (its presence marks the run finished for --resume).
+
+    A file that cannot be written makes the run aborted, the campaign stops after it, and
+    a short result.json is still tried so that the reason survives if any byte can."""
     t, u, y = run.record
-    write_record_csv(run.folder / RECORD_FILE, t, u, y)
-    write_json(run.folder / RESULT_FILE, result_document(run, bench, profile))
+    problems = []
+    try:
+        write_record_csv(run.folder / RECORD_FILE, t, u, y)
+    except StorageError as exc:
+        problems.append(str(exc))
+    if problems:
+        _storage_failed(run, problems[0])
+    doc = result_document(run, bench, profile, driver)
+    try:
+        write_json(run.folder / RESULT_FILE, doc)
+        return
+    except StorageError as exc:
+        problems.append(str(exc))
+    _storage_failed(run, problems[-1])
+    short = {k: doc[k] for k in ("status", "reason", "run", "line_speed_m_min")}
+    short["reason"] = run.outcome.reason
+    short["status"] = run.outcome.status
+    try:
+        write_json(run.folder / RESULT_FILE, short)
+    except StorageError:
+        with contextlib.suppress(OSError):  # the last resort: the bytes that fit
+            (run.folder / RESULT_FILE).write_text(to_json(short, indent=None))
 
 
-def result_document(run: RunResult, bench: BenchConfig, profile: Profile) -> dict[str, Any]:
+def _storage_failed(run: RunResult, problem: str) -> None:
+    reason = f"{run.outcome.reason}; {problem}" if run.outcome.reason else problem
+    run.outcome = Outcome("aborted", reason)
+    run.halt = run.halt or problem
+
+
+def result_document(
+    run: RunResult, bench: BenchConfig, profile: Profile, driver: Driver
+) -> dict[str, Any]:
     doc: dict[str, Any] = {
         "status": run.outcome.status,
         "reason": run.outcome.reason,
@@ -205,6 +341,9 @@ def result_document(run: RunResult, bench: BenchConfig, profile: Profile) -> dic
         "setpoint_m_s": run.setpoint_m_s,
         "profile": dataclasses.asdict(profile),
         "frames": run.counters,
+        "motion": dataclasses.asdict(driver.motion),
+        "errors": run.errors,
+        "stopped_by": None if run.stopped_by is None else signals.name(run.stopped_by),
         "config": {
             "bus": dataclasses.asdict(bench.bus),
             "plant": str(bench.plant_path) if bench.embedded else None,

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
 import io
 import json
+import math
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -15,25 +19,80 @@ from typing import Any
 import numpy as np
 
 from rig.config import safe_name
+from rig.errors import RunRefusedError, StorageError, one_line
+
+LOCK_FILE = ".lock"
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """``path`` holds ``data`` whole or is left as it was; OS errors become ``StorageError``."""
+    tmp: str | None = None
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o644)  # mkstemp's 0600 is for the temp file, not the result
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    except OSError as exc:
+        raise StorageError(f"cannot write {path}: {one_line(exc)}") from exc
+    finally:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                Path(tmp).unlink(missing_ok=True)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+@contextlib.contextmanager
+def campaign_lock(folder: Path) -> Iterator[None]:
+    """One rig per campaign folder: an OS lock on ``<folder>/.lock``, held while the
+    campaign runs and released by the kernel when the process ends, however it ends."""
+    path = folder / LOCK_FILE
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise StorageError(f"cannot lock {folder}: {one_line(exc)}") from exc
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip()
+            who = f" (pid {holder})" if holder.isdigit() else ""
+            raise RunRefusedError(
+                f"{folder}: another rig{who} is running this campaign; wait for it to end"
+            ) from None
+        with contextlib.suppress(OSError):  # the pid is a courtesy for the message above
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
 
 
 def write_json(path: Path, data: Any) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2, default=_jsonable) + "\n")
+    atomic_write_text(path, to_json(data) + "\n")
+
+
+def to_json(data: Any, indent: int | None = 2) -> str:
+    """Strict JSON: a NaN or an infinity becomes null (``json`` would write ``NaN``)."""
+    return json.dumps(_finite(data), indent=indent, default=_jsonable, allow_nan=False)
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _finite(value.tolist())
+    return value
 
 
 def _jsonable(value: Any) -> Any:
@@ -66,16 +125,19 @@ def write_table_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 
 def new_campaign_dir(out: Path, name: str | None = None) -> Path:
     """``<out>/<name or time stamp>``; a name already taken gets a numbered suffix."""
-    out.mkdir(parents=True, exist_ok=True)
     base = safe_name(name) if name else time.strftime("%Y%m%d-%H%M%S")
-    for n in range(1, 1000):
-        path = out / (base if n == 1 else f"{base}-{n}")
-        try:
-            path.mkdir()
-            return path
-        except FileExistsError:
-            continue
-    raise FileExistsError(f"{out}: too many campaigns named {base}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for n in range(1, 1000):
+            path = out / (base if n == 1 else f"{base}-{n}")
+            try:
+                path.mkdir()
+                return path
+            except FileExistsError:
+                continue
+    except OSError as exc:
+        raise StorageError(f"cannot make a campaign folder in {out}: {one_line(exc)}") from exc
+    raise StorageError(f"{out}: too many campaigns named {base}")
 
 
 def run_dir_name(index: int, line_speed_m_min: float) -> str:

@@ -4,11 +4,13 @@ Entities: ``runs/<run>/command``, ``runs/<run>/measured``, ``runs/<run>/model``,
 ``runs/<run>/residual`` on the ``time`` timeline (seconds into the record), and
 ``schedule/wn``, ``schedule/zeta``, ``schedule/K`` and ``schedule/T_eq`` on the
 ``line_speed_m_min`` timeline (a sequence in 0.1 m/min, Rerun's timelines are integers or
-durations). One file per campaign, ``campaign.rrd``; ``--spawn`` also streams to a viewer.
+durations). One file per campaign, ``campaign.rrd``, written whole at the end; ``--spawn``
+also streams to a viewer while the campaign runs.
 """
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import subprocess
 import sys
@@ -20,9 +22,11 @@ import rerun.blueprint as rrb
 
 from rig.errors import RigError
 from rig.run import RunResult
+from rig.storage import atomic_write_bytes
 
 RRD_FILE = "campaign.rrd"
 VIEWER_PORT = 9876
+FLUSH_TIMEOUT_S = 10.0
 
 
 class VizError(RigError):
@@ -75,6 +79,14 @@ def spawn_viewer(port: int = VIEWER_PORT, *args: str) -> str:
 
 
 class CampaignRecording:
+    """The campaign's recording, kept in memory and written whole by ``save``.
+
+    Rerun's own file sink writes from a thread of its own: on a full disk it fails where
+    nobody hears it and its clean-up can block the process at exit. In memory, the rig
+    writes the bytes itself (atomically, so ``--resume`` replaces a recording only with a
+    complete one) and a full disk is an ordinary error.
+    """
+
     def __init__(
         self, folder: Path, campaign_id: str, run_names: list[str], spawn: bool = False
     ) -> None:
@@ -84,7 +96,8 @@ class CampaignRecording:
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
         self._blueprint = blueprint(run_names)
-        sinks: list[rr.FileSink | rr.GrpcSink] = [rr.FileSink(str(self.path))]
+        self._stream = self.rec.binary_stream()
+        sinks: list[rr.BinaryStream | rr.GrpcSink] = [self._stream]
         if spawn:
             url = spawn_viewer()
             sinks.append(rr.GrpcSink(url=url))
@@ -135,6 +148,14 @@ class CampaignRecording:
                 if value is not None and np.isfinite(value):
                     self.rec.log(f"schedule/{what}", rr.Scalars(value))
 
+    def save(self) -> None:
+        """Write ``campaign.rrd`` whole (``StorageError`` if it cannot be written)."""
+        data = self._stream.read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S) or b""
+        atomic_write_bytes(self.path, data)
+
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        """Let go of the stream and any viewer connection; never blocks for long."""
+        with contextlib.suppress(Exception):
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        with contextlib.suppress(Exception):
+            self.rec.disconnect()

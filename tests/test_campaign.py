@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
+import signal
 from pathlib import Path
 
 import can
@@ -176,33 +178,28 @@ def test_watchdog_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
 
 
 def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path) -> None:
+    """A real SIGINT mid-ramp (the user's Ctrl-C): ramp down, rest, disable, then stop."""
     cfg = bench(linear_plant(tmp_path, (1.0, 0.2, 0.01)), line_speeds_m_min=(30.0, 60.0))
     cycles = itertools.count()
     last: list[Driver] = []
 
-    def interrupt(run_driver_cycle: Driver) -> None:
-        last[:] = [run_driver_cycle]
+    def interrupt(driver: Driver) -> None:
+        last[:] = [driver]
         if next(cycles) == 200:
-            raise KeyboardInterrupt
+            os.kill(os.getpid(), signal.SIGINT)
 
-    import rig.campaign as campaign_module
-
-    original = campaign_module._Progress.cycle
-    campaign_module._Progress.cycle = lambda self, driver: interrupt(driver)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run_campaign(cfg, tmp_path / "out", name="c", progress=None)
-    finally:
-        campaign_module._Progress.cycle = original
+    result = run_campaign(cfg, tmp_path / "out", name="c", progress=None, on_cycle=interrupt)
     driver = last[0]
-    assert driver.phase is Phase.DONE
-    assert driver.outcome.status == "aborted" and "Ctrl-C" in driver.outcome.reason
+    assert result.stopped_by == signal.SIGINT and result.halted == "stopped by SIGINT"
+    assert driver.phase is Phase.DONE and driver.motion.rest_confirmed
+    assert driver.outcome.status == "aborted" and "stopped by SIGINT" in driver.outcome.reason
     assert driver.setpoint_m_s == 0.0
     folder = tmp_path / "out" / "c"
     summary = json.loads((folder / "summary.json").read_text())["runs"]
     assert [r["status"] for r in summary] == ["aborted"]  # and the second run never started
     doc = json.loads((folder / "01_30mpm" / "result.json").read_text())
-    assert doc["status"] == "aborted"
+    assert doc["status"] == "aborted" and doc["stopped_by"] == "SIGINT"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
 
 
 def test_realtime_clock_on_the_virtual_bus(tmp_path: Path) -> None:

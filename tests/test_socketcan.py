@@ -36,6 +36,7 @@ DEFAULT_PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
 PLANT = Path(os.environ.get("TMPDIR", "/tmp")) / "ramprig_socketcan_plant.toml"
 PLANT.write_text(DEFAULT_PLANT.read_text() + "\n[node]\nsync_timeout_s = 10.0\n")
 SLOW = {"feedback_timeout_s": 2.0}
+TRAVEL = {"travel_m": 4.7}  # the default drive's stroke ahead of its start position
 CHANNEL = "vcan0"
 HOW = "run them with .ci/vm-tests, or create vcan0 (see this file's docstring)"
 
@@ -103,7 +104,7 @@ def socketcan_bench(**campaign) -> BenchConfig:
     return BenchConfig(
         bus=BusConfig(interface="socketcan", channel=CHANNEL),
         plant=PlantRef(path=str(PLANT)),
-        campaign=CampaignConfig(**(SLOW | campaign)),
+        campaign=CampaignConfig(**(SLOW | TRAVEL | campaign)),
     )
 
 
@@ -178,6 +179,7 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
     bench_toml.write_text(
         f'[bus]\ninterface = "socketcan"\nchannel = "{CHANNEL}"\n'
         "[campaign]\nline_speeds_m_min = [30.0]\nmin_record_s = 5.0\nfeedback_timeout_s = 0.2\n"
+        "travel_m = 4.7\n"
     )
     rig = subprocess.Popen(
         _rig("campaign", str(bench_toml), "--out", str(tmp_path), "--name", "c", "--quiet"),

@@ -1,20 +1,23 @@
 """``rig``: one subcommand per module, each with ``add_subparser``; ``main`` returns the exit code.
 
-Exit codes: 0 success, 1 a run that failed or was aborted, 2 bad input or usage, 130 on
-Ctrl-C. Errors print ``error: <one line>``; ``--debug`` shows the traceback instead.
+Exit codes: 0 success, 1 a run that failed or was aborted (or could not start: another
+master on the bus, a campaign folder in use, a full disk), 2 bad input or usage, 128 + N
+after stop signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP), once the drive is at rest.
+Errors print ``error: <one line>``; ``--debug`` shows the traceback instead.
+
+This module imports nothing heavy: the stop signals are taken over first, so a Ctrl-C while
+numpy, scipy and Rerun load ends in one line too.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Sequence
 
-from ident import IdentError
-from rig.cli import campaign, identify, sim, view
-from rig.errors import RigError
-
-EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+from rig import signals
+from rig.errors import EXIT_BAD_INPUT, EXIT_RUN_FAILED, RigError, one_line
 
 
 class _Parser(argparse.ArgumentParser):
@@ -23,6 +26,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from rig.cli import campaign, identify, sim, view
+
     parser = _Parser(
         prog="rig",
         description="ramprig: ramp tests over CAN that identify electrohydraulic drives",
@@ -37,34 +42,40 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    signals.install()
+    debug = "--debug" in (sys.argv[1:] if argv is None else argv)
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # --help, or a usage error already printed as one line
-        return int(exc.code or 0)
-    try:
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help, or a usage error already printed as one line
+            return int(exc.code or 0)
         return int(args.func(args))
-    except (RigError, IdentError, ValueError, OSError) as exc:
-        if args.debug:
+    except KeyboardInterrupt as exc:  # signals.Interrupted, or a Ctrl-C before install()
+        if debug:
             raise
-        print(f"error: {_one_line(exc)}", file=sys.stderr)
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(
+            f"error: stopped by {signals.name(signum)}; nothing was running on the bus",
+            file=sys.stderr,
+        )
+        return signals.exit_code(signum)
+    except RigError as exc:
+        if debug:
+            raise
+        print(f"error: {one_line(exc)}", file=sys.stderr)
+        return exc.exit_code
+    except (ValueError, OSError) as exc:  # ident's errors, ConfigError, a bus or file refused
+        if debug:
+            raise
+        print(f"error: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        if args.debug:
-            raise
-        print("error: interrupted; the drive was brought to rest first", file=sys.stderr)
-        return EXIT_INTERRUPTED
     except Exception as exc:  # a bug: still one line, and what to run to see more
-        if args.debug:
+        if debug:
             raise
         print(
-            f"error: internal error {type(exc).__name__}: {_one_line(exc)} "
+            f"error: internal error {type(exc).__name__}: {one_line(exc)} "
             "(run with --debug for the traceback, and please report it)",
             file=sys.stderr,
         )
         return EXIT_RUN_FAILED
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc) or type(exc).__name__
-    return " ".join(text.split())

@@ -1,7 +1,7 @@
 """``rig campaign [CONFIG]`` and ``rig run [CONFIG] --line-speed V``: ramp runs over CAN.
 
-Exit codes: 0 every run ok, 1 a run failed or was aborted, 2 bad input (nothing sent),
-130 Ctrl-C after the drive was brought to rest.
+Exit codes: 0 every run ok, 1 a run failed or was aborted (or the campaign could not go
+on), 2 bad input (nothing sent), 128 + N after stop signal N, once the drive is at rest.
 """
 
 from __future__ import annotations
@@ -10,18 +10,26 @@ import argparse
 import dataclasses
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from rig.campaign import (
-    CampaignResult,
-    format_summary,
-    load_snapshot,
-    resume_campaign,
-    run_campaign,
-)
-from rig.config import BenchConfig, PlantRef, load_bench
-from rig.errors import RigError
+from rig import signals
+from rig.errors import EXIT_OK, EXIT_RUN_FAILED, RigError
 
-EXIT_OK, EXIT_RUN_FAILED = 0, 1
+if TYPE_CHECKING:
+    from rig.campaign import CampaignResult
+    from rig.config import BenchConfig
+
+
+def _line_speed(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 < value <= 600:
+        raise argparse.ArgumentTypeError(
+            f"{text} m/min: a line speed is > 0 and <= 600 (runs go forward)"
+        )
+    return value
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -54,7 +62,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--line-speeds",
-        type=float,
+        type=_line_speed,
         nargs="+",
         metavar="V",
         help="line speeds in m/min instead of the config's",
@@ -67,11 +75,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         description="One ramp run at --line-speed, stored and identified like a campaign's.",
     )
     _common(r)
-    r.add_argument("--line-speed", type=float, required=True, metavar="V", help="m/min")
+    r.add_argument("--line-speed", type=_line_speed, required=True, metavar="V", help="m/min")
     r.set_defaults(func=run_single_command)
 
 
 def _bench(args: argparse.Namespace) -> BenchConfig:
+    from rig.config import PlantRef, load_bench
+
     bench = load_bench(args.config)
     if args.plant is not None:
         bench = dataclasses.replace(bench, plant=PlantRef(path=str(args.plant.resolve())))
@@ -79,6 +89,8 @@ def _bench(args: argparse.Namespace) -> BenchConfig:
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
+    from rig.campaign import load_snapshot, resume_campaign
+
     if args.resume is not None:
         given = [
             o
@@ -105,6 +117,8 @@ def run_single_command(args: argparse.Namespace) -> int:
 
 
 def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
+    from rig.campaign import run_campaign
+
     bench = _bench(args)
     if speeds is not None:
         campaign = dataclasses.replace(bench.campaign, line_speeds_m_min=speeds)
@@ -120,6 +134,20 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
 
 
 def _report(result: CampaignResult, bench: BenchConfig) -> int:
+    from rig.campaign import format_summary
+
     print(format_summary(result.rows, bench.campaign.design_t_eq_s))
     print(f"campaign folder: {result.folder}")
+    for problem in result.problems:
+        print(f"error: {problem}", file=sys.stderr)
+    if result.stopped_by is not None:
+        print(
+            f"error: stopped by {signals.name(result.stopped_by)}; the drive was brought to "
+            "rest first",
+            file=sys.stderr,
+        )
+        return signals.exit_code(result.stopped_by)
+    if result.halted is not None:
+        print(f"error: the campaign stopped: {result.halted}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return EXIT_OK if result.all_ok else EXIT_RUN_FAILED

@@ -1,0 +1,79 @@
+"""The bus, and on python-can's ``virtual`` bus the simulated drive in this process.
+
+The only part of ``rig`` that starts ``plant_sim``: a virtual bus is in-process only, so the
+drive the config names runs here, on a second handle of the same channel (``LocalDrive``).
+On any other bus the rig talks to whatever drive answers.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+from collections.abc import Iterator
+
+import can
+
+from plant_sim import Plant, load_config
+from plant_sim.node import DriveNode
+from rig.config import BenchConfig, ConfigError
+from rig.errors import RigError, one_line
+from rig.loop import LocalDrive
+
+
+class BusError(RigError):
+    """The CAN bus cannot be opened as configured."""
+
+
+def travel_budget_m(bench: BenchConfig) -> float:
+    """The travel a run may use: the config's, else the simulated drive's own stroke ahead
+    of its start position; less the end-stop margin. A bench drive without one is refused:
+    the rig must know how far the carriage can go."""
+    cfg = bench.campaign
+    travel = cfg.travel_ahead_m
+    if travel is None:
+        if not bench.embedded:
+            raise ConfigError(
+                f"{bench.source}: campaign: give travel_m (or stroke_m and start_position_m): "
+                "the travel ahead of the carriage at each run's start, so no run can reach the "
+                "end stop"
+            )
+        travel = load_config(bench.plant_path).travel_ahead_m
+    return travel - cfg.travel_margin_m if math.isfinite(travel) else travel
+
+
+@contextlib.contextmanager
+def open_buses(bench: BenchConfig) -> Iterator[tuple[can.BusABC, LocalDrive | None]]:
+    """The rig's bus and, on a virtual bus, the in-process drive on a second handle."""
+    kwargs = bench.bus.bus_kwargs()
+    try:
+        bus = can.Bus(**kwargs)
+    except (can.CanError, ValueError, OSError, ImportError) as exc:
+        what = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
+        raise BusError(f"cannot open the CAN bus ({what}): {one_line(exc)}") from None
+    drive_bus = None
+    try:
+        local = None
+        if bench.embedded:
+            plant = Plant.from_toml(bench.plant_path)
+            # The embedded drive follows the campaign: its node id, its cycle, and SYNC-driven
+            # unless the campaign is for a free-running drive.
+            node_cfg = dataclasses.replace(
+                plant.config.node,
+                node_id=bench.campaign.node_id,
+                cycle_s=bench.campaign.cycle_s,
+                mode="free" if bench.campaign.clock == "free" else "sync",
+            )
+            plant = Plant.from_config(dataclasses.replace(plant.config, node=node_cfg))
+            drive_bus = can.Bus(**kwargs)
+            local = LocalDrive(
+                drive_bus,
+                DriveNode(plant),
+                reset_by_rig=bench.campaign.reset_drive,
+                travel_m=plant.config.travel_ahead_m,
+            )
+        yield bus, local
+    finally:
+        bus.shutdown()
+        if drive_bus is not None:
+            drive_bus.shutdown()

@@ -1,0 +1,90 @@
+"""SIGINT, SIGTERM and SIGHUP: a request to stop, never an exception in the middle of a run.
+
+Python's default turns Ctrl-C into a ``KeyboardInterrupt`` raised wherever the interpreter
+happens to be, and SIGTERM / SIGHUP kill the process outright: either can leave a drive
+enabled at speed. ``install()`` replaces all three handlers. Outside a ``guarded()`` block
+(start-up, argument parsing) a signal raises ``Interrupted``, which the CLI turns into one
+line and exit code 128 + N. Inside one (a campaign with a drive on the bus) it only records
+the request: the run loop sees ``requested()``, brings the drive to rest, writes its files,
+and the campaign stops before the next run. Further signals while stopping change nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
+from types import FrameType
+
+HANDLED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop signal outside a guarded block; ``signum`` gives the exit code 128 + N. A
+    ``KeyboardInterrupt``, so code that stops cleanly on Ctrl-C stops cleanly on SIGTERM."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+class _State:
+    signum: int | None = None
+    guarded = 0
+
+
+_state = _State()
+
+
+def _handler(signum: int, frame: FrameType | None) -> None:
+    if _state.signum is None:
+        _state.signum = signum
+    if not _state.guarded:
+        raise Interrupted(signum)
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def install() -> None:
+    """Take over the stop signals for the whole process (the CLI does, at its start)."""
+    if _main_thread():
+        for sig in HANDLED:
+            signal.signal(sig, _handler)
+
+
+def requested() -> int | None:
+    """The first stop signal received inside the outermost ``guarded()`` block, or None."""
+    return _state.signum
+
+
+def name(signum: int) -> str:
+    return signal.Signals(signum).name
+
+
+def exit_code(signum: int) -> int:
+    return 128 + signum
+
+
+@contextlib.contextmanager
+def guarded() -> Iterator[None]:
+    """Signals only request a stop in here; the caller polls ``requested()``.
+
+    Installs the handlers for the block (and puts back what was there), so a campaign run
+    from Python, without the CLI, is as safe as one run from the shell.
+    """
+    outermost = _state.guarded == 0
+    previous = {}
+    if outermost:
+        _state.signum = None
+        if _main_thread():
+            previous = {sig: signal.signal(sig, _handler) for sig in HANDLED}
+    _state.guarded += 1
+    try:
+        yield
+    finally:
+        _state.guarded -= 1
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
