@@ -2,9 +2,12 @@
 frames kept / logged / received, the run's status, and whether all the rig promises held.
 
 Setup: configs/bench.toml's default drive on the virtual bus, one 30 m/min run per fault,
-the plant simulator's seeded fault injection (or a failing bus or frame log), watchdog 20
-cycles; last, the rig process killed with SIGKILL mid-campaign and resumed. Exits 1 if any
-row does not hold. The same matrix runs as tests/test_faults.py.
+the plant simulator's seeded fault injection (or a failing bus, simulation, settling check
+or frame log, or a second master), watchdog 20 cycles, rest band 5 mm/s held 50 cycles;
+then the rig as a user runs it, in subprocesses: SIGTERM and SIGHUP mid-ramp, a second rig
+on the campaign folder, a disk that fills up at four sizes, a resume that finds a damaged
+run, refusals before any frame, SIGKILL and --resume. Exits 1 if any row does not hold. The
+same rows run as tests/test_faults.py.
 Run: ``.venv/bin/python bench/faults.py``.
 """
 
@@ -15,14 +18,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from rig.faultmatrix import format_rows, run_matrix, run_sigkill
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+from faultmatrix import format_rows, run_matrix, run_process_rows
 
 
 def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         rows = run_matrix(Path(tmp))
-        rows.append(run_sigkill(Path(tmp) / "sigkill"))
+        rows += run_process_rows(Path(tmp) / "process")
         elapsed = time.perf_counter() - start
     print(__doc__.split("\n\n")[1].replace("\n", " "))
     print()

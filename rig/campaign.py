@@ -33,6 +33,7 @@ from rig.config import BenchConfig
 from rig.driver import Driver, Outcome
 from rig.embedded import BusError, open_buses, travel_budget_m
 from rig.errors import RigError, RunRefusedError, StorageError, one_line
+from rig.loop import LocalDrive
 from rig.offline import identify_path
 from rig.protocol import RigCodec
 from rig.run import RECORD_FILE, RESULT_FILE, RunResult, profile_for, run_one
@@ -98,11 +99,13 @@ def run_campaign(
         bench, campaign=dataclasses.replace(bench.campaign, line_speeds_m_min=tuple(speeds))
     )
     travel = _check_profiles(bench)  # before any folder or frame
-    folder = new_campaign_dir(out, name)
     hooks = Hooks(progress, on_run, on_cycle, spawn)
-    with campaign_lock(folder):
-        write_json(folder / CAMPAIGN_FILE, snapshot(bench))
-        return _run_speeds(bench, folder, travel, hooks, resuming=False)
+    with signals.guarded(), open_buses(bench) as buses:
+        _refuse_if_bus_has_a_master(buses[0], bench)
+        folder = new_campaign_dir(out, name)
+        with campaign_lock(folder):
+            write_json(folder / CAMPAIGN_FILE, snapshot(bench))
+            return _run_speeds(bench, folder, travel, hooks, buses, {}, resuming=False)
 
 
 def resume_campaign(
@@ -119,10 +122,18 @@ def resume_campaign(
     anything is touched, with its name."""
     bench = load_snapshot(folder)
     travel = _check_profiles(bench)
+    hooks = Hooks(progress, on_run, on_cycle, spawn)
     with campaign_lock(folder):
-        return _run_speeds(
-            bench, folder, travel, Hooks(progress, on_run, on_cycle, spawn), resuming=True
-        )
+        speeds = bench.campaign.line_speeds_m_min
+        finished = {
+            i: load_finished_run(folder / run_dir_name(i, v), i, v, bench)
+            for i, v in enumerate(speeds, start=1)
+            if (folder / run_dir_name(i, v) / RESULT_FILE).exists()
+        }  # every finished run readable, or a one-line error before anything changes
+        with signals.guarded(), open_buses(bench) as buses:
+            if len(finished) < len(speeds):
+                _refuse_if_bus_has_a_master(buses[0], bench)
+            return _run_speeds(bench, folder, travel, hooks, buses, finished, resuming=True)
 
 
 def _check_profiles(bench: BenchConfig) -> float:
@@ -137,15 +148,13 @@ def _run_speeds(
     folder: Path,
     travel_m: float,
     hooks: Hooks,
+    buses: tuple[can.BusABC, LocalDrive | None],
+    finished: dict[int, RunResult],
     resuming: bool,
 ) -> CampaignResult:
+    bus, local = buses
     speeds = bench.campaign.line_speeds_m_min
     names = [run_dir_name(i, v) for i, v in enumerate(speeds, start=1)]
-    finished = {
-        i: load_finished_run(folder / names[i - 1], i, v, bench)
-        for i, v in enumerate(speeds, start=1)
-        if (folder / names[i - 1] / RESULT_FILE).exists()
-    }  # every finished run readable, or a one-line error before anything changes
     result = CampaignResult(folder, [], [])
     show = _Progress(hooks.progress, len(speeds))
     recording = CampaignRecording(folder, folder.name, names, spawn=hooks.spawn)
@@ -156,34 +165,31 @@ def _run_speeds(
             hooks.on_cycle(driver)
 
     try:
-        with signals.guarded(), open_buses(bench) as (bus, local):
-            if any(i not in finished for i in range(1, len(speeds) + 1)):
-                refuse_if_bus_has_a_master(bus, RigCodec(node_id=bench.campaign.node_id),
-                                           bench.campaign.listen_s)  # fmt: skip
-            for i, v in enumerate(speeds, start=1):
-                if signals.requested() is not None:
-                    result.stopped_by = signals.requested()
-                    result.halted = f"stopped by {signals.name(result.stopped_by)}"
-                    break
-                show.start(i, v)
-                if i in finished:
-                    run = finished[i]
-                    show.kept(run)
-                else:
-                    run_folder = folder / names[i - 1]
-                    _set_aside(run_folder)
-                    run = run_one(bench, v, i, run_folder, bus, local=local,
-                                  on_cycle=on_cycle, travel_m=travel_m)  # fmt: skip
-                    show.done(run)
-                result.runs.append(run)
-                result.rows.append(summary_row(run, bench))
-                recording.add_run(run)
-                if hooks.on_run is not None:
-                    hooks.on_run(run)
-                if run.halt is not None:
-                    result.stopped_by = run.stopped_by
-                    result.halted = run.halt
-                    break
+        for i, v in enumerate(speeds, start=1):
+            signum = signals.requested()
+            if signum is not None:
+                result.stopped_by = signum
+                result.halted = f"stopped by {signals.name(signum)}"
+                break
+            show.start(i, v)
+            if i in finished:
+                run = finished[i]
+                show.kept(run)
+            else:
+                run_folder = folder / names[i - 1]
+                _set_aside(run_folder)
+                run = run_one(bench, v, i, run_folder, bus, local=local, on_cycle=on_cycle,
+                              travel_m=travel_m)  # fmt: skip
+                show.done(run)
+            result.runs.append(run)
+            result.rows.append(summary_row(run, bench))
+            recording.add_run(run)
+            if hooks.on_run is not None:
+                hooks.on_run(run)
+            if run.halt is not None:
+                result.stopped_by = run.stopped_by
+                result.halted = run.halt
+                break
     finally:
         _write_campaign_files(result, recording, resuming)
     return result
@@ -205,9 +211,11 @@ def _write_campaign_files(
         recording.close()
 
 
-def refuse_if_bus_has_a_master(bus: can.BusABC, codec: RigCodec, listen_s: float) -> None:
+def _refuse_if_bus_has_a_master(bus: can.BusABC, bench: BenchConfig) -> None:
     """Listen before the first command: SYNC, NMT or this node's commands from anyone else
     mean a second master would command the drive alongside this rig."""
+    codec = RigCodec(node_id=bench.campaign.node_id)
+    listen_s = bench.campaign.listen_s
     deadline = time.monotonic() + listen_s
     while (left := deadline - time.monotonic()) > 0:
         frame = bus.recv(timeout=left)

@@ -94,7 +94,9 @@ class CampaignConfig:
     rest_band_m_s: float = bounded(0.005, min=1e-4, max=0.5)
     """After the ramp-down the drive is disabled only once its measured speed has stayed
     inside this band for ``rest_hold_s``."""
-    rest_hold_s: float = bounded(0.05, min=0.0, max=10.0)
+    rest_hold_s: float = bounded(0.25, min=0.0, max=10.0)
+    """Long enough that a drive passing through zero on its way back (an undershoot, a
+    stick-slip phase) is not taken for one at rest."""
     rest_timeout_s: float = bounded(5.0, min=0.1, max=600.0)
     """A drive not at rest this long after the ramp-down is disabled; the run is aborted."""
     travel_m: float | None = bounded(None, min=0.01, max=1e4)

@@ -103,7 +103,7 @@ class Profile:
     settle_check_s: float = 0.25
     rest_band_m_s: float = 0.005
     """The drive is at rest when its measured speed stays inside this band ..."""
-    rest_hold_s: float = 0.05
+    rest_hold_s: float = 0.25
     """... for this long, before it is disabled."""
     rest_timeout_s: float = 5.0
     """After the ramp-down: a drive not at rest by then (or by twice its settling time after
@@ -275,12 +275,6 @@ class Book:
         self.last_valid = max(self.last_valid, cycle)
         return "late" if cycle < self.latest_command else "ok"
 
-    def latest(self) -> Feedback | None:
-        """The newest feedback accepted."""
-        if self.timestamped:
-            return self.stream[-1][1] if self.stream else None
-        return self.feedback.get(self.last_valid)
-
     def window(self, start: int, end: int) -> list[tuple[float, Feedback]]:
         """Timestamped feedback from the start of cycle ``start`` to the end of ``end``."""
         t0 = self.sent_at[start]
@@ -328,9 +322,17 @@ class Driver:
         self._record_start: int | None = None
         self._record_end: int | None = None
         self._ramp_cycle: int | None = None
+        self._measured: float | None = None
+        """The newest measured velocity: any valid feedback frame, matched to a cycle or
+        not (a drive that has just rebooted echoes no cycle but still measures)."""
+        self._measured_cycle = -1
+        """The rig cycle in which it arrived."""
         self._checked_cycle = -1
-        """Last cycle whose feedback went into the travel and rest bookkeeping."""
+        """Last cycle whose measurement went into the travel and rest bookkeeping."""
         self._in_band = 0
+        """Fresh measurements inside the rest band since ``_band_since``."""
+        self._band_since = 0
+        """The cycle after the last measurement outside the rest band (or entering REST)."""
         self.drive_operational = False
         self.reset_drive = reset_drive
         self._rebooted = not reset_drive
@@ -353,8 +355,7 @@ class Driver:
 
     @property
     def last_velocity_m_s(self) -> float | None:
-        fb = self.book.latest()
-        return fb.velocity_m_s if fb is not None else None
+        return self._measured
 
     def has_feedback(self, cycle: int) -> bool:
         return cycle in self.book.feedback
@@ -440,6 +441,8 @@ class Driver:
         if self.phase is Phase.WAIT_DRIVE:
             return  # a booting drive answers SYNC but has taken no command yet
         verdict = self.book.add(fb, timestamp)
+        if verdict != "counter":  # fresh, whatever cycle it echoes
+            self._measured, self._measured_cycle = fb.velocity_m_s, self.cycle
         if verdict == "duplicate":
             self.counters.duplicate += 1
             return
@@ -457,7 +460,7 @@ class Driver:
         self.phase = phase
         self._phase_cycle = self.cycle
         if phase is Phase.REST:
-            self._in_band = 0
+            self._in_band, self._band_since = 0, self.cycle
 
     def _next(self) -> None:
         self._enter(_NEXT[self.phase])
@@ -521,16 +524,18 @@ class Driver:
             )
         if self.phase not in _ENABLED:
             return
-        v = self.last_velocity_m_s
-        fresh = self.book.last_valid > self._checked_cycle
-        self._checked_cycle = self.book.last_valid
+        v = self._measured
+        fresh = self._measured_cycle > self._checked_cycle
+        self._checked_cycle = self._measured_cycle
         if v is None:
             return
         self.motion.measured_m += v * p.cycle_s
-        if self.phase is Phase.REST:
-            self._in_band = self._in_band + 1 if fresh and abs(v) <= p.rest_band_m_s else 0
-            if not fresh:
-                self._in_band = 0
+        if self.phase is Phase.REST and fresh:
+            # A missing sample is no evidence either way; one outside the band starts over.
+            if abs(v) <= p.rest_band_m_s:
+                self._in_band += 1
+            else:
+                self._in_band, self._band_since = 0, self.cycle
         if self.phase in (Phase.RAMP_UP, Phase.HOLD) and self._travel_left_m(v) <= 0:
             self.abort(
                 f"travel budget: {self.motion.measured_m:.3g} m travelled and "
@@ -604,25 +609,29 @@ class Driver:
         self._setpoint = 0.0
         v = self.last_velocity_m_s
         self.motion.rest_velocity_m_s = v
-        if self._in_band >= self._rest_cycles:
+        held = self.cycle - self._band_since
+        if held >= self._rest_cycles and 2 * self._in_band >= self._rest_cycles:
             self.motion.rest_confirmed = True
             self._next()
             return
-        silent = self.cycle - self.book.last_valid > self.watchdog_cycles
+        silent = self.cycle - self._measured_cycle > self.watchdog_cycles
         over_travel = math.isfinite(p.travel_m) and self.motion.measured_m >= p.travel_m
         timeout = max(self._rest_timeout_cycles, 2 * self._held_cycles)
         if since >= timeout or silent or over_travel:
             if silent:
-                why = "no feedback to confirm it"
+                problem = "the drive's rest was not confirmed (no feedback)"
+            elif over_travel:
+                problem = (
+                    "the drive did not come to rest and reached the travel limit "
+                    f"({self.motion.measured_m:.3g} m)"
+                )
             else:
                 last = "-" if v is None else f"{abs(v):.3g} m/s"
-                why = (
-                    f"within {timeout * p.cycle_s:g} s (last measured speed "
-                    f"{last}, rest band {p.rest_band_m_s:g} m/s)"
+                problem = (
+                    f"the drive did not come to rest within {timeout * p.cycle_s:g} s (last "
+                    f"measured speed {last}, rest band {p.rest_band_m_s:g} m/s)"
                 )
-                if over_travel:
-                    why = f"and reached the travel limit ({self.motion.measured_m:.3g} m)"
-            self.rest_problem = f"the drive did not come to rest {why}; disabled anyway"
+            self.rest_problem = f"{problem}; disabled anyway"
             self._next()
 
     def _end_record(self) -> None:

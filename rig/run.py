@@ -46,9 +46,11 @@ from rig.loop import (
 )
 from rig.protocol import RigCodec
 from rig.settle import InlineCheck, ThreadedCheck, worker_switch_interval
-from rig.storage import to_json, versions, write_json, write_record_csv
+from rig.storage import Reserve, to_json, versions, write_json, write_record_csv
 
-RECORD_FILE, RESULT_FILE = "record.csv", "result.json"
+RECORD_FILE, RESULT_FILE, RESERVE_FILE = "record.csv", "result.json", ".reserve"
+RECORD_CSV_BYTES_PER_ROW = 32
+RESULT_JSON_BYTES = 64 * 1024
 MAX_ERRORS_KEPT = 20
 
 
@@ -129,9 +131,37 @@ def run_one(
     profile = profile_for(cfg, line_speed_m_min, travel_m)  # refused before any frame is sent
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        writer = frame_log(folder / f"frames{cfg.frames_suffix}")
     except OSError as exc:
         raise StorageError(f"cannot start the run in {folder}: {one_line(exc)}") from exc
+    try:
+        reserve = Reserve(folder / RESERVE_FILE, _result_bytes(profile))  # no space, no run
+    except StorageError:
+        with contextlib.suppress(OSError):
+            folder.rmdir()  # nothing happened: no empty run folder to mislead a --resume
+        raise
+    try:
+        try:
+            writer = frame_log(folder / f"frames{cfg.frames_suffix}")
+        except OSError as exc:
+            raise StorageError(f"cannot start the run in {folder}: {one_line(exc)}") from exc
+        driver, loop, errors, halt = _drive_run(cfg, profile, bus, local, writer, on_cycle, index)
+        run = _conclude(driver, loop, writer, errors, halt, cfg, index, line_speed_m_min, folder)
+    finally:
+        reserve.release()
+    write_run_files(run, bench, profile, driver)
+    return run
+
+
+def _drive_run(
+    cfg: CampaignConfig,
+    profile: Profile,
+    bus: can.BusABC,
+    local: LocalDrive | None,
+    writer: FrameLog,
+    on_cycle: Callable[[Driver], None] | None,
+    index: int,
+) -> tuple[Driver, Loop, list[str], str | None]:
+    """The run on the bus, inside the net; the frame log is closed whatever happens."""
     codec = RigCodec(node_id=cfg.node_id)
 
     def settled(t: np.ndarray, u: np.ndarray, y: np.ndarray) -> bool:
@@ -179,6 +209,21 @@ def run_one(
     finally:
         check.close()
         writer.stop()
+    return driver, loop, errors, halt
+
+
+def _conclude(
+    driver: Driver,
+    loop: Loop,
+    writer: FrameLog,
+    errors: list[str],
+    halt: str | None,
+    cfg: CampaignConfig,
+    index: int,
+    line_speed_m_min: float,
+    folder: Path,
+) -> RunResult:
+    """The record, its identification if the run went well, and why the campaign stops."""
     outcome = driver.outcome or Outcome("aborted", "the run ended early")
     t, u, y = driver.record()
     result_ident: IdentResult | None = None
@@ -200,10 +245,16 @@ def run_one(
         halt = driver.rest_problem
     elif driver.counters.foreign_master:
         halt = "another master is on the bus"
-    run = RunResult(index, line_speed_m_min, folder, outcome, result_ident, (t, u, y), counters,
-                    loop.periods_s, stopped_by, halt, errors)  # fmt: skip
-    write_run_files(run, bench, profile, driver)
-    return run
+    elif writer.error is not None:
+        halt = writer.error  # a full disk: the next run could not log either
+    return RunResult(index, line_speed_m_min, folder, outcome, result_ident, (t, u, y),
+                     counters, loop.periods_s, stopped_by, halt, errors)  # fmt: skip
+
+
+def _result_bytes(profile: Profile) -> int:
+    """Room for the longest record.csv this profile can give, and for result.json."""
+    cycles = (profile.hold_before_s + profile.ramp_time_s + profile.max_record_s) / profile.cycle_s
+    return int(RECORD_CSV_BYTES_PER_ROW * (cycles + 10)) + RESULT_JSON_BYTES
 
 
 def drive(
@@ -229,7 +280,7 @@ def drive(
             # own command timeout takes it to rest.
             with contextlib.suppress(can.CanError):
                 bus.send(codec.command(0.0, False, driver.cycle + 1))
-            driver.halt(f"{exc}; the drive's command timeout brings it to rest")
+            driver.halt(f"{exc}; the drive's command timeout brings it to rest (not confirmed)")
         except DriverError as exc:
             errors.append(f"driver: {exc}")
             emergency_stop(bus, codec, driver, log, loop)

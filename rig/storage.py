@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import fcntl
 import io
 import json
@@ -46,6 +47,39 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+class Reserve:
+    """Disk space set aside at a run's start for its result files, given back to write them.
+
+    A run whose log fills the disk must still say how it ended: the space its record.csv and
+    result.json need is allocated before the first frame (no space, no run) and freed just
+    before they are written."""
+
+    def __init__(self, path: Path, nbytes: int) -> None:
+        self.path = path
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            try:
+                try:
+                    os.posix_fallocate(fd, 0, nbytes)
+                except OSError as exc:
+                    if exc.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+                        raise
+                    os.write(fd, bytes(nbytes))  # a file system without fallocate
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            self.release()
+            raise StorageError(
+                f"cannot set aside {nbytes // 1024} KiB for the run's files in {path.parent}: "
+                f"{one_line(exc)}"
+            ) from exc
+
+    def release(self) -> None:
+        with contextlib.suppress(OSError):
+            self.path.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager

@@ -3,23 +3,30 @@
 from __future__ import annotations
 
 import itertools
-import json
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from faultmatrix import (
+    CASES,
+    DISK_SIZES_KIB,
+    FaultCase,
+    run_case,
+    run_disk_full,
+    run_failed_resume,
+    run_refusals,
+    run_second_rig,
+    run_sigkill,
+    run_signal,
+)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import ident
 from ident import IdentError
 from rig.cli import main
-from rig.faultmatrix import CASES, FaultCase, run_case
 
 ROOT = Path(__file__).parent.parent
 _channels = itertools.count()
@@ -29,74 +36,48 @@ _channels = itertools.count()
 def test_fault_matrix(case: FaultCase, tmp_path: Path) -> None:
     row = run_case(case, tmp_path, channel=f"test_faults_{next(_channels)}")
     assert row.held, row.why
-    assert row.drive == "at rest, disabled"
+    assert row.drive.startswith("at rest, disabled")
     assert row.frames_kept == row.frames_logged
 
 
-# -- SIGKILL in the middle of a campaign, then --resume --------------------------------------
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=lambda s: s.name)
+def test_stop_signals_bring_the_drive_to_rest(sig: signal.Signals, tmp_path: Path) -> None:
+    row = run_signal(tmp_path, sig)
+    assert row.held, row.why
 
 
-def _bench_file(tmp_path: Path) -> Path:
-    plant = tmp_path / "plant.toml"
-    plant.write_text('kind = "linear"\na = [1.0, 0.2, 0.01]\n')
-    bench = tmp_path / "bench.toml"
-    bench.write_text(
-        '[bus]\ninterface = "virtual"\nchannel = "test_sigkill"\n'
-        f'[plant]\npath = "{plant}"\n'
-        "[campaign]\nline_speeds_m_min = [30.0, 45.0, 60.0]\nclock = 'realtime'\n"
-        "hold_before_s = 0.2\nmin_record_s = 1.5\n"
-    )
-    return bench
+def test_a_second_rig_on_the_campaign_folder_is_refused(tmp_path: Path) -> None:
+    row = run_second_rig(tmp_path)
+    assert row.held, row.why
 
 
-def _rig(*args: str) -> list[str]:
-    return [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())", *args]
+@pytest.mark.parametrize("size_kib", DISK_SIZES_KIB)
+def test_a_full_disk_never_hangs_and_loses_no_run(size_kib: int, tmp_path: Path) -> None:
+    row = run_disk_full(tmp_path, size_kib)
+    if row.why and row.why[0].startswith(("no tmpfs", "no unshare")):
+        pytest.skip(f"{row.why[0]} (needs root or user namespaces; CI has them)")
+    assert row.held, row.why
+
+
+def test_a_failed_resume_keeps_what_existed(tmp_path: Path) -> None:
+    row = run_failed_resume(tmp_path)
+    assert row.held, row.why
+
+
+def test_refused_before_any_frame(tmp_path: Path) -> None:
+    rows = run_refusals(tmp_path)
+    assert [r.fault for r in rows] == [
+        "negative line speed",
+        "run longer than the travel",
+        "second master on the bus at the start",
+    ]
+    for row in rows:
+        assert row.held, (row.fault, row.why)
 
 
 def test_sigkill_then_resume_keeps_finished_runs(tmp_path: Path) -> None:
-    out = tmp_path / "out"
-    proc = subprocess.Popen(
-        _rig("campaign", str(_bench_file(tmp_path)), "--out", str(out), "--name", "c"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    folder = out / "c"
-    first = folder / "01_30mpm" / "result.json"
-    deadline = time.monotonic() + 60
-    while not first.exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert first.exists(), "the first run did not finish"
-    time.sleep(1.0)  # well into the second run (realtime: about 3 s per run)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=10)
-    killed = folder / "02_45mpm"
-    assert not (killed / "result.json").exists()
-    before = first.read_bytes(), first.stat().st_mtime_ns
-    partial = _frames(killed / "frames.blf")
-    assert partial > 100  # what was received before the kill is readable
-
-    done = subprocess.run(
-        _rig("campaign", "--resume", str(folder), "--quiet"),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 0, done.stderr
-    assert (first.read_bytes(), first.stat().st_mtime_ns) == before  # untouched
-    assert _frames(folder / "02_45mpm.interrupted" / "frames.blf") == partial
-    summary = json.loads((folder / "summary.json").read_text())["runs"]
-    assert [(r["line_speed_m_min"], r["status"]) for r in summary] == [
-        (30.0, "ok"),
-        (45.0, "ok"),
-        (60.0, "ok"),
-    ]
-
-
-def _frames(path: Path) -> int:
-    import can
-
-    with can.LogReader(str(path)) as reader:
-        return sum(1 for _ in reader)
+    row = run_sigkill(tmp_path)
+    assert row.held, row.why
 
 
 def test_resume_refuses_what_is_not_a_campaign(tmp_path: Path, capsys) -> None:

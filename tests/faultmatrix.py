@@ -1,0 +1,874 @@
+"""The fault matrix: every fault the rig must survive, each run and checked from outside.
+
+Run rows: one 30 m/min ramp of the default drive on the virtual bus (``rig.run.run_one``),
+with the plant simulator's seeded fault injection or a failure injected around the rig (a
+failing bus, a simulation or a settling check that raises, a full frame log, a second
+master). A tap on the rig's bus records every frame that crossed it, as candump would, and
+the frames are decoded with cantools from the DBC alone. A row holds only when the run ends
+as the case says, every frame logged reads back, the simulated drive is at rest and
+disabled at the end, the last command sent was Enable low with setpoint 0, and (where the
+drive still answers) its measured speed stayed inside the rest band before that disable.
+
+Process rows run ``rig`` as a user does, in a subprocess: SIGTERM and SIGHUP mid-ramp, a
+second rig on the same campaign folder, a disk that fills up (a tmpfs of a few sizes in a
+mount namespace), a resume that finds a damaged run, SIGKILL then ``--resume``; and refusals
+before any frame: a negative line speed, a run longer than the travel, a second master.
+Every process row is bounded in time. ``bench/faults.py`` prints the table;
+``tests/test_faults.py`` runs the same rows.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import errno
+import io
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from unittest import mock
+
+import can
+import cantools
+
+import rig.run
+from rig.campaign import run_campaign
+from rig.cli import main
+from rig.config import DEFAULT_CONFIG, BenchConfig, BusConfig, PlantRef, load_bench
+from rig.embedded import open_buses, travel_budget_m
+from rig.framelog import FrameLog
+from rig.loop import LocalDrive
+from rig.run import RunResult, run_one
+
+ROOT = Path(__file__).resolve().parent.parent
+DBC = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc"))
+COMMAND, FEEDBACK = DBC.get_message_by_name("RigCommand"), DBC.get_message_by_name("DriveFeedback")
+LINE_SPEED_M_MIN = 30.0
+WATCHDOG_CYCLES = 20
+DEFAULT_PLANT = DEFAULT_CONFIG.parent / "plant" / "flying_saw.toml"
+# The ramp starts after ~45 boot/arm cycles and a 0.5 s hold: 0.8 s of drive time is mid-ramp.
+MID_RAMP_S = 0.8
+REST_BAND_M_S = 0.005
+REST_CYCLES = 50
+PROCESS_TIMEOUT_S = 180.0
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    name: str
+    faults: dict[str, Any] = field(default_factory=dict)
+    status: str = "ok"
+    reason: str = ""
+    """A piece of the reason the run must give."""
+    identified: bool = True
+    rejected: tuple[str, ...] = ()
+    """Rejection reasons that must have been counted."""
+    onset_s: float | None = None
+    """Drive time at which the fault starts, for 'detected after N cycles'."""
+    max_detect_cycles: int | None = None
+    send_fails_after: int | None = None
+    recv_fails: range | None = None
+    """recv calls (counted from 0) that raise CanOperationError: a bus-off and recovery."""
+    log_fails_after: int | None = None
+    inject: str | None = None
+    """'simulation raises', 'settling check raises' or 'second master'."""
+    campaign: dict[str, Any] = field(default_factory=dict)
+    rest_confirmed: bool = True
+    """The drive answers to the end: its rest must be seen before the disable."""
+    disabled_last: bool = True
+    """The last command on the bus is Enable low at 0 (not when the bus refuses frames)."""
+
+
+CASES: tuple[FaultCase, ...] = (
+    FaultCase("none"),
+    FaultCase("feedback dropped 1%", {"drop_probability": 0.01}),
+    FaultCase("feedback dropped 5%", {"drop_probability": 0.05}),
+    FaultCase(
+        "feedback dropped 20%",
+        {"drop_probability": 0.2},
+        status="failed",
+        reason="feedback samples missing",
+        identified=False,
+    ),
+    FaultCase("feedback delayed/reordered 10%", {"delay_probability": 0.1, "delay_s": 0.012}),
+    FaultCase("feedback duplicated 10%", {"duplicate_probability": 0.1}, rejected=("counter",)),
+    FaultCase("corrupted CRC 5%", {"corrupt_crc_probability": 0.05}, rejected=("crc",)),
+    FaultCase("stale alive counter 5%", {"stale_counter_probability": 0.05}, rejected=("counter",)),
+    FaultCase(
+        "drive stops answering mid-ramp",
+        {"stop_after_s": MID_RAMP_S},
+        status="aborted",
+        reason="watchdog",
+        identified=False,
+        onset_s=MID_RAMP_S,
+        max_detect_cycles=WATCHDOG_CYCLES + 1,
+        rest_confirmed=False,
+    ),
+    FaultCase(
+        "drive reboots mid-run",
+        {"reboot_at_s": MID_RAMP_S},
+        status="aborted",
+        reason="rebooted",
+        identified=False,
+        onset_s=MID_RAMP_S,
+        max_detect_cycles=2,
+    ),
+    FaultCase(
+        "drive emergency 0x5000",
+        {"emergency_at_s": MID_RAMP_S, "emergency_code": 0x5000},
+        status="aborted",
+        reason="0x5000",
+        identified=False,
+        onset_s=MID_RAMP_S,
+        max_detect_cycles=2,
+    ),
+    FaultCase(
+        "foreign node, 10 frames/cycle",
+        {"foreign_frames_per_cycle": 10},
+        rejected=("foreign", "dlc"),
+    ),
+    FaultCase(
+        "bus send fails",
+        status="aborted",
+        reason="bus send failed",
+        identified=False,
+        send_fails_after=400,
+        rest_confirmed=False,
+        disabled_last=False,
+    ),
+    FaultCase(
+        "bus recv raises (bus-off, recovers)",
+        status="aborted",
+        reason="error in the run loop: CanOperationError",
+        identified=False,
+        recv_fails=range(600, 603),
+    ),
+    FaultCase(
+        "log disk full",
+        status="aborted",
+        reason="No space left",
+        identified=False,
+        log_fails_after=500,
+    ),
+    FaultCase(
+        "simulation raises mid-ramp (plant NaN)",
+        status="aborted",
+        reason="error in the run loop: PlantDivergedError",
+        identified=False,
+        inject="simulation raises",
+        onset_s=MID_RAMP_S,
+        max_detect_cycles=1,
+    ),
+    FaultCase(
+        "settling check raises",
+        status="aborted",
+        reason="the settling check failed: RuntimeError",
+        identified=False,
+        inject="settling check raises",
+    ),
+    FaultCase(
+        "second master appears mid-ramp",
+        status="aborted",
+        reason="another master on the bus",
+        identified=False,
+        inject="second master",
+        onset_s=MID_RAMP_S,
+        max_detect_cycles=1,
+    ),
+    FaultCase(
+        "drive creeps at setpoint 0 (rest band not reached)",
+        {"creep_m_s": 0.02},
+        status="aborted",
+        reason="did not come to rest",
+        identified=False,
+        rest_confirmed=False,
+        campaign={"rest_timeout_s": 1.0},
+    ),
+    FaultCase(
+        "travel budget runs out in the hold",
+        status="aborted",
+        reason="travel budget",
+        identified=False,
+        campaign={"travel_m": 0.9},
+    ),
+)
+
+
+@dataclass
+class Row:
+    fault: str
+    detected: str
+    drive: str
+    frames_kept: int
+    frames_logged: int
+    frames_received: int
+    status: str
+    reason: str
+    held: bool
+    why: list[str]
+
+
+# -- what crossed the bus ------------------------------------------------------------------
+
+
+@dataclass
+class Audit:
+    """The rig's commands and the drive's feedback as an outside observer decodes them."""
+
+    last_command: tuple[bool, float] | None
+    """(Enable, setpoint) of the last command frame."""
+    peak_setpoint_m_s: float
+    before_disable_m_s: list[float]
+    """Measured velocities of the feedback received in the REST_CYCLES command cycles before
+    the first disable that follows the last enabled command."""
+
+    @property
+    def disabled_at_zero(self) -> bool:
+        return self.last_command is not None and self.last_command == (False, 0.0)
+
+    def rested(self, band_m_s: float = REST_BAND_M_S) -> bool:
+        """Inside the band all the last REST_CYCLES cycles, with feedback in half of them."""
+        seen = self.before_disable_m_s
+        return 2 * len(seen) >= REST_CYCLES and all(abs(v) <= band_m_s for v in seen)
+
+
+def audit(frames: list[can.Message]) -> Audit:
+    commands: list[tuple[int, bool, float]] = []
+    feedback: list[tuple[int, float]] = []
+    for k, frame in enumerate(frames):
+        if frame.is_extended_id or len(frame.data) != 8:
+            continue
+        if frame.arbitration_id == COMMAND.frame_id:
+            s = COMMAND.decode(bytes(frame.data), decode_choices=False)
+            commands.append((k, bool(s["Enable"]), float(s["VelocitySetpoint"])))
+        elif frame.arbitration_id == FEEDBACK.frame_id:
+            s = FEEDBACK.decode(bytes(frame.data), decode_choices=False)
+            feedback.append((k, float(s["MeasuredVelocity"])))
+    if not commands:
+        return Audit(None, 0.0, [])
+    enabled = [j for j, (_, enable, _) in enumerate(commands) if enable]
+    before: list[float] = []
+    if enabled:
+        after = range(enabled[-1] + 1, len(commands))
+        disable = next((j for j in after if not commands[j][1]), len(commands))
+        first = max(disable - REST_CYCLES, 0)
+        lo = commands[first][0]
+        hi = commands[disable][0] if disable < len(commands) else len(frames)
+        before = [v for k, v in feedback if lo < k < hi]
+    _, enable, setpoint = commands[-1]
+    peak = max(abs(s) for _, _, s in commands)
+    return Audit((enable, setpoint), peak, before)
+
+
+def _speeds(seen: Audit) -> str:
+    v = seen.before_disable_m_s
+    worst = max((abs(x) for x in v), default=float("nan"))
+    return f"{len(v)} samples in the last {REST_CYCLES} cycles, largest |v| {worst:.3g} m/s"
+
+
+def log_frames(path: Path) -> list[can.Message]:
+    with can.LogReader(str(path)) as reader:
+        return list(reader)
+
+
+class Tap:
+    """The rig's bus as the rig sees it, recording every frame that crossed it in order;
+    optionally refusing sends after ``send_fails_after`` frames, or raising on some
+    ``recv`` calls."""
+
+    def __init__(
+        self, bus: can.BusABC, send_fails_after: int | None = None, recv_fails: range = range(0)
+    ) -> None:
+        self._bus = bus
+        self._send_left = send_fails_after
+        self._recv_fails = recv_fails
+        self._recv_calls = 0
+        self.frames: list[can.Message] = []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._send_left is not None:
+            self._send_left -= 1
+            if self._send_left < 0:
+                raise can.CanOperationError("Transmit buffer full (injected)")
+        self._bus.send(msg, timeout)
+        self.frames.append(msg)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        call, self._recv_calls = self._recv_calls, self._recv_calls + 1
+        if call in self._recv_fails:
+            raise can.CanOperationError("bus-off (injected)")
+        frame = self._bus.recv(timeout)
+        if frame is not None:
+            self.frames.append(frame)
+        return frame
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
+
+
+def _failing_log(after: int) -> Callable[[Path], FrameLog]:
+    class FullDisk(FrameLog):
+        def __call__(self, frame: can.Message) -> None:
+            if self.error is None and self.written >= after:
+                full = OSError(errno.ENOSPC, "No space left on device")
+                self.error = f"frame log {self.path.name}: {full}"
+                return
+            super().__call__(frame)
+
+    return FullDisk
+
+
+# -- run rows ------------------------------------------------------------------------------
+
+
+def bench_for(case: FaultCase, folder: Path, channel: str) -> BenchConfig:
+    base = load_bench()
+    plant = folder / "plant.toml"
+    faults = "".join(f"{k} = {v!r}\n" for k, v in case.faults.items())
+    plant.write_text(DEFAULT_PLANT.read_text() + ("\n[faults]\n" + faults if faults else ""))
+    campaign = dataclasses.replace(
+        base.campaign,
+        line_speeds_m_min=(LINE_SPEED_M_MIN,),
+        watchdog_cycles=WATCHDOG_CYCLES,
+        rest_band_m_s=REST_BAND_M_S,
+        rest_hold_s=REST_CYCLES * base.campaign.cycle_s,
+        **case.campaign,
+    )
+    return dataclasses.replace(
+        base,
+        bus=BusConfig(interface="virtual", channel=channel),
+        plant=PlantRef(path=str(plant)),
+        campaign=campaign,
+    )
+
+
+@contextlib.contextmanager
+def _injected(case: FaultCase, local: LocalDrive, channel: str) -> Iterator[Callable | None]:
+    """The failure the case injects around the rig; yields the run's on_cycle hook."""
+    if case.inject == "simulation raises":
+        from plant_sim.hydraulic import PlantDivergedError
+
+        pump, fired = local.pump, []
+
+        def raising_pump(now_s: float) -> None:
+            if now_s >= MID_RAMP_S and not fired:
+                fired.append(now_s)
+                raise PlantDivergedError("injected: the simulation produced NaN")
+            pump(now_s)
+
+        local.pump = raising_pump  # type: ignore[method-assign]
+        yield None
+    elif case.inject == "settling check raises":
+        identify = rig.run.identify_record
+
+        def raising(*args: Any, quick: bool = False, **kwargs: Any) -> Any:
+            if quick:
+                raise RuntimeError("injected: the settling check broke")
+            return identify(*args, quick=quick, **kwargs)
+
+        with mock.patch.object(rig.run, "identify_record", raising):
+            yield None
+    elif case.inject == "second master":
+        with can.Bus(interface="virtual", channel=channel) as other:
+            sync = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)
+
+            def hook(driver: Any) -> None:
+                # The rig's cycle k ends at drive time (k + 1) T: the SYNC lands in that cycle.
+                if driver.cycle + 1 == round(MID_RAMP_S / driver.profile.cycle_s):
+                    other.send(sync)
+
+            yield hook
+    else:
+        yield None
+
+
+def run_case(case: FaultCase, folder: Path, channel: str | None = None) -> Row:
+    folder.mkdir(parents=True, exist_ok=True)
+    channel = channel or f"faults_{abs(hash(case.name))}"
+    bench = bench_for(case, folder, channel)
+    frame_log = _failing_log(case.log_fails_after) if case.log_fails_after else FrameLog
+    with open_buses(bench) as (bus, local):
+        assert local is not None
+        tap = Tap(bus, case.send_fails_after, case.recv_fails or range(0))
+        with _injected(case, local, channel) as hook:
+            run = run_one(bench, LINE_SPEED_M_MIN, 1, folder / "run", tap, local=local,
+                          frame_log=frame_log, on_cycle=hook,
+                          travel_m=travel_budget_m(bench))  # fmt: skip
+        drive = _drive_state(local, bench.campaign.cycle_s, run)
+    return _check(case, run, drive, audit(tap.frames), bench.campaign.cycle_s)
+
+
+def _drive_state(local: LocalDrive, cycle_s: float, run: RunResult) -> str:
+    """Where the drive ends; if the rig fell silent, let the drive's own clock run on
+    (2 s), as a real drive's would, before looking."""
+    node = local.node
+    now = (run.counters.get("sent", 0) // 2) * cycle_s
+    for k in range(1, 401):
+        local.pump(now + k * cycle_s)
+    v = node.plant.velocity_m_s
+    state = "at rest" if abs(v) < 1e-3 else f"MOVING {v:+.3f} m/s"
+    return f"{state}, {'enabled' if node.enabled else 'disabled'}"
+
+
+def _check(case: FaultCase, run: RunResult, drive: str, seen: Audit, cycle_s: float) -> Row:
+    c = run.counters
+    why: list[str] = []
+    if run.outcome.status != case.status:
+        why.append(f"status {run.outcome.status}, expected {case.status}")
+    if case.reason and case.reason not in run.outcome.reason:
+        why.append(f"reason {run.outcome.reason!r} lacks {case.reason!r}")
+    if (run.ident is not None) != case.identified:
+        why.append("identified" if run.ident is not None else "not identified")
+    for reason in case.rejected:
+        if not c["rejected"].get(reason) and not (reason == "counter" and c.get("duplicate")):
+            why.append(f"no {reason} rejections counted")
+    if drive != "at rest, disabled":
+        why.append(f"drive {drive}")
+    if case.disabled_last and not seen.disabled_at_zero:
+        why.append(f"last command on the bus {seen.last_command}, not (Enable low, 0)")
+    if case.rest_confirmed and not seen.rested():
+        why.append(f"not at rest before the disable: {_speeds(seen)}")
+    said = ("did not come to rest", "not confirmed")
+    if not case.rest_confirmed and not any(w in run.outcome.reason for w in said):
+        why.append("the run does not say that the rest was not confirmed")
+    detected = _detected(case, c, cycle_s)
+    if case.max_detect_cycles is not None:
+        n = _detect_cycles(case, c, cycle_s)
+        if n is None or n > case.max_detect_cycles:
+            why.append(f"detected after {n} cycles, limit {case.max_detect_cycles}")
+    kept = len(log_frames(run.folder / "frames.blf"))
+    if kept != c["log_written"]:
+        why.append(f"{c['log_written']} frames logged, {kept} read back")
+    rest = "rest seen" if seen.rested() else "rest not seen"
+    return Row(case.name, detected, f"{drive}; {rest}", kept, c["log_written"], c["received"],
+               run.outcome.status, run.outcome.reason, not why, why)  # fmt: skip
+
+
+def _detect_cycles(case: FaultCase, c: dict[str, Any], cycle_s: float) -> int | None:
+    if c.get("aborted_at_cycle") is None or case.onset_s is None:
+        return None
+    # Rig cycle k ends at drive time (k + 1) T.
+    return int(c["aborted_at_cycle"] - round(case.onset_s / cycle_s) + 1)
+
+
+def _detected(case: FaultCase, c: dict[str, Any], cycle_s: float) -> str:
+    if case.onset_s is not None:
+        n = _detect_cycles(case, c, cycle_s)
+        return "-" if n is None else f"after {n} cycles"
+    parts = [f"{k} {v}" for k, v in sorted(c["rejected"].items()) if v]
+    parts += [f"{k} {c[k]}" for k in ("duplicate", "late", "lost", "gaps") if c.get(k)]
+    if c.get("log_error"):
+        parts.append("log error")
+    if c.get("aborted_at_cycle") is not None and not parts:
+        parts.append(f"at cycle {c['aborted_at_cycle']}")
+    return ", ".join(parts) or "-"
+
+
+def run_matrix(out: Path, cases: tuple[FaultCase, ...] = CASES) -> list[Row]:
+    return [run_case(case, out / f"{i:02d}") for i, case in enumerate(cases, start=1)]
+
+
+def format_rows(rows: list[Row]) -> str:
+    head = (
+        f"{'fault':<52}{'detected':<22}{'drive at end':<36}{'kept/logged/recv':<18}"
+        f"{'status':<20}held"
+    )
+    lines = [head]
+    for r in rows:
+        frames = f"{r.frames_kept}/{r.frames_logged}/{r.frames_received}"
+        lines.append(
+            f"{r.fault[:51]:<52}{r.detected[:21]:<22}{r.drive[:35]:<36}{frames:<18}"
+            f"{r.status[:19]:<20}{'yes' if r.held else 'NO: ' + '; '.join(r.why)}"
+        )
+    return "\n".join(lines)
+
+
+# -- process rows: rig as a user runs it -----------------------------------------------------
+
+
+def rig_command(*args: str) -> list[str]:
+    return [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())", *args]
+
+
+def _bench_file(folder: Path, channel: str, extra: str = "", plant: Path = DEFAULT_PLANT) -> Path:
+    bench = folder / "bench.toml"
+    bench.write_text(
+        f'[bus]\ninterface = "virtual"\nchannel = "{channel}"\n[plant]\npath = "{plant}"\n'
+        f"[campaign]\n{extra}"
+    )
+    return bench
+
+
+def _wait_for(path: Path, proc: subprocess.Popen, timeout_s: float = 60.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if path.exists():
+            return True
+        time.sleep(0.02)
+    return path.exists()
+
+
+def _stderr_is_one_line_errors(stderr: str, why: list[str]) -> None:
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    if "Traceback" in stderr or not lines or not all(ln.startswith("error: ") for ln in lines):
+        why.append(f"stderr is not one-line errors: {stderr.strip()[-300:]!r}")
+
+
+def _process_row(fault: str, detected: str, drive: str, frames: int, status: str,
+                 reason: str, why: list[str]) -> Row:  # fmt: skip
+    return Row(fault, detected, drive, frames, frames, frames, status, reason, not why, why)
+
+
+def run_signal(folder: Path, sig: signal.Signals) -> Row:
+    """SIGTERM or SIGHUP mid-ramp of a realtime campaign: the rig brings the drive to rest,
+    writes the run, and exits 128 + N; the frame log shows the rest and the disable."""
+    folder.mkdir(parents=True, exist_ok=True)
+    bench = _bench_file(folder, f"signal_{sig.name}", "line_speeds_m_min = [30.0, 45.0]\n"
+                        "clock = 'realtime'\n")  # fmt: skip
+    out = folder / "out"
+    proc = subprocess.Popen(
+        rig_command("campaign", str(bench), "--out", str(out), "--name", "c", "--quiet"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    why: list[str] = []
+    run = out / "c" / "01_30mpm"
+    if _wait_for(run / "frames.blf", proc):
+        time.sleep(0.9)  # boot 0.2 s, arm, hold 0.5 s: into the ramp
+        proc.send_signal(sig)
+    try:
+        _, stderr = proc.communicate(timeout=PROCESS_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, stderr = proc.communicate()
+        why.append("did not end in time")
+    if proc.returncode != 128 + sig:
+        why.append(f"exit {proc.returncode}, expected {128 + sig}")
+    _stderr_is_one_line_errors(stderr, why)
+    doc = _result(run, why)
+    if doc and f"stopped by {sig.name}" not in doc.get("reason", ""):
+        why.append(f"reason {doc.get('reason')!r}")
+    if (out / "c" / "02_45mpm").exists():
+        why.append("the second run started after the signal")
+    frames = log_frames(run / "frames.blf") if (run / "frames.blf").exists() else []
+    seen = audit(frames)
+    if seen.peak_setpoint_m_s <= 0:
+        why.append("the drive was not moving when the signal came")
+    if not seen.disabled_at_zero:
+        why.append(f"last command {seen.last_command}")
+    if not seen.rested():
+        why.append(f"not at rest before the disable: {_speeds(seen)}")
+    return _process_row(f"{sig.name} mid-ramp", f"exit {proc.returncode}",
+                        "rest seen, disabled" if seen.rested() else "rest NOT seen",
+                        len(frames), doc.get("status", "-") if doc else "-",
+                        doc.get("reason", "") if doc else "", why)  # fmt: skip
+
+
+def _result(run: Path, why: list[str]) -> dict[str, Any] | None:
+    try:
+        return json.loads((run / "result.json").read_text())
+    except (OSError, ValueError) as exc:
+        why.append(f"{run.name}/result.json: {exc}")
+        return None
+
+
+def run_second_rig(folder: Path) -> Row:
+    """A second ``rig campaign --resume`` on a folder whose campaign is running: refused in
+    one line (exit 1); the first rig finishes untouched."""
+    folder.mkdir(parents=True, exist_ok=True)
+    bench = _bench_file(folder, "second_rig", "line_speeds_m_min = [30.0, 45.0]\n"
+                        "clock = 'realtime'\n")  # fmt: skip
+    out = folder / "out"
+    first = subprocess.Popen(
+        rig_command("campaign", str(bench), "--out", str(out), "--name", "c", "--quiet"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    why: list[str] = []
+    if not _wait_for(out / "c" / "01_30mpm" / "frames.blf", first):
+        why.append("the first rig did not start its run")
+    second = subprocess.run(
+        rig_command("campaign", "--resume", str(out / "c"), "--quiet"),
+        capture_output=True,
+        text=True,
+        timeout=PROCESS_TIMEOUT_S,
+    )
+    if second.returncode != 1 or "another rig (pid" not in second.stderr:
+        why.append(f"second rig: exit {second.returncode}, {second.stderr.strip()[-200:]!r}")
+    _stderr_is_one_line_errors(second.stderr, why)
+    try:
+        first.communicate(timeout=PROCESS_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        first.kill()
+        why.append("the first rig did not finish")
+    if first.returncode != 0:
+        why.append(f"first rig: exit {first.returncode}")
+    summary = out / "c" / "summary.json"
+    statuses = _statuses(summary)
+    if statuses != ["ok", "ok"]:
+        why.append(f"first rig's runs: {statuses}")
+    if list((out / "c").glob("*.interrupted*")):
+        why.append("a run folder was set aside")
+    return _process_row("second rig on the campaign folder", f"exit {second.returncode}",
+                        "first rig unaffected", 0, "refused", second.stderr.strip()[:80],
+                        why)  # fmt: skip
+
+
+def _statuses(summary: Path) -> list[str]:
+    if not summary.exists():
+        return []
+    return [r["status"] for r in json.loads(summary.read_text())["runs"]]
+
+
+def small_disk(size_kib: int, argv: list[str], copy_to: Path, timeout_s: float) -> tuple[int, str]:
+    """Run ``argv`` with its working folder on a tmpfs of ``size_kib`` (a private mount
+    namespace), then copy what it wrote to ``copy_to``; (exit code, stderr). Exit 97: no
+    tmpfs could be mounted here."""
+    mount_point = Path(tempfile.mkdtemp(prefix="ramprig-disk-"))
+    script = (
+        'mount -t tmpfs -o size="$3"k ramprig-full "$1" || exit 97; mnt="$1"; copy="$2"; '
+        'shift 3; cd "$mnt"; "$@"; rc=$?; cp -a "$mnt/." "$copy/"; exit $rc'
+    )
+    prefix = ["unshare", "-m"] if os.geteuid() == 0 else ["unshare", "-rm"]
+    cmd = [*prefix, "sh", "-c", script, "sh", str(mount_point), str(copy_to), str(size_kib), *argv]
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired as exc:
+        return -1, f"timed out after {timeout_s:g} s: {exc.stderr or ''}"
+    finally:
+        shutil.rmtree(mount_point, ignore_errors=True)
+    return done.returncode, done.stderr
+
+
+DISK_SIZES_KIB = (64, 120, 260, 400)
+"""No room for even the first run's files; full mid-run 1; full mid-run 4; every run fits
+but the recording does not (with max_record_s = 5: 100 KiB set aside per run)."""
+
+
+def run_disk_full(folder: Path, size_kib: int) -> Row:
+    """A campaign on a disk of ``size_kib``: it never hangs, ends with exit 1 and one-line
+    errors, every run it started says how it ended, every drive was brought to rest."""
+    folder.mkdir(parents=True, exist_ok=True)
+    copy = folder / "written"
+    copy.mkdir(exist_ok=True)
+    bench = _bench_file(folder, f"disk_{size_kib}", "max_record_s = 5.0\n")
+    if shutil.which("unshare") is None:
+        return _process_row(f"disk full ({size_kib} KiB)", "-", "-", 0, "skipped", "",
+                            ["no unshare(1) here"])  # fmt: skip
+    start = time.monotonic()
+    code, stderr = small_disk(size_kib, rig_command("campaign", str(bench), "--out", "logs",
+                              "--name", "c", "--quiet"), copy, PROCESS_TIMEOUT_S)  # fmt: skip
+    elapsed = time.monotonic() - start
+    why: list[str] = []
+    if code == 97:
+        why.append(f"no tmpfs could be mounted: {stderr.strip()[-200:]}")
+        return _process_row(f"disk full ({size_kib} KiB)", "-", "-", 0, "-", "", why)
+    if code != 1:
+        why.append(f"exit {code}, expected 1")
+    _stderr_is_one_line_errors(stderr, why)
+    campaign = copy / "logs" / "c"
+    runs = sorted(p for p in campaign.glob("0*") if p.is_dir()) if campaign.exists() else []
+    statuses = []
+    for run in runs:
+        doc = _result(run, why)
+        if doc is None:
+            continue
+        statuses.append(doc["status"])
+        motion = doc.get("motion") or {}
+        if motion.get("commanded_m", 0) > 0 and not motion.get("rest_confirmed"):
+            why.append(f"{run.name}: the drive's rest was not confirmed")
+        if (run / ".reserve").exists():
+            why.append(f"{run.name}: the space reserve was left behind")
+    leftovers = [p.name for p in campaign.rglob(".*.*")] if campaign.exists() else []
+    if leftovers:
+        why.append(f"temporary files left: {leftovers}")
+    rrd = campaign / "campaign.rrd"
+    if rrd.exists():
+        from rerun.chunk import RrdReader
+
+        try:
+            RrdReader(str(rrd)).store()
+        except Exception as exc:
+            why.append(f"campaign.rrd unreadable: {exc}")
+    last = stderr.strip().splitlines()[-1] if stderr.strip() else ""
+    counts = ", ".join(f"{statuses.count(s)} {s}" for s in ("ok", "aborted") if s in statuses)
+    return _process_row(f"disk full ({size_kib} KiB)", f"{elapsed:.0f} s, exit {code}",
+                        f"{len(runs)} runs, rest confirmed", 0, counts or "no run",
+                        last[:90], why)  # fmt: skip
+
+
+def run_failed_resume(folder: Path) -> Row:
+    """A resume that finds a damaged finished run names it in one line and changes
+    nothing: the summary and the recording stay byte for byte."""
+    folder.mkdir(parents=True, exist_ok=True)
+    plant = folder / "plant.toml"
+    plant.write_text('kind = "linear"\na = [1.0, 0.2, 0.01]\n')
+    bench = _bench_file(folder, "failed_resume", "line_speeds_m_min = [30.0, 45.0, 60.0]\n",
+                        plant)  # fmt: skip
+    out = folder / "out"
+    why: list[str] = []
+    code = _quiet_main(["campaign", str(bench), "--out", str(out), "--name", "c", "--quiet"])[0]
+    if code != 0:
+        why.append(f"the campaign: exit {code}")
+    campaign = out / "c"
+    # The third run "was killed": no result.json; the second is damaged.
+    (campaign / "03_60mpm" / "result.json").unlink()
+    damaged = campaign / "02_45mpm" / "result.json"
+    doc = json.loads(damaged.read_text())
+    del doc["status"]
+    damaged.write_text(json.dumps(doc))
+    kept = {n: (campaign / n).read_bytes() for n in ("summary.json", "summary.csv", "campaign.rrd")}
+    code, err = _quiet_main(["campaign", "--resume", str(campaign), "--quiet"])
+    if code != 2 or "02_45mpm" not in err or "damaged finished run" not in err:
+        why.append(f"resume: exit {code}, {err.strip()!r}")
+    if err.count("\n") != 1:
+        why.append("not one line")
+    for name, data in kept.items():
+        if (campaign / name).read_bytes() != data:
+            why.append(f"{name} changed")
+    if (campaign / "03_60mpm.interrupted").exists():
+        why.append("the unfinished run was set aside although nothing ran")
+    snapshot = campaign / "campaign.json"
+    snapshot.write_text("{not json")
+    code, err = _quiet_main(["campaign", "--resume", str(campaign), "--quiet"])
+    if code != 2 or "unreadable campaign snapshot" not in err or err.count("\n") != 1:
+        why.append(f"malformed snapshot: exit {code}, {err.strip()!r}")
+    return _process_row("resume finds a damaged finished run", "named, exit 2",
+                        "nothing ran", 0, "refused", err.strip()[:80], why)  # fmt: skip
+
+
+def _quiet_main(argv: list[str]) -> tuple[int, str]:
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(argv)
+    return code, err.getvalue()
+
+
+def run_refusals(folder: Path) -> list[Row]:
+    """Refused before any frame: a negative line speed, a run longer than the travel, and
+    a second master heard while listening. Nothing is sent, no campaign folder is made."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = []
+    out = folder / "out"
+    for fault, argv, expect in (
+        ("negative line speed", ["run", "--line-speed", "-30"], "line speed is > 0"),
+        ("run longer than the travel", ["run", "--line-speed", "90",
+         str(_bench_file(folder, "travel", "travel_m = 1.5\n"))], "needs at least"),
+    ):  # fmt: skip
+        why: list[str] = []
+        code, err = _quiet_main([*argv, "--out", str(out), "--quiet"])
+        if code != 2 or expect not in err or err.count("\n") != 1:
+            why.append(f"exit {code}, {err.strip()!r}")
+        if out.exists():
+            why.append("a campaign folder was made")
+        rows.append(_process_row(fault, "before any frame", "untouched", 0, "refused",
+                                 err.strip()[:80], why))  # fmt: skip
+    rows.append(_second_master_before_start(folder))
+    return rows
+
+
+def _second_master_before_start(folder: Path) -> Row:
+    channel = "second_master_before"
+    bench = load_bench()
+    bench = dataclasses.replace(
+        bench,
+        bus=BusConfig(interface="virtual", channel=channel),
+        campaign=dataclasses.replace(bench.campaign, line_speeds_m_min=(30.0,)),
+    )
+    why: list[str] = []
+    heard: list[can.Message] = []
+    stop = threading.Event()
+    with can.Bus(interface="virtual", channel=channel) as other:
+
+        def master() -> None:
+            sync = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)
+            while not stop.is_set():
+                other.send(sync)
+                while (frame := other.recv(timeout=0.005)) is not None:
+                    heard.append(frame)
+
+        thread = threading.Thread(target=master)
+        thread.start()
+        try:
+            run_campaign(bench, folder / "out2", progress=None)
+            why.append("the campaign ran")
+        except Exception as exc:
+            message = str(exc)
+            if "another master is on the bus" not in message:
+                why.append(f"{type(exc).__name__}: {message}")
+        finally:
+            stop.set()
+            thread.join()
+    commands = [f for f in heard if f.arbitration_id == COMMAND.frame_id]
+    if commands:
+        why.append(f"the rig sent {len(commands)} commands")
+    if (folder / "out2").exists():
+        why.append("a campaign folder was made")
+    return _process_row("second master on the bus at the start", "while listening",
+                        "untouched", len(heard), "refused", "another master is on the bus",
+                        why)  # fmt: skip
+
+
+def run_sigkill(folder: Path) -> Row:
+    """The rig process killed (SIGKILL) in its second run, then ``--resume``: the first run
+    must stay untouched, the killed run's frames readable, and the campaign complete."""
+    folder.mkdir(parents=True, exist_ok=True)
+    bench = _bench_file(folder, "sigkill", "line_speeds_m_min = [30.0, 45.0]\n"
+                        "clock = 'realtime'\nhold_before_s = 0.2\n")  # fmt: skip
+    out = folder / "out"
+    proc = subprocess.Popen(
+        rig_command("campaign", str(bench), "--out", str(out), "--name", "c", "--quiet"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    first = out / "c" / "01_30mpm" / "result.json"
+    _wait_for(out / "c" / "02_45mpm" / "frames.blf", proc, PROCESS_TIMEOUT_S)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    why: list[str] = []
+    before = first.read_bytes() if first.exists() else b""
+    killed = out / "c" / "02_45mpm" / "frames.blf"
+    kept = len(log_frames(killed)) if killed.exists() else 0
+    if not kept:
+        why.append("no frames from the killed run")
+    resumed = subprocess.run(
+        rig_command("campaign", "--resume", str(out / "c"), "--quiet"),
+        capture_output=True,
+        text=True,
+        timeout=PROCESS_TIMEOUT_S,
+    )
+    if resumed.returncode != 0:
+        why.append(f"--resume exit {resumed.returncode}: {resumed.stderr.strip()[-200:]}")
+    if not before or first.read_bytes() != before:
+        why.append("the finished run changed")
+    statuses = _statuses(out / "c" / "summary.json")
+    if statuses != ["ok", "ok"]:
+        why.append(f"after --resume: {statuses}")
+    interrupted = out / "c" / "02_45mpm.interrupted" / "frames.blf"
+    if not interrupted.exists() or len(log_frames(interrupted)) != kept:
+        why.append("the killed run's frames were not kept aside")
+    return _process_row("rig killed (SIGKILL), --resume", "process gone", "own timeout", kept,
+                        "resumed" if not why else "broken", "", why)  # fmt: skip
+
+
+def run_process_rows(out: Path) -> list[Row]:
+    rows = [run_signal(out / "sigterm", signal.SIGTERM), run_signal(out / "sighup", signal.SIGHUP)]
+    rows.append(run_second_rig(out / "second_rig"))
+    rows += [run_disk_full(out / f"disk_{s}", s) for s in DISK_SIZES_KIB]
+    rows.append(run_failed_resume(out / "failed_resume"))
+    rows += run_refusals(out / "refusals")
+    rows.append(run_sigkill(out / "sigkill"))
+    return rows
