@@ -209,7 +209,7 @@ def _overflow_is_a_record_error(fn: Callable[..., IdentResult]) -> Callable[...,
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> IdentResult:
-        with np.errstate(over="raise", invalid="raise"):
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
             try:
                 return fn(*args, **kwargs)
             except FloatingPointError as exc:

@@ -12,11 +12,16 @@ MIN_SAMPLES = 8
 """Fewest samples a record may hold: Simpson needs a few intervals, offsets and tail need more."""
 
 JITTER_LIMIT = 0.01
+"""Largest step deviation, as a fraction of the median step, still treated as uniform sampling."""
 MAX_TIME_S = 1e9
 """About 30 years: the t^k/k! moment weights stay far from overflow up to order 7."""
+MIN_STEP_S = 1e-9
+"""No recorder samples faster than a nanosecond; below it the weights t^k/k! underflow."""
 MAX_MAGNITUDE = 1e100
-"""Any physical input or response in SI units is far below this."""
-"""Largest step deviation, as a fraction of the median step, still treated as uniform sampling."""
+"""Any physical input or response in SI units is far below this ..."""
+MIN_MAGNITUDE = 1e-100
+"""... and, unless it is zero throughout, reaches above this: squares of smaller values
+underflow in the fit's norms."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +97,11 @@ class Record:
                     f"{name} reaches {worst:.3g}, beyond +-{limit:.0e}: not a measurement in "
                     "SI units; check the column and its scaling"
                 )
+            if name != "t_s" and 0 < worst < MIN_MAGNITUDE:
+                raise RecordError(
+                    f"{name} never exceeds {worst:.3g} in size, below {MIN_MAGNITUDE:.0e}: not "
+                    "a measurement in SI units; check the column and its scaling"
+                )
         t = arrays["t_s"]
         steps = np.diff(t)
         if np.any(steps <= 0):
@@ -101,6 +111,11 @@ class Record:
                 f"follows t[{i}] = {t[i]:g} s"
             )
         h = float(np.median(steps))
+        if h < MIN_STEP_S:
+            raise RecordError(
+                f"the sample interval is {h:.3g} s, below {MIN_STEP_S:.0e} s: not a time axis "
+                "in seconds; check the time column and its unit"
+            )
         jitter = float(np.max(np.abs(steps - h))) / h
         u, y = arrays["u"], arrays["y"]
         resampled = jitter > JITTER_LIMIT

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import stat
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,15 +55,26 @@ def read_csv_record(path: Path, layout: CsvLayout) -> Record:
     return Record(t, u, y)
 
 
-def _read_columns(path: Path) -> dict[str, list[tuple[int, str]]]:
+def _read_columns(path: Path) -> dict[str, array]:
+    """The file's columns as arrays of floats, parsed row by row: the memory taken is about
+    8 bytes a cell, no more than the text itself (a list of strings would take ten times)."""
+    check_regular_file(path)
     try:
-        with path.open(newline="") as fh:
+        with path.open(newline="", encoding="utf-8-sig") as fh:  # -sig: a BOM is fine
             reader = csv.reader(fh)
             header = next(reader, None)
             if header is None:
                 raise RecordFileError(f"{path} is empty; a CSV record needs a header row")
             names = [h.strip() for h in header]
-            columns: dict[str, list[tuple[int, str]]] = {n: [] for n in names}
+            seen: set[str] = set()
+            for name in names:
+                if name in seen:
+                    raise RecordFileError(
+                        f"{path}: the header names column '{name}' twice; rename one"
+                    )
+                seen.add(name)
+            columns = {n: array("d") for n in names}
+            targets = [columns[n] for n in names]
             for row in reader:
                 if not row or all(not cell.strip() for cell in row):
                     continue
@@ -70,8 +83,14 @@ def _read_columns(path: Path) -> dict[str, list[tuple[int, str]]]:
                         f"{path} line {reader.line_num}: {len(row)} fields, the header has "
                         f"{len(names)}"
                     )
-                for name, cell in zip(names, row, strict=True):
-                    columns[name].append((reader.line_num, cell.strip()))
+                for name, target, cell in zip(names, targets, row, strict=True):
+                    try:
+                        target.append(float(cell))
+                    except ValueError:
+                        raise RecordFileError(
+                            f"{path} line {reader.line_num}, column '{name}': "
+                            f"'{cell.strip()}' is not a number"
+                        ) from None
     except FileNotFoundError:
         raise RecordFileError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -83,18 +102,22 @@ def _read_columns(path: Path) -> dict[str, list[tuple[int, str]]]:
     return columns
 
 
-def _column(
-    path: Path, columns: dict[str, list[tuple[int, str]]], name: str, hint: str
-) -> np.ndarray:
+def check_regular_file(path: Path) -> None:
+    """Only regular files: /dev/zero or a FIFO would be read for ever, or block."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise RecordFileError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise RecordFileError(f"{path}: {' '.join(str(exc).split())}") from None
+    if stat.S_ISDIR(mode):
+        raise RecordFileError(f"{path} is a folder, not a file")
+    if not stat.S_ISREG(mode):
+        raise RecordFileError(f"{path} is not a regular file (a device, FIFO or socket)")
+
+
+def _column(path: Path, columns: dict[str, array], name: str, hint: str) -> np.ndarray:
     if name not in columns:
         have = ", ".join(columns) or "none"
         raise RecordFileError(f"{path} has no column '{name}' (columns: {have}); use {hint}")
-    values = np.empty(len(columns[name]))
-    for i, (line, cell) in enumerate(columns[name]):
-        try:
-            values[i] = float(cell)
-        except ValueError:
-            raise RecordFileError(
-                f"{path} line {line}, column '{name}': '{cell}' is not a number"
-            ) from None
-    return values
+    return np.frombuffer(columns[name], dtype=float)  # the array's own buffer, not a copy

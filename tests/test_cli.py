@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -161,3 +164,129 @@ def test_an_unexpected_exception_is_still_one_line(monkeypatch, capsys) -> None:
     assert main(["identify", "x.csv"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("error: internal error KeyError") and err.count("\n") == 1
+
+
+# -- bad numbers and bad files ---------------------------------------------------------------
+
+
+def test_a_utf8_bom_is_accepted(tuy_csv: Path, tmp_path: Path, capsys) -> None:
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + tuy_csv.read_bytes())
+    assert main(["identify", str(bom), "--json"]) == 0
+    np.testing.assert_allclose(json.loads(capsys.readouterr().out)["a"], A2, rtol=1e-3)
+
+
+def test_duplicate_column_names_are_an_error(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "dup.csv"
+    path.write_text("t,u,u\n0,0,0\n")
+    assert main(["identify", str(path)]) == 2
+    assert (
+        capsys.readouterr().err == f"error: {path}: the header names column 'u' twice; rename one\n"
+    )
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".blf"])
+def test_devices_and_fifos_are_refused(tmp_path: Path, capsys, suffix: str) -> None:
+    fifo = tmp_path / f"pipe{suffix}"
+    os.mkfifo(fifo)
+    for path in (fifo, Path("/dev/zero")):
+        assert main(["identify", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and "not a regular file" in err and err.count("\n") == 1
+
+
+def test_reading_a_csv_takes_memory_of_the_order_of_its_size(tmp_path: Path) -> None:
+    import tracemalloc
+
+    from rig.recordfile import CsvLayout, read_csv_record
+    from rig.storage import write_record_csv
+
+    t = np.arange(0.0, 2000.0, 0.01)
+    u = ramp(t, 0.5, 1.0, start_s=0.5)
+    path = tmp_path / "big.csv"  # as the rig writes records: t to the us, 10 digits
+    write_record_csv(path, t, u, control_response(A2, t, u))
+    size = path.stat().st_size
+    tracemalloc.start()
+    record = read_csv_record(path, CsvLayout())
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert len(record) == t.size
+    # The columns as floats (about the text's size), the record's own read-only copies and
+    # its checks' temporaries: about 4x. Cells kept as strings took some 25x.
+    assert peak < 5 * size, f"peak {peak / 1e6:.1f} MB for a {size / 1e6:.1f} MB file"
+
+
+def test_json_output_is_strict_json() -> None:
+    from rig.storage import to_json
+
+    text = to_json({"a": float("nan"), "b": [float("inf"), 1.5], "c": np.float64("-inf")})
+    assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": None}
+
+
+def test_the_cli_json_never_holds_nan_or_infinity(tuy_csv: Path, capsys) -> None:
+    assert main(["identify", str(tuy_csv), "--json"]) == 0
+
+    def refuse(token: str) -> None:
+        raise ValueError(f"not JSON: {token}")
+
+    json.loads(capsys.readouterr().out, parse_constant=refuse)
+
+
+@pytest.mark.parametrize(
+    ("dt", "scale", "message"),
+    [(1e-300, 1.0, "below 1e-09 s"), (0.01, 1e-300, "below 1e-100"), (0.01, 1e200, "beyond")],
+)
+def test_absurd_scales_are_typed_errors_without_noise(dt, scale, message, capfd) -> None:
+    import ident
+
+    t = np.arange(2000) * dt
+    u = scale * ramp(t, 100 * dt, 1.0)
+    y = scale * control_response(A2, np.arange(2000) * 0.01, ramp(np.arange(2000) * 0.01, 1, 1))
+    with pytest.raises(ident.errors.RecordError, match=message):
+        ident.identify(ident.Record(t, u, y))
+    out, err = capfd.readouterr()
+    assert out == err == ""  # no LAPACK or numpy chatter on the file descriptors
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=lambda s: s.name)
+def test_a_signal_during_start_up_is_one_line(tmp_path: Path, sig: signal.Signals) -> None:
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())",
+         "campaign", "--out", str(tmp_path), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    time.sleep(0.6)  # importing numpy, scipy, rerun
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + sig
+    assert "Traceback" not in err
+    assert err.startswith("error: stopped by") and err.count("\n") == 1, err
+
+
+def test_a_plant_the_simulator_cannot_integrate_is_refused(tmp_path: Path, capsys) -> None:
+    plant = tmp_path / "light.toml"
+    plant.write_text(
+        (Path(__file__).parents[1] / "configs" / "plant" / "flying_saw.toml").read_text()
+        .replace("mass_kg = 5000.0", "mass_kg = 0.1")
+    )  # fmt: skip
+    assert "mass_kg = 0.1" in plant.read_text()
+    out = tmp_path / "out"
+    assert main(["run", "--line-speed", "30", "--plant", str(plant), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {plant}: integration.step_s") and "load.mass_kg" in err
+    assert not out.exists()
+
+
+def test_a_diverging_simulation_is_a_typed_error() -> None:
+    from plant_sim import Plant
+    from plant_sim.hydraulic import PlantDivergedError
+
+    plant = Plant.from_toml(Path(__file__).parents[1] / "configs" / "plant" / "flying_saw.toml")
+    plant.state[6] = float("inf")
+    with pytest.raises(PlantDivergedError, match="not finite"):
+        plant.advance(0.0, 0.0, 0.005)

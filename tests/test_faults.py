@@ -22,7 +22,7 @@ from faultmatrix import (
     run_signal,
 )
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from strategies import records
 
 import ident
 from ident import IdentError
@@ -88,33 +88,6 @@ def test_resume_refuses_what_is_not_a_campaign(tmp_path: Path, capsys) -> None:
 
 
 # -- ident on arbitrary records: a result or a typed error, nothing else --------------------
-
-finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
-anything = st.floats(allow_nan=True, allow_infinity=True, width=64)
-
-
-@st.composite
-def records(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    n = draw(st.integers(min_value=0, max_value=400))
-    kind = draw(st.sampled_from(["ramp", "random", "constant", "huge", "reversed"]))
-    values = anything if draw(st.booleans()) else finite
-    if kind == "random":
-        t = np.asarray(draw(st.lists(values, min_size=n, max_size=n)), dtype=float)
-        u = np.asarray(draw(st.lists(values, min_size=n, max_size=n)), dtype=float)
-        y = np.asarray(draw(st.lists(values, min_size=n, max_size=n)), dtype=float)
-        return t, u, y
-    dt = draw(st.floats(min_value=1e-6, max_value=10.0))
-    scale = draw(st.sampled_from([1.0, 1e-300, 1e300, -1.0]))
-    tau = draw(st.floats(min_value=1e-3, max_value=1e3))
-    with np.errstate(all="ignore"):  # the generator may overflow: inf is a fair input too
-        t = np.arange(n) * dt
-        u = scale * np.clip(t / max(t[-1] / 4, 1e-12), 0, 1) if n else t
-        y = u * (1 - np.exp(-t / tau)) if kind != "constant" else np.full(n, 2.0)
-        if kind == "reversed":
-            t = t[::-1].copy()
-        if kind == "huge":
-            y = y * 1e308
-    return t, u, y
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -12,8 +11,9 @@ from ident.order import DEFAULT_THRESHOLD
 from rig.config import LOG_SUFFIXES, load_bench
 from rig.errors import RigError
 from rig.offline import identify_path
-from rig.recordfile import CsvLayout, read_csv_record
+from rig.recordfile import CsvLayout, check_regular_file, read_csv_record
 from rig.report import format_result
+from rig.storage import to_json
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -89,6 +89,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not args.file.is_dir():
+        check_regular_file(args.file)  # a FIFO or /dev/zero would block or never end
     if args.file.is_dir() or args.file.suffix.lower() in LOG_SUFFIXES:
         return _run_frames(args)
     layout = CsvLayout(
@@ -111,8 +113,7 @@ def run(args: argparse.Namespace) -> int:
         method=args.method or "refined",
     )
     if args.json:
-        json.dump({"file": str(args.file), **result.as_dict()}, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        sys.stdout.write(to_json({"file": str(args.file), **result.as_dict()}) + "\n")
     else:
         sys.stdout.write(format_result(result, source=str(args.file)))
     return 0
@@ -142,8 +143,7 @@ def _run_frames(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     if args.json:
-        json.dump({"file": str(rec.source), **result.as_dict()}, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        sys.stdout.write(to_json({"file": str(rec.source), **result.as_dict()}) + "\n")
     else:
         sys.stdout.write(format_result(result, source=source))
     return 0

@@ -1,0 +1,233 @@
+"""The sans-IO driver wired back to back with the sans-IO drive node, no bus (h11's way):
+the safe way out of every run, the travel budget, a second master, the settling check."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from plant_sim import LinearConfig, Plant
+from plant_sim.config import Faults
+from plant_sim.node import DriveNode
+from rig import signals
+from rig.driver import Driver, Phase, Profile, ProfileError, stop_distance_m
+from rig.protocol import RigCodec
+from rig.settle import InlineCheck, ThreadedCheck
+
+CYCLE_S = 0.005
+A = (1.0, 0.2, 0.01)  # K = 1, wn = 10 rad/s, zeta = 1
+
+
+def settled_after(seconds: float):
+    """A stand-in for the identification: settled once the record is this long."""
+    return lambda t, u, y: bool(t.size and t[-1] >= seconds)
+
+
+def profile(**kw) -> Profile:
+    base = dict(setpoint_m_s=0.5, ramp_time_s=0.35, hold_before_s=0.2, min_record_s=0.5)
+    return Profile(**(base | kw))
+
+
+class Wire:
+    """Driver and drive back to back: every frame one sends, the other receives."""
+
+    def __init__(self, prof: Profile, faults: Faults | None = None, settle=None) -> None:
+        cfg = LinearConfig(a=A, seed=1, faults=faults or Faults())
+        self.node = DriveNode(Plant.from_config(cfg))
+        self.driver = Driver(prof, RigCodec(), settle=settle or InlineCheck(settled_after(1.0)))
+        self.sent: list[can.Message] = []
+        self.received: list[can.Message] = []
+        self._inbox = self.node.start(run=0)
+
+    def step(self, extra: list[can.Message] = ()) -> None:
+        for frame in [*self._inbox, *extra]:
+            self.received.append(frame)
+            self.driver.on_frame(frame)
+        self._inbox = []
+        frames = self.driver.tick()
+        now = (self.driver.cycle + 1) * CYCLE_S
+        for frame in frames:
+            frame.is_rx = False
+            self.sent.append(frame)
+            self._inbox += self.node.on_frame(frame, now)
+        self._inbox += self.node.poll(now)
+
+    def run(self, max_cycles: int = 20_000, hook=None) -> None:
+        for _ in range(max_cycles):
+            if self.driver.done:
+                return
+            self.step(hook(self) if hook else [])
+        raise AssertionError("the run did not end")
+
+    def commands(self) -> list[tuple[bool, float]]:
+        codec = self.driver.codec
+        out = []
+        for frame in self.sent:
+            cmd = codec.decode_command(frame)
+            if cmd is not None:
+                out.append((cmd[2], cmd[1]))
+        return out
+
+
+def test_disabled_only_after_the_measured_speed_stayed_at_rest() -> None:
+    wire = Wire(profile())
+    velocities: list[tuple[int, float]] = []
+
+    def watch(w: Wire) -> list[can.Message]:
+        velocities.append((w.driver.cycle, w.node.plant.velocity_m_s))
+        return []
+
+    wire.run(hook=watch)
+    d = wire.driver
+    assert d.outcome.status == "ok" and d.motion.rest_confirmed
+    commands = wire.commands()
+    assert commands[-1] == (False, 0.0)
+    first_disable = max(i for i, (enable, _) in enumerate(commands) if enable) + 1
+    # The drive's true velocity over the rest hold (0.25 s = 50 cycles) before the disable.
+    hold = [abs(v) for c, v in velocities if first_disable - 50 <= c < first_disable]
+    assert len(hold) == 50 and max(hold) <= d.profile.rest_band_m_s
+    # Held enabled at zero after the ramp-down until then: more than the hold itself.
+    zeros = [i for i, (enable, s) in enumerate(commands) if enable and s == 0.0 and i > 200]
+    assert len(zeros) >= 50
+
+
+def test_a_creeping_drive_is_disabled_after_the_rest_timeout_and_the_run_aborted() -> None:
+    wire = Wire(profile(rest_timeout_s=0.5), Faults(creep_m_s=0.05))
+    wire.run()
+    d = wire.driver
+    assert d.outcome.status == "aborted"
+    assert "did not come to rest within" in d.outcome.reason
+    assert not d.motion.rest_confirmed and d.rest_problem is not None
+    assert wire.commands()[-1] == (False, 0.0)
+    assert d.motion.rest_velocity_m_s == pytest.approx(0.05, rel=0.05)  # K = 1: it creeps
+
+
+def test_the_rest_timeout_grows_with_a_slow_drive() -> None:
+    """Twice the time the response took to settle on the way up, when that is longer."""
+    wire = Wire(profile(rest_timeout_s=0.2), Faults(creep_m_s=0.05),
+                settle=InlineCheck(settled_after(2.0)))  # fmt: skip
+    rest_cycles: list[int] = []
+    wire.run(hook=lambda w: rest_cycles.append(w.driver.phase is Phase.REST) or [])
+    assert sum(rest_cycles) >= 2 * 1.5 / CYCLE_S  # held about 1.65 s after the ramp
+
+
+def test_another_master_on_the_bus_stops_the_run() -> None:
+    wire = Wire(profile())
+    foreign = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)  # is_rx True
+
+    def inject(w: Wire) -> list[can.Message]:
+        return [foreign] if w.driver.phase is Phase.RAMP_UP and not w.driver.abort_reason else []
+
+    wire.run(hook=inject)
+    d = wire.driver
+    assert d.outcome.status == "aborted" and "another master on the bus" in d.outcome.reason
+    assert d.counters.foreign_master == 1 and d.motion.rest_confirmed
+
+
+def test_our_own_frames_echoed_back_are_not_another_master() -> None:
+    wire = Wire(profile())
+    own = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False, is_rx=False)
+    wire.run(hook=lambda w: [own])
+    assert wire.driver.outcome.status == "ok" and wire.driver.counters.foreign_master == 0
+
+
+def test_the_travel_budget_ends_the_hold_before_the_end_stop() -> None:
+    v, decel = 0.5, 2.0
+    travel = 0.6  # the least run needs 0.5 (0.175 + 0.5) + 0.0625 = 0.4 m
+    wire = Wire(profile(travel_m=travel, deceleration_m_s2=decel),
+                settle=InlineCheck(settled_after(10.0)))  # fmt: skip
+    wire.run()
+    d = wire.driver
+    assert d.outcome.status == "aborted" and d.outcome.reason.startswith("travel budget")
+    # The carriage's true travel (its DC gain is 1) stays inside the budget.
+    assert d.motion.commanded_m <= travel
+    assert wire.node.plant.state[0] == pytest.approx(0.0, abs=1e-3)
+    assert d.motion.measured_m == pytest.approx(d.motion.commanded_m, abs=0.02)
+    assert d.motion.rest_confirmed
+    assert stop_distance_m(v, decel) == pytest.approx(0.0625)
+
+
+def test_a_failing_settling_check_stops_the_run_safely() -> None:
+    def broken(t, u, y) -> bool:
+        raise RuntimeError("boom")
+
+    wire = Wire(profile(), settle=InlineCheck(broken))
+    wire.run()
+    d = wire.driver
+    assert d.outcome.status == "aborted"
+    assert d.outcome.reason.startswith("the settling check failed: RuntimeError: boom")
+    assert d.motion.rest_confirmed and wire.commands()[-1] == (False, 0.0)
+
+
+def test_the_threaded_check_answers_later_and_hands_over_errors() -> None:
+    gate = threading.Event()
+
+    def slow(t, u, y) -> bool:
+        gate.wait(5)
+        if t.size == 1:
+            raise ValueError("bad record")
+        return True
+
+    check = ThreadedCheck(slow)
+    try:
+        check.submit(np.zeros(3), np.zeros(3), np.zeros(3))
+        assert check.busy and check.verdict() is None
+        with pytest.raises(RuntimeError, match="already running"):
+            check.submit(np.zeros(3), np.zeros(3), np.zeros(3))
+        gate.set()
+        deadline = time.monotonic() + 5
+        while check.busy and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert check.verdict() is True and check.verdict() is None  # handed over once
+        check.submit(np.zeros(1), np.zeros(1), np.zeros(1))
+        while check.busy and time.monotonic() < deadline:
+            time.sleep(0.001)
+        with pytest.raises(ValueError, match="bad record"):
+            check.verdict()
+    finally:
+        check.close()
+
+
+def test_a_threaded_check_gives_the_same_run_a_little_later() -> None:
+    """The verdict comes from another thread some cycles later; the run is the same."""
+    wire = Wire(profile(), settle=ThreadedCheck(settled_after(1.0)))
+    wire.run(hook=lambda w: time.sleep(0.0002) or [])
+    assert wire.driver.outcome.status == "ok" and wire.driver.motion.rest_confirmed
+    t, _, _ = wire.driver.record()
+    assert t[-1] >= 1.0
+
+
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [
+        ({"setpoint_m_s": -0.5}, "line speeds must be positive"),
+        ({"setpoint_m_s": 0.0}, "line speeds must be positive"),
+        ({"setpoint_m_s": 5e-4}, "below 0.001 m/s"),
+        ({"travel_m": 0.3}, "needs at least 0.4 m of travel"),
+    ],
+)
+def test_profiles_refused_before_any_frame(kw: dict, message: str) -> None:
+    with pytest.raises(ProfileError, match=message):
+        profile(**kw).check(max_setpoint_m_s=1.6, max_slope_m_s2=20.0)
+
+
+def test_least_travel_is_the_command_integral() -> None:
+    p = profile(travel_m=math.inf)
+    assert p.least_travel_m == pytest.approx(0.5 * (0.175 + 0.5) + 0.5**2 / 4)
+
+
+def test_guarded_signals_become_requests_and_the_handlers_come_back() -> None:
+    before = signal.getsignal(signal.SIGTERM)
+    with signals.guarded():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.01)
+        assert signals.requested() == signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) is before
+    assert signals.exit_code(signal.SIGTERM) == 143
