@@ -35,6 +35,7 @@ _FAULT_OPTIONS = {
     "emergency_at": "emergency_at_s",
     "emergency_code": "emergency_code",
     "foreign": "foreign_frames_per_cycle",
+    "creep": "creep_m_s",
 }
 
 
@@ -65,6 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--emergency-code", type=lambda x: int(x, 0), metavar="CODE", help="EMCY code (0x5000)"
     )
     faults.add_argument("--foreign", type=int, metavar="N", help="foreign frames per cycle")
+    faults.add_argument(
+        "--creep", type=float, metavar="V", help="valve null offset in m/s while enabled"
+    )
     p.add_argument("--duration", type=float, metavar="S", help="stop after S s of wall time")
     p.add_argument("--quiet", action="store_true", help="no live status line")
 

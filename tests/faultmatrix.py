@@ -529,12 +529,11 @@ def _process_row(fault: str, detected: str, drive: str, frames: int, status: str
     return Row(fault, detected, drive, frames, frames, frames, status, reason, not why, why)
 
 
-def run_signal(folder: Path, sig: signal.Signals) -> Row:
-    """SIGTERM or SIGHUP mid-ramp of a realtime campaign: the rig brings the drive to rest,
-    writes the run, and exits 128 + N; the frame log shows the rest and the disable."""
+def _start_campaign(folder: Path, channel: str, extra: str = "") -> tuple[subprocess.Popen, Path]:
+    """``rig campaign`` in a subprocess: realtime, 30 and 45 m/min, into ``folder/out/c``."""
     folder.mkdir(parents=True, exist_ok=True)
-    bench = _bench_file(folder, f"signal_{sig.name}", "line_speeds_m_min = [30.0, 45.0]\n"
-                        "clock = 'realtime'\n")  # fmt: skip
+    speeds = "line_speeds_m_min = [30.0, 45.0]\nclock = 'realtime'\n"
+    bench = _bench_file(folder, channel, speeds + extra)
     out = folder / "out"
     proc = subprocess.Popen(
         rig_command("campaign", str(bench), "--out", str(out), "--name", "c", "--quiet"),
@@ -542,6 +541,13 @@ def run_signal(folder: Path, sig: signal.Signals) -> Row:
         stderr=subprocess.PIPE,
         text=True,
     )
+    return proc, out
+
+
+def run_signal(folder: Path, sig: signal.Signals) -> Row:
+    """SIGTERM or SIGHUP mid-ramp of a realtime campaign: the rig brings the drive to rest,
+    writes the run, and exits 128 + N; the frame log shows the rest and the disable."""
+    proc, out = _start_campaign(folder, f"signal_{sig.name}")
     why: list[str] = []
     run = out / "c" / "01_30mpm"
     if _wait_for(run / "frames.blf", proc):
@@ -586,16 +592,7 @@ def _result(run: Path, why: list[str]) -> dict[str, Any] | None:
 def run_second_rig(folder: Path) -> Row:
     """A second ``rig campaign --resume`` on a folder whose campaign is running: refused in
     one line (exit 1); the first rig finishes untouched."""
-    folder.mkdir(parents=True, exist_ok=True)
-    bench = _bench_file(folder, "second_rig", "line_speeds_m_min = [30.0, 45.0]\n"
-                        "clock = 'realtime'\n")  # fmt: skip
-    out = folder / "out"
-    first = subprocess.Popen(
-        rig_command("campaign", str(bench), "--out", str(out), "--name", "c", "--quiet"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    first, out = _start_campaign(folder, "second_rig")
     why: list[str] = []
     if not _wait_for(out / "c" / "01_30mpm" / "frames.blf", first):
         why.append("the first rig did not start its run")
@@ -824,15 +821,7 @@ def _second_master_before_start(folder: Path) -> Row:
 def run_sigkill(folder: Path) -> Row:
     """The rig process killed (SIGKILL) in its second run, then ``--resume``: the first run
     must stay untouched, the killed run's frames readable, and the campaign complete."""
-    folder.mkdir(parents=True, exist_ok=True)
-    bench = _bench_file(folder, "sigkill", "line_speeds_m_min = [30.0, 45.0]\n"
-                        "clock = 'realtime'\nhold_before_s = 0.2\n")  # fmt: skip
-    out = folder / "out"
-    proc = subprocess.Popen(
-        rig_command("campaign", str(bench), "--out", str(out), "--name", "c", "--quiet"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    proc, out = _start_campaign(folder, "sigkill", "hold_before_s = 0.2\n")
     first = out / "c" / "01_30mpm" / "result.json"
     _wait_for(out / "c" / "02_45mpm" / "frames.blf", proc, PROCESS_TIMEOUT_S)
     time.sleep(1.0)
