@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.campaign import run_campaign
-from rig.config import load_bench
+from rig.app.campaign import run_campaign
+from rig.app.config import load_bench
 
 LINE_SPEED_M_MIN = 30.0
 

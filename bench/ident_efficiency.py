@@ -68,8 +68,10 @@ def run_case(case: Case, noise: float, records: int, seed: int) -> dict:
         rec = ident.Record(t, u, y)
         for method in est:
             try:
-                fixed = ident.identify(rec, order=n, method=method, tail_tolerance=0.05)
-                free = ident.identify(rec, method=method, tail_tolerance=0.05)
+                fixed = ident.identify(
+                    rec, ident.Settings(order=n, method=method, tail_tolerance=0.05)
+                )
+                free = ident.identify(rec, ident.Settings(method=method, tail_tolerance=0.05))
             except ident.IdentError:
                 continue
             est[method].append(np.asarray(fixed.model.a))

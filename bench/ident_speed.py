@@ -48,7 +48,7 @@ def make_record() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def moments_fit(t_s: np.ndarray, u: np.ndarray, y: np.ndarray) -> tuple[float, ...]:
-    return ident.identify(ident.Record(t_s, u, y), method="moments").model.a
+    return ident.identify(ident.Record(t_s, u, y), ident.Settings(method="moments")).model.a
 
 
 def refined_fit(t_s: np.ndarray, u: np.ndarray, y: np.ndarray) -> tuple[float, ...]:

@@ -61,11 +61,11 @@ def node_seconds(u: np.ndarray) -> float:
     cfg = dataclasses.replace(load_config(TOML), node=Node(boot_time_s=0.0))
     node = DriveNode(Plant.from_config(cfg))
     rig = Codec()
-    sync = rig.encode("SYNC", {})
+    sync = rig.encode("sync", {})
     node.start()
-    node.on_frame(rig.encode("RigCommand", {"Enable": 0, "VelocitySetpoint": 0.0, "Cycle": 0}), 0)
+    node.on_frame(rig.encode("command", {"Enable": 0, "VelocitySetpoint": 0.0, "Cycle": 0}), 0)
     commands = [
-        rig.encode("RigCommand", {"Enable": 1, "VelocitySetpoint": round(x, 4), "Cycle": k % 65536})
+        rig.encode("command", {"Enable": 1, "VelocitySetpoint": round(x, 4), "Cycle": k % 65536})
         for k, x in enumerate(u)
     ]
     start = time.perf_counter()

@@ -24,10 +24,10 @@ from unittest import mock
 
 import numpy as np
 
-import rig.run
-from rig.campaign import run_campaign
-from rig.config import BusConfig, load_bench
-from rig.settle import InlineCheck
+import rig.app.run
+from rig.app.campaign import run_campaign
+from rig.app.config import BusConfig, load_bench
+from rig.io.settle import InlineCheck
 
 SPEEDS_M_MIN = (30.0, 90.0)
 
@@ -45,7 +45,7 @@ def _campaigns(n: int, out: Path, inline: bool) -> dict[str, object]:
     deviations: list[np.ndarray] = []
     late = lost = 0
     statuses: list[str] = []
-    patch = mock.patch.object(rig.run, "ThreadedCheck", InlineCheck) if inline else None
+    patch = mock.patch.object(rig.app.run, "ThreadedCheck", InlineCheck) if inline else None
     for k in range(n):
         bench = dataclasses.replace(
             base,

@@ -1,7 +1,8 @@
 """ramprig's identification core: the moment method of the seed paper, pure numerics.
 
-``identify(Record(t, u, y))`` returns the all-pole model W(s) = 1/(a_n s^n + ... + a_0), its
-fit, the ladder of orders and the preprocessing facts. No files, no printing, no CAN.
+``identify(Record(t, u, y), Settings())`` returns the all-pole model
+W(s) = 1/(a_n s^n + ... + a_0), its fit, the ladder of orders and the preprocessing facts.
+No files, no printing, no CAN.
 """
 
 from ident import errors
@@ -12,6 +13,7 @@ from ident.inputs import InputFacts, InputKind, analyse_input
 from ident.model import AllPoleModel
 from ident.record import Ramp, Record
 from ident.refine import crlb
+from ident.settings import Settings
 
 __all__ = [
     "AllPoleModel",
@@ -24,6 +26,7 @@ __all__ = [
     "Ramp",
     "Record",
     "Rung",
+    "Settings",
     "analyse_input",
     "crlb",
     "errors",

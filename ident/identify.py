@@ -23,17 +23,14 @@ from ident.errors import IdentError, ModelError, NotSettledError, OutputError, R
 from ident.fit import Fit, fit_metrics
 from ident.inputs import InputFacts, InputKind, analyse_input, from_ramp
 from ident.model import AllPoleModel
-from ident.order import DEFAULT_THRESHOLD, NO_NOISE, NoiseFloor, choose_order, significance
+from ident.order import NO_NOISE, NoiseFloor, choose_order, significance
 from ident.record import Record
+from ident.settings import Settings
 
-METHODS = ("refined", "moments")
 EXTRAPOLATE_LIMIT = 0.1
 """The refined method accepts a tail that changes the moment coefficients by up to this."""
 DELAY_BIC_MARGIN = 10.0
 """A dead time is kept only when it lowers BIC by this much (strong evidence)."""
-MAX_ORDER_LIMIT = 6
-"""Beyond this the t^k/k! weights turn the moments into noise for any real record."""
-
 DEFAULT_TAIL_FRACTION = 0.1
 """Default tail window: this share of the record after the ramp ends."""
 
@@ -43,8 +40,6 @@ MIN_DRIFT_SAMPLES = 20
 DRIFT_T = 6.0
 OUTLIER_SIGMAS = 8.0
 """Samples before the ramp needed to take their spread as the noise level."""
-DEFAULT_TAIL_TOLERANCE = 1e-3
-"""Largest relative change of any coefficient that the part beyond the record may cause."""
 
 
 @dataclass(frozen=True)
@@ -222,44 +217,26 @@ def _overflow_is_a_record_error(fn: Callable[..., IdentResult]) -> Callable[...,
 
 
 @_overflow_is_a_record_error
-def identify(
-    record: Record,
-    order: int | None = None,
-    max_order: int = 4,
-    *,
-    order_threshold: float = DEFAULT_THRESHOLD,
-    tail_window_s: float | None = None,
-    tail_tolerance: float = DEFAULT_TAIL_TOLERANCE,
-    estimate_required_length: bool = True,
-    method: str = "refined",
-) -> IdentResult:
+def identify(record: Record, settings: Settings | None = None) -> IdentResult:
     """Identify W(s) e^(-s Td) = e^(-s Td) / (a_n s^n + ... + a_0) from ``record``.
 
-    ``method="moments"``: the paper's moment method alone. ``"refined"`` (default): the
-    moment estimate refined by output error for every order of the ladder, the order with
-    the lowest BIC, a dead time kept when BIC supports it, and the covariance; if the
-    refinement fails, the moment estimate with a warning.
-
-    ``order`` fixes the order; by default it is chosen by the rule of ``ident.order`` with
-    ``order_threshold``. ``tail_window_s`` is the stretch at the end averaged for y(inf)
-    (default: the last 10% after the ramp). ``estimate_required_length=False`` skips the
-    scan for the record length a ``NotSettledError`` asks for (a settling check run while
-    recording needs only the yes or no). ``tail_tolerance`` bounds the truncation
-    condition (16). Raises ``ident.errors.IdentError`` subclasses with what to change.
+    ``Settings`` says how (its fields and defaults are the only ones): ``method="moments"``
+    is the paper's moment method alone; ``"refined"`` (default) refines the moment estimate
+    by output error for every order of the ladder, takes the order with the lowest BIC,
+    keeps a dead time when BIC supports it, and gives the covariance; if the refinement
+    fails, the moment estimate stands, with a warning. Raises ``ident.errors.IdentError``
+    subclasses with what to change.
     """
     if not isinstance(record, Record):
         raise TypeError(f"record must be an ident.Record, got {type(record).__name__}")
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    max_order = _check_int("max_order", max_order, 1, MAX_ORDER_LIMIT)
-    if order is not None:
-        order = _check_int("order", order, 1, max_order)
-    if not (np.isfinite(order_threshold) and order_threshold > 0):
-        raise ValueError(f"order_threshold must be > 0, got {order_threshold}")
-    if not (np.isfinite(tail_tolerance) and tail_tolerance > 0):
-        raise ValueError(f"tail_tolerance must be > 0, got {tail_tolerance}")
-    if tail_window_s is not None and not (np.isfinite(tail_window_s) and tail_window_s > 0):
-        raise ValueError(f"tail_window_s must be > 0 s, got {tail_window_s}")
+    if settings is None:
+        settings = Settings()
+    elif not isinstance(settings, Settings):
+        raise TypeError(f"settings must be an ident.Settings, got {type(settings).__name__}")
+    method, order, max_order = settings.method, settings.order, settings.max_order
+    order_threshold, tail_window_s = settings.order_threshold, settings.tail_window_s
+    tail_tolerance = settings.tail_tolerance
+    estimate_required_length = settings.estimate_required_length
 
     t, u, y, h = record.t_s, record.u, record.y, record.dt_s
     warnings: list[str] = []
@@ -579,14 +556,6 @@ def _pad(a: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:
     if a is None:
         return None
     return (*a, a[-1] * h)
-
-
-def _check_int(name: str, value: object, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-    if not lo <= value <= hi:
-        raise ValueError(f"{name} must be in {lo}..{hi}, got {value}")
-    return int(value)
 
 
 def _tail_window(t: np.ndarray, ramp_end: float, tail_window_s: float | None) -> slice:

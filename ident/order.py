@@ -33,8 +33,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-DEFAULT_THRESHOLD = 0.5
-
 
 def significance(a: Sequence[float], n: int) -> float:
     """r_n for the coefficient ladder ``a`` (which must hold a_0..a_(n+1))."""

@@ -6,7 +6,7 @@ tube-mill flying saw; ``kind = "linear"`` TOML files give exactly W(s) = 1 / sum
 
 from plant_sim.config import HydraulicConfig, LinearConfig, PlantConfig, load_config
 from plant_sim.plant import Plant, Saturation
-from plant_sim.tomlconfig import ConfigError
+from ramprig_configs.tomlconfig import ConfigError
 
 __all__ = [
     "ConfigError",

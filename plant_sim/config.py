@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from plant_sim.tomlconfig import ConfigError, bounded, from_table, read_toml
+from ramprig_configs.tomlconfig import ConfigError, bounded, from_table, read_toml
 
 
 @dataclass(frozen=True)

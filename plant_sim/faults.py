@@ -20,9 +20,9 @@ class FaultInjector:
     def __init__(self, config: Faults, seed: int, codec: Codec) -> None:
         self.config = config
         self._seed = seed
-        self._feedback_id = codec.frame_id("DriveFeedback")
-        attr = codec.message("DriveFeedback").dbc.attributes["E2EDataId"]
-        self._data_id = int(attr.value)
+        self._feedback_id = codec.frame_id("feedback")
+        self._feedback = codec.message("feedback")
+        self._data_id = codec.contract.data_id("feedback")
         self.reset(0)
 
     def reset(self, run: int) -> None:
@@ -87,7 +87,7 @@ class FaultInjector:
             if frame.arbitration_id != self._feedback_id:
                 out.append(frame)
                 continue
-            counter = frame.data[1] & 0x0F
+            counter = self._raw(frame)["AliveCounter"]
             if self._draw(cfg.stale_counter_probability) and self._last_counter is not None:
                 frame = self._with_counter(frame, self._last_counter)
                 self._count("stale_counter")
@@ -118,10 +118,13 @@ class FaultInjector:
         if n:
             self.injected[what] = self.injected.get(what, 0) + n
 
+    def _raw(self, frame: can.Message) -> dict[str, int]:
+        return self._feedback.decode(bytes(frame.data), decode_choices=False, scaling=False)
+
     def _with_counter(self, frame: can.Message, counter: int) -> can.Message:
-        data = bytearray(frame.data)
-        data[1] = (data[1] & 0xF0) | counter
-        return _copy(frame, bytes(apply_profile2_crc(bytes(data), self._data_id)))
+        raw = self._raw(frame) | {"AliveCounter": counter, "CRC": 0}
+        data = self._feedback.encode(raw, scaling=False)
+        return _copy(frame, bytes(apply_profile2_crc(data, self._data_id)))
 
 
 def _copy(frame: can.Message, data: bytes) -> can.Message:

@@ -35,7 +35,7 @@ from scipy import optimize
 
 from plant_sim.config import HydraulicConfig, Integration
 from plant_sim.plant import Plant
-from plant_sim.tomlconfig import ConfigError
+from ramprig_configs.tomlconfig import ConfigError
 
 _STATES = ("spool", "spool_rate", "swash", "position_m", "velocity_m_s", "p1_pa", "p2_pa")
 _JACOBIAN_STATES = (0, 1, 2, 4, 5, 6)

@@ -25,15 +25,17 @@ import can
 from plant_sim.config import Node
 from plant_sim.faults import FaultInjector
 from plant_sim.plant import Plant
-from plant_sim.protocol import Codec, CounterCheck, FrameError
+from plant_sim.protocol import Codec, FrameError
 
-NMT_RESET_NODE = 0x81
 EMCY_NO_ERROR = 0x0000
 EMCY_COMMAND_TIMEOUT = 0x8130
+"""CiA 301 error codes, also in the DBC's value table (ErrorCode)."""
 ERROR_REGISTER_COMMUNICATION = 0x10
 
 
 class NmtState(IntEnum):
+    """CiA 301 NMT states; their numbers on the bus come from the DBC (NmtState)."""
+
     BOOT_UP = 0
     STOPPED = 4
     OPERATIONAL = 5
@@ -53,6 +55,15 @@ class NodeStatus:
     reboots: int = 0
 
 
+_NMT_NAMES = {
+    NmtState.BOOT_UP: "BootUp",
+    NmtState.STOPPED: "Stopped",
+    NmtState.OPERATIONAL: "Operational",
+    NmtState.PRE_OPERATIONAL: "PreOperational",
+}
+"""The names of the DBC's NmtState value table."""
+
+
 class DriveNode:
     def __init__(self, plant: Plant, codec: Codec | None = None, node: Node | None = None) -> None:
         self.plant = plant
@@ -68,7 +79,17 @@ class DriveNode:
         self._faults = FaultInjector(plant.config.faults, plant.config.seed, self.codec)
         self._t0_s = 0.0
         self.run = 0
-        self._sync_id = self.codec.frame_id("SYNC")
+        contract = self.codec.contract
+        self._sync_id = self.codec.frame_id("sync")
+        self._reset_command = contract.value("nmt", "Command", "ResetNode")
+        self._nmt_wire = {
+            state: contract.value("heartbeat", "NmtState", name)
+            for state, name in _NMT_NAMES.items()
+        }
+        self._velocity = contract.field("feedback", "MeasuredVelocity")
+        self._echo = contract.field("feedback", "SetpointEcho")
+        self._cycle_modulo = contract.field("feedback", "Cycle").modulo
+        self._detail = contract.field("emergency", "FaultDetail")
         self._started = False
         self._boot(0.0)
 
@@ -81,7 +102,7 @@ class DriveNode:
         self._enable_seen_low = False
         self.setpoint_m_s = 0.0
         self._command_cycle = 0
-        self._counter_check = CounterCheck()
+        self._counter_check = self.codec.counter_check("command")
         self._cycles_since_command = 0
         self._boot_done_s = now_s + self.config.boot_time_s
         self._last_sync_s: float | None = None
@@ -135,13 +156,13 @@ class DriveNode:
         except FrameError as exc:
             self.status.rejected[exc.reason] += 1
             return
-        if name == "NMT":
+        if name == "nmt":
             if int(signals["NodeId"]) in (0, self.config.node_id) and (
-                int(signals["Command"]) == NMT_RESET_NODE
+                int(signals["Command"]) == self._reset_command
             ):
                 self._reset_node(now_s)
             return
-        if name != "RigCommand":
+        if name != "command":
             return  # our own frames echoed, or another node's traffic of the same protocol
         try:
             self._counter_check.accept(int(signals["AliveCounter"]))
@@ -228,17 +249,18 @@ class DriveNode:
         self.status.cycles += 1
         if self._faults.silent(self.plant.time_s):
             return []
-        v = min(max(self.plant.measure(), -8.388608), 8.388607)
         frame = self.codec.encode(
-            "DriveFeedback",
+            "feedback",
             {
                 "Enabled": int(self.enabled),
                 "Saturated": int(self.plant.saturation.any),
                 "Fault": int(self.fault),
                 "CommandValid": int(self._cycles_since_command <= 1),
-                "MeasuredVelocity": round(v, 6),
-                "SetpointEcho": round(min(max(u, -3.2768), 3.2767), 4),
-                "Cycle": self._command_cycle % 256,
+                "MeasuredVelocity": self._velocity.quantise(
+                    self._velocity.clamp(self.plant.measure())
+                ),
+                "SetpointEcho": self._echo.quantise(self._echo.clamp(u)),
+                "Cycle": self._command_cycle % self._cycle_modulo,
             },
             strict=False,  # every value is clamped or masked to its signal's range above
         )
@@ -259,11 +281,12 @@ class DriveNode:
         self._next_heartbeat_s = max(
             self._next_heartbeat_s + self.config.heartbeat_s, clock + 0.5 * self.config.heartbeat_s
         )
-        return self.codec.encode("Heartbeat", {"NmtState": int(self.nmt)})
+        return self.codec.encode("heartbeat", {"NmtState": self._nmt_wire[self.nmt]})
 
     def _emcy(self, code: int, detail: int) -> can.Message:
         register = ERROR_REGISTER_COMMUNICATION if code else 0
         return self.codec.encode(
-            "Emergency",
-            {"ErrorCode": code, "ErrorRegister": register, "FaultDetail": min(detail, 65535)},
-        )
+            "emergency",
+            {"ErrorCode": code, "ErrorRegister": register,
+             "FaultDetail": int(self._detail.clamp(detail))},
+        )  # fmt: skip

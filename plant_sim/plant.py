@@ -16,7 +16,7 @@ import numpy as np
 
 from plant_sim.config import HydraulicConfig, LinearConfig, PlantConfig, Sensor, load_config
 from plant_sim.sensor import Tacho
-from plant_sim.tomlconfig import ConfigError
+from ramprig_configs.tomlconfig import ConfigError
 
 
 @dataclass

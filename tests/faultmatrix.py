@@ -1,6 +1,6 @@
 """The fault matrix: every fault the rig must survive, each run and checked from outside.
 
-Run rows: one 30 m/min ramp of the default drive on the virtual bus (``rig.run.run_one``),
+Run rows: one 30 m/min ramp of the default drive on the virtual bus (``rig.app.run.run_one``),
 with the plant simulator's seeded fault injection or a failure injected around the rig (a
 failing bus, a simulation or a settling check that raises, a full frame log, a second
 master). A tap on the rig's bus records every frame that crossed it, as candump would, and
@@ -41,14 +41,14 @@ from unittest import mock
 import can
 import cantools
 
-import rig.run
-from rig.campaign import run_campaign
+import rig.app.run
+from rig.app.campaign import run_campaign
+from rig.app.config import DEFAULT_CONFIG, BenchConfig, BusConfig, PlantRef, load_bench
+from rig.app.embedded import open_buses, travel_budget_m
+from rig.app.run import RunResult, run_one
 from rig.cli import main
-from rig.config import DEFAULT_CONFIG, BenchConfig, BusConfig, PlantRef, load_bench
-from rig.embedded import open_buses, travel_budget_m
-from rig.framelog import FrameLog
-from rig.loop import LocalDrive
-from rig.run import RunResult, run_one
+from rig.io.framelog import FrameLog
+from rig.io.loop import LocalDrive
 
 ROOT = Path(__file__).resolve().parent.parent
 DBC = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc"))
@@ -369,14 +369,14 @@ def _injected(case: FaultCase, local: LocalDrive, channel: str) -> Iterator[Call
         local.pump = raising_pump  # type: ignore[method-assign]
         yield None
     elif case.inject == "settling check raises":
-        identify = rig.run.identify_record
+        identify = rig.app.run.identify_record
 
         def raising(*args: Any, quick: bool = False, **kwargs: Any) -> Any:
             if quick:
                 raise RuntimeError("injected: the settling check broke")
             return identify(*args, quick=quick, **kwargs)
 
-        with mock.patch.object(rig.run, "identify_record", raising):
+        with mock.patch.object(rig.app.run, "identify_record", raising):
             yield None
     elif case.inject == "second master":
         with can.Bus(interface="virtual", channel=channel) as other:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import os
@@ -13,23 +14,26 @@ import numpy as np
 import pytest
 from conftest import read_table
 
-from rig.campaign import run_campaign
+from rig.app.campaign import run_campaign
+from rig.app.config import BenchConfig, BusConfig, CampaignConfig, PlantRef, load_bench
+from rig.app.offline import identify_path
 from rig.cli import main
-from rig.config import BenchConfig, BusConfig, CampaignConfig, PlantRef, load_bench
-from rig.driver import Driver, Phase
-from rig.offline import identify_path
+from rig.core.driver import Driver, Phase
 
 ROOT = Path(__file__).parent.parent
 DEFAULT_PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
 _channels = itertools.count()
 
 
-def bench(plant: Path = DEFAULT_PLANT, **campaign) -> BenchConfig:
-    """A bench on its own virtual channel, so tests never hear each other."""
+def bench(plant: Path = DEFAULT_PLANT, ident: dict | None = None, **campaign) -> BenchConfig:
+    """The default bench (configs/bench.toml) on its own virtual channel, so tests never
+    hear each other; ``ident`` changes its identification settings."""
+    base = load_bench().campaign
+    settings = dataclasses.replace(base.ident, **(ident or {}))
     return BenchConfig(
         bus=BusConfig(interface="virtual", channel=f"test_campaign_{next(_channels)}"),
         plant=PlantRef(path=str(plant)),
-        campaign=CampaignConfig(**campaign),
+        campaign=dataclasses.replace(base, ident=settings, **campaign),
     )
 
 
@@ -50,7 +54,7 @@ def default_campaign(tmp_path_factory: pytest.TempPathFactory):
 def moments_campaign(tmp_path_factory: pytest.TempPathFactory):
     """The same with the paper's method, as the paper identified its drive."""
     out = tmp_path_factory.mktemp("campaign")
-    cfg = bench(line_speeds_m_min=(30.0, 90.0), method="moments")
+    cfg = bench(line_speeds_m_min=(30.0, 90.0), ident={"method": "moments"})
     return run_campaign(cfg, out, progress=None)
 
 
@@ -104,10 +108,8 @@ def test_default_campaign_refined_with_uncertainty(default_campaign) -> None:
 def test_offline_reidentification_equals_online(default_campaign) -> None:
     for run in default_campaign.runs:
         result, rec, _ = identify_path(run.folder, CampaignConfig())
-        t, u, y = run.record
-        np.testing.assert_array_equal(rec.t_s, t)
-        np.testing.assert_array_equal(rec.u, u)
-        np.testing.assert_array_equal(rec.y, y)
+        for name in ("t_s", "u", "y"):
+            np.testing.assert_array_equal(getattr(rec.record, name), getattr(run.record, name))
         assert result.model.a == run.ident.model.a
 
 
@@ -128,7 +130,7 @@ def test_run_folder_contents(default_campaign) -> None:
             n = sum(1 for _ in reader)
         assert n == frames["sent"] + frames["received"]
         record = np.genfromtxt(run.folder / "record.csv", delimiter=",", names=True)
-        np.testing.assert_allclose(record["y"], run.record[2], atol=1e-6)
+        np.testing.assert_allclose(record["y"], run.record.y, atol=1e-6)
 
 
 def test_rerun_recording_holds_the_curves_and_the_schedule(default_campaign) -> None:
@@ -148,13 +150,13 @@ def test_rerun_recording_holds_the_curves_and_the_schedule(default_campaign) -> 
     assert {f"/runs/{name}/{s}" for s in ("command", "measured", "model", "residual")} <= set(
         entities
     )
-    np.testing.assert_allclose(entities[f"/runs/{name}/measured"], small.record[2])
+    np.testing.assert_allclose(entities[f"/runs/{name}/measured"], small.record.y)
     # From the ramp start on: the residual is the one ident's fit measures.
     residual = np.asarray(entities[f"/runs/{name}/residual"])
-    assert residual.size == np.count_nonzero(small.record[0] >= small.ident.facts.ramp_start_s)
+    assert residual.size == np.count_nonzero(small.record.t_s >= small.ident.facts.ramp_start_s)
     assert np.sqrt(np.mean(residual**2)) == pytest.approx(small.ident.fit.rmse, rel=1e-9)
     model = np.asarray(entities[f"/runs/{name}/model"])
-    np.testing.assert_allclose(model + residual, small.record[2][-residual.size :], atol=1e-12)
+    np.testing.assert_allclose(model + residual, small.record.y[-residual.size :], atol=1e-12)
     wn = entities["/schedule/wn"]
     assert wn == pytest.approx([r.ident.model.wn_rad_s for r in default_campaign.runs])
 
@@ -209,7 +211,7 @@ def test_realtime_clock_on_the_virtual_bus(tmp_path: Path) -> None:
         clock="realtime",
         hold_before_s=0.2,
         min_record_s=0.5,
-        tail_tolerance=1e-2,
+        ident={"tail_tolerance": 1e-2},
     )
     run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
     assert run.outcome.status == "ok", run.outcome.reason
@@ -227,11 +229,11 @@ def test_free_running_drive_recorded_by_timestamps(tmp_path: Path) -> None:
         line_speeds_m_min=(30.0,),
         clock="free",
         hold_before_s=0.2,
-        tail_tolerance=1e-2,
+        ident={"tail_tolerance": 1e-2},
     )
     run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
     assert run.outcome.status == "ok", run.outcome.reason
-    t, _, _ = run.record
+    t = run.record.t_s
     assert np.all(np.diff(t) > 0) and np.median(np.diff(t)) == pytest.approx(0.005, rel=0.2)
     # Timing by wall clock and the drive's own cycle adds up to a cycle of lag; a_0 is exact.
     assert run.ident.model.a[0] == pytest.approx(a[0], rel=1e-2)
@@ -305,7 +307,7 @@ def test_viewer_is_bound_to_loopback(monkeypatch: pytest.MonkeyPatch) -> None:
     """Rerun's viewer listens on every interface unless told: ramprig always tells it."""
     import subprocess
 
-    import rig.viz as viz
+    import rig.app.viz as viz
 
     started: list[list[str]] = []
     monkeypatch.setattr(subprocess, "Popen", lambda cmd, **kw: started.append(cmd))

@@ -198,13 +198,13 @@ def test_devices_and_fifos_are_refused(tmp_path: Path, capsys, suffix: str) -> N
 def test_reading_a_csv_takes_memory_of_the_order_of_its_size(tmp_path: Path) -> None:
     import tracemalloc
 
-    from rig.recordfile import CsvLayout, read_csv_record
-    from rig.storage import write_record_csv
+    from rig.core.recorder import RunRecord
+    from rig.io.recordfile import CsvLayout, read_csv_record, write_run_record
 
     t = np.arange(0.0, 2000.0, 0.01)
     u = ramp(t, 0.5, 1.0, start_s=0.5)
     path = tmp_path / "big.csv"  # as the rig writes records: t to the us, 10 digits
-    write_record_csv(path, t, u, control_response(A2, t, u))
+    write_run_record(path, RunRecord(t, u, control_response(A2, t, u)))
     size = path.stat().st_size
     tracemalloc.start()
     record = read_csv_record(path, CsvLayout())
@@ -217,7 +217,7 @@ def test_reading_a_csv_takes_memory_of_the_order_of_its_size(tmp_path: Path) -> 
 
 
 def test_json_output_is_strict_json() -> None:
-    from rig.storage import to_json
+    from rig.io.storage import to_json
 
     text = to_json({"a": float("nan"), "b": [float("inf"), 1.5], "c": np.float64("-inf")})
     assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": None}

@@ -16,10 +16,11 @@ import pytest
 from plant_sim import LinearConfig, Plant
 from plant_sim.config import Faults
 from plant_sim.node import DriveNode
-from rig import signals
-from rig.driver import Driver, Phase, Profile, ProfileError, stop_distance_m
-from rig.protocol import RigCodec
-from rig.settle import InlineCheck, ThreadedCheck
+from rig.core.codec import RigCodec
+from rig.core.driver import Driver, Phase, Profile, ProfileError, stop_distance_m
+from rig.core.recorder import RunRecord
+from rig.io import signals
+from rig.io.settle import InlineCheck, ThreadedCheck
 
 CYCLE_S = 0.005
 A = (1.0, 0.2, 0.01)  # K = 1, wn = 10 rad/s, zeta = 1
@@ -27,7 +28,7 @@ A = (1.0, 0.2, 0.01)  # K = 1, wn = 10 rad/s, zeta = 1
 
 def settled_after(seconds: float):
     """A stand-in for the identification: settled once the record is this long."""
-    return lambda t, u, y: bool(t.size and t[-1] >= seconds)
+    return lambda record: bool(len(record) and record.t_s[-1] >= seconds)
 
 
 def profile(**kw) -> Profile:
@@ -56,6 +57,7 @@ class Wire:
         for frame in frames:
             frame.is_rx = False
             self.sent.append(frame)
+            self.driver.sent(frame)
             self._inbox += self.node.on_frame(frame, now)
         self._inbox += self.node.poll(now)
 
@@ -155,7 +157,7 @@ def test_the_travel_budget_ends_the_hold_before_the_end_stop() -> None:
 
 
 def test_a_failing_settling_check_stops_the_run_safely() -> None:
-    def broken(t, u, y) -> bool:
+    def broken(record) -> bool:
         raise RuntimeError("boom")
 
     wire = Wire(profile(), settle=InlineCheck(broken))
@@ -169,24 +171,25 @@ def test_a_failing_settling_check_stops_the_run_safely() -> None:
 def test_the_threaded_check_answers_later_and_hands_over_errors() -> None:
     gate = threading.Event()
 
-    def slow(t, u, y) -> bool:
+    def slow(record: RunRecord) -> bool:
         gate.wait(5)
-        if t.size == 1:
+        if len(record) == 1:
             raise ValueError("bad record")
         return True
 
     check = ThreadedCheck(slow)
     try:
-        check.submit(np.zeros(3), np.zeros(3), np.zeros(3))
+        three = RunRecord(np.zeros(3), np.zeros(3), np.zeros(3))
+        check.submit(three)
         assert check.busy and check.verdict() is None
         with pytest.raises(RuntimeError, match="already running"):
-            check.submit(np.zeros(3), np.zeros(3), np.zeros(3))
+            check.submit(three)
         gate.set()
         deadline = time.monotonic() + 5
         while check.busy and time.monotonic() < deadline:
             time.sleep(0.001)
         assert check.verdict() is True and check.verdict() is None  # handed over once
-        check.submit(np.zeros(1), np.zeros(1), np.zeros(1))
+        check.submit(RunRecord(np.zeros(1), np.zeros(1), np.zeros(1)))
         while check.busy and time.monotonic() < deadline:
             time.sleep(0.001)
         with pytest.raises(ValueError, match="bad record"):
@@ -200,8 +203,7 @@ def test_a_threaded_check_gives_the_same_run_a_little_later() -> None:
     wire = Wire(profile(), settle=ThreadedCheck(settled_after(1.0)))
     wire.run(hook=lambda w: time.sleep(0.0002) or [])
     assert wire.driver.outcome.status == "ok" and wire.driver.motion.rest_confirmed
-    t, _, _ = wire.driver.record()
-    assert t[-1] >= 1.0
+    assert wire.driver.record().t_s[-1] >= 1.0
 
 
 @pytest.mark.parametrize(
@@ -215,7 +217,7 @@ def test_a_threaded_check_gives_the_same_run_a_little_later() -> None:
 )
 def test_profiles_refused_before_any_frame(kw: dict, message: str) -> None:
     with pytest.raises(ProfileError, match=message):
-        profile(**kw).check(max_setpoint_m_s=1.6, max_slope_m_s2=20.0)
+        profile(**kw).check(max_setpoint_m_s=1.6, max_slope_m_s2=20.0, resolution_m_s=1e-4)
 
 
 def test_least_travel_is_the_command_integral() -> None:

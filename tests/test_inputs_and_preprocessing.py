@@ -80,10 +80,10 @@ def test_tail_window_is_configurable_and_reported() -> None:
     t = np.arange(0.0, 60.0, DT)
     y = control_response(A2, t, ramp(t, 0.5, 1.0))
     rec = ident.Record.with_ramp_input(t, y, 0.5, 1.0)
-    result = ident.identify(rec, tail_window_s=2.0)
+    result = ident.identify(rec, ident.Settings(tail_window_s=2.0))
     assert result.facts.tail_window_s == pytest.approx(2.0, abs=DT)
     with pytest.raises(RecordError, match="tail window"):
-        ident.identify(rec, tail_window_s=100.0)
+        ident.identify(rec, ident.Settings(tail_window_s=100.0))
 
 
 def test_unsettled_record_says_how_much_longer() -> None:
@@ -94,7 +94,9 @@ def test_unsettled_record_says_how_much_longer() -> None:
         t = np.arange(0.0, length + DT / 2, DT)
         y = control_response(A2, t, ramp(t, 0.5, 1.0))
         try:
-            result = ident.identify(ident.Record.with_ramp_input(t, y, 0.5, 1.0), method="moments")
+            result = ident.identify(
+                ident.Record.with_ramp_input(t, y, 0.5, 1.0), ident.Settings(method="moments")
+            )
         except NotSettledError as exc:
             assert "record at least" in str(exc)
             assert exc.required_s is not None and exc.required_s > length
@@ -113,7 +115,8 @@ def test_tail_remainder_estimate_matches_the_actual_error() -> None:
     t = np.arange(0.0, 35.0, DT)
     y = control_response(A2, t, ramp(t, 0.5, 1.0))
     result = ident.identify(
-        ident.Record.with_ramp_input(t, y, 0.5, 1.0), tail_tolerance=0.05, method="moments"
+        ident.Record.with_ramp_input(t, y, 0.5, 1.0),
+        ident.Settings(tail_tolerance=0.05, method="moments"),
     )
     actual = np.max(np.abs(np.array(result.model.a[1:]) / A2[1:] - 1))
     assert actual > 1e-6
@@ -150,8 +153,8 @@ def test_bad_arguments() -> None:
     with pytest.raises(TypeError):
         ident.identify((t, t, t))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="max_order"):
-        ident.identify(rec, max_order=9)
+        ident.identify(rec, ident.Settings(max_order=9))
     with pytest.raises(ValueError, match="order"):
-        ident.identify(rec, order=5, max_order=4)
+        ident.identify(rec, ident.Settings(order=5, max_order=4))
     with pytest.raises(TypeError):
-        ident.identify(rec, order=2.0)  # type: ignore[arg-type]
+        ident.identify(rec, ident.Settings(order=2.0))  # type: ignore[arg-type]

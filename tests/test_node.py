@@ -202,7 +202,7 @@ def test_node_id_moves_the_node_scoped_ids() -> None:
 def test_codec_rejects_what_the_dbc_does_not_allow() -> None:
     codec = Codec()
     with pytest.raises(Exception, match="VelocitySetpoint"):
-        codec.encode("RigCommand", {"Enable": 1, "VelocitySetpoint": 4.0, "Cycle": 0})
+        codec.encode("command", {"Enable": 1, "VelocitySetpoint": 4.0, "Cycle": 0})
     with pytest.raises(FrameError) as info:
         codec.decode(can.Message(arbitration_id=0x7FF, data=b""))
     assert info.value.reason == "foreign"

@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pytest
 from conftest import control_response, ramp
 
 import ident
 
+
 # The paper's method and order rule are what these tests are about.
-identify_moments = functools.partial(ident.identify, method="moments")
+def identify_moments(record: ident.Record, **settings) -> ident.IdentResult:
+    return ident.identify(record, ident.Settings(method="moments", **settings))
+
 
 SYSTEMS = {
     "order1": (2.0, 0.5),  # 1/(0.5 s + 2)

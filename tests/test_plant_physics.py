@@ -42,12 +42,12 @@ def test_second_order_identification_lands_on_eq_40() -> None:
     t = np.arange(0.0, 4.0, 0.005)
     u = ramp(t, 0.35, 0.05)
     y = plant.simulate(t, u)
-    result = ident.identify(ident.Record(t, u, y), order=2, method="moments")
+    result = ident.identify(ident.Record(t, u, y), ident.Settings(order=2, method="moments"))
     assert result.model.wn_rad_s == pytest.approx(10.847, rel=0.03)
     assert result.model.zeta == pytest.approx(0.6928, abs=0.03)
     # The refined 2nd-order fit with dead time separates the valve, pump and sensor lags
     # (about 17 ms) from the load mode: what is left is the design pair of eq. (41).
-    refined = ident.identify(ident.Record(t, u, y), order=2)
+    refined = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
     assert refined.model.wn_rad_s == pytest.approx(12.55, rel=0.03)
     assert refined.model.zeta == pytest.approx(0.70, abs=0.03)
     assert 0.010 < refined.delay_s < 0.025
@@ -128,9 +128,7 @@ def test_slew_rate_limit_on_a_step_and_its_effect_on_the_model() -> None:
     models = [
         ident.identify(
             ident.Record(t, fast, p.simulate(t, fast)),
-            order=2,
-            tail_tolerance=1e-2,
-            method="moments",
+            ident.Settings(order=2, tail_tolerance=1e-2, method="moments"),
         )
         for p in (plant, Plant.from_config(dataclasses.replace(cfg, effects=unlimited)))
     ]

@@ -35,11 +35,11 @@ def test_refined_reaches_the_crlb_and_moments_do_not() -> None:
     refined, moments, reported = [], [], []
     moment_failures = 0
     for y in records:
-        r = ident.identify(ident.Record(t, u, y), order=2)
+        r = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
         refined.append(r.model.a)
         reported.append(r.uncertainty.a_std)
         try:
-            m = ident.identify(ident.Record(t, u, y), order=2, method="moments")
+            m = ident.identify(ident.Record(t, u, y), ident.Settings(order=2, method="moments"))
         except ident.IdentError:  # noise made the order-2 moment model unstable
             moment_failures += 1
             continue
@@ -57,7 +57,7 @@ def test_95_percent_intervals_cover_the_truth() -> None:
     t, u, _, _, records = noisy_records(A2, 60, 0.01, seed=11)
     hits = 0
     for y in records:
-        r = ident.identify(ident.Record(t, u, y), order=2)
+        r = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
         hits += abs(r.model.wn_rad_s - np.sqrt(A2[0] / A2[2])) <= 1.96 * r.uncertainty.wn_std_rad_s
     assert 50 <= hits <= 60  # 95% of 60 is 57; a binomial spread of about 2
 
@@ -73,7 +73,7 @@ def test_dead_time_is_found_and_reported() -> None:
     u = ramp(t, 0.5, 1.0, start_s=1.0)
     y = np.interp(t - 0.08, t, control_response(A2, t, u), left=0.0)  # 80 ms dead time
     y = y + 0.002 * np.random.default_rng(5).standard_normal(t.size)
-    r = ident.identify(ident.Record(t, u, y), order=2)
+    r = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
     assert r.delay_s == pytest.approx(0.08, abs=3 * r.uncertainty.delay_std_s + 0.002)
     np.testing.assert_allclose(r.model.a, A2, rtol=0.03)
     assert r.lag_s == pytest.approx(A2[1] / A2[0] + 0.08, rel=0.02)
@@ -85,7 +85,7 @@ def test_offset_and_initial_velocity() -> None:
     t = np.arange(0.0, 12.0, DT)
     u_dev = ramp(t, 0.5, 1.0, start_s=1.0)
     y = control_response(A2, t, u_dev) + 0.3 / A2[0] + 0.05
-    r = ident.identify(ident.Record(t, u_dev + 0.3, y), order=2)
+    r = ident.identify(ident.Record(t, u_dev + 0.3, y), ident.Settings(order=2))
     np.testing.assert_allclose(r.model.a, A2, rtol=1e-6)
     assert r.facts.y_offset == pytest.approx(0.35, abs=1e-9)
 
@@ -96,7 +96,7 @@ def test_slow_drift_is_measured_before_the_ramp_and_removed() -> None:
     drift = 0.01 * t  # 1% of y(inf) per second
     y = control_response(A2, t, u) + drift
     y = y + 0.001 * np.random.default_rng(2).standard_normal(t.size)
-    r = ident.identify(ident.Record(t, u, y), order=2)
+    r = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
     assert any("drifts by 0.0099" in w for w in r.warnings)
     np.testing.assert_allclose(r.model.a, A2, rtol=0.02)
 
@@ -105,8 +105,8 @@ def test_outliers_are_replaced() -> None:
     t, u, _, _, (y,) = noisy_records(A2, 1, 0.005, seed=4)
     spiky = y.copy()
     spiky[[150, 400, 655, 900]] += [0.5, -0.4, 0.6, 0.3]  # glitches of 60-120 sigma
-    clean = ident.identify(ident.Record(t, u, y), order=2)
-    r = ident.identify(ident.Record(t, u, spiky), order=2)
+    clean = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
+    r = ident.identify(ident.Record(t, u, spiky), ident.Settings(order=2))
     assert any("4 outlier sample(s)" in w for w in r.warnings)
     np.testing.assert_allclose(r.model.a, clean.model.a, rtol=0.01)
 
@@ -117,8 +117,8 @@ def test_a_tail_not_quite_settled_is_extrapolated_with_a_warning() -> None:
     u = ramp(t, 0.5, 1.0, start_s=1.0)
     y = control_response(a, t, u)
     with pytest.raises(NotSettledError):
-        ident.identify(ident.Record(t, u, y), method="moments")
-    r = ident.identify(ident.Record(t, u, y), order=2)
+        ident.identify(ident.Record(t, u, y), ident.Settings(method="moments"))
+    r = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
     assert any("extrapolates" in w for w in r.warnings)
     np.testing.assert_allclose(r.model.a, a, rtol=1e-4)
 

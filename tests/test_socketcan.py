@@ -25,9 +25,9 @@ from pathlib import Path
 import can
 import pytest
 
-from rig.campaign import run_campaign
-from rig.config import BenchConfig, BusConfig, CampaignConfig, PlantRef
-from rig.offline import identify_path
+from rig.app.campaign import run_campaign
+from rig.app.config import BenchConfig, BusConfig, CampaignConfig, PlantRef
+from rig.app.offline import identify_path
 
 ROOT = Path(__file__).parent.parent
 DEFAULT_PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"

@@ -9,16 +9,17 @@ value is taken as 1.5 m/s (90 m/min line speed).
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pytest
 
 import ident
 from ident.errors import NotSettledError
 
+
 # The paper's method and order rule are what these tests are about.
-identify_moments = functools.partial(ident.identify, method="moments")
+def identify_moments(record: ident.Record, **settings) -> ident.IdentResult:
+    return ident.identify(record, ident.Settings(method="moments", **settings))
+
 
 DT_S, TAU_S, X_FINAL = 0.02, 0.35, 1.5
 VOLT_PER_M_S = 6.0

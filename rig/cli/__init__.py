@@ -16,8 +16,8 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from rig import signals
 from rig.errors import EXIT_BAD_INPUT, EXIT_RUN_FAILED, RigError, one_line
+from rig.io import signals
 
 
 class _Parser(argparse.ArgumentParser):

@@ -12,12 +12,12 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rig import signals
 from rig.errors import EXIT_OK, EXIT_RUN_FAILED, RigError
+from rig.io import signals
 
 if TYPE_CHECKING:
-    from rig.campaign import CampaignResult
-    from rig.config import BenchConfig
+    from rig.app.campaign import CampaignResult
+    from rig.app.config import BenchConfig
 
 
 def _line_speed(text: str) -> float:
@@ -80,7 +80,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _bench(args: argparse.Namespace) -> BenchConfig:
-    from rig.config import PlantRef, load_bench
+    from rig.app.config import PlantRef, load_bench
 
     bench = load_bench(args.config)
     if args.plant is not None:
@@ -89,7 +89,7 @@ def _bench(args: argparse.Namespace) -> BenchConfig:
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
-    from rig.campaign import load_snapshot, resume_campaign
+    from rig.app.campaign import load_snapshot, resume_campaign
 
     if args.resume is not None:
         given = [
@@ -117,7 +117,7 @@ def run_single_command(args: argparse.Namespace) -> int:
 
 
 def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
-    from rig.campaign import run_campaign
+    from rig.app.campaign import run_campaign
 
     bench = _bench(args)
     if speeds is not None:
@@ -134,7 +134,7 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
 
 
 def _report(result: CampaignResult, bench: BenchConfig) -> int:
-    from rig.campaign import format_summary
+    from rig.app.campaign import format_summary
 
     print(format_summary(result.rows, bench.campaign.design_t_eq_s))
     print(f"campaign folder: {result.folder}")

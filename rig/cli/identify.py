@@ -1,19 +1,19 @@
-"""``rig identify FILE``: the moment method on a recorded CSV file."""
+"""``rig identify FILE``: a CSV record, a run folder or a CAN log of a run, identified."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
-from ident import identify
-from ident.order import DEFAULT_THRESHOLD
-from rig.config import LOG_SUFFIXES, load_bench
+from ident import Settings, identify
+from rig.app.config import LOG_SUFFIXES, load_bench
+from rig.app.offline import identify_path
+from rig.app.report import format_result
 from rig.errors import RigError
-from rig.offline import identify_path
-from rig.recordfile import CsvLayout, check_regular_file, read_csv_record
-from rig.report import format_result
-from rig.storage import to_json
+from rig.io.recordfile import CsvLayout, check_regular_file, read_csv_record
+from rig.io.storage import to_json
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -40,25 +40,27 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ramp.add_argument(
         "--ramp-start", type=float, default=0.0, metavar="S", help="ramp start in s (default 0)"
     )
-    method = p.add_argument_group("method")
+    d = Settings()  # the defaults live there, once
+    method = p.add_argument_group(
+        "method (ident.Settings; for a run folder or log the run's settings, then these)"
+    )
     method.add_argument(
         "--method",
         choices=("refined", "moments"),
-        help="refined (default): output error from the moment start, with covariance and "
-        "dead time; moments: the paper's method alone",
+        help=f"refined: output error from the moment start, with covariance and dead time; "
+        f"moments: the paper's method alone (default {d.method})",
     )
     method.add_argument("--order", type=int, help="fix the order instead of the rule choosing")
     method.add_argument(
-        "--max-order", type=int, help="highest order in the ladder (default 4, or the run's)"
+        "--max-order", type=int, help=f"highest order in the ladder (default {d.max_order})"
     )
     method.add_argument(
         "--order-threshold",
         type=float,
-        default=DEFAULT_THRESHOLD,
         metavar="F",
         help=(
             "order rule: a higher order is taken while it leaves at most this share of the "
-            f"lower order's misfit (default {DEFAULT_THRESHOLD})"
+            f"lower order's misfit (default {d.order_threshold})"
         ),
     )
     method.add_argument(
@@ -73,7 +75,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         metavar="F",
         help=(
             "truncation condition (16): largest relative coefficient change the unrecorded "
-            "tail may cause (default 0.001, or the run's)"
+            f"tail may cause (default {d.tail_tolerance:g})"
         ),
     )
     frames = p.add_argument_group("CAN logs and run folders")
@@ -103,15 +105,7 @@ def run(args: argparse.Namespace) -> int:
         ramp_start_s=args.ramp_start,
     )
     record = read_csv_record(args.file, layout)
-    result = identify(
-        record,
-        order=args.order,
-        max_order=4 if args.max_order is None else args.max_order,
-        order_threshold=args.order_threshold,
-        tail_window_s=args.tail_window,
-        tail_tolerance=1e-3 if args.tail_tolerance is None else args.tail_tolerance,
-        method=args.method or "refined",
-    )
+    result = identify(record, _settings(args, Settings()))
     if args.json:
         sys.stdout.write(to_json({"file": str(args.file), **result.as_dict()}) + "\n")
     else:
@@ -119,27 +113,34 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_frames(args: argparse.Namespace) -> int:
-    if args.order is not None or args.tail_window is not None:
-        raise RigError("--order and --tail-window apply to CSV records, not to CAN logs")
-    if args.order_threshold != DEFAULT_THRESHOLD:
-        raise RigError("--order-threshold applies to CSV records, not to CAN logs")
-    fallback = load_bench(args.config).campaign
-    overrides = {
-        k: v
-        for k, v in (
-            ("max_order", args.max_order),
-            ("tail_tolerance", args.tail_tolerance),
-            ("method", args.method),
-        )
-        if v is not None
+def _overrides(args: argparse.Namespace) -> dict[str, object]:
+    given = {
+        "method": args.method,
+        "order": args.order,
+        "max_order": args.max_order,
+        "order_threshold": args.order_threshold,
+        "tail_window_s": args.tail_window,
+        "tail_tolerance": args.tail_tolerance,
     }
-    result, rec, _ = identify_path(args.file, fallback, args.node_id, overrides, dbc=args.dbc)
+    return {k: v for k, v in given.items() if v is not None}
+
+
+def _settings(args: argparse.Namespace, base: Settings) -> Settings:
+    try:
+        return dataclasses.replace(base, **_overrides(args))
+    except (TypeError, ValueError) as exc:
+        raise RigError(f"the identification options: {exc}") from None
+
+
+def _run_frames(args: argparse.Namespace) -> int:
+    fallback = load_bench(args.config).campaign
+    result, rec, _ = identify_path(
+        args.file, fallback, args.node_id, _overrides(args), dbc=args.dbc
+    )
     source = f"{rec.source} ({rec.commands} commands, {rec.feedback} feedback frames)"
     if rec.damaged:
         print(
-            f"warning: {rec.source} ends damaged ({rec.damaged}); identified from the "
-            f"{rec.commands + rec.feedback} frames before it",
+            f"warning: {rec.source} ends damaged ({rec.damaged}); identified from what came before",
             file=sys.stderr,
         )
     if args.json:

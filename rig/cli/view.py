@@ -6,7 +6,7 @@ import argparse
 import subprocess
 from pathlib import Path
 
-from rig.viz import RRD_FILE, VizError, viewer_executable
+from rig.app.viz import RRD_FILE, VizError, viewer_executable
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

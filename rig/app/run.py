@@ -29,12 +29,14 @@ import numpy as np
 
 import ident
 from ident import IdentError, IdentResult
-from rig import signals
-from rig.config import BenchConfig, CampaignConfig
-from rig.driver import DISABLE_CYCLES, MAX_GAP_SHARE, Driver, Outcome, Profile
+from rig.app.config import BenchConfig, CampaignConfig
+from rig.core.codec import RigCodec
+from rig.core.driver import DISABLE_CYCLES, Driver, Outcome, Profile
+from rig.core.recorder import RunRecord
 from rig.errors import StorageError, one_line
-from rig.framelog import FrameLog
-from rig.loop import (
+from rig.io import signals
+from rig.io.framelog import FrameLog
+from rig.io.loop import (
     DriverError,
     LocalDrive,
     Lockstep,
@@ -44,9 +46,9 @@ from rig.loop import (
     SendError,
     send_frames,
 )
-from rig.protocol import RigCodec
-from rig.settle import InlineCheck, ThreadedCheck, worker_switch_interval
-from rig.storage import Reserve, to_json, versions, write_json, write_record_csv
+from rig.io.recordfile import write_run_record
+from rig.io.settle import InlineCheck, ThreadedCheck, worker_switch_interval
+from rig.io.storage import Reserve, to_json, versions, write_json
 
 RECORD_FILE, RESULT_FILE, RESERVE_FILE = "record.csv", "result.json", ".reserve"
 RECORD_CSV_BYTES_PER_ROW = 32
@@ -61,7 +63,7 @@ class RunResult:
     folder: Path
     outcome: Outcome
     ident: IdentResult | None
-    record: tuple[np.ndarray, np.ndarray, np.ndarray]
+    record: RunRecord
     counters: dict[str, Any]
     periods_s: list[float]
     stopped_by: int | None = None
@@ -78,8 +80,9 @@ class RunResult:
 
 
 def profile_for(
-    cfg: CampaignConfig, line_speed_m_min: float, travel_m: float = math.inf
+    cfg: CampaignConfig, line_speed_m_min: float, codec: RigCodec, travel_m: float = math.inf
 ) -> Profile:
+    """The run's profile, checked against the limits and the frame's setpoint resolution."""
     setpoint = line_speed_m_min / 60.0
     profile = Profile(
         setpoint_m_s=setpoint,
@@ -95,24 +98,20 @@ def profile_for(
         rest_timeout_s=cfg.rest_timeout_s,
         travel_m=travel_m,
     )
-    profile.check(cfg.max_setpoint_m_s, cfg.max_slope_m_s2)
+    profile.check(cfg.max_setpoint_m_s, cfg.max_slope_m_s2, codec.setpoint_resolution_m_s)
     return profile
 
 
-def identify_record(
-    t_s: np.ndarray, u: np.ndarray, y: np.ndarray, cfg: CampaignConfig, *, quick: bool = False
-) -> IdentResult:
-    """The one identification both the campaign and ``rig identify`` use; ``quick`` for the
-    settling check while recording: the moment method's strict truncation condition, no
-    required-length estimate on failure."""
-    return ident.identify(
-        ident.Record(t_s, u, y),
-        order=None if quick else cfg.order,
-        max_order=cfg.max_order,
-        tail_tolerance=cfg.tail_tolerance,
-        estimate_required_length=not quick,
-        method="moments" if quick else cfg.method,
-    )
+def identify_record(record: RunRecord, cfg: CampaignConfig, *, quick: bool = False) -> IdentResult:
+    """The one identification both the campaign and ``rig identify`` use: the campaign's
+    ``ident.Settings``; ``quick`` for the settling check while recording (the moment
+    method's strict truncation condition over the ladder, no required-length estimate)."""
+    settings = cfg.ident
+    if quick:
+        settings = dataclasses.replace(
+            settings, method="moments", order=None, estimate_required_length=False
+        )
+    return ident.identify(ident.Record(record.t_s, record.u, record.y), settings)
 
 
 def run_one(
@@ -126,9 +125,11 @@ def run_one(
     on_cycle: Callable[[Driver], None] | None = None,
     frame_log: Callable[[Path], FrameLog] = FrameLog,
     travel_m: float = math.inf,
+    codec: RigCodec | None = None,
 ) -> RunResult:
     cfg = bench.campaign
-    profile = profile_for(cfg, line_speed_m_min, travel_m)  # refused before any frame is sent
+    codec = codec if codec is not None else RigCodec(node_id=cfg.node_id)
+    profile = profile_for(cfg, line_speed_m_min, codec, travel_m)  # before any frame
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -144,7 +145,8 @@ def run_one(
             writer = frame_log(folder / f"frames{cfg.frames_suffix}")
         except OSError as exc:
             raise StorageError(f"cannot start the run in {folder}: {one_line(exc)}") from exc
-        driver, loop, errors, halt = _drive_run(cfg, profile, bus, local, writer, on_cycle, index)
+        driver, loop, errors, halt = _drive_run(cfg, profile, codec, bus, local, writer,
+                                                on_cycle, index)  # fmt: skip
         run = _conclude(driver, loop, writer, errors, halt, cfg, index, line_speed_m_min, folder)
     finally:
         reserve.release()
@@ -155,6 +157,7 @@ def run_one(
 def _drive_run(
     cfg: CampaignConfig,
     profile: Profile,
+    codec: RigCodec,
     bus: can.BusABC,
     local: LocalDrive | None,
     writer: FrameLog,
@@ -162,11 +165,10 @@ def _drive_run(
     index: int,
 ) -> tuple[Driver, Loop, list[str], str | None]:
     """The run on the bus, inside the net; the frame log is closed whatever happens."""
-    codec = RigCodec(node_id=cfg.node_id)
 
-    def settled(t: np.ndarray, u: np.ndarray, y: np.ndarray) -> bool:
+    def settled(record: RunRecord) -> bool:
         try:
-            identify_record(t, u, y, cfg, quick=True)
+            identify_record(record, cfg, quick=True)
         except IdentError:
             return False
         return True
@@ -225,15 +227,16 @@ def _conclude(
 ) -> RunResult:
     """The record, its identification if the run went well, and why the campaign stops."""
     outcome = driver.outcome or Outcome("aborted", "the run ended early")
-    t, u, y = driver.record()
+    recorder = driver.recorder
+    record = recorder.record()
     result_ident: IdentResult | None = None
     if outcome.status == "ok":
-        outcome, result_ident = _identify(driver, t, u, y, cfg)
+        outcome, result_ident = _identify(record, recorder.verdict(), cfg)
     counters = dataclasses.asdict(driver.counters) | {
         "lost": driver.lost,
-        "gaps": driver.gaps,
-        "record_cycles": driver.record_cycles,
-        "last_feedback_cycle": driver.book.last_valid,
+        "gaps": recorder.gaps(),
+        "record_cycles": recorder.record_cycles,
+        "last_feedback_cycle": recorder.book.last_valid,
         "aborted_at_cycle": driver.abort_cycle,
         "log_written": writer.written,
         "log_error": writer.error,
@@ -247,8 +250,8 @@ def _conclude(
         halt = "another master is on the bus"
     elif writer.error is not None:
         halt = writer.error  # a full disk: the next run could not log either
-    return RunResult(index, line_speed_m_min, folder, outcome, result_ident, (t, u, y),
-                     counters, loop.periods_s, stopped_by, halt, errors)  # fmt: skip
+    return RunResult(index, line_speed_m_min, folder, outcome, result_ident, record, counters,
+                     loop.periods_s, stopped_by, halt, errors)  # fmt: skip
 
 
 def _result_bytes(profile: Profile) -> int:
@@ -328,16 +331,12 @@ def emergency_stop(bus: can.BusABC, codec: RigCodec, driver: Driver, log: Log, l
 
 
 def _identify(
-    driver: Driver, t: np.ndarray, u: np.ndarray, y: np.ndarray, cfg: CampaignConfig
+    record: RunRecord, verdict: str | None, cfg: CampaignConfig
 ) -> tuple[Outcome, IdentResult | None]:
-    if driver.record_cycles and driver.gaps > MAX_GAP_SHARE * driver.record_cycles:
-        return Outcome(
-            "failed",
-            f"{driver.gaps} of {driver.record_cycles} feedback samples missing "
-            f"(more than {100 * MAX_GAP_SHARE:g}%): not identified",
-        ), None
+    if verdict is not None:
+        return Outcome("failed", verdict), None
     try:
-        return Outcome("ok"), identify_record(t, u, y, cfg)
+        return Outcome("ok"), identify_record(record, cfg)
     except IdentError as exc:
         return Outcome("failed", f"identification: {exc}"), None
     except Exception as exc:  # a bug in identification must not lose the run's files
@@ -350,10 +349,9 @@ def write_run_files(run: RunResult, bench: BenchConfig, profile: Profile, driver
 
     A file that cannot be written makes the run aborted, the campaign stops after it, and
     a short result.json is still tried so that the reason survives if any byte can."""
-    t, u, y = run.record
     problems = []
     try:
-        write_record_csv(run.folder / RECORD_FILE, t, u, y)
+        write_run_record(run.folder / RECORD_FILE, run.record)
     except StorageError as exc:
         problems.append(str(exc))
     if problems:

@@ -9,7 +9,7 @@ feedback after its cycle is counted late, none at all lost; the actual periods a
 
 Every frame sent or received goes to the frame log as it flows. On a virtual bus the
 simulated drive runs in this thread (``LocalDrive``), so no GIL hand-offs enter the timing.
-The loop that calls ``cycle`` (``rig.run``) owns what happens when one raises.
+The loop that calls ``cycle`` (``rig.app.run``) owns what happens when one raises.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from typing import Protocol
 
 import can
 
-from rig.driver import Driver
+from rig.core.driver import Driver
+from rig.errors import one_line
 
 MAX_FRAMES_PER_CYCLE = 2000
 """A flood of frames cannot hold the cycle back beyond this many per cycle."""
@@ -82,22 +83,25 @@ class DriverError(Exception):
 Log = Callable[[can.Message], None]
 
 
-def send_frames(bus: can.BusABC, frames: list[can.Message], log: Log) -> None:
+def send_frames(bus: can.BusABC, frames: list[can.Message], *sent: Log) -> None:
+    """Each frame stamped with the time it leaves, then handed to every ``sent`` callback
+    (the frame log, the driver's recorder); a refused frame ends in ``SendError``."""
     for frame in frames:
         frame.timestamp = time.time()
         frame.is_rx = False
         try:
             bus.send(frame)
         except can.CanError as exc:
-            raise SendError(f"bus send failed: {' '.join(str(exc).split())}") from exc
-        log(frame)
+            raise SendError(f"bus send failed: {one_line(exc)}") from exc
+        for callback in sent:
+            callback(frame)
 
 
-def _tick(driver: Driver, now_s: float = 0.0) -> list[can.Message]:
+def _tick(driver: Driver) -> list[can.Message]:
     try:
-        return driver.tick(now_s)
+        return driver.tick()
     except Exception as exc:
-        raise DriverError(f"{type(exc).__name__}: {' '.join(str(exc).split())}") from exc
+        raise DriverError(f"{type(exc).__name__}: {one_line(exc)}") from exc
 
 
 class Lockstep:
@@ -118,10 +122,9 @@ class Lockstep:
 
     def cycle(self, driver: Driver) -> None:
         frames = _tick(driver)
-        send_frames(self.bus, frames, self.log)
+        send_frames(self.bus, frames, self.log, driver.sent)
         if driver.done:
             return
-        driver.mark_sent(frames[-2].timestamp)
         cycle = driver.cycle
         sim_now = cycle * driver.profile.cycle_s
         if self.local is not None:
@@ -135,7 +138,7 @@ class Lockstep:
             if frame is None:
                 break
             self.log(frame)
-            driver.on_frame(frame, sim_now)
+            driver.on_frame(frame)
 
     def after_error(self, driver: Driver) -> None:
         """A cycle that raised: a drive on the bus keeps its own time, so do not race it."""
@@ -163,11 +166,10 @@ class Realtime:
         if self._last_tick is not None:
             self.periods_s.append(now - self._last_tick)
         self._last_tick = now
-        frames = _tick(driver, now - self._start)
-        send_frames(self.bus, frames, self.log)
+        frames = _tick(driver)
+        send_frames(self.bus, frames, self.log, driver.sent)
         if driver.done:
             return
-        driver.mark_sent(frames[-2].timestamp)
         self._k += 1
         next_tick = self._start + self._k * driver.profile.cycle_s
         for _ in range(MAX_FRAMES_PER_CYCLE):
@@ -178,7 +180,7 @@ class Realtime:
             frame = self.bus.recv(timeout=max(step, 0.0))
             if frame is not None:
                 self.log(frame)
-                driver.on_frame(frame, clock() - self._start)
+                driver.on_frame(frame)
             elif remaining <= 0:
                 break  # due, and nothing more has arrived
 

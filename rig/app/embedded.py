@@ -16,9 +16,11 @@ import can
 
 from plant_sim import Plant, load_config
 from plant_sim.node import DriveNode
-from rig.config import BenchConfig, ConfigError
+from plant_sim.protocol import Codec
+from ramprig_configs.contract import Contract
+from rig.app.config import BenchConfig, ConfigError
 from rig.errors import RigError, one_line
-from rig.loop import LocalDrive
+from rig.io.loop import LocalDrive
 
 
 class BusError(RigError):
@@ -43,8 +45,12 @@ def travel_budget_m(bench: BenchConfig) -> float:
 
 
 @contextlib.contextmanager
-def open_buses(bench: BenchConfig) -> Iterator[tuple[can.BusABC, LocalDrive | None]]:
-    """The rig's bus and, on a virtual bus, the in-process drive on a second handle."""
+def open_buses(
+    bench: BenchConfig, contract: Contract | None = None
+) -> Iterator[tuple[can.BusABC, LocalDrive | None]]:
+    """The rig's bus and, on a virtual bus, the in-process drive on a second handle; the
+    drive speaks the same ``contract`` the rig does (one loaded object for both sides)."""
+    contract = contract if contract is not None else Contract.load()
     kwargs = bench.bus.bus_kwargs()
     try:
         bus = can.Bus(**kwargs)
@@ -68,7 +74,7 @@ def open_buses(bench: BenchConfig) -> Iterator[tuple[can.BusABC, LocalDrive | No
             drive_bus = can.Bus(**kwargs)
             local = LocalDrive(
                 drive_bus,
-                DriveNode(plant),
+                DriveNode(plant, Codec(node_id=node_cfg.node_id, contract=contract)),
                 reset_by_rig=bench.campaign.reset_drive,
                 travel_m=plant.config.travel_ahead_m,
             )

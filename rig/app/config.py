@@ -1,21 +1,21 @@
 """``configs/bench.toml``: the bus, the plant to start in-process, the campaign.
 
 Checked completely before anything is sent: unknown keys, wrong types and values outside
-their limits are errors that name the key (``plant_sim.tomlconfig`` does the walking).
+their limits are errors that name the key (``ramprig_configs.tomlconfig`` does the walking).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from plant_sim.tomlconfig import ConfigError, bounded, from_table, read_toml
+import ramprig_configs
+from ident import Settings
+from ramprig_configs.tomlconfig import ConfigError, bounded, from_table, read_toml
 
-ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_CONFIG = ROOT / "configs" / "bench.toml"
+DEFAULT_CONFIG = ramprig_configs.path(ramprig_configs.BENCH_TOML)
 DEFAULT_RAMP_TIME_S = 0.35
 LOG_SUFFIXES = (".blf", ".asc", ".log", ".mf4", ".trc")
 """python-can writers chosen by suffix (``can.Logger``); .mf4 needs asammdf installed. Not
@@ -80,14 +80,9 @@ class CampaignConfig:
     """CANopen NMT reset node before each run: every run starts from the drive's power-on
     state (and the simulated drive from run k's seed), on any bus."""
     frames_suffix: str = ".blf"
-    max_order: int = bounded(4, min=1, max=6)
-    method: Literal["refined", "moments"] = "refined"
-    """refined: output error from the moment start, with covariance and dead time;
-    moments: the paper's method alone."""
-    order: int | None = bounded(2, min=1, max=6)
-    """The order identified: 2 by default, as the flying saw's controller is designed on a
-    2nd-order model (paper eqs. 40-41); omit it to let the ladder choose."""
-    tail_tolerance: float = bounded(1e-3, min=1e-9, max=1.0)
+    ident: Settings = field(default_factory=Settings)
+    """How each run is identified (``[campaign.ident]``): ``ident.Settings``, whose defaults
+    are the only ones."""
     design_wn_rad_s: float = bounded(12.55, min=1e-3, max=1e5)
     """The flying saw's design pair (paper eq. 41): T_eq_design = 2 zeta / wn."""
     design_zeta: float = bounded(0.70, min=1e-3, max=10.0)
@@ -129,8 +124,6 @@ class CampaignConfig:
                 f"campaign.frames_suffix: {self.frames_suffix!r} is not one of "
                 + ", ".join(LOG_SUFFIXES)
             )
-        if self.order is not None and self.order > self.max_order:
-            raise ConfigError(f"campaign.order: {self.order} is above max_order = {self.max_order}")
         if self.min_record_s > self.max_record_s:
             raise ConfigError("campaign.min_record_s: larger than max_record_s")
         if (self.stroke_m is None) != (self.start_position_m is None):
@@ -194,9 +187,3 @@ def load_bench(path: str | Path | None = None) -> BenchConfig:
         text = str(exc)
         raise ConfigError(text if text.startswith(str(source)) else f"{source}: {text}") from None
     return dataclasses.replace(cfg, source=source)
-
-
-def safe_name(text: str) -> str:
-    """A folder name from free text: letters, digits, '.', '-' and '_' only, never a path."""
-    name = re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._")
-    return name[:80] or "run"

@@ -20,9 +20,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from rig.app.run import RunResult
 from rig.errors import RigError
-from rig.run import RunResult
-from rig.storage import atomic_write_bytes
+from rig.io.storage import atomic_write_bytes
 
 RRD_FILE = "campaign.rrd"
 VIEWER_PORT = 9876
@@ -115,7 +115,7 @@ class CampaignRecording:
             )
 
     def add_run(self, run: RunResult) -> None:
-        t, u, y = run.record
+        t, u, y = run.record.t_s, run.record.u, run.record.y
         if t.size == 0:
             return
         name = run.folder.name

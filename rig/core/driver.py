@@ -1,4 +1,5 @@
-"""One ramp run as a state machine with no I/O: ``tick`` once per cycle, ``on_frame`` per frame.
+"""One ramp run as a state machine with no I/O: ``tick`` once per cycle, ``on_frame`` per
+frame received, ``sent`` per frame that left.
 
 Phases (``_NEXT``): wait for the drive's operational heartbeat, arm (Enable low, as the
 drive requires after boot), hold at zero (offsets), ramp to the setpoint, hold until the
@@ -7,48 +8,30 @@ the maximum record length and by the travel left), ramp down at the configured
 deceleration, wait until the measured velocity stays inside the rest band, disable.
 
 Whatever goes wrong after arming (watchdog, drive fault, reboot, another master on the bus,
-a failed settling check, the travel budget, an outside ``abort``) takes the same way out:
-ramp down, wait for rest, disable. "At rest" is measured, never assumed: a drive that does
-not come to rest in time is disabled anyway and the run says so. "In time" is
-``rest_timeout_s``, or twice as long as the response took to settle after the ramp-up when
-that is longer: a slow drive comes to rest as slowly as it came up to speed.
+a failed settling check, the travel budget, an outside ``abort``) takes the same way out
+(``_STOPPING``): ramp down, wait for rest, disable. "At rest" is measured, never assumed: a
+drive that does not come to rest in time is disabled anyway and the run says so. "In time"
+is ``rest_timeout_s``, or twice as long as the response took to settle after the ramp-up
+when that is longer: a slow drive comes to rest as slowly as it came up to speed.
 
-The record: sample j (j = 1, 2, ...) at t_j = j T after the hold starts holds the velocity
-the drive measured at the end of the hold's cycle j - 1 and the input as the drive applied
-it. The drive holds each command for one cycle (a staircase); read as linear between
-samples, as ``ident`` reads it, the staircase is the line through the midpoints of its steps,
-so the input at the boundary of cycles k and k + 1 is (c_k + c_(k+1)) / 2 of the commands c
-sent: exact along the ramp, and the first moment of the input exact everywhere. Feedback
-is matched to its cycle by the Cycle field the drive echoes.
+The record and the frame bookkeeping are the ``Recorder``'s, the same rule offline.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import Protocol
 
 import can
-import numpy as np
 
+from rig.core.codec import Emergency, Feedback, Heartbeat, RigCodec
+from rig.core.recorder import FrameCounters, Recorder, RunRecord
 from rig.errors import RigError, one_line
-from rig.protocol import (
-    SETPOINT_RESOLUTION_M_S,
-    Emergency,
-    Feedback,
-    Heartbeat,
-    Rejected,
-    RigCodec,
-    quantise,
-)
 
-NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
 ARM_CYCLES = 3
 DISABLE_CYCLES = 3
-FEEDBACK_CYCLE_MODULO = 256
-MAX_GAP_SHARE = 0.1
-"""Runs with more of their feedback missing than this are not identified."""
 MIN_SETPOINT_STEPS = 10
 """A setpoint below this many steps of the frame's resolution is quantisation, not a ramp."""
 
@@ -111,17 +94,19 @@ class Profile:
     travel_m: float = math.inf
     """Travel the carriage may use in this run (ahead of it, the end-stop margin taken off)."""
 
-    def check(self, max_setpoint_m_s: float, max_slope_m_s2: float) -> None:
+    def check(self, max_setpoint_m_s: float, max_slope_m_s2: float, resolution_m_s: float) -> None:
+        """Refuse what the rig must never command; ``resolution_m_s`` is the setpoint's
+        step in the command frame (the contract's)."""
         if not self.setpoint_m_s > 0:
             raise ProfileError(
                 f"setpoint {self.setpoint_m_s:.4g} m/s: line speeds must be positive (the "
                 "carriage runs forward from its start position)"
             )
-        least = MIN_SETPOINT_STEPS * SETPOINT_RESOLUTION_M_S
+        least = MIN_SETPOINT_STEPS * resolution_m_s
         if self.setpoint_m_s < least:
             raise ProfileError(
                 f"setpoint {self.setpoint_m_s:.4g} m/s is below {least:g} m/s "
-                f"({MIN_SETPOINT_STEPS} steps of the frame's {SETPOINT_RESOLUTION_M_S:g} m/s "
+                f"({MIN_SETPOINT_STEPS} steps of the frame's {resolution_m_s:g} m/s "
                 f"resolution, {60 * least:g} m/min)"
             )
         if self.setpoint_m_s > max_setpoint_m_s:
@@ -181,23 +166,9 @@ class SettleCheck(Protocol):
     @property
     def busy(self) -> bool: ...
 
-    def submit(self, t_s: np.ndarray, u: np.ndarray, y: np.ndarray) -> None: ...
+    def submit(self, record: RunRecord) -> None: ...
 
     def verdict(self) -> bool | None: ...
-
-
-@dataclass
-class FrameCounters:
-    sent: int = 0
-    received: int = 0
-    rejected: dict[str, int] = field(default_factory=dict)
-    late: int = 0
-    duplicate: int = 0
-    foreign_master: int = 0
-    """SYNC, NMT or command frames on the bus that this rig did not send."""
-
-    def reject(self, reason: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
 
 @dataclass
@@ -220,68 +191,6 @@ class Motion:
     """The last measured velocity before the disable."""
 
 
-class Book:
-    """Commands sent and feedback accepted: the rules both the driver (online) and
-    ``rig.offline`` (from a log) apply, so both build the same record from the same frames.
-
-    By cycle (lockstep, realtime): feedback is matched to the command cycle it echoes.
-    ``timestamped`` (free-running drives, which answer on their own period): every valid
-    feedback frame is kept with its bus timestamp, commands with the time they were sent.
-    """
-
-    def __init__(self, timestamped: bool = False) -> None:
-        self.timestamped = timestamped
-        self.commands: dict[int, float] = {}
-        self.enabled: dict[int, bool] = {}
-        self.sent_at: dict[int, float] = {}
-        self.feedback: dict[int, Feedback] = {}
-        self.stream: list[tuple[float, Feedback]] = []
-        self.latest_command = -1
-        self.last_valid = -1
-        self._last_counter: int | None = None
-
-    def command(
-        self, cycle: int, setpoint_m_s: float, enable: bool, sent_at: float | None = None
-    ) -> None:
-        self.commands[cycle] = setpoint_m_s
-        self.enabled[cycle] = enable
-        if sent_at is not None:
-            self.sent_at[cycle] = sent_at
-        self.latest_command = max(self.latest_command, cycle)
-
-    def unwrap(self, echoed: int) -> int | None:
-        """The full cycle number for the feedback's 8-bit echo, among the cycles already
-        commanded (a window of 256 cycles, 1.28 s at 5 ms: later feedback is useless)."""
-        if self.latest_command < 0:
-            return None
-        candidate = self.latest_command - ((self.latest_command - echoed) % FEEDBACK_CYCLE_MODULO)
-        return candidate if candidate >= 0 and candidate in self.commands else None
-
-    def add(self, fb: Feedback, timestamp: float = 0.0) -> str:
-        """'ok', 'late' (kept) or why it is not used: 'counter', 'cycle', 'duplicate'."""
-        if fb.counter == self._last_counter:
-            return "counter"  # stale: the same alive counter again
-        self._last_counter = fb.counter
-        if self.timestamped:
-            self.stream.append((timestamp, fb))
-            self.last_valid = self.latest_command
-            return "ok"
-        cycle = self.unwrap(fb.cycle)
-        if cycle is None:
-            return "cycle"
-        if cycle in self.feedback:
-            return "duplicate"
-        self.feedback[cycle] = fb
-        self.last_valid = max(self.last_valid, cycle)
-        return "late" if cycle < self.latest_command else "ok"
-
-    def window(self, start: int, end: int) -> list[tuple[float, Feedback]]:
-        """Timestamped feedback from the start of cycle ``start`` to the end of ``end``."""
-        t0 = self.sent_at[start]
-        t1 = self.sent_at.get(end + 1, np.inf)
-        return [(ts, fb) for ts, fb in self.stream if t0 < ts <= t1]
-
-
 class Driver:
     def __init__(
         self,
@@ -296,6 +205,7 @@ class Driver:
     ) -> None:
         self.profile = profile
         self.codec = codec
+        self.recorder = Recorder(codec, profile.cycle_s, timestamped)
         self._settle = settle
         self.watchdog_cycles = watchdog_cycles
         self._boot_timeout_cycles = math.ceil(boot_timeout_s / profile.cycle_s)
@@ -305,7 +215,6 @@ class Driver:
         self._held_cycles = 0
         self.phase = Phase.WAIT_DRIVE
         self.cycle = -1
-        self.counters = FrameCounters()
         self.motion = Motion()
         self.outcome: Outcome | None = None
         self.abort_reason: str | None = None
@@ -315,12 +224,8 @@ class Driver:
         self._failure: str | None = None
         self.rest_problem: str | None = None
         """Set when the drive was disabled without its rest confirmed."""
-        self._arm_cycle: int | None = None
         self._phase_cycle = 0
         self._setpoint = 0.0
-        self.book = Book(timestamped)
-        self._record_start: int | None = None
-        self._record_end: int | None = None
         self._ramp_cycle: int | None = None
         self._measured: float | None = None
         """The newest measured velocity: any valid feedback frame, matched to a cycle or
@@ -333,10 +238,7 @@ class Driver:
         """Fresh measurements inside the rest band since ``_band_since``."""
         self._band_since = 0
         """The cycle after the last measurement outside the rest band (or entering REST)."""
-        self.drive_operational = False
         self.reset_drive = reset_drive
-        self._rebooted = not reset_drive
-        """After our NMT reset only heartbeats after the drive's boot-up count."""
 
     # -- what the loop calls ------------------------------------------------------------
 
@@ -357,8 +259,12 @@ class Driver:
     def last_velocity_m_s(self) -> float | None:
         return self._measured
 
+    @property
+    def counters(self) -> FrameCounters:
+        return self.recorder.counters
+
     def has_feedback(self, cycle: int) -> bool:
-        return cycle in self.book.feedback
+        return cycle in self.recorder.book.feedback
 
     def abort(self, reason: str) -> None:
         """Stop the run: ramp down, wait for rest, disable; the run ends aborted with the
@@ -375,8 +281,8 @@ class Driver:
             self.abort_cycle = self.cycle
         self._finish("aborted", reason)
 
-    def tick(self, now_s: float = 0.0) -> list[can.Message]:
-        """Frames for the next cycle: the command, then SYNC."""
+    def tick(self) -> list[can.Message]:
+        """Frames for the next cycle: the command, then SYNC (an NMT reset first, once)."""
         if self.phase is Phase.DONE:
             return []
         self.cycle += 1
@@ -384,21 +290,19 @@ class Driver:
         if self.phase is Phase.DONE:
             return []
         enable = self.enabled
-        self._setpoint = quantise(self._setpoint if enable else 0.0)
-        if self.phase in _ENABLED:
+        self._setpoint = self.codec.quantise(self._setpoint if enable else 0.0)
+        if enable:
             self.motion.commanded_m += self._setpoint * self.profile.cycle_s
-        self.book.command(self.cycle, self._setpoint, enable)
         frames = [self.codec.command(self._setpoint, enable, self.cycle), self.codec.sync()]
         if self.cycle == 0 and self.reset_drive:
             frames.insert(0, self.codec.reset_node())
-        self.counters.sent += len(frames)
         return frames
 
-    def mark_sent(self, timestamp: float) -> None:
-        """When this cycle's command left: free-running drives' records are timed by it."""
-        self.book.sent_at[self.cycle] = timestamp
+    def sent(self, frame: can.Message) -> None:
+        """A frame of ``tick``'s has left, stamped with the time it did."""
+        self.recorder.sent(frame)
 
-    def on_frame(self, frame: can.Message, now_s: float = 0.0) -> None:
+    def on_frame(self, frame: can.Message) -> None:
         if frame.is_rx and self.codec.is_master_frame(frame):
             # Never our own (a bus does not hand a sender its frames back as received):
             # another master commands this bus. Both would command the drive.
@@ -408,53 +312,33 @@ class Driver:
                 "rig did not send"
             )
             return
-        event = self.codec.decode(frame)
-        if event is None:
-            return
-        self.counters.received += 1
-        if isinstance(event, Rejected):
-            self.counters.reject(event.value)
-        elif isinstance(event, Heartbeat):
-            self._on_heartbeat(event)
+        event, verdict = self.recorder.received(frame)
+        if isinstance(event, Heartbeat):
+            if event.nmt_state == self.codec.nmt_boot_up and self._armed:
+                self.abort("drive rebooted during the run (boot-up heartbeat)")
         elif isinstance(event, Emergency):
             if event.error_code != 0 and self._armed:
                 self.abort(f"drive emergency 0x{event.error_code:04X} (detail {event.detail})")
-        else:
-            self._on_feedback(event, frame.timestamp)
+        elif isinstance(event, Feedback) and verdict is not None:
+            if verdict != "counter":  # fresh, whatever cycle it echoes
+                self._measured, self._measured_cycle = event.velocity_m_s, self.cycle
+            if (
+                verdict in ("ok", "late")
+                and event.fault
+                and self.phase
+                not in (
+                    Phase.WAIT_DRIVE,
+                    Phase.ARM,
+                    Phase.DONE,
+                )
+            ):
+                self.abort("the drive reports a fault")
 
-    # -- events -------------------------------------------------------------------------
+    # -- the phases -----------------------------------------------------------------------
 
     @property
     def _armed(self) -> bool:
         return self.phase not in (Phase.WAIT_DRIVE, Phase.DONE)
-
-    def _on_heartbeat(self, hb: Heartbeat) -> None:
-        if hb.nmt_state == NMT_OPERATIONAL and self._rebooted:
-            self.drive_operational = True
-        elif hb.nmt_state == NMT_BOOT_UP:
-            self.drive_operational = False
-            if self._armed:
-                self.abort("drive rebooted during the run (boot-up heartbeat)")
-            self._rebooted = True
-
-    def _on_feedback(self, fb: Feedback, timestamp: float) -> None:
-        if self.phase is Phase.WAIT_DRIVE:
-            return  # a booting drive answers SYNC but has taken no command yet
-        verdict = self.book.add(fb, timestamp)
-        if verdict != "counter":  # fresh, whatever cycle it echoes
-            self._measured, self._measured_cycle = fb.velocity_m_s, self.cycle
-        if verdict == "duplicate":
-            self.counters.duplicate += 1
-            return
-        if verdict not in ("ok", "late"):
-            self.counters.reject(verdict)
-            return
-        if verdict == "late":
-            self.counters.late += 1
-        if fb.fault and self._armed and self.phase is not Phase.ARM:
-            self.abort("the drive reports a fault")
-
-    # -- the phases -----------------------------------------------------------------------
 
     def _enter(self, phase: Phase) -> None:
         self.phase = phase
@@ -466,11 +350,8 @@ class Driver:
         self._enter(_NEXT[self.phase])
 
     def _advance(self) -> None:
-        p = self.profile
         self._watch()
         if self.abort_reason is not None and self.phase in _STOPPING:
-            if self.phase in (Phase.HOLD_ZERO, Phase.RAMP_UP, Phase.HOLD):
-                self._end_record()
             target = _STOPPING[self.phase]
             if target is Phase.DONE:
                 self._finish("aborted", self.abort_reason)
@@ -479,23 +360,20 @@ class Driver:
         since = self.cycle - self._phase_cycle
         phase = self.phase
         if phase is Phase.WAIT_DRIVE:
-            if self.drive_operational:
+            if self.recorder.operational:
                 self._next()
             elif since >= self._boot_timeout_cycles:
                 self._finish(
                     "failed",
                     f"no operational heartbeat from node {self.codec.node_id} within "
-                    f"{self._boot_timeout_cycles * p.cycle_s:g} s",
+                    f"{self._boot_timeout_cycles * self.profile.cycle_s:g} s",
                 )
         elif phase is Phase.ARM:
-            if self._arm_cycle is None:
-                self._arm_cycle = self.cycle
             if since >= ARM_CYCLES:
                 self._next()
-                self._record_start = self.cycle
         elif phase is Phase.HOLD_ZERO:
             self._setpoint = 0.0
-            if since * p.cycle_s >= p.hold_before_s - 1e-9:
+            if since * self.profile.cycle_s >= self.profile.hold_before_s - 1e-9:
                 self._next()
                 self._ramp_cycle = self.cycle
                 self._ramp()
@@ -517,7 +395,9 @@ class Driver:
         that came in since the last cycle."""
         p = self.profile
         watching = self._armed and self.phase is not Phase.DISABLE
-        if watching and self.cycle - self.book.last_valid > self.watchdog_cycles:
+        armed_at = self.recorder.arm_cycle if self.recorder.arm_cycle is not None else self.cycle
+        last = max(self.recorder.book.last_valid, armed_at)  # counted from arming
+        if watching and self.cycle - last > self.watchdog_cycles:
             self.abort(
                 f"watchdog: no valid feedback for {self.watchdog_cycles} cycles "
                 f"({self.watchdog_cycles * p.cycle_s:g} s)"
@@ -574,25 +454,21 @@ class Driver:
         if held_s < p.min_record_s:
             return
         try:
-            verdict = self._settle.verdict()
-            if verdict:
+            if self._settle.verdict():
                 self._stop_holding()
                 return
             due = (self.cycle - self._phase_cycle) % self._settle_every == 0
             if due and not self._settle.busy:
-                self._settle.submit(*self.record())
+                self._settle.submit(self.recorder.record(until=self.cycle - 1))
                 if self._settle.verdict():
                     self._stop_holding()
         except Exception as exc:  # the check is identification code: any error stops the run
             self.abort(f"the settling check failed: {type(exc).__name__}: {one_line(exc)}")
-            self._end_record()
-            self._enter(Phase.RAMP_DOWN)
-            self._ramp_down()
+            self._stop_holding()
 
     def _stop_holding(self) -> None:
         if self.phase is Phase.HOLD:
             self._held_cycles = self.cycle - self._phase_cycle
-        self._end_record()
         self._enter(Phase.RAMP_DOWN)
         self._ramp_down()
 
@@ -607,7 +483,7 @@ class Driver:
         """Setpoint zero, still enabled, until the measured speed has stayed in the band."""
         p = self.profile
         self._setpoint = 0.0
-        v = self.last_velocity_m_s
+        v = self._measured
         self.motion.rest_velocity_m_s = v
         held = self.cycle - self._band_since
         if held >= self._rest_cycles and 2 * self._in_band >= self._rest_cycles:
@@ -634,10 +510,6 @@ class Driver:
             self.rest_problem = f"{problem}; disabled anyway"
             self._next()
 
-    def _end_record(self) -> None:
-        if self._record_start is not None and self._record_end is None:
-            self._record_end = self.cycle - 1
-
     def _finish_run(self) -> None:
         reasons = [r for r in (self.abort_reason, self._failure, self.rest_problem) if r]
         if self.abort_reason is not None or self.rest_problem is not None:
@@ -653,87 +525,11 @@ class Driver:
 
     # -- the record ------------------------------------------------------------------------
 
-    def record(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t, u, y) from the hold's start to the hold's end (or now), gaps interpolated."""
-        if self._record_start is None:
-            return np.empty(0), np.empty(0), np.empty(0)
-        end = self._record_end if self._record_end is not None else self.cycle - 1
-        if self.book.timestamped:
-            return build_timed_record(self.book, self._record_start, end)
-        return build_record(self.book, self._record_start, end, self.profile.cycle_s)
+    def record(self) -> RunRecord:
+        """The record so far (the span, once the ramp-down has begun)."""
+        return self.recorder.record()
 
     @property
     def lost(self) -> int:
         """Cycles since arming whose feedback never came (late arrivals are not lost)."""
-        if self._arm_cycle is None:
-            return 0
-        if self.book.timestamped:
-            return timed_gaps(self.book, self._arm_cycle, self.cycle - 1, self.profile.cycle_s)
-        return sum(1 for c in range(self._arm_cycle, self.cycle) if c not in self.book.feedback)
-
-    @property
-    def gaps(self) -> int:
-        if self._record_start is None:
-            return 0
-        end = self._record_end if self._record_end is not None else self.cycle - 1
-        if self.book.timestamped:
-            return timed_gaps(self.book, self._record_start, end, self.profile.cycle_s)
-        return sum(1 for c in range(self._record_start, end + 1) if c not in self.book.feedback)
-
-    @property
-    def record_cycles(self) -> int:
-        if self._record_start is None:
-            return 0
-        end = self._record_end if self._record_end is not None else self.cycle - 1
-        return max(end - self._record_start + 1, 0)
-
-
-def build_record(
-    book: Book, start: int, end: int, cycle_s: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The record of cycles ``start..end`` (module docstring), gaps interpolated."""
-    cycles = np.arange(start, end + 1)
-    if cycles.size == 0:
-        return np.empty(0), np.empty(0), np.empty(0)
-    sent = np.array([book.commands.get(int(c), np.nan) for c in cycles])
-    # At the end of each cycle; the record ends with its last cycle, so the last sample
-    # takes that cycle's command (what follows, e.g. the ramp-down, is not in the record).
-    u = 0.5 * (sent + np.concatenate((sent[1:], sent[-1:])))
-    y = np.array([fb.velocity_m_s if (fb := book.feedback.get(int(c))) else np.nan for c in cycles])
-    t = (cycles - start + 1) * cycle_s
-    known = np.isfinite(y)
-    if known.sum() >= 2 and not known.all():
-        y = np.interp(t, t[known], y[known])
-    return t, u, y
-
-
-def build_timed_record(
-    book: Book, start: int, end: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A free-running drive's record: its feedback at the bus timestamps, t from the start
-    of cycle ``start``; the input at those times read off the line through the command
-    staircase's step midpoints (by send time), as in the cycle-timed record."""
-    samples = book.window(start, end) if start in book.sent_at else []
-    if not samples:
-        return np.empty(0), np.empty(0), np.empty(0)
-    t0 = book.sent_at[start]
-    cycles = [c for c in range(start, end + 2) if c in book.sent_at]
-    edges = np.array([book.sent_at[c] for c in cycles])
-    values = np.array([book.commands[c] for c in cycles])
-    mids = 0.5 * (edges[:-1] + edges[1:]) if edges.size > 1 else edges
-    ts = np.array([ts for ts, _ in samples])
-    u = np.interp(ts, mids, values[: mids.size])
-    y = np.array([fb.velocity_m_s for _, fb in samples])
-    return ts - t0, u, y
-
-
-def timed_gaps(book: Book, start: int, end: int, cycle_s: float) -> int:
-    """Missing feedback of a free-running drive: silent stretches, in cycles."""
-    if start not in book.sent_at:
-        return 0
-    ts = np.array([t for t, _ in book.window(start, end)])
-    if ts.size < 2:
-        return end - start + 1
-    steps = np.diff(ts)
-    period = float(np.median(steps))
-    return int(np.sum(np.maximum(np.round(steps / max(period, 1e-9)) - 1, 0)))
+        return self.recorder.lost(until=self.cycle - 1)

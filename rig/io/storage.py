@@ -10,6 +10,7 @@ import io
 import json
 import math
 import os
+import re
 import tempfile
 import time
 from collections.abc import Iterator
@@ -19,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from rig.config import safe_name
 from rig.errors import RunRefusedError, StorageError, one_line
 
 LOCK_FILE = ".lock"
@@ -139,15 +139,6 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def write_record_csv(path: Path, t_s: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["t", "u", "y"])
-    for row in zip(t_s, u, y, strict=True):
-        w.writerow([f"{row[0]:.6f}", f"{row[1]:.10g}", f"{row[2]:.10g}"])
-    atomic_write_text(path, buf.getvalue())
-
-
 def write_table_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     buf = io.StringIO()
     if rows:
@@ -172,6 +163,12 @@ def new_campaign_dir(out: Path, name: str | None = None) -> Path:
     except OSError as exc:
         raise StorageError(f"cannot make a campaign folder in {out}: {one_line(exc)}") from exc
     raise StorageError(f"{out}: too many campaigns named {base}")
+
+
+def safe_name(text: str) -> str:
+    """A folder name from free text: letters, digits, '.', '-' and '_' only, never a path."""
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._")
+    return name[:80] or "run"
 
 
 def run_dir_name(index: int, line_speed_m_min: float) -> str:

@@ -16,9 +16,9 @@ import sys
 import threading
 from collections.abc import Callable, Iterator
 
-import numpy as np
+from rig.core.recorder import RunRecord
 
-Check = Callable[[np.ndarray, np.ndarray, np.ndarray], bool]
+Check = Callable[[RunRecord], bool]
 SWITCH_INTERVAL_S = 2e-4
 
 
@@ -33,8 +33,8 @@ class InlineCheck:
     def busy(self) -> bool:
         return False
 
-    def submit(self, t_s: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
-        self._verdict = bool(self._check(t_s, u, y))
+    def submit(self, record: RunRecord) -> None:
+        self._verdict = bool(self._check(record))
 
     def verdict(self) -> bool | None:
         verdict, self._verdict = self._verdict, None
@@ -51,7 +51,7 @@ class ThreadedCheck:
     def __init__(self, check: Check) -> None:
         self._check = check
         self._lock = threading.Lock()
-        self._job: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._job: RunRecord | None = None
         self._result: bool | BaseException | None = None
         self._busy = False
         self._wake = threading.Event()
@@ -63,12 +63,12 @@ class ThreadedCheck:
     def busy(self) -> bool:
         return self._busy
 
-    def submit(self, t_s: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
+    def submit(self, record: RunRecord) -> None:
         with self._lock:
             if self._busy:
                 raise RuntimeError("a settling check is already running")
             self._busy = True
-            self._job = (t_s, u, y)
+            self._job = record
         self._wake.set()
 
     def verdict(self) -> bool | None:
@@ -94,7 +94,7 @@ class ThreadedCheck:
             if job is None:
                 continue
             try:
-                result: bool | BaseException = bool(self._check(*job))
+                result: bool | BaseException = bool(self._check(job))
             except Exception as exc:  # handed to the driver, which stops the run
                 result = exc
             with self._lock:

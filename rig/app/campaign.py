@@ -1,6 +1,6 @@
 """A campaign: one ramp run per line speed, then the gain schedule over line speeds.
 
-On a virtual bus the plant named in the config runs in this process (``rig.embedded``); on
+On a virtual bus the plant named in the config runs in this process (``rig.app.embedded``); on
 any other bus the rig talks to whatever drive answers. Each run starts the simulated drive
 afresh (run k's seed, oil temperature and start position), as a bench would home the
 carriage between runs.
@@ -25,26 +25,28 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import can
-import numpy as np
 
-from plant_sim.tomlconfig import ConfigError, from_table
-from rig import signals
-from rig.config import BenchConfig
-from rig.driver import Driver, Outcome
-from rig.embedded import BusError, open_buses, travel_budget_m
+from ramprig_configs.contract import Contract
+from ramprig_configs.tomlconfig import ConfigError, from_table
+from rig.app.config import BenchConfig
+from rig.app.embedded import BusError, open_buses, travel_budget_m
+from rig.app.offline import identify_path
+from rig.app.run import RECORD_FILE, RESULT_FILE, RunResult, profile_for, run_one
+from rig.app.viz import CampaignRecording
+from rig.core.codec import RigCodec
+from rig.core.driver import Driver, Outcome
+from rig.core.recorder import RunRecord
 from rig.errors import RigError, RunRefusedError, StorageError, one_line
-from rig.loop import LocalDrive
-from rig.offline import identify_path
-from rig.protocol import RigCodec
-from rig.run import RECORD_FILE, RESULT_FILE, RunResult, profile_for, run_one
-from rig.storage import (
+from rig.io import signals
+from rig.io.loop import LocalDrive
+from rig.io.recordfile import read_run_record
+from rig.io.storage import (
     campaign_lock,
     new_campaign_dir,
     run_dir_name,
     write_json,
     write_table_csv,
 )
-from rig.viz import CampaignRecording
 
 SUMMARY_JSON, SUMMARY_CSV = "summary.json", "summary.csv"
 CAMPAIGN_FILE = "campaign.json"
@@ -98,14 +100,16 @@ def run_campaign(
     bench = dataclasses.replace(
         bench, campaign=dataclasses.replace(bench.campaign, line_speeds_m_min=tuple(speeds))
     )
-    travel = _check_profiles(bench)  # before any folder or frame
+    contract = Contract.load()
+    travel = _check_profiles(bench, contract)  # before any folder or frame
     hooks = Hooks(progress, on_run, on_cycle, spawn)
-    with signals.guarded(), open_buses(bench) as buses:
-        _refuse_if_bus_has_a_master(buses[0], bench)
+    with signals.guarded(), open_buses(bench, contract) as buses:
+        _refuse_if_bus_has_a_master(buses[0], bench, contract)
         folder = new_campaign_dir(out, name)
         with campaign_lock(folder):
             write_json(folder / CAMPAIGN_FILE, snapshot(bench))
-            return _run_speeds(bench, folder, travel, hooks, buses, {}, resuming=False)
+            return _run_speeds(bench, folder, travel, hooks, buses, contract, {},
+                               resuming=False)  # fmt: skip
 
 
 def resume_campaign(
@@ -121,7 +125,8 @@ def resume_campaign(
     runs as it would have. A finished run that cannot be read stops the resume before
     anything is touched, with its name."""
     bench = load_snapshot(folder)
-    travel = _check_profiles(bench)
+    contract = Contract.load()
+    travel = _check_profiles(bench, contract)
     hooks = Hooks(progress, on_run, on_cycle, spawn)
     with campaign_lock(folder):
         speeds = bench.campaign.line_speeds_m_min
@@ -130,16 +135,18 @@ def resume_campaign(
             for i, v in enumerate(speeds, start=1)
             if (folder / run_dir_name(i, v) / RESULT_FILE).exists()
         }  # every finished run readable, or a one-line error before anything changes
-        with signals.guarded(), open_buses(bench) as buses:
+        with signals.guarded(), open_buses(bench, contract) as buses:
             if len(finished) < len(speeds):
-                _refuse_if_bus_has_a_master(buses[0], bench)
-            return _run_speeds(bench, folder, travel, hooks, buses, finished, resuming=True)
+                _refuse_if_bus_has_a_master(buses[0], bench, contract)
+            return _run_speeds(bench, folder, travel, hooks, buses, contract, finished,
+                               resuming=True)  # fmt: skip
 
 
-def _check_profiles(bench: BenchConfig) -> float:
+def _check_profiles(bench: BenchConfig, contract: Contract) -> float:
     travel = travel_budget_m(bench)
+    codec = RigCodec(node_id=bench.campaign.node_id, contract=contract)
     for v in bench.campaign.line_speeds_m_min:
-        profile_for(bench.campaign, v, travel)
+        profile_for(bench.campaign, v, codec, travel)
     return travel
 
 
@@ -149,6 +156,7 @@ def _run_speeds(
     travel_m: float,
     hooks: Hooks,
     buses: tuple[can.BusABC, LocalDrive | None],
+    contract: Contract,
     finished: dict[int, RunResult],
     resuming: bool,
 ) -> CampaignResult:
@@ -178,8 +186,9 @@ def _run_speeds(
             else:
                 run_folder = folder / names[i - 1]
                 _set_aside(run_folder)
+                codec = RigCodec(node_id=bench.campaign.node_id, contract=contract)
                 run = run_one(bench, v, i, run_folder, bus, local=local, on_cycle=on_cycle,
-                              travel_m=travel_m)  # fmt: skip
+                              travel_m=travel_m, codec=codec)  # fmt: skip
                 show.done(run)
             result.runs.append(run)
             result.rows.append(summary_row(run, bench))
@@ -211,10 +220,10 @@ def _write_campaign_files(
         recording.close()
 
 
-def _refuse_if_bus_has_a_master(bus: can.BusABC, bench: BenchConfig) -> None:
+def _refuse_if_bus_has_a_master(bus: can.BusABC, bench: BenchConfig, contract: Contract) -> None:
     """Listen before the first command: SYNC, NMT or this node's commands from anyone else
     mean a second master would command the drive alongside this rig."""
-    codec = RigCodec(node_id=bench.campaign.node_id)
+    codec = RigCodec(node_id=bench.campaign.node_id, contract=contract)
     listen_s = bench.campaign.listen_s
     deadline = time.monotonic() + listen_s
     while (left := deadline - time.monotonic()) > 0:
@@ -285,12 +294,14 @@ def load_finished_run(run_folder: Path, index: int, v: float, bench: BenchConfig
         outcome = Outcome(str(doc["status"]), str(doc.get("reason", "")))
         if outcome.status not in ("ok", "failed", "aborted"):
             raise ValueError(f"status {outcome.status!r}")
-        record = _read_record(run_folder / RECORD_FILE, required=outcome.status == "ok")
+        csv = run_folder / RECORD_FILE
+        # An aborted run on a full disk may have no record.csv.
+        record = read_run_record(csv) if csv.exists() or outcome.status == "ok" else None
         result = None
         if outcome.status == "ok":
             # The exact online model, from the frames (record.csv is rounded to 10 digits).
             result, rec, _ = identify_path(run_folder, bench.campaign)
-            record = (rec.t_s, rec.u, rec.y)
+            record = rec.record
         frames = doc.get("frames", {})
         if not isinstance(frames, dict):
             raise ValueError("frames is not a table")
@@ -299,17 +310,8 @@ def load_finished_run(run_folder: Path, index: int, v: float, bench: BenchConfig
             f"{run_folder}: damaged finished run ({_what(exc)}); it is left as it is: move it "
             "aside to run that line speed again"
         ) from None
-    return RunResult(index, v, run_folder, outcome, result, record, frames, [])
-
-
-def _read_record(path: Path, required: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    empty = (np.empty(0), np.empty(0), np.empty(0))
-    if not path.exists() and not required:
-        return empty  # an aborted run on a full disk may have none
-    data = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
-    if not data.size:
-        return empty
-    return (np.atleast_1d(data["t"]), np.atleast_1d(data["u"]), np.atleast_1d(data["y"]))
+    return RunResult(index, v, run_folder, outcome, result, record or RunRecord.empty(),
+                     frames, [])  # fmt: skip
 
 
 def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
@@ -340,7 +342,7 @@ def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
         "T_eq_std_s": unc.t_eq_std_s if unc else None,
         "Td_std_s": unc.delay_std_s if unc else None,
     }
-    for i in range(bench.campaign.max_order + 1):
+    for i in range(bench.campaign.ident.max_order + 1):
         row[f"a{i}"] = model.a[i] if model and i < len(model.a) else None
     return row
 

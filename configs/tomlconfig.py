@@ -66,7 +66,14 @@ def from_table(cls: type[T], table: Mapping[str, Any], where: str = "") -> T:
                 raise ConfigError(f"{key}: missing")
             continue
         values[name] = _convert(hints[name], table[name], key, f.metadata)
-    return cls(**values)
+    try:
+        return cls(**values)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as exc:  # the dataclass's own checks, on the whole table
+        place = where or "config"
+        sep = " " if place.endswith(":") else ": "
+        raise ConfigError(f"{place}{sep}{' '.join(str(exc).split())}") from None
 
 
 def _convert(hint: Any, value: Any, key: str, meta: Mapping[str, Any]) -> Any:

@@ -1,8 +1,10 @@
-"""Records in CSV files: a header row, one sample per row, SI units."""
+"""Records in CSV files: a header row, one sample per row, SI units. The one reader and
+writer of them: ``rig identify FILE.csv``, a run's ``record.csv``, ``--resume``."""
 
 from __future__ import annotations
 
 import csv
+import io
 import stat
 from array import array
 from dataclasses import dataclass
@@ -11,7 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from ident import Record
+from rig.core.recorder import RunRecord
 from rig.errors import RecordFileError
+from rig.io.storage import atomic_write_text
+
+RUN_COLUMNS = ("t", "u", "y")
 
 
 @dataclass(frozen=True)
@@ -27,6 +33,23 @@ class CsvLayout:
     """With ``input_final``: the input is the analytic ramp, not read from the file."""
     input_final: float | None = None
     ramp_start_s: float = 0.0
+
+
+def write_run_record(path: Path, record: RunRecord) -> None:
+    """A run's record.csv: t to the microsecond, u and y to 10 significant digits."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(RUN_COLUMNS)
+    for t, u, y in zip(record.t_s, record.u, record.y, strict=True):
+        w.writerow([f"{t:.6f}", f"{u:.10g}", f"{y:.10g}"])
+    atomic_write_text(path, buf.getvalue())
+
+
+def read_run_record(path: Path) -> RunRecord:
+    """A run's record.csv as written by ``write_run_record``."""
+    columns = _read_columns(path)
+    t, u, y = (_column(path, columns, name, "a run's record.csv") for name in RUN_COLUMNS)
+    return RunRecord(t, u, y)
 
 
 def read_csv_record(path: Path, layout: CsvLayout) -> Record:

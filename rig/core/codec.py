@@ -1,26 +1,20 @@
-"""The rig's side of ``configs/drive.dbc``, from the DBC alone (never plant_sim's code).
+"""The rig's side of the CAN contract (``ramprig_configs.contract``), never plant_sim's code.
 
 The DBC is the contract: a real drive implements it without any of this project's code, so
-the rig reads it with cantools as an outside party would. Node-scoped ids move with the node
-id; E2E-protected messages (``E2EDataId``) carry an AUTOSAR profile 2 CRC and alive counter.
+the rig reads it with cantools as an outside party would, and takes every size, scale, range
+and protocol value from it. E2E-protected messages carry an AUTOSAR profile 2 CRC and an
+alive counter.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
-from pathlib import Path
-from typing import Any
 
 import can
-import cantools
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
-from rig.errors import RigError
-
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "configs" / "drive.dbc"
-SETPOINT_RESOLUTION_M_S = 1e-4
-NMT_RESET_NODE = 0x81
+from ramprig_configs.contract import Contract
 
 
 class Rejected(Enum):
@@ -58,54 +52,55 @@ class Emergency:
 Event = Feedback | Heartbeat | Emergency
 
 
-class DbcError(RigError):
-    """The DBC cannot be read or lacks what the rig needs."""
-
-
 class RigCodec:
-    def __init__(self, node_id: int = 1, dbc_path: Path = DEFAULT_DBC) -> None:
-        try:
-            self.db = cantools.database.load_file(str(dbc_path))
-            self._command = self.db.get_message_by_name("RigCommand")
-            self._feedback = self.db.get_message_by_name("DriveFeedback")
-            self._heartbeat = self.db.get_message_by_name("Heartbeat")
-            self._emergency = self.db.get_message_by_name("Emergency")
-            self._sync = self.db.get_message_by_name("SYNC")
-            self._nmt = self.db.get_message_by_name("NMT")
-        except (OSError, KeyError, cantools.database.UnsupportedDatabaseFormatError) as exc:
-            raise DbcError(f"{dbc_path}: not the drive's DBC: {exc}") from None
+    def __init__(self, node_id: int = 1, contract: Contract | None = None) -> None:
+        self.contract = contract if contract is not None else Contract.load()
+        c = self.contract
         self.node_id = node_id
-        self.command_id = self._scoped(self._command)
-        self.feedback_id = self._scoped(self._feedback)
-        self.heartbeat_id = self._scoped(self._heartbeat)
-        self.emergency_id = self._scoped(self._emergency)
-        self.sync_id = self._sync.frame_id
-        self.nmt_id = self._nmt.frame_id
+        self.command_id = c.frame_id("command", node_id)
+        self.feedback_id = c.frame_id("feedback", node_id)
+        self.heartbeat_id = c.frame_id("heartbeat", node_id)
+        self.emergency_id = c.frame_id("emergency", node_id)
+        self.sync_id = c.frame_id("sync", node_id)
+        self.nmt_id = c.frame_id("nmt", node_id)
+        self._command = c.message("command")
+        self._feedback = c.message("feedback")
+        self._heartbeat = c.message("heartbeat")
+        self._emergency = c.message("emergency")
+        self._nmt = c.message("nmt")
+        self._setpoint = c.field("command", "VelocitySetpoint")
+        self._command_counter_modulo = c.field("command", "AliveCounter").modulo
+        self.command_cycle_modulo = c.field("command", "Cycle").modulo
+        self.feedback_cycle_modulo = c.field("feedback", "Cycle").modulo
+        """Feedback echoes the command's cycle in this many values."""
+        self._reset = c.value("nmt", "Command", "ResetNode")
+        self.nmt_boot_up = c.value("heartbeat", "NmtState", "BootUp")
+        self.nmt_operational = c.value("heartbeat", "NmtState", "Operational")
         self._command_counter = 0
 
-    def _scoped(self, msg: Any) -> int:
-        attr = msg.dbc.attributes.get("NodeScoped")
-        return msg.frame_id + (self.node_id - 1 if attr is not None and attr.value else 0)
+    @property
+    def setpoint_resolution_m_s(self) -> float:
+        return self._setpoint.scale
 
-    @staticmethod
-    def _data_id(msg: Any) -> int:
-        return int(msg.dbc.attributes["E2EDataId"].value)
+    def quantise(self, setpoint_m_s: float) -> float:
+        """What the frame carries: the setpoint at the DBC's resolution."""
+        return self._setpoint.quantise(setpoint_m_s)
 
     # -- sending ------------------------------------------------------------------------
 
     def command(self, setpoint_m_s: float, enable: bool, cycle: int) -> can.Message:
-        self._command_counter = (self._command_counter + 1) % 16
+        self._command_counter = (self._command_counter + 1) % self._command_counter_modulo
         payload = self._command.encode(
             {
                 "CRC": 0,
                 "AliveCounter": self._command_counter,
                 "Enable": int(enable),
-                "VelocitySetpoint": quantise(setpoint_m_s),
-                "Cycle": cycle % 65536,
+                "VelocitySetpoint": self.quantise(setpoint_m_s),
+                "Cycle": cycle % self.command_cycle_modulo,
             },
             strict=True,
         )
-        data = bytes(apply_profile2_crc(payload, self._data_id(self._command)))
+        data = bytes(apply_profile2_crc(payload, self.contract.data_id("command")))
         return can.Message(arbitration_id=self.command_id, data=data, is_extended_id=False)
 
     def sync(self) -> can.Message:
@@ -113,7 +108,7 @@ class RigCodec:
 
     def reset_node(self) -> can.Message:
         """CANopen NMT reset node for our drive: it restarts as at power-on."""
-        data = self._nmt.encode({"Command": NMT_RESET_NODE, "NodeId": self.node_id})
+        data = self._nmt.encode({"Command": self._reset, "NodeId": self.node_id})
         return can.Message(arbitration_id=self.nmt_id, data=data, is_extended_id=False)
 
     def is_master_frame(self, frame: can.Message) -> bool:
@@ -126,9 +121,12 @@ class RigCodec:
 
     def is_reset(self, frame: can.Message) -> bool:
         """One of our NMT resets, read back from a log."""
-        if frame.arbitration_id != self.nmt_id or frame.is_extended_id or len(frame.data) != 2:
+        if frame.arbitration_id != self.nmt_id or frame.is_extended_id:
             return False
-        return frame.data[0] == NMT_RESET_NODE and frame.data[1] in (0, self.node_id)
+        if len(frame.data) != self._nmt.length:
+            return False
+        s = self._nmt.decode(bytes(frame.data), decode_choices=False)
+        return s["Command"] == self._reset and s["NodeId"] in (0, self.node_id)
 
     # -- receiving ----------------------------------------------------------------------
 
@@ -155,7 +153,7 @@ class RigCodec:
         if msg is self._emergency:
             s = msg.decode(data, decode_choices=False)
             return Emergency(int(s["ErrorCode"]), int(s["FaultDetail"]))
-        if not check_profile2_crc(data, self._data_id(msg)):
+        if not check_profile2_crc(data, self.contract.data_id("feedback")):
             return Rejected.CRC
         s = msg.decode(data, decode_choices=False)
         return Feedback(
@@ -175,13 +173,8 @@ class RigCodec:
             return None
         data = bytes(frame.data)
         if len(data) != self._command.length or not check_profile2_crc(
-            data, self._data_id(self._command)
+            data, self.contract.data_id("command")
         ):
             return None
         s = self._command.decode(data, decode_choices=False)
         return int(s["Cycle"]), float(s["VelocitySetpoint"]), bool(s["Enable"])
-
-
-def quantise(setpoint_m_s: float) -> float:
-    """What the frame carries: the setpoint at the DBC's 0.1 mm/s resolution."""
-    return round(setpoint_m_s / SETPOINT_RESOLUTION_M_S) * SETPOINT_RESOLUTION_M_S

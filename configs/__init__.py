@@ -1,0 +1,25 @@
+"""The files a bench is set up with, and their readers; installed as ``ramprig_configs``.
+
+``drive.dbc`` is the CAN contract between the rig and the drive, ``bench.toml`` the default
+bench, ``plant/*.toml`` the simulated drives. Neutral ground: ``rig`` and ``plant_sim`` both
+read these files through this package (``contract`` for the DBC, ``tomlconfig`` for TOML)
+and neither imports the other to do so. They are package data, so a plain ``pip install``
+or a wheel has them too, and ``rig campaign`` works from any folder.
+"""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from pathlib import Path
+
+DRIVE_DBC = "drive.dbc"
+BENCH_TOML = "bench.toml"
+DEFAULT_PLANT = "plant/flying_saw.toml"
+
+
+def path(name: str) -> Path:
+    """The bundled file ``name`` (e.g. ``"drive.dbc"``, ``"plant/flying_saw.toml"``)."""
+    found = Path(str(files(__name__).joinpath(name)))
+    if not found.is_file():
+        raise FileNotFoundError(f"{found}: not among ramprig's bundled configs")
+    return found

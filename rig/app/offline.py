@@ -1,0 +1,157 @@
+"""Re-identification from raw frames: a run folder, or any python-can log file.
+
+The log is replayed through the same ``Recorder`` the driver fed online: our frames (this
+node's commands, SYNC, NMT) as sent, everything else as received. So the record, its span
+and its verdict (too much feedback missing: not identified) are the ones the campaign had,
+and a run the campaign ended aborted is not identified here either. In a run folder,
+``result.json`` supplies the campaign settings (node id, cycle time, identification
+settings); for a bare log file they come from the bench config or the options. A log that
+ends in damage (a writer killed mid-frame) is read up to the damage, with a warning.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from ident import IdentResult
+from ramprig_configs.contract import Contract
+from ramprig_configs.tomlconfig import ConfigError, from_table
+from rig.app.config import LOG_SUFFIXES, CampaignConfig
+from rig.app.run import RESULT_FILE, identify_record
+from rig.core.codec import RigCodec
+from rig.core.recorder import Recorder, RunRecord
+from rig.errors import RigError, one_line
+
+
+class LogFileError(RigError):
+    """A log that cannot be read, or holds no usable run of the drive."""
+
+
+@dataclass
+class OfflineRecord:
+    source: Path
+    record: RunRecord
+    commands: int
+    feedback: int
+    damaged: str | None = None
+    """Why reading stopped early, when the log ends in damage (a killed writer)."""
+
+
+def find_log(folder: Path) -> Path:
+    logs = sorted(p for p in folder.glob("frames.*") if p.suffix in LOG_SUFFIXES)
+    if not logs:
+        raise LogFileError(f"{folder}: no frames.<{'|'.join(s[1:] for s in LOG_SUFFIXES)}> here")
+    return logs[0]
+
+
+def run_document(folder: Path) -> dict[str, Any] | None:
+    """The run's result.json, or None for a folder without one."""
+    path = folder / RESULT_FILE
+    if not path.exists():
+        return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(doc, dict):
+            raise ValueError("not a JSON object")
+        return doc
+    except (OSError, ValueError) as exc:
+        raise LogFileError(f"{path}: not a ramprig result file: {one_line(exc)}") from None
+
+
+def campaign_settings(folder: Path, doc: dict[str, Any]) -> CampaignConfig:
+    path = folder / RESULT_FILE
+    try:
+        table = _drop_none(dict(doc["config"]["campaign"]))
+        return from_table(CampaignConfig, table, f"{path}: config.campaign")
+    except (KeyError, TypeError) as exc:
+        raise LogFileError(f"{path}: not a ramprig result file: no {exc}") from None
+    except ConfigError as exc:
+        raise LogFileError(str(exc)) from None
+
+
+def _drop_none(table: Any) -> Any:
+    if isinstance(table, dict):
+        return {k: _drop_none(v) for k, v in table.items() if v is not None}
+    return table
+
+
+def read_frames(
+    path: Path, codec: RigCodec, cycle_s: float, timestamped: bool = False
+) -> tuple[OfflineRecord, Recorder]:
+    """The log replayed through a ``Recorder``: the record and the recorder's verdicts."""
+    if not path.exists():
+        raise LogFileError(f"{path}: no such file")
+    recorder = Recorder(codec, cycle_s, timestamped)
+    damaged = None
+    # python-can's parsers meet damaged files with assorted exception types (struct.error,
+    # BLFParseError, ValueError, ...): at the start it means "not readable", later "ends
+    # damaged" (what came before stands).
+    try:
+        reader = can.LogReader(str(path))
+    except Exception as exc:
+        raise LogFileError(f"{path}: cannot read as a CAN log: {one_line(exc)}") from None
+    try:
+        frames = iter(reader)
+        while True:
+            try:
+                frame = next(frames)
+            except StopIteration:
+                break
+            except Exception as exc:
+                damaged = one_line(exc)
+                break
+            if codec.is_master_frame(frame):
+                recorder.sent(frame)  # in a log of our run these are ours
+            else:
+                recorder.received(frame)
+    finally:
+        stop = getattr(reader, "stop", None)
+        if stop is not None:
+            stop()
+    book = recorder.book
+    record = recorder.record()
+    if not len(record):
+        what = "damaged or truncated" if damaged else "no ramp run"
+        raise LogFileError(
+            f"{path}: {what}: no ramp run of node {codec.node_id} in it ({len(book.commands)} "
+            f"commands, {len(book.feedback) + len(book.stream)} feedback frames)"
+        )
+    feedback = len(book.feedback) + len(book.stream)
+    return OfflineRecord(path, record, len(book.commands), feedback, damaged), recorder
+
+
+def identify_path(
+    path: Path,
+    fallback: CampaignConfig,
+    node_id: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    dbc: Path | None = None,
+) -> tuple[IdentResult, OfflineRecord, CampaignConfig]:
+    """Identify from a run folder or a log file; settings from the run, else ``fallback``,
+    then ``overrides`` (``ident.Settings`` fields)."""
+    if path.is_dir():
+        log = find_log(path)
+        doc = run_document(path)
+        cfg = campaign_settings(path, doc) if doc is not None else fallback
+        if doc is not None and doc.get("status") == "aborted":
+            raise LogFileError(
+                f"{path}: the campaign ended this run aborted ({doc.get('reason', '')}); it is "
+                "not identified (record.csv holds what was recorded)"
+            )
+    else:
+        log, cfg = path, fallback
+    if overrides:
+        cfg = dataclasses.replace(cfg, ident=dataclasses.replace(cfg.ident, **overrides))
+    node = node_id if node_id is not None else cfg.node_id
+    codec = RigCodec(node_id=node, contract=Contract.load(dbc))
+    rec, recorder = read_frames(log, codec, cfg.cycle_s, timestamped=cfg.clock == "free")
+    verdict = recorder.verdict()
+    if verdict is not None:
+        raise LogFileError(f"{log}: {verdict}")
+    return identify_record(rec.record, cfg), rec, cfg

@@ -1,0 +1,320 @@
+"""The record rule, sans-IO: the frames the rig sent and received, in order, make the record.
+
+One object, fed the same way online (the driver, frame by frame) and offline (``rig
+identify`` replaying a log), so both build the same record from the same frames and judge it
+by the same rules (h11's "same rules for both sides"):
+
+- Gating: after one of our NMT resets only the drive's heartbeats after its boot-up count;
+  feedback counts once the drive is operational and a command has been sent since.
+- Matching: commands by their Cycle field (unwrapped), feedback by the cycle it echoes;
+  stale counters, bad CRCs, wrong lengths and duplicates are counted and dropped.
+- The span: from the first enabled command to the last command before the setpoint first
+  steps back towards zero (the ramp-down, however it began: the hold settled, its limit
+  or the travel ran out, or the run was stopped).
+- The verdict: a record with more than ``MAX_GAP_SHARE`` of its feedback missing is not
+  identified.
+
+The record: sample j (j = 1, 2, ...) at t_j = j T after the span starts holds the velocity
+the drive measured at the end of cycle j - 1 and the input as the drive applied it. The
+drive holds each command for one cycle (a staircase); read as linear between samples, as
+``ident`` reads it, the staircase is the line through the midpoints of its steps, so the
+input at the boundary of cycles k and k + 1 is (c_k + c_(k+1)) / 2 of the commands c sent:
+exact along the ramp, and the first moment of the input exact everywhere. A free-running
+drive's feedback (``timestamped``) is kept at its bus timestamps instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from rig.core.codec import Event, Feedback, Heartbeat, Rejected, RigCodec
+
+MAX_GAP_SHARE = 0.1
+"""Records with more of their feedback missing than this are not identified."""
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """A run's record, end to end: what the rig identifies, stores, shows and replays."""
+
+    t_s: np.ndarray
+    """Seconds from the start of the span."""
+    u: np.ndarray
+    """The setpoint as the drive applied it, m/s."""
+    y: np.ndarray
+    """The velocity the drive measured, m/s (gaps interpolated)."""
+
+    @classmethod
+    def empty(cls) -> RunRecord:
+        return cls(np.empty(0), np.empty(0), np.empty(0))
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+
+@dataclass
+class FrameCounters:
+    sent: int = 0
+    received: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    late: int = 0
+    duplicate: int = 0
+    foreign_master: int = 0
+    """SYNC, NMT or command frames on the bus that this rig did not send."""
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+
+class Book:
+    """Commands sent and feedback accepted.
+
+    By cycle (lockstep, realtime): feedback is matched to the command cycle it echoes.
+    ``timestamped`` (free-running drives, which answer on their own period): every valid
+    feedback frame is kept with its bus timestamp, commands with the time they were sent.
+    """
+
+    def __init__(self, feedback_modulo: int, command_modulo: int, timestamped: bool) -> None:
+        self.timestamped = timestamped
+        self._feedback_modulo = feedback_modulo
+        self._command_modulo = command_modulo
+        self.commands: dict[int, float] = {}
+        self.enabled: dict[int, bool] = {}
+        self.sent_at: dict[int, float] = {}
+        self.feedback: dict[int, Feedback] = {}
+        self.stream: list[tuple[float, Feedback]] = []
+        self.order: list[int] = []
+        """Command cycles in the order they were sent."""
+        self.latest_command = -1
+        self.last_valid = -1
+        self._last_counter: int | None = None
+
+    def unwrap_command(self, echoed: int) -> int:
+        """The full cycle number of a command whose frame carries it modulo its field."""
+        if self.latest_command < 0:
+            return echoed
+        m = self._command_modulo
+        step = (echoed - self.latest_command) % m
+        return self.latest_command + step if step < m // 2 else self.latest_command - (m - step)
+
+    def command(self, cycle: int, setpoint_m_s: float, enable: bool, sent_at: float) -> None:
+        if cycle not in self.commands:
+            self.order.append(cycle)
+        self.commands[cycle] = setpoint_m_s
+        self.enabled[cycle] = enable
+        self.sent_at[cycle] = sent_at
+        self.latest_command = max(self.latest_command, cycle)
+
+    def unwrap(self, echoed: int) -> int | None:
+        """The full cycle number for the feedback's echo, among the cycles already
+        commanded (a window of the echo's modulo: later feedback is useless)."""
+        if self.latest_command < 0:
+            return None
+        candidate = self.latest_command - ((self.latest_command - echoed) % self._feedback_modulo)
+        return candidate if candidate >= 0 and candidate in self.commands else None
+
+    def add(self, fb: Feedback, timestamp: float) -> str:
+        """'ok', 'late' (kept) or why it is not used: 'counter', 'cycle', 'duplicate'."""
+        if fb.counter == self._last_counter:
+            return "counter"  # stale: the same alive counter again
+        self._last_counter = fb.counter
+        if self.timestamped:
+            self.stream.append((timestamp, fb))
+            self.last_valid = self.latest_command
+            return "ok"
+        cycle = self.unwrap(fb.cycle)
+        if cycle is None:
+            return "cycle"
+        if cycle in self.feedback:
+            return "duplicate"
+        self.feedback[cycle] = fb
+        self.last_valid = max(self.last_valid, cycle)
+        return "late" if cycle < self.latest_command else "ok"
+
+    def window(self, start: int, end: int) -> list[tuple[float, Feedback]]:
+        """Timestamped feedback from the start of cycle ``start`` to the end of ``end``."""
+        t0 = self.sent_at[start]
+        t1 = self.sent_at.get(end + 1, np.inf)
+        return [(ts, fb) for ts, fb in self.stream if t0 < ts <= t1]
+
+
+class Recorder:
+    def __init__(self, codec: RigCodec, cycle_s: float, timestamped: bool = False) -> None:
+        self.codec = codec
+        self.cycle_s = cycle_s
+        self.book = Book(codec.feedback_cycle_modulo, codec.command_cycle_modulo, timestamped)
+        self.counters = FrameCounters()
+        self.operational = False
+        """The drive's last heartbeat said operational (after its boot-up, if we reset it)."""
+        self.arm_cycle: int | None = None
+        """The first command cycle after the drive was operational: feedback counts from it."""
+        self._booted = True
+
+    # -- fed ---------------------------------------------------------------------------
+
+    def sent(self, frame: can.Message) -> None:
+        """A frame this rig sent (online: just after it left; offline: read from the log)."""
+        self.counters.sent += 1
+        codec = self.codec
+        if codec.is_reset(frame):
+            self._booted = False
+            self.operational = False
+            return
+        cmd = codec.decode_command(frame)
+        if cmd is None:
+            return
+        echoed, setpoint, enable = cmd
+        cycle = self.book.unwrap_command(echoed)
+        self.book.command(cycle, setpoint, enable, frame.timestamp)
+        if self.operational and self.arm_cycle is None:
+            self.arm_cycle = cycle
+
+    def received(self, frame: can.Message) -> tuple[Event | Rejected | None, str | None]:
+        """A frame from the bus: its event (or why it was rejected) and, for feedback, the
+        book's verdict ('ok', 'late', or why it was not used; None before arming)."""
+        event = self.codec.decode(frame)
+        if event is None:
+            return None, None
+        self.counters.received += 1
+        if isinstance(event, Rejected):
+            self.counters.reject(event.value)
+            return event, None
+        if isinstance(event, Heartbeat):
+            if event.nmt_state == self.codec.nmt_boot_up:
+                self._booted = True
+                self.operational = False
+            elif event.nmt_state == self.codec.nmt_operational and self._booted:
+                self.operational = True
+            return event, None
+        if not isinstance(event, Feedback) or self.arm_cycle is None:
+            return event, None  # a booting drive answers SYNC but has taken no command yet
+        verdict = self.book.add(event, frame.timestamp)
+        if verdict == "duplicate":
+            self.counters.duplicate += 1
+        elif verdict == "late":
+            self.counters.late += 1
+        elif verdict != "ok":
+            self.counters.reject(verdict)
+        return event, verdict
+
+    # -- read --------------------------------------------------------------------------
+
+    def span(self) -> tuple[int, int] | None:
+        """First enabled command to the last before the setpoint first steps back; None
+        when no ramp was commanded."""
+        book = self.book
+        enabled = [c for c in book.order if book.enabled[c]]
+        if not enabled:
+            return None
+        peak, end = 0.0, None
+        for c in enabled:
+            level = abs(book.commands[c])
+            if level < peak:
+                break
+            peak, end = level, c
+        if peak == 0 or end is None:
+            return None
+        return enabled[0], end
+
+    def record(self, until: int | None = None) -> RunRecord:
+        """The record of the span (or, while the run goes, from its start up to ``until``)."""
+        span = self.span()
+        book = self.book
+        if until is not None:
+            first = next((c for c in book.order if book.enabled[c]), None)
+            if first is None or until < first:
+                return RunRecord.empty()
+            span = (first, until)
+        if span is None:
+            return RunRecord.empty()
+        start, end = span
+        if book.timestamped:
+            return _timed_record(book, start, end)
+        return _cycle_record(book, start, end, self.cycle_s)
+
+    @property
+    def record_cycles(self) -> int:
+        span = self.span()
+        return 0 if span is None else span[1] - span[0] + 1
+
+    def gaps(self, until: int | None = None) -> int:
+        """Missing feedback samples in the span (or its start to ``until``)."""
+        span = self.span() if until is None else self._open_span(until)
+        if span is None:
+            return 0
+        return self._missing(*span)
+
+    def lost(self, until: int) -> int:
+        """Cycles since arming whose feedback never came (late arrivals are not lost)."""
+        if self.arm_cycle is None or until < self.arm_cycle:
+            return 0
+        return self._missing(self.arm_cycle, until)
+
+    def verdict(self) -> str | None:
+        """Why the record must not be identified, or None."""
+        n, missing = self.record_cycles, self.gaps()
+        if n and missing > MAX_GAP_SHARE * n:
+            return (
+                f"{missing} of {n} feedback samples missing (more than "
+                f"{100 * MAX_GAP_SHARE:g}%): not identified"
+            )
+        return None
+
+    def _open_span(self, until: int) -> tuple[int, int] | None:
+        first = next((c for c in self.book.order if self.book.enabled[c]), None)
+        return None if first is None or until < first else (first, until)
+
+    def _missing(self, start: int, end: int) -> int:
+        book = self.book
+        if book.timestamped:
+            return _timed_gaps(book, start, end, self.cycle_s)
+        return sum(1 for c in range(start, end + 1) if c not in book.feedback)
+
+
+def _cycle_record(book: Book, start: int, end: int, cycle_s: float) -> RunRecord:
+    cycles = np.arange(start, end + 1)
+    if cycles.size == 0:
+        return RunRecord.empty()
+    sent = np.array([book.commands.get(int(c), np.nan) for c in cycles])
+    # At the end of each cycle; the record ends with its last cycle, so the last sample
+    # takes that cycle's command (what follows, e.g. the ramp-down, is not in the record).
+    u = 0.5 * (sent + np.concatenate((sent[1:], sent[-1:])))
+    y = np.array([fb.velocity_m_s if (fb := book.feedback.get(int(c))) else np.nan for c in cycles])
+    t = (cycles - start + 1) * cycle_s
+    known = np.isfinite(y)
+    if known.sum() >= 2 and not known.all():
+        y = np.interp(t, t[known], y[known])
+    return RunRecord(t, u, y)
+
+
+def _timed_record(book: Book, start: int, end: int) -> RunRecord:
+    """A free-running drive's record: its feedback at the bus timestamps, t from the start
+    of cycle ``start``; the input at those times read off the line through the command
+    staircase's step midpoints (by send time), as in the cycle-timed record."""
+    samples = book.window(start, end) if start in book.sent_at else []
+    if not samples:
+        return RunRecord.empty()
+    t0 = book.sent_at[start]
+    cycles = [c for c in range(start, end + 2) if c in book.sent_at]
+    edges = np.array([book.sent_at[c] for c in cycles])
+    values = np.array([book.commands[c] for c in cycles])
+    mids = 0.5 * (edges[:-1] + edges[1:]) if edges.size > 1 else edges
+    ts = np.array([ts for ts, _ in samples])
+    u = np.interp(ts, mids, values[: mids.size])
+    y = np.array([fb.velocity_m_s for _, fb in samples])
+    return RunRecord(ts - t0, u, y)
+
+
+def _timed_gaps(book: Book, start: int, end: int, cycle_s: float) -> int:
+    """Missing feedback of a free-running drive: silent stretches, in cycles."""
+    if start not in book.sent_at:
+        return 0
+    ts = np.array([t for t, _ in book.window(start, end)])
+    if ts.size < 2:
+        return end - start + 1
+    steps = np.diff(ts)
+    period = float(np.median(steps))
+    return int(np.sum(np.maximum(np.round(steps / max(period, 1e-9)) - 1, 0)))
