@@ -16,11 +16,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+from ramprig_configs.errors import ConfigError, one_line
+
 T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    """A config value is missing, unknown, of the wrong type or out of range; names the key."""
 
 
 def bounded(
@@ -73,7 +71,7 @@ def from_table(cls: type[T], table: Mapping[str, Any], where: str = "") -> T:
     except (ValueError, TypeError) as exc:  # the dataclass's own checks, on the whole table
         place = where or "config"
         sep = " " if place.endswith(":") else ": "
-        raise ConfigError(f"{place}{sep}{' '.join(str(exc).split())}") from None
+        raise ConfigError(f"{place}{sep}{one_line(exc)}") from None
 
 
 def _convert(hint: Any, value: Any, key: str, meta: Mapping[str, Any]) -> Any:

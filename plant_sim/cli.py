@@ -19,6 +19,7 @@ from plant_sim.config import config_from_table, load_config
 from plant_sim.node import DriveNode
 from plant_sim.plant import Plant
 from plant_sim.runner import serve, status_line
+from ramprig_configs.errors import ConfigError, one_line
 
 DEFAULT_PLANT = Path(__file__).resolve().parent.parent / "configs" / "plant" / "flying_saw.toml"
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
@@ -123,14 +124,14 @@ def open_bus(args: argparse.Namespace) -> can.BusABC:
         return can.Bus(**kwargs)
     except can.CanInterfaceNotImplementedError as exc:
         if "interface" not in kwargs and '"None"' in str(exc):
-            raise OSError(
+            raise ConfigError(
                 "no CAN interface given: pass --interface (e.g. socketcan, virtual) or set "
                 "CAN_INTERFACE or a python-can config file"
             ) from None
-        raise OSError(f"cannot open the CAN bus ({_describe(kwargs)}): {exc}") from None
-    except (can.CanError, ValueError, OSError, ImportError) as exc:
-        text = " ".join(str(exc).split()) or type(exc).__name__
-        raise OSError(f"cannot open the CAN bus ({_describe(kwargs)}): {text}") from None
+        raise ConfigError(f"cannot open the CAN bus ({_describe(kwargs)}): {exc}") from None
+    except (can.CanError, ValueError, TypeError, OSError, ImportError) as exc:
+        text = one_line(exc)
+        raise ConfigError(f"cannot open the CAN bus ({_describe(kwargs)}): {text}") from None
 
 
 def _describe(kwargs: dict) -> str:
@@ -177,7 +178,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         if args.debug:
             raise
-        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        print(f"error: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED

@@ -6,6 +6,8 @@ by another rig). ``StorageError`` (exit 1): a file the rig must write cannot be 
 full disk); the drive was brought to rest first.
 """
 
+from ramprig_configs.errors import ConfigError, one_line
+
 EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
@@ -31,6 +33,14 @@ class StorageError(RigError):
     exit_code = EXIT_RUN_FAILED
 
 
-def one_line(exc: BaseException) -> str:
-    """An exception's text on one line, or its type's name when it has none."""
-    return " ".join(str(exc).split()) or type(exc).__name__
+__all__ = [
+    "EXIT_BAD_INPUT",
+    "EXIT_OK",
+    "EXIT_RUN_FAILED",
+    "ConfigError",
+    "RecordFileError",
+    "RigError",
+    "RunRefusedError",
+    "StorageError",
+    "one_line",
+]

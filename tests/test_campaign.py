@@ -184,6 +184,7 @@ def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path) -> None:
     cfg = bench(linear_plant(tmp_path, (1.0, 0.2, 0.01)), line_speeds_m_min=(30.0, 60.0))
     cycles = itertools.count()
     last: list[Driver] = []
+    before = signal.getsignal(signal.SIGINT)
 
     def interrupt(driver: Driver) -> None:
         last[:] = [driver]
@@ -201,7 +202,7 @@ def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path) -> None:
     assert [r["status"] for r in summary] == ["aborted"]  # and the second run never started
     doc = json.loads((folder / "01_30mpm" / "result.json").read_text())
     assert doc["status"] == "aborted" and doc["stopped_by"] == "SIGINT"
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    assert signal.getsignal(signal.SIGINT) is before  # put back
 
 
 def test_realtime_clock_on_the_virtual_bus(tmp_path: Path) -> None:

@@ -187,3 +187,11 @@ def load_bench(path: str | Path | None = None) -> BenchConfig:
         text = str(exc)
         raise ConfigError(text if text.startswith(str(source)) else f"{source}: {text}") from None
     return dataclasses.replace(cfg, source=source)
+
+
+def table_from_json(table: Any) -> Any:
+    """A config table read back from JSON: the nulls of unset keys dropped, so it passes
+    the same checks as the TOML it came from."""
+    if isinstance(table, dict):
+        return {k: table_from_json(v) for k, v in table.items() if v is not None}
+    return table

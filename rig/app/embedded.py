@@ -15,12 +15,16 @@ from collections.abc import Iterator
 import can
 
 from plant_sim import Plant, load_config
+from plant_sim import cli as drive_cli
 from plant_sim.node import DriveNode
 from plant_sim.protocol import Codec
 from ramprig_configs.contract import Contract
 from rig.app.config import BenchConfig, ConfigError
 from rig.errors import RigError, one_line
 from rig.io.loop import LocalDrive
+
+__all__ = ["BusError", "drive_cli", "open_buses", "travel_budget_m"]
+"""``drive_cli``: the simulated drive's own command line, which ``rig sim`` is."""
 
 
 class BusError(RigError):
@@ -54,7 +58,7 @@ def open_buses(
     kwargs = bench.bus.bus_kwargs()
     try:
         bus = can.Bus(**kwargs)
-    except (can.CanError, ValueError, OSError, ImportError) as exc:
+    except (can.CanError, ValueError, TypeError, OSError, ImportError) as exc:
         what = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
         raise BusError(f"cannot open the CAN bus ({what}): {one_line(exc)}") from None
     drive_bus = None

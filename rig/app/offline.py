@@ -22,8 +22,9 @@ import can
 from ident import IdentResult
 from ramprig_configs.contract import Contract
 from ramprig_configs.tomlconfig import ConfigError, from_table
-from rig.app.config import LOG_SUFFIXES, CampaignConfig
-from rig.app.run import RESULT_FILE, identify_record
+from rig.app.config import LOG_SUFFIXES, CampaignConfig, table_from_json
+from rig.app.run import identify_record
+from rig.app.runfiles import RESULT_FILE
 from rig.core.codec import RigCodec
 from rig.core.recorder import Recorder, RunRecord
 from rig.errors import RigError, one_line
@@ -67,18 +68,12 @@ def run_document(folder: Path) -> dict[str, Any] | None:
 def campaign_settings(folder: Path, doc: dict[str, Any]) -> CampaignConfig:
     path = folder / RESULT_FILE
     try:
-        table = _drop_none(dict(doc["config"]["campaign"]))
+        table = table_from_json(dict(doc["config"]["campaign"]))
         return from_table(CampaignConfig, table, f"{path}: config.campaign")
     except (KeyError, TypeError) as exc:
         raise LogFileError(f"{path}: not a ramprig result file: no {exc}") from None
     except ConfigError as exc:
         raise LogFileError(str(exc)) from None
-
-
-def _drop_none(table: Any) -> Any:
-    if isinstance(table, dict):
-        return {k: _drop_none(v) for k, v in table.items() if v is not None}
-    return table
 
 
 def read_frames(

@@ -1,8 +1,14 @@
-"""Human-readable text for identification results: a short table and the order ladder."""
+"""Every text a person reads: an identification result with its ladder, the campaign's
+gain schedule, and the live progress line of a campaign."""
 
 from __future__ import annotations
 
+import contextlib
+from typing import Any, TextIO
+
 from ident import IdentResult
+from rig.app.run import RunResult
+from rig.core.driver import Driver
 
 
 def _num(v: float | None, digits: int = 4) -> str:
@@ -77,3 +83,96 @@ def format_result(result: IdentResult, source: str) -> str:
     for w in result.warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines) + "\n"
+
+
+def format_summary(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
+    head = (
+        f"{'v_line m/min':>12} {'status':<8} {'n':>2} {'K':>7} {'wn rad/s':>15} "
+        f"{'zeta':>13} {'Td ms':>6} {'T_eq s':>7} {'fit %':>6} {'dL mm':>7}"
+    )
+    lines = [head]
+    for r in rows:
+        if r["order"] is None:
+            lines.append(f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['reason']}")
+            continue
+        wn = _pm_fixed(r["wn_rad_s"], r.get("wn_std_rad_s"), 3)
+        zeta = _pm_fixed(r["zeta"], r.get("zeta_std"), 3)
+        td = "-" if not r.get("Td_s") else f"{1e3 * r['Td_s']:.1f}"
+        lines.append(
+            f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['order']:>2} {r['K']:>7.4f} "
+            f"{wn:>15} {zeta:>13} {td:>6} {r['T_eq_s']:>7.4f} {r['fit_percent']:>6.2f} "
+            f"{r['dL_mm']:>7.2f}"
+        )
+    lines.append(
+        f"+-: 95% intervals. T_eq = a_1/a_0 + Td. dL: cut-length error v_line (T_eq - "
+        f"T_eq_design), T_eq_design {design_t_eq_s:.4f} s"
+    )
+    return "\n".join(lines)
+
+
+def _pm_fixed(value: float | None, std: float | None, digits: int) -> str:
+    """value +- 1.96 std (the 95% interval), or the value alone."""
+    if value is None:
+        return "-"
+    if std is None:
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f}+-{1.96 * std:.{digits}f}"
+
+
+class Progress:
+    """One line per run that updates while the run goes: phase, time, setpoint, velocity.
+
+    A terminal that goes away (SIGHUP, a closed pipe) silences it; it never stops a run."""
+
+    def __init__(self, stream: TextIO | None, total: int) -> None:
+        self.stream = stream
+        self.total = total
+        self.live = stream is not None and _isatty(stream)
+        self._count = 0
+        self._label = ""
+
+    def start(self, index: int, v: float) -> None:
+        self._label = f"run {index}/{self.total} at {v:g} m/min"
+        self._count = 0
+
+    def cycle(self, driver: Driver) -> None:
+        self._count += 1
+        if not self.live or self._count % 40:
+            return
+        t = driver.cycle * driver.profile.cycle_s
+        fb = driver.last_velocity_m_s
+        v = "-" if fb is None else f"{fb:+.4f}"
+        self._print(
+            f"\r{self._label}: {driver.phase.value:<13} t {t:7.2f} s  "
+            f"setpoint {driver.setpoint_m_s:+.4f}  v {v} m/s ",
+            end="",
+        )
+
+    def kept(self, run: RunResult) -> None:
+        self._print(f"{self._label}: {run.outcome.status}, kept from before")
+
+    def done(self, run: RunResult) -> None:
+        if self.live:
+            self._print("\r\033[K", end="")
+        model = run.ident.model if run.ident else None
+        what = (
+            f"order {model.order}, wn {model.wn_rad_s:.3f} rad/s, zeta {model.zeta:.3f}"
+            if model and model.wn_rad_s is not None
+            else (f"order {model.order}" if model else run.outcome.reason)
+        )
+        self._print(f"{self._label}: {run.outcome.status} ({what}) -> {run.folder}")
+
+    def _print(self, text: str, end: str = "\n") -> None:
+        if self.stream is None:
+            return
+        try:
+            print(text, end=end, file=self.stream, flush=True)
+        except (OSError, ValueError):
+            self.stream = None
+            self.live = False
+
+
+def _isatty(stream: TextIO) -> bool:
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        return stream.isatty()
+    return False

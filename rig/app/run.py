@@ -25,11 +25,11 @@ from pathlib import Path
 from typing import Any
 
 import can
-import numpy as np
 
 import ident
 from ident import IdentError, IdentResult
 from rig.app.config import BenchConfig, CampaignConfig
+from rig.app.runfiles import RESERVE_FILE, result_bytes, write_run_files
 from rig.core.codec import RigCodec
 from rig.core.driver import DISABLE_CYCLES, Driver, Outcome, Profile
 from rig.core.recorder import RunRecord
@@ -46,13 +46,9 @@ from rig.io.loop import (
     SendError,
     send_frames,
 )
-from rig.io.recordfile import write_run_record
 from rig.io.settle import InlineCheck, ThreadedCheck, worker_switch_interval
-from rig.io.storage import Reserve, to_json, versions, write_json
+from rig.io.storage import Reserve
 
-RECORD_FILE, RESULT_FILE, RESERVE_FILE = "record.csv", "result.json", ".reserve"
-RECORD_CSV_BYTES_PER_ROW = 32
-RESULT_JSON_BYTES = 64 * 1024
 MAX_ERRORS_KEPT = 20
 
 
@@ -135,7 +131,7 @@ def run_one(
     except OSError as exc:
         raise StorageError(f"cannot start the run in {folder}: {one_line(exc)}") from exc
     try:
-        reserve = Reserve(folder / RESERVE_FILE, _result_bytes(profile))  # no space, no run
+        reserve = Reserve(folder / RESERVE_FILE, result_bytes(profile))  # no space, no run
     except StorageError:
         with contextlib.suppress(OSError):
             folder.rmdir()  # nothing happened: no empty run folder to mislead a --resume
@@ -254,12 +250,6 @@ def _conclude(
                      loop.periods_s, stopped_by, halt, errors)  # fmt: skip
 
 
-def _result_bytes(profile: Profile) -> int:
-    """Room for the longest record.csv this profile can give, and for result.json."""
-    cycles = (profile.hold_before_s + profile.ramp_time_s + profile.max_record_s) / profile.cycle_s
-    return int(RECORD_CSV_BYTES_PER_ROW * (cycles + 10)) + RESULT_JSON_BYTES
-
-
 def drive(
     driver: Driver,
     loop: Loop,
@@ -342,69 +332,3 @@ def _identify(
     except Exception as exc:  # a bug in identification must not lose the run's files
         return Outcome("failed", f"identification: internal error {type(exc).__name__}: "
                        f"{one_line(exc)}"), None  # fmt: skip
-
-
-def write_run_files(run: RunResult, bench: BenchConfig, profile: Profile, driver: Driver) -> None:
-    """record.csv, then result.json (its presence marks the run finished for --resume).
-
-    A file that cannot be written makes the run aborted, the campaign stops after it, and
-    a short result.json is still tried so that the reason survives if any byte can."""
-    problems = []
-    try:
-        write_run_record(run.folder / RECORD_FILE, run.record)
-    except StorageError as exc:
-        problems.append(str(exc))
-    if problems:
-        _storage_failed(run, problems[0])
-    doc = result_document(run, bench, profile, driver)
-    try:
-        write_json(run.folder / RESULT_FILE, doc)
-        return
-    except StorageError as exc:
-        problems.append(str(exc))
-    _storage_failed(run, problems[-1])
-    short = {k: doc[k] for k in ("status", "reason", "run", "line_speed_m_min")}
-    short["reason"] = run.outcome.reason
-    short["status"] = run.outcome.status
-    try:
-        write_json(run.folder / RESULT_FILE, short)
-    except StorageError:
-        with contextlib.suppress(OSError):  # the last resort: the bytes that fit
-            (run.folder / RESULT_FILE).write_text(to_json(short, indent=None))
-
-
-def _storage_failed(run: RunResult, problem: str) -> None:
-    reason = f"{run.outcome.reason}; {problem}" if run.outcome.reason else problem
-    run.outcome = Outcome("aborted", reason)
-    run.halt = run.halt or problem
-
-
-def result_document(
-    run: RunResult, bench: BenchConfig, profile: Profile, driver: Driver
-) -> dict[str, Any]:
-    doc: dict[str, Any] = {
-        "status": run.outcome.status,
-        "reason": run.outcome.reason,
-        "run": run.index,
-        "line_speed_m_min": run.line_speed_m_min,
-        "setpoint_m_s": run.setpoint_m_s,
-        "profile": dataclasses.asdict(profile),
-        "frames": run.counters,
-        "motion": dataclasses.asdict(driver.motion),
-        "errors": run.errors,
-        "stopped_by": None if run.stopped_by is None else signals.name(run.stopped_by),
-        "config": {
-            "bus": dataclasses.asdict(bench.bus),
-            "plant": str(bench.plant_path) if bench.embedded else None,
-            "campaign": dataclasses.asdict(bench.campaign),
-        },
-        "versions": versions(),
-    }
-    if run.periods_s:
-        dev = np.abs(np.asarray(run.periods_s) - profile.cycle_s)
-        doc["cycle_period_deviation_s"] = {
-            "p50": float(np.percentile(dev, 50)),
-            "p99": float(np.percentile(dev, 99)),
-        }
-    doc["identification"] = run.ident.as_dict() if run.ident is not None else None
-    return doc

@@ -16,7 +16,7 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from rig.errors import EXIT_BAD_INPUT, EXIT_RUN_FAILED, RigError, one_line
+from rig.errors import EXIT_BAD_INPUT, EXIT_RUN_FAILED, ConfigError, RigError, one_line
 from rig.io import signals
 
 
@@ -41,8 +41,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _user_errors() -> tuple[type[Exception], ...]:
+    """Errors about inputs (evaluated only when one is raised: ``ident`` imports scipy)."""
+    from ident.errors import IdentError
+
+    return (RigError, ConfigError, IdentError)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    signals.install()
+    with signals.installed():
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     debug = "--debug" in (sys.argv[1:] if argv is None else argv)
     try:
         parser = build_parser()
@@ -51,7 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except SystemExit as exc:  # --help, or a usage error already printed as one line
             return int(exc.code or 0)
         return int(args.func(args))
-    except KeyboardInterrupt as exc:  # signals.Interrupted, or a Ctrl-C before install()
+    except KeyboardInterrupt as exc:  # signals.Interrupted, or a Ctrl-C before installed()
         if debug:
             raise
         signum = getattr(exc, "signum", signal.SIGINT)
@@ -60,16 +71,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return signals.exit_code(signum)
-    except RigError as exc:
+    except _user_errors() as exc:  # what the user can change
         if debug:
             raise
         print(f"error: {one_line(exc)}", file=sys.stderr)
-        return exc.exit_code
-    except (ValueError, OSError) as exc:  # ident's errors, ConfigError, a bus or file refused
-        if debug:
-            raise
-        print(f"error: {one_line(exc)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return exc.exit_code if isinstance(exc, RigError) else EXIT_BAD_INPUT
     except Exception as exc:  # a bug: still one line, and what to run to see more
         if debug:
             raise

@@ -89,7 +89,8 @@ def _bench(args: argparse.Namespace) -> BenchConfig:
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
-    from rig.app.campaign import load_snapshot, resume_campaign
+    from rig.app.campaign import resume_campaign
+    from rig.app.resume import load_snapshot
 
     if args.resume is not None:
         given = [
@@ -134,7 +135,7 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
 
 
 def _report(result: CampaignResult, bench: BenchConfig) -> int:
-    from rig.app.campaign import format_summary
+    from rig.app.report import format_summary
 
     print(format_summary(result.rows, bench.campaign.design_t_eq_s))
     print(f"campaign folder: {result.folder}")

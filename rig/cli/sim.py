@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from plant_sim import cli as plant_cli
+from rig.app.embedded import drive_cli
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sim",
         help="run the simulated drive on a CAN bus until Ctrl-C",
-        description=plant_cli.__doc__.splitlines()[0] if plant_cli.__doc__ else None,
+        description=drive_cli.__doc__.splitlines()[0] if drive_cli.__doc__ else None,
     )
-    plant_cli.add_arguments(p)
-    p.set_defaults(func=plant_cli.run)
+    drive_cli.add_arguments(p)
+    p.set_defaults(func=drive_cli.run)

@@ -14,6 +14,8 @@ from typing import Any
 
 import can
 
+from rig.errors import one_line
+
 FLUSH_EVERY = 40
 BLF_CONTAINER_BYTES = 2048
 
@@ -43,11 +45,11 @@ class FrameLog:
                 if file is not None:
                     file.flush()
         except (OSError, ValueError, struct.error) as exc:
-            self.error = f"frame log {self.path.name}: {' '.join(str(exc).split())}"
+            self.error = f"frame log {self.path.name}: {one_line(exc)}"
 
     def stop(self) -> None:
         try:
             self.writer.stop()
         except (OSError, ValueError) as exc:
             if self.error is None:
-                self.error = f"frame log {self.path.name}: {' '.join(str(exc).split())}"
+                self.error = f"frame log {self.path.name}: {one_line(exc)}"

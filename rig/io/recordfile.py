@@ -14,7 +14,7 @@ import numpy as np
 
 from ident import Record
 from rig.core.recorder import RunRecord
-from rig.errors import RecordFileError
+from rig.errors import RecordFileError, one_line
 from rig.io.storage import atomic_write_text
 
 RUN_COLUMNS = ("t", "u", "y")
@@ -132,7 +132,7 @@ def check_regular_file(path: Path) -> None:
     except FileNotFoundError:
         raise RecordFileError(f"{path}: no such file") from None
     except OSError as exc:
-        raise RecordFileError(f"{path}: {' '.join(str(exc).split())}") from None
+        raise RecordFileError(f"{path}: {one_line(exc)}") from None
     if stat.S_ISDIR(mode):
         raise RecordFileError(f"{path} is a folder, not a file")
     if not stat.S_ISREG(mode):

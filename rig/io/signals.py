@@ -2,7 +2,7 @@
 
 Python's default turns Ctrl-C into a ``KeyboardInterrupt`` raised wherever the interpreter
 happens to be, and SIGTERM / SIGHUP kill the process outright: either can leave a drive
-enabled at speed. ``install()`` replaces all three handlers. Outside a ``guarded()`` block
+enabled at speed. ``installed()`` replaces all three handlers. Outside a ``guarded()`` block
 (start-up, argument parsing) a signal raises ``Interrupted``, which the CLI turns into one
 line and exit code 128 + N. Inside one (a campaign with a drive on the bus) it only records
 the request: the run loop sees ``requested()``, brings the drive to rest, writes its files,
@@ -48,11 +48,16 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def install() -> None:
-    """Take over the stop signals for the whole process (the CLI does, at its start)."""
-    if _main_thread():
-        for sig in HANDLED:
-            signal.signal(sig, _handler)
+@contextlib.contextmanager
+def installed() -> Iterator[None]:
+    """Take over the stop signals for the block (the CLI's whole run), then put back what
+    was there: outside ``guarded()`` blocks a signal raises ``Interrupted``."""
+    previous = {sig: signal.signal(sig, _handler) for sig in HANDLED} if _main_thread() else {}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def requested() -> int | None:

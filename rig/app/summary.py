@@ -1,0 +1,51 @@
+"""The gain schedule: one row per run, the model's figures with their standard errors,
+as ``summary.json`` and ``summary.csv``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from rig.app.config import BenchConfig
+from rig.app.run import RunResult
+from rig.io.storage import write_json, write_table_csv
+
+SUMMARY_JSON, SUMMARY_CSV = "summary.json", "summary.csv"
+
+
+def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "run": run.index,
+        "line_speed_m_min": run.line_speed_m_min,
+        "status": run.outcome.status,
+        "reason": run.outcome.reason,
+    }
+    model = run.ident.model if run.ident is not None else None
+    design = bench.campaign.design_t_eq_s
+    row |= {
+        "order": model.order if model else None,
+        "K": model.gain if model else None,
+        "wn_rad_s": model.wn_rad_s if model else None,
+        "zeta": model.zeta if model else None,
+        "T_eq_s": run.ident.lag_s if run.ident else None,
+        "fit_percent": run.ident.fit.fit_percent if run.ident else None,
+        "dL_mm": 1e3 * run.setpoint_m_s * (run.ident.lag_s - design) if run.ident else None,
+        "Td_s": run.ident.delay_s if run.ident else None,
+        "method": run.ident.method if run.ident else None,
+    }
+    unc = run.ident.uncertainty if run.ident else None
+    row |= {
+        "K_std": unc.K_std if unc else None,
+        "wn_std_rad_s": unc.wn_std_rad_s if unc else None,
+        "zeta_std": unc.zeta_std if unc else None,
+        "T_eq_std_s": unc.t_eq_std_s if unc else None,
+        "Td_std_s": unc.delay_std_s if unc else None,
+    }
+    for i in range(bench.campaign.ident.max_order + 1):
+        row[f"a{i}"] = model.a[i] if model and i < len(model.a) else None
+    return row
+
+
+def write_summary(folder: Path, rows: list[dict[str, Any]]) -> None:
+    write_json(folder / SUMMARY_JSON, {"runs": rows})
+    write_table_csv(folder / SUMMARY_CSV, rows)
