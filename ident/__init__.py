@@ -8,11 +8,12 @@ No files, no printing, no CAN.
 from ident import errors
 from ident.errors import IdentError
 from ident.fit import Fit, fit_metrics
-from ident.identify import Facts, IdentResult, Rung, identify
+from ident.identify import identify
 from ident.inputs import InputFacts, InputKind, analyse_input
 from ident.model import AllPoleModel
 from ident.record import Ramp, Record
 from ident.refine import crlb
+from ident.results import Facts, IdentResult, Rung, Uncertainty
 from ident.settings import Settings
 
 __all__ = [
@@ -27,6 +28,7 @@ __all__ = [
     "Record",
     "Rung",
     "Settings",
+    "Uncertainty",
     "analyse_input",
     "crlb",
     "errors",

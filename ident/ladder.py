@@ -1,0 +1,200 @@
+"""The ladder of orders: one model per order from one set of moments, the paper's order
+rule over them, and the output-error refinement of every order with BIC and a dead time."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from ident import refine as ref
+from ident.errors import ModelError
+from ident.fit import Fit, fit_metrics
+from ident.model import AllPoleModel
+from ident.order import NO_NOISE, NoiseFloor, choose_order, significance
+from ident.preprocess import Prepared
+from ident.results import Rung, Uncertainty
+
+DELAY_BIC_MARGIN = 10.0
+"""A dead time is kept only when it lowers BIC by this much (strong evidence)."""
+
+
+def refine_ladder(
+    rungs: list[Rung],
+    moment_choice: Rung,
+    order: int | None,
+    h: float,
+    u_model: np.ndarray,
+    y: np.ndarray,
+    y_offset: float,
+    j0: int,
+    warnings: list[str],
+) -> tuple[tuple[Rung, ...], AllPoleModel, float, Fit, np.ndarray, Uncertainty, float] | None:
+    """Refine every order from its moment rung (an unstable rung starts from the order
+    below with a fast pole added), with the output offset as a parameter over the whole
+    record; take the lowest BIC (or the fixed order), then try a dead time. None, with a
+    warning, if the refinement fails: the moment result stands."""
+
+    def fit(start: tuple[float, ...], **kw: Any) -> ref.Refined:
+        return ref.refine(start, h, u_model, y, 0, offset_start=y_offset, **kw)
+
+    try:
+        results: dict[int, ref.Refined] = {}
+        previous: tuple[float, ...] | None = None
+        for rung in rungs:
+            start = rung.a if rung.stable else _pad(previous, h)
+            if start is None:
+                continue
+            try:
+                results[rung.order] = fit(start)
+            except (FloatingPointError, np.linalg.LinAlgError):
+                continue  # over-parameterised for these data: this order is out
+            previous = results[rung.order].a
+            if order is not None and rung.order >= order:
+                break  # the orders above a fixed one are not needed
+            below = results.get(rung.order - 1)
+            turned_up = below is not None and (
+                results[rung.order].criteria()[1] > below.criteria()[1]
+            )
+            if order is None and turned_up:
+                break  # BIC has turned up: higher orders only fit noise
+        if not results:
+            raise ValueError("no stable starting point")
+        if order is not None:
+            n = order
+            if n not in results:
+                raise ValueError(f"order {n} could not be refined")
+        else:
+            n = min(results, key=lambda k: results[k].criteria()[1])
+        best = results[n]
+        if ref.delay_would_help(best, h, u_model, y, 0):
+            with_delay = fit(best.a, delay=True, delay_start_s=h)
+            if with_delay.delay_s > 0 and (
+                with_delay.criteria()[1] < best.criteria()[1] - DELAY_BIC_MARGIN
+            ):
+                best = with_delay
+    except (FloatingPointError, np.linalg.LinAlgError, ValueError, ModelError) as exc:
+        warnings.append(
+            f"the output-error refinement failed ({exc}); the moment estimate is reported"
+        )
+        return None
+    if not best.converged:
+        warnings.append("the output-error refinement stopped before converging")
+    offset = float(best.offset if best.offset is not None else y_offset)
+    ys = y[j0:] - offset
+    t_all = np.arange(u_model.size) * h
+    model = AllPoleModel(best.a)
+    y_model = model.simulate(t_all, ref.delayed(u_model, h, best.delay_s))[j0:]
+    ladder = []
+    for rung in rungs:
+        r = results.get(rung.order)
+        if r is None:
+            ladder.append(rung)
+            continue
+        y_r = AllPoleModel(r.a).simulate(t_all, u_model)[j0:]
+        aic, bic = r.criteria()
+        r_fit = fit_metrics(y[j0:] - (r.offset or 0.0), y_r)
+        ladder.append(replace(rung, refined_a=r.a, refined_fit=r_fit, aic=aic, bic=bic))
+    std = np.sqrt(np.maximum(np.diag(best.covariance), 0.0))
+    n_a = len(best.a)
+    cov_a_td = best.covariance[: n_a + best.has_delay, : n_a + best.has_delay]
+    derived = ref.derived_std(best.a, cov_a_td)
+    uncertainty = Uncertainty(
+        a_std=tuple(float(v) for v in std[:n_a]),
+        K_std=float(derived["K"] or 0.0),
+        t_eq_std_s=float(derived["T_eq_s"] or 0.0),
+        wn_std_rad_s=derived["wn_rad_s"],
+        zeta_std=derived["zeta"],
+        delay_std_s=float(std[n_a]) if best.has_delay else None,
+        covariance=cov_a_td,
+    )
+    if moment_choice.order != n and order is None:
+        warnings.append(
+            f"the paper's rule on the moment ladder picks order {moment_choice.order}; "
+            f"the refined fits' BIC picks order {n}"
+        )
+    return (
+        tuple(ladder),
+        model,
+        best.delay_s,
+        fit_metrics(ys, y_model),
+        y_model,
+        uncertainty,
+        offset,
+    )
+
+
+def _pad(a: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:
+    """One order more: a pole well above the sampling rate's reach, so the response hardly
+    changes and Gauss-Newton can move it where the data want."""
+    if a is None:
+        return None
+    return (*a, a[-1] * h)
+
+
+def build_rungs(a_all: np.ndarray, prep: Prepared, max_order: int) -> list[Rung]:
+    """Orders 1..max_order + 1 (one beyond, for the rule to judge the top order)."""
+    return [
+        _rung(a_all, n, prep.t, prep.u_model, prep.ys, prep.j0) for n in range(1, max_order + 2)
+    ]
+
+
+def _rung(
+    a_all: np.ndarray, n: int, t: np.ndarray, u_model: np.ndarray, ys: np.ndarray, j0: int
+) -> Rung:
+    a = tuple(float(v) for v in a_all[: n + 1])
+    r = significance(a_all, n) if n + 1 < a_all.size and a[n] != 0 else None
+    try:
+        model = AllPoleModel(a)
+    except ModelError:
+        return Rung(n, a, r, False, None)
+    stable = all(v > 0 for v in a) and model.is_stable()
+    fit = fit_metrics(ys, model.simulate(t, u_model)[j0:]) if stable else None
+    return Rung(n, a, r, stable, fit)
+
+
+def noise_floor(noise_rms: float | None, n_pre: int, ys: np.ndarray) -> NoiseFloor:
+    spread = float(np.sqrt(np.sum((ys - np.mean(ys)) ** 2)))
+    if not noise_rms or spread == 0:
+        return NO_NOISE
+    return NoiseFloor(
+        noise_rms * np.sqrt(ys.size) / spread, float(np.sqrt(2 / ys.size + 2 / n_pre))
+    )
+
+
+def choose(
+    rungs: list[Rung],
+    order: int | None,
+    threshold: float,
+    warnings: list[str],
+    noise: NoiseFloor = NO_NOISE,
+) -> Rung:
+    """The requested order, or the rule's; ``rungs`` holds one order beyond the maximum."""
+    if order is not None:
+        rung = rungs[order - 1]
+        if not rung.stable:
+            raise ModelError(
+                f"the order-{order} coefficients {_fmt(rung.a)} form an unstable model; "
+                "choose another order or let the rule choose"
+            )
+        return rung
+    misfits = [None if r.fit is None else 1.0 - r.fit.fit_percent / 100.0 for r in rungs]
+    n = choose_order(misfits, threshold, noise)
+    if n is None:
+        raise ModelError(
+            "no order up to the maximum gives a stable model; the record may be too noisy, "
+            "too short, or not from an all-pole system"
+        )
+    top = len(rungs) - 1
+    if n > top:
+        warnings.append(
+            f"order {top + 1} would still cut the misfit below {threshold:g} of order "
+            f"{top}'s; order {top} is the maximum asked for, consider a larger max_order"
+        )
+        n = top
+    return rungs[n - 1]
+
+
+def _fmt(a: tuple[float, ...]) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in a) + "]"

@@ -1,0 +1,208 @@
+"""From a record to what the moment integrals need: the input found or known, the response's
+spikes repaired and drift removed, the offsets and t = 0 at the ramp start, y(inf) from the
+tail window, and the model input over the whole record.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.ndimage import median_filter
+
+from ident import moments as mom
+from ident.errors import NotSettledError, OutputError, RecordError
+from ident.inputs import InputFacts, InputKind, analyse_input, from_ramp
+from ident.record import Record
+from ident.settings import Settings
+
+DEFAULT_TAIL_FRACTION = 0.1
+"""Default tail window: this share of the record after the ramp ends."""
+MIN_TAIL_SAMPLES = 5
+MIN_NOISE_SAMPLES = 10
+"""Samples before the ramp needed to take their spread as the noise level."""
+MIN_DRIFT_SAMPLES = 20
+DRIFT_T = 6.0
+OUTLIER_SIGMAS = 8.0
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """The record made ready for the moment integrals, and what was found on the way."""
+
+    t: np.ndarray
+    y: np.ndarray
+    """The response, spikes repaired and drift removed (offset still in)."""
+    h: float
+    inp: InputFacts
+    tail: slice
+    """The tail window (y(inf)), on the whole record."""
+    tail_s: float
+    n_pre: int
+    """Samples before the ramp start."""
+    y_offset: float
+    noise_rms: float | None
+    j0: int
+    """The first sample at or after the ramp start."""
+    ts: np.ndarray
+    """Time after the ramp start from sample j0 on."""
+    ys: np.ndarray
+    """Response minus its offset, from j0 on."""
+    xs: np.ndarray
+    """Input minus its initial value, from j0 on."""
+    x_final: float
+    y_final: float
+    u_model: np.ndarray
+    """The model input over the whole record, at rest before the ramp start."""
+    weights: np.ndarray
+    """Simpson weights on ``ts``."""
+
+
+def prepare(record: Record, settings: Settings, warnings: list[str]) -> Prepared:
+    t, u, y, h = record.t_s, record.u, record.y, record.dt_s
+    if record.resampled:
+        warnings.append("time steps were uneven (jitter > 1%); resampled to a uniform grid")
+    y, outliers = _repair_outliers(y)
+    if outliers:
+        warnings.append(
+            f"{outliers} outlier sample(s) in the response (spikes far off the running "
+            "median) replaced by the median of their neighbours"
+        )
+
+    # Input: analytic when known, else found in the measured samples.
+    default_tail = slice(-max(MIN_TAIL_SAMPLES, round(DEFAULT_TAIL_FRACTION * t.size)), None)
+    inp = from_ramp(record.ramp) if record.ramp is not None else analyse_input(t, u, default_tail)
+    t0 = inp.start_s
+    ramp_end = t0 + (inp.ramp_time_s or 0.0)
+    if t[-1] <= ramp_end:
+        raise NotSettledError(
+            f"the record ends {t[-1] - t0:.3g} s after the ramp start, before the ramp ends "
+            f"({ramp_end - t0:.3g} s); record well past the ramp",
+            required_s=None,
+        )
+    tail = _tail_window(t, ramp_end, settings.tail_window_s)
+    tail_s = float(t[-1] - t[tail][0])
+    if inp.kind is InputKind.GENERAL:
+        # x(inf) over the same window as y(inf), so noise averages alike in both.
+        inp = replace(inp, final=float(np.mean(u[tail])))
+
+    pre = t <= t0 + 1e-9 * h
+    y, drift = _remove_drift(t, y, pre)
+    if drift:
+        warnings.append(
+            f"the response drifts by {drift:.3g} per s before the ramp; that drift was "
+            "taken off the whole record"
+        )
+    noise_rms = None
+    if np.any(pre):
+        y_offset = float(np.mean(y[pre]))
+        if np.count_nonzero(pre) >= MIN_NOISE_SAMPLES:
+            noise_rms = float(np.std(y[pre], ddof=1))
+    else:
+        y_offset = 0.0
+        warnings.append("no samples before the ramp start; the response's offset is taken as 0")
+    j0 = int(np.searchsorted(t, t0 - 1e-9 * h))
+    ts = t[j0:] - t0
+    ts[0] = max(ts[0], 0.0)
+    ys = y[j0:] - y_offset
+    if ts.size < 4:
+        raise RecordError("fewer than 4 samples after the ramp start; record longer")
+
+    x_final = inp.change
+    y_final = float(np.mean(y[tail])) - y_offset
+    y_span = float(np.max(np.abs(ys)))
+    if y_span == 0 or abs(y_final) < 0.01 * y_span:
+        raise OutputError(
+            f"the response's final value y(inf) = {y_final:.4g} is near zero; the output did "
+            "not follow the input (wrong output column, or the drive did not move)"
+        )
+    if y_final * x_final < 0:
+        raise OutputError(
+            f"the response settles at {y_final:+.4g} while the input changes by "
+            f"{x_final:+.4g}; check the sign of the output or input column"
+        )
+    # The model input over the whole record, at rest before the ramp start: for a ramp the
+    # analytic one that eq. (30) used, else the measured samples.
+    ramp = inp.as_ramp()
+    u_model = ramp(t) - inp.initial if ramp is not None else np.where(t < t0, 0.0, u - inp.initial)
+    return Prepared(
+        t=t, y=y, h=h, inp=inp, tail=tail, tail_s=tail_s, n_pre=int(np.count_nonzero(pre)),
+        y_offset=y_offset, noise_rms=noise_rms, j0=j0, ts=ts, ys=ys, xs=u[j0:] - inp.initial,
+        x_final=x_final, y_final=y_final, u_model=u_model,
+        weights=mom.simpson_weights(ts.size, h),
+    )  # fmt: skip
+
+
+def _repair_outliers(y: np.ndarray) -> tuple[np.ndarray, int]:
+    """Spikes: samples further than OUTLIER_SIGMAS robust standard deviations (and 2% of the
+    span) from the median of five around them take that median. A smooth response, a ramp
+    corner or quantisation steps stay well inside."""
+    if y.size < 7:
+        return y, 0
+    med = median_filter(y, size=5, mode="nearest")
+    r = y - med
+    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    span = float(np.max(y) - np.min(y))
+    bad = np.abs(r) > max(OUTLIER_SIGMAS * sigma, 0.02 * span)
+    if not np.any(bad):
+        return y, 0
+    out = y.copy()
+    out[bad] = med[bad]
+    return out, int(np.count_nonzero(bad))
+
+
+def _remove_drift(t: np.ndarray, y: np.ndarray, pre: np.ndarray) -> tuple[np.ndarray, float]:
+    """A slow linear drift measured on the samples before the ramp, taken off the record
+    when it is clearly there (t-statistic above DRIFT_T) and matters over the record (more
+    than three noise standard deviations)."""
+    n = int(np.count_nonzero(pre))
+    if n < MIN_DRIFT_SAMPLES:
+        return y, 0.0
+    tp, yp = t[pre], y[pre]
+    slope, intercept = np.polyfit(tp, yp, 1)
+    resid = yp - (slope * tp + intercept)
+    sigma = float(np.std(resid, ddof=2))
+    spread = float(np.sqrt(np.sum((tp - tp.mean()) ** 2)))
+    if sigma == 0 or spread == 0:
+        return y, 0.0
+    t_stat = abs(slope) * spread / sigma
+    if t_stat < DRIFT_T or abs(slope) * (t[-1] - t[0]) < 3 * sigma:
+        return y, 0.0
+    return y - slope * (t - tp.mean()), float(slope)
+
+
+def _tail_window(t: np.ndarray, ramp_end: float, tail_window_s: float | None) -> slice:
+    after = t[-1] - ramp_end
+    width = DEFAULT_TAIL_FRACTION * after if tail_window_s is None else tail_window_s
+    if width >= after:
+        raise RecordError(
+            f"the tail window ({width:.3g} s) reaches back into the ramp, which ends "
+            f"{after:.3g} s before the record does; shorten the window or record longer"
+        )
+    first = int(np.searchsorted(t, t[-1] - width - 1e-9 * (t[1] - t[0])))
+    first = min(first, t.size - MIN_TAIL_SAMPLES)
+    if t[first] <= ramp_end:
+        raise RecordError(
+            f"the record holds fewer than {MIN_TAIL_SAMPLES} samples after the ramp ends; "
+            "record longer"
+        )
+    return slice(first, None)
+
+
+def deficit_moments(
+    ts: np.ndarray,
+    ys: np.ndarray,
+    xs: np.ndarray,
+    weights: np.ndarray,
+    inp: InputFacts,
+    x_final: float,
+    y_final: float,
+    count: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """m_j of the response deficit and p_j of the input deficit, j < count (eq. 17, 30)."""
+    m = mom.moments(ts, y_final - ys, count, weights, head=y_final)
+    if inp.kind is InputKind.RAMP:
+        p = mom.ramp_input_moments(inp.ramp_time_s or 0.0, x_final, count)
+    else:
+        p = mom.moments(ts, x_final - xs, count, weights, head=x_final)
+    return m, p
