@@ -315,3 +315,17 @@ def test_viewer_is_bound_to_loopback(monkeypatch: pytest.MonkeyPatch) -> None:
     url = viz.spawn_viewer(9999)
     assert started[0][1:5] == ["--bind", "127.0.0.1", "--port", "9999"]
     assert url == "rerun+http://127.0.0.1:9999/proxy"
+
+
+def test_a_lockstep_log_is_stamped_in_bus_time(default_campaign) -> None:
+    """SYNC every cycle_s in the log, however fast the loop ran: the log replays (can.player,
+    CANalyzer) at the speed of the bus it simulates."""
+    run = default_campaign.runs[0]
+    with can.LogReader(str(run.folder / "frames.blf")) as reader:
+        frames = list(reader)
+    syncs = np.array([f.timestamp for f in frames if f.arbitration_id == 0x080])
+    np.testing.assert_allclose(np.diff(syncs), 0.005, atol=2e-6)
+    feedback = [f.timestamp for f in frames if f.arbitration_id == 0x181]
+    assert feedback[-1] - syncs[0] == pytest.approx((syncs.size - 0.5) * 0.005, abs=0.006)
+    # On the wall-clock epoch of the run's start.
+    assert abs(syncs[0] - (run.folder / "frames.blf").stat().st_mtime) < 60

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import signal
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 from faultmatrix import (
@@ -139,13 +141,48 @@ def test_damaged_logs_are_one_line_errors(good_run: Path, tmp_path: Path, capsys
     assert re.search(message, err), err
 
 
-def test_a_truncated_log_still_identifies_when_the_run_is_in_it(good_run: Path, tmp_path: Path):
-    """Cut after most of the run: what is there is read (the record just ends earlier)."""
-    text = (good_run / "frames.blf").read_bytes()
-    log = tmp_path / "frames.blf"
-    log.write_bytes(text[: int(len(text) * 0.9)])
-    code = main(["identify", str(log), "--tail-tolerance", "0.5"])
-    assert code in (0, 2)  # identified, or a one-line error: never a traceback
+def _raises_when_read(path: Path) -> bool:
+    try:
+        with can.LogReader(str(path)) as reader:
+            for _ in reader:
+                pass
+    except Exception:
+        return True
+    return False
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc"])
+def test_a_log_cut_off_mid_frame_identifies_what_it_holds(
+    good_run: Path, tmp_path: Path, capsys, suffix: str
+) -> None:
+    """A writer killed mid-frame: the log is read up to the damage, the run's record is in
+    it whole, and the model is the campaign's; a reader that meets the damage says so."""
+    source = good_run / "frames.blf"
+    log = tmp_path / f"frames{suffix}"
+    if suffix == ".blf":
+        data = source.read_bytes()
+        # Cut inside an object of the last container but one, where python-can's reader
+        # notices (a cut between containers just ends the file early).
+        cut = next(
+            n
+            for n in range(int(len(data) * 0.95), int(len(data) * 0.8), -7)
+            if (log.write_bytes(data[:n]) or True) and _raises_when_read(log)
+        )
+        log.write_bytes(data[:cut])
+    else:  # the same frames as text, cut mid-line and followed by garbage
+        whole = tmp_path / f"whole{suffix}"
+        with can.LogReader(str(source)) as reader, can.Logger(str(whole)) as out:
+            for frame in reader:
+                out(frame)
+        data = whole.read_bytes()
+        log.write_bytes(data[: int(len(data) * 0.95)] + b"\x00garbage")
+    assert main(["identify", str(log), "--json"]) == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)
+    reference = json.loads((good_run / "result.json").read_text())["identification"]
+    assert doc["a"] == reference["a"]
+    if suffix == ".blf":
+        assert captured.err.startswith("warning: ") and "ends damaged" in captured.err
 
 
 def test_wrong_dbc_and_another_node(good_run: Path, tmp_path: Path, capsys) -> None:

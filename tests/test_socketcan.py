@@ -199,7 +199,8 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
 
 
 def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) -> None:
-    """Measured and printed, not asserted: an emulated VM's timing says little."""
+    """The run must finish; its timing is printed, not asserted (an emulated VM's timing
+    says little)."""
     run = run_campaign(
         socketcan_bench(line_speeds_m_min=(30.0,), clock="realtime", watchdog_cycles=200),
         tmp_path,
@@ -211,4 +212,5 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
         f"\nrealtime over vcan0, plant in another process: cycle-period deviation "
         f"p50 {1e3 * dev['p50']:.3f} ms, p99 {1e3 * dev['p99']:.3f} ms; run {doc['status']}"
     )
-    assert dev["p50"] >= 0 and dev["p99"] >= dev["p50"]
+    assert run.outcome.status == "ok", run.outcome.reason
+    assert doc["motion"]["rest_confirmed"]

@@ -83,11 +83,14 @@ class DriverError(Exception):
 Log = Callable[[can.Message], None]
 
 
-def send_frames(bus: can.BusABC, frames: list[can.Message], *sent: Log) -> None:
-    """Each frame stamped with the time it leaves, then handed to every ``sent`` callback
-    (the frame log, the driver's recorder); a refused frame ends in ``SendError``."""
+def send_frames(
+    bus: can.BusABC, frames: list[can.Message], *sent: Log, timestamp: float | None = None
+) -> None:
+    """Each frame stamped with the time it leaves (or ``timestamp``), then handed to every
+    ``sent`` callback (the frame log, the driver's recorder); a refused frame ends in
+    ``SendError``."""
     for frame in frames:
-        frame.timestamp = time.time()
+        frame.timestamp = time.time() if timestamp is None else timestamp
         frame.is_rx = False
         try:
             bus.send(frame)
@@ -105,6 +108,11 @@ def _tick(driver: Driver) -> list[can.Message]:
 
 
 class Lockstep:
+    """Frames are stamped with the bus time, not the loop's: cycle k's command and SYNC at
+    the run's start (its wall-clock epoch) + k T, what the drive answers half a cycle later.
+    So a log of a lockstep run replays (``can.player``, CANalyzer) at the speed of the bus
+    it simulates, however fast the loop ran."""
+
     def __init__(
         self,
         bus: can.BusABC,
@@ -115,6 +123,7 @@ class Lockstep:
     ) -> None:
         self.bus, self.log, self.local = bus, log, local
         self.feedback_timeout_s = feedback_timeout_s
+        self._epoch: float | None = None
 
     @property
     def periods_s(self) -> list[float]:
@@ -122,11 +131,15 @@ class Lockstep:
 
     def cycle(self, driver: Driver) -> None:
         frames = _tick(driver)
-        send_frames(self.bus, frames, self.log, driver.sent)
+        period = driver.profile.cycle_s
+        if self._epoch is None:
+            self._epoch = time.time() - driver.cycle * period
+        cycle = driver.cycle
+        bus_time = self._epoch + cycle * period
+        send_frames(self.bus, frames, self.log, driver.sent, timestamp=bus_time)
         if driver.done:
             return
-        cycle = driver.cycle
-        sim_now = cycle * driver.profile.cycle_s
+        sim_now = cycle * period
         if self.local is not None:
             self.local.pump(sim_now)
         deadline = time.monotonic() + self.feedback_timeout_s
@@ -137,6 +150,7 @@ class Lockstep:
             frame = self.bus.recv(timeout=wait)
             if frame is None:
                 break
+            frame.timestamp = bus_time + 0.5 * period
             self.log(frame)
             driver.on_frame(frame)
 
