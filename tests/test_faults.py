@@ -217,3 +217,19 @@ def test_no_pickle_or_eval_in_the_code() -> None:
         text = path.read_text()
         for word in ("import pickle", "eval(", "exec("):
             assert word not in text, f"{path}: {word}"
+
+
+def test_offline_refuses_what_the_campaign_refused(tmp_path: Path) -> None:
+    """One record rule: a run the campaign did not identify (20% of its feedback dropped)
+    is not identified from its folder either, for the same reason."""
+    from faultmatrix import CASES
+
+    from rig.app.config import CampaignConfig
+    from rig.app.offline import LogFileError, identify_path
+
+    case = next(c for c in CASES if c.name == "feedback dropped 20%")
+    row = run_case(case, tmp_path, channel=f"test_faults_{next(_channels)}")
+    assert row.status == "failed" and "feedback samples missing" in row.reason
+    with pytest.raises(LogFileError) as refused:
+        identify_path(tmp_path / "run", CampaignConfig())
+    assert row.reason in str(refused.value)

@@ -438,7 +438,7 @@ class Driver:
         t = (self.cycle - self._ramp_cycle) * p.cycle_s
         self._setpoint = p.setpoint_at(t)
         if t >= p.ramp_time_s - 1e-9:
-            self._enter(Phase.HOLD)
+            self._next()
 
     def _hold(self) -> None:
         p = self.profile
@@ -467,9 +467,8 @@ class Driver:
             self._stop_holding()
 
     def _stop_holding(self) -> None:
-        if self.phase is Phase.HOLD:
-            self._held_cycles = self.cycle - self._phase_cycle
-        self._enter(Phase.RAMP_DOWN)
+        self._held_cycles = self.cycle - self._phase_cycle  # how long settling took
+        self._next()
         self._ramp_down()
 
     def _ramp_down(self) -> None:
@@ -477,7 +476,7 @@ class Driver:
         s = self._setpoint
         self._setpoint = math.copysign(max(abs(s) - step, 0.0), s)
         if self._setpoint == 0.0:
-            self._enter(Phase.REST)
+            self._next()
 
     def _rest(self, since: int) -> None:
         """Setpoint zero, still enabled, until the measured speed has stayed in the band."""

@@ -1,0 +1,72 @@
+"""The contract file is the only place a frame's layout lives: change the DBC and both
+codecs follow, with no number of theirs to change."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import pytest
+
+from plant_sim.protocol import Codec
+from ramprig_configs import path
+from ramprig_configs.contract import Contract, ContractError
+from rig.core.codec import Feedback, RigCodec
+
+
+def contract_with(tmp_path: Path, old: str, new: str) -> Contract:
+    text = path("drive.dbc").read_text()
+    assert old in text
+    dbc = tmp_path / "drive.dbc"
+    dbc.write_text(text.replace(old, new))
+    return Contract.load(dbc)
+
+
+def test_the_bundled_contract_is_the_repository_file() -> None:
+    assert path("drive.dbc") == Path(__file__).parents[1] / "configs" / "drive.dbc"
+
+
+def test_a_coarser_setpoint_in_the_dbc_is_what_the_rig_sends(tmp_path: Path) -> None:
+    coarse = contract_with(
+        tmp_path,
+        "SG_ VelocitySetpoint : 16|16@1- (0.0001,0) [-3.2768|3.2767]",
+        "SG_ VelocitySetpoint : 16|16@1- (0.0005,0) [-16.384|16.3835]",
+    )
+    rig = RigCodec(node_id=3, contract=coarse)
+    assert rig.setpoint_resolution_m_s == 0.0005
+    assert rig.quantise(0.12345) == pytest.approx(0.1235)
+    drive = Codec(node_id=3, contract=coarse)
+    role, signals = drive.decode(rig.command(0.12345, True, cycle=7))
+    assert role == "command" and signals["VelocitySetpoint"] == pytest.approx(0.1235)
+    assert signals["Cycle"] == 7
+
+
+def test_a_wider_cycle_echo_in_the_dbc_widens_the_rigs_window(tmp_path: Path) -> None:
+    # The feedback's Cycle echo as a 16-bit field at the same place (the CRC sits first).
+    wide = contract_with(
+        tmp_path,
+        ' SG_ SetpointEcho : 40|16@1- (0.0001,0) [-3.2768|3.2767] "m/s" Rig\n'
+        ' SG_ Cycle : 56|8@1+ (1,0) [0|255] "" Rig',
+        ' SG_ Cycle : 40|16@1+ (1,0) [0|65535] "" Rig\n'
+        ' SG_ SetpointEcho : 56|8@1- (0.1,0) [-12.8|12.7] "m/s" Rig',
+    )
+    rig = RigCodec(contract=wide)
+    assert rig.feedback_cycle_modulo == 65536
+    drive = Codec(contract=wide)
+    frame = drive.encode(
+        "feedback",
+        {"Enabled": 1, "Saturated": 0, "Fault": 0, "CommandValid": 1,
+         "MeasuredVelocity": 0.25, "SetpointEcho": 0.3, "Cycle": 1000},
+    )  # fmt: skip
+    event = rig.decode(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
+                                   is_extended_id=False))  # fmt: skip
+    assert isinstance(event, Feedback) and event.cycle == 1000
+
+
+def test_a_dbc_without_the_drives_messages_is_named(tmp_path: Path) -> None:
+    dbc = tmp_path / "other.dbc"
+    dbc.write_text(
+        'VERSION ""\n\nBU_: A\n\nBO_ 16 Other: 1 A\n SG_ X : 0|8@1+ (1,0) [0|255] "" A\n'
+    )
+    with pytest.raises(ContractError, match="not the drive's DBC: no message 'NMT'"):
+        Contract.load(dbc)
