@@ -20,12 +20,18 @@ import numpy as np
 from ident import moments as mom
 from ident.errors import IdentError, ModelError, RecordError
 from ident.ladder import build_rungs, choose, noise_floor, refine_ladder
-from ident.model import AllPoleModel
+from ident.model import AllPoleModel, simulate_states
 from ident.preprocess import Prepared, deficit_moments, prepare
 from ident.record import Record
 from ident.results import Facts, IdentResult, Rung, Uncertainty
 from ident.settings import Settings
-from ident.truncation import EXTRAPOLATE_LIMIT, not_settled, required_length, tail_remainder
+from ident.truncation import (
+    EXTRAPOLATE_LIMIT,
+    not_settled,
+    required_length,
+    tail_noise,
+    tail_remainder,
+)
 
 
 def _overflow_is_a_record_error(fn: Callable[..., IdentResult]) -> Callable[..., IdentResult]:
@@ -68,13 +74,13 @@ def identify(record: Record, settings: Settings | None = None) -> IdentResult:
     # shows, so the rule can judge the top order too.
     count = settings.max_order + 1
     m, p = deficit_moments(prep.ts, prep.ys, prep.xs, prep.weights, prep.inp, prep.x_final,
-                           prep.y_final, count)  # fmt: skip
+                           prep.y_final, count, prep.hold)  # fmt: skip
     a_all = mom.coefficients(m, p, prep.x_final, prep.y_final, count)
     rungs = build_rungs(a_all, prep, settings.max_order)
     noise = noise_floor(prep.noise_rms, prep.n_pre, prep.ys)
     chosen = _choose_moment_order(rungs, settings, noise, warnings)
     model = AllPoleModel(chosen.a)
-    y_model = model.simulate(prep.t, prep.u_model)[prep.j0 :]
+    y_model = model.simulate(prep.t_model, prep.u_model, prep.hold)[prep.first :]
     remainder = _check_settled(prep, rungs, chosen, model, y_model, m, p, settings, noise,
                                warnings)  # fmt: skip
     facts = _facts(record, prep, remainder)
@@ -87,10 +93,12 @@ def identify(record: Record, settings: Settings | None = None) -> IdentResult:
         facts=facts,
         warnings=(),
         t_s=prep.ts,
-        u=prep.u_model[prep.j0 :],
+        u=prep.u_model[prep.first :],
         y=prep.ys,
         y_model=y_model,
         method=settings.method,
+        intersample=prep.hold,
+        baseline=prep.baseline,
     )
     if settings.method == "refined":
         result = _refined(result, prep, rungs[: settings.max_order], chosen, settings, warnings)
@@ -129,13 +137,16 @@ def _check_settled(
         ruled = choose(rungs, None, settings.order_threshold, [], noise)
         if ruled.order != chosen.order:
             judge = AllPoleModel(ruled.a)
-            y_judge = judge.simulate(prep.t, prep.u_model)[prep.j0 :]
+            y_judge = judge.simulate(prep.t_model, prep.u_model, prep.hold)[prep.first :]
     tail_ts = slice(prep.tail.start - prep.j0, None)
-    remainder, a_uncut = tail_remainder(judge, m, p, prep.x_final, prep.y_final, prep.ts,
-                                        prep.weights, y_judge, tail_ts)  # fmt: skip
+    end_state = simulate_states(judge.a, prep.h, prep.u_model, hold=prep.hold)[:, -1]
+    noise_std = tail_noise(prep.y, prep.t, prep.tail, prep.noise_rms)
+    remainder, by_noise, a_uncut = tail_remainder(judge, m, p, prep.x_final, prep.y_final,
+                                                  prep.ts, y_judge, end_state, tail_ts,
+                                                  noise_std)  # fmt: skip
     tolerance = settings.tail_tolerance
-    if remainder <= tolerance:
-        return remainder
+    if remainder <= tolerance or remainder <= by_noise:
+        return remainder  # settled, or what is left is what the noise would leave anyway
     if settings.method == "refined" and remainder <= EXTRAPOLATE_LIMIT:
         warnings.append(
             f"the record ends before the response has quite settled (the cut-off tail changes "
@@ -152,7 +163,14 @@ def _check_settled(
     required = None
     if settings.estimate_required_length:
         required = required_length(
-            ahead, prep.inp, prep.ts, prep.xs, prep.h, settings.tail_window_s, tolerance
+            ahead,
+            prep.inp,
+            prep.ts,
+            prep.xs,
+            prep.h,
+            settings.tail_window_s,
+            tolerance,
+            prep.hold,
         )
     raise not_settled(
         remainder, tolerance, float(prep.ts[-1]), required, settings.estimate_required_length
@@ -188,21 +206,19 @@ def _refined(
     warnings: list[str],
 ) -> IdentResult:
     """The moment result refined by output error; the moment result if that fails."""
-    refined = refine_ladder(rungs, chosen, settings.order, prep.h, prep.u_model, prep.y,
-                            prep.y_offset, prep.j0, warnings)  # fmt: skip
+    refined = refine_ladder(rungs, chosen, prep, settings.order, warnings)
     if refined is None:
         return moments_result
-    ladder, model, delay_s, fit, y_model, uncertainty, y_offset = refined
     return replace(
         moments_result,
-        model=model,
-        fit=fit,
-        ladder=ladder,
-        facts=replace(moments_result.facts, y_offset=y_offset),
-        y=prep.y[prep.j0 :] - y_offset,
-        y_model=y_model,
-        delay_s=delay_s,
-        uncertainty=uncertainty,
+        model=refined.model,
+        fit=refined.fit,
+        ladder=refined.ladder,
+        facts=replace(moments_result.facts, y_offset=refined.offset),
+        y=prep.y[prep.j0 :] - refined.offset,
+        y_model=refined.y_model,
+        delay_s=refined.delay_s,
+        uncertainty=refined.uncertainty,
     )
 
 

@@ -36,6 +36,9 @@ class InputFacts:
     """tau of eq. (27); None for a general input."""
     initial: float
     final: float
+    from_rest: bool = False
+    """The input moves from the record's first sample (or never moves): the instant before
+    the record is taken as rest, x = 0 (the paper's x(t) = 0 for t < 0)."""
 
     def as_ramp(self) -> Ramp | None:
         """The analytic input, for a ramp: noise-free, as eq. (30) assumes."""
@@ -53,21 +56,31 @@ def from_ramp(ramp: Ramp) -> InputFacts:
     return InputFacts(InputKind.RAMP, ramp.start_s, ramp.ramp_time_s, ramp.initial, ramp.final)
 
 
-def analyse_input(t_s: np.ndarray, u: np.ndarray, tail: slice) -> InputFacts:
-    """Find the start, tau and final value of a measured input; ``tail`` selects its end."""
+def analyse_input(t_s: np.ndarray, u: np.ndarray, tail: slice, hold: str = "foh") -> InputFacts:
+    """Find the start, tau and final value of a measured input; ``tail`` selects its end.
+
+    ``hold="zoh"``: the input is held between samples, so it starts where it first leaves
+    its initial value (a step at that sample, or a staircase from it). An input that never
+    moves, or moves from the first sample, started from rest before the record."""
     final = float(np.mean(u[tail]))
     first_guess = float(u[0])
     change = final - first_guess
     scale = max(float(np.max(np.abs(u))), np.finfo(float).tiny)
     if abs(change) <= 1e-9 * scale:
-        raise InputError(
-            "the input does not change between the record's start and end; "
-            "identification needs a ramp or step in the input column"
-        )
+        if abs(final) <= 1e-9 * scale or np.max(np.abs(u - final)) > MOVE_FRACTION * abs(final):
+            raise InputError(
+                "the input does not change between the record's start and end; "
+                "identification needs a ramp or step in the input column"
+            )
+        # At its final value from the first sample: a step from rest at the record's start.
+        return InputFacts(InputKind.RAMP, float(t_s[0]), 0.0, 0.0, final, from_rest=True)
     band = MOVE_FRACTION * abs(change)
     moved = np.flatnonzero(np.abs(u - first_guess) > band)
     dep = int(moved[0])
-    initial = float(np.mean(u[:dep])) if dep > 0 else first_guess
+    # Off zero at the first sample and moving at once: it was already on its way, from rest
+    # before the record.
+    from_rest = dep == 1 and abs(first_guess) > MOVE_FRACTION * abs(final)
+    initial = 0.0 if from_rest else float(np.mean(u[:dep]))
     change = final - initial
     band = MOVE_FRACTION * abs(change)
     tail_idx = np.arange(u.size)[tail]
@@ -78,15 +91,17 @@ def analyse_input(t_s: np.ndarray, u: np.ndarray, tail: slice) -> InputFacts:
             "until the record ends"
         )
     away = np.flatnonzero(np.abs(u - final) > band)
-    end = int(away[-1]) + 1  # first sample of the final hold
+    end = int(away[-1]) + 1 if away.size else 0  # first sample of the final hold
     start_idx = max(dep - 1, 0)  # last sample at the initial value
+    if hold == "zoh":
+        return _held(t_s, u, initial, final, from_rest)
     ramp = _fit_ramp(t_s, u, start_idx, end, initial, final)
     # The 2% band lets the ramp's first samples into the baseline (all of the baseline when
     # the ramp starts at the first sample); refit on the samples before the fitted start
     # until that set stops changing.
     n_before = dep
     for _ in range(MAX_BASELINE_REFITS):
-        if ramp is None or ramp.ramp_time_s <= 0:
+        if ramp is None or ramp.ramp_time_s <= 0 or from_rest:
             break
         before = int(np.count_nonzero(t_s <= ramp.start_s))
         if before in (0, n_before):
@@ -98,8 +113,24 @@ def analyse_input(t_s: np.ndarray, u: np.ndarray, tail: slice) -> InputFacts:
         resid = np.abs(ramp(t_s) - u)
         noise = float(np.std(u[:dep])) if dep > 2 else 0.0
         if np.max(resid) <= max(band, 4 * noise):
-            return from_ramp(ramp)
-    return InputFacts(InputKind.GENERAL, float(t_s[start_idx]), None, initial, final)
+            facts = from_ramp(ramp)
+            return InputFacts(facts.kind, facts.start_s, facts.ramp_time_s, facts.initial,
+                              facts.final, from_rest)  # fmt: skip
+    return InputFacts(InputKind.GENERAL, float(t_s[start_idx]), None, initial, final, from_rest)
+
+
+def _held(
+    t_s: np.ndarray, u: np.ndarray, initial: float, final: float, from_rest: bool
+) -> InputFacts:
+    """A held input starts at the sample where it first leaves its initial value: a step
+    when it jumps to its final value there at once, else a staircase (its moments are then
+    integrated exactly, interval by interval)."""
+    tiny = 1e-9 * abs(final - initial)
+    first = int(np.flatnonzero(np.abs(u - initial) > tiny)[0])
+    start = float(t_s[first])
+    if np.all(np.abs(u[first:] - final) <= tiny):
+        return InputFacts(InputKind.RAMP, start, 0.0, initial, final, from_rest)
+    return InputFacts(InputKind.GENERAL, start, None, initial, final, from_rest)
 
 
 def _fit_ramp(

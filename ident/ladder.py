@@ -3,7 +3,7 @@ rule over them, and the output-error refinement of every order with BIC and a de
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -20,24 +20,35 @@ DELAY_BIC_MARGIN = 10.0
 """A dead time is kept only when it lowers BIC by this much (strong evidence)."""
 
 
+@dataclass(frozen=True)
+class Refinement:
+    ladder: tuple[Rung, ...]
+    model: AllPoleModel
+    delay_s: float
+    fit: Fit
+    y_model: np.ndarray
+    uncertainty: Uncertainty
+    offset: float
+
+
 def refine_ladder(
     rungs: list[Rung],
     moment_choice: Rung,
+    prep: Prepared,
     order: int | None,
-    h: float,
-    u_model: np.ndarray,
-    y: np.ndarray,
-    y_offset: float,
-    j0: int,
     warnings: list[str],
-) -> tuple[tuple[Rung, ...], AllPoleModel, float, Fit, np.ndarray, Uncertainty, float] | None:
+) -> Refinement | None:
     """Refine every order from its moment rung (an unstable rung starts from the order
-    below with a fast pole added), with the output offset as a parameter over the whole
-    record; take the lowest BIC (or the fixed order), then try a dead time. None, with a
-    warning, if the refinement fails: the moment result stands."""
+    below with a fast pole added) over the whole record, with the output offset as a
+    parameter when the baseline is fitted; take the lowest BIC (or the fixed order), then
+    try a dead time. None, with a warning, if the refinement fails: the moment result
+    stands."""
+    h, u_model, y, hold = prep.h, prep.u_model, prep.y, prep.hold
+    offset_start = prep.y_offset if prep.baseline == "fit" else None
 
     def fit(start: tuple[float, ...], **kw: Any) -> ref.Refined:
-        return ref.refine(start, h, u_model, y, 0, offset_start=y_offset, **kw)
+        return ref.refine(start, h, u_model, y, prep.lead, offset_start=offset_start,
+                          hold=hold, **kw)  # fmt: skip
 
     try:
         results: dict[int, ref.Refined] = {}
@@ -68,7 +79,7 @@ def refine_ladder(
         else:
             n = min(results, key=lambda k: results[k].criteria()[1])
         best = results[n]
-        if ref.delay_would_help(best, h, u_model, y, 0):
+        if ref.delay_would_help(best, h, u_model, y, prep.lead, hold):
             with_delay = fit(best.a, delay=True, delay_start_s=h)
             if with_delay.delay_s > 0 and (
                 with_delay.criteria()[1] < best.criteria()[1] - DELAY_BIC_MARGIN
@@ -81,26 +92,36 @@ def refine_ladder(
         return None
     if not best.converged:
         warnings.append("the output-error refinement stopped before converging")
-    offset = float(best.offset if best.offset is not None else y_offset)
-    ys = y[j0:] - offset
-    t_all = np.arange(u_model.size) * h
+    offset = float(best.offset if best.offset is not None else prep.y_offset)
+    first = prep.first
+    ys = y[prep.j0 :] - offset
     model = AllPoleModel(best.a)
-    y_model = model.simulate(t_all, ref.delayed(u_model, h, best.delay_s))[j0:]
+    y_model = model.simulate(prep.t_model, u_model, hold, best.delay_s)[first:]
     ladder = []
     for rung in rungs:
         r = results.get(rung.order)
         if r is None:
             ladder.append(rung)
             continue
-        y_r = AllPoleModel(r.a).simulate(t_all, u_model)[j0:]
+        y_r = AllPoleModel(r.a).simulate(prep.t_model, u_model, hold)[first:]
         aic, bic = r.criteria()
-        r_fit = fit_metrics(y[j0:] - (r.offset or 0.0), y_r)
+        r_fit = fit_metrics(y[prep.j0 :] - (r.offset or 0.0), y_r)
         ladder.append(replace(rung, refined_a=r.a, refined_fit=r_fit, aic=aic, bic=bic))
+    if moment_choice.order != n and order is None:
+        warnings.append(
+            f"the paper's rule on the moment ladder picks order {moment_choice.order}; "
+            f"the refined fits' BIC picks order {n}"
+        )
+    return Refinement(tuple(ladder), model, best.delay_s, fit_metrics(ys, y_model), y_model,
+                      _uncertainty(best), offset)  # fmt: skip
+
+
+def _uncertainty(best: ref.Refined) -> Uncertainty:
     std = np.sqrt(np.maximum(np.diag(best.covariance), 0.0))
     n_a = len(best.a)
     cov_a_td = best.covariance[: n_a + best.has_delay, : n_a + best.has_delay]
     derived = ref.derived_std(best.a, cov_a_td)
-    uncertainty = Uncertainty(
+    return Uncertainty(
         a_std=tuple(float(v) for v in std[:n_a]),
         K_std=float(derived["K"] or 0.0),
         t_eq_std_s=float(derived["T_eq_s"] or 0.0),
@@ -108,20 +129,6 @@ def refine_ladder(
         zeta_std=derived["zeta"],
         delay_std_s=float(std[n_a]) if best.has_delay else None,
         covariance=cov_a_td,
-    )
-    if moment_choice.order != n and order is None:
-        warnings.append(
-            f"the paper's rule on the moment ladder picks order {moment_choice.order}; "
-            f"the refined fits' BIC picks order {n}"
-        )
-    return (
-        tuple(ladder),
-        model,
-        best.delay_s,
-        fit_metrics(ys, y_model),
-        y_model,
-        uncertainty,
-        offset,
     )
 
 
@@ -135,14 +142,10 @@ def _pad(a: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:
 
 def build_rungs(a_all: np.ndarray, prep: Prepared, max_order: int) -> list[Rung]:
     """Orders 1..max_order + 1 (one beyond, for the rule to judge the top order)."""
-    return [
-        _rung(a_all, n, prep.t, prep.u_model, prep.ys, prep.j0) for n in range(1, max_order + 2)
-    ]
+    return [_rung(a_all, n, prep) for n in range(1, max_order + 2)]
 
 
-def _rung(
-    a_all: np.ndarray, n: int, t: np.ndarray, u_model: np.ndarray, ys: np.ndarray, j0: int
-) -> Rung:
+def _rung(a_all: np.ndarray, n: int, prep: Prepared) -> Rung:
     a = tuple(float(v) for v in a_all[: n + 1])
     r = significance(a_all, n) if n + 1 < a_all.size and a[n] != 0 else None
     try:
@@ -150,7 +153,10 @@ def _rung(
     except ModelError:
         return Rung(n, a, r, False, None)
     stable = all(v > 0 for v in a) and model.is_stable()
-    fit = fit_metrics(ys, model.simulate(t, u_model)[j0:]) if stable else None
+    fit = None
+    if stable:
+        y_model = model.simulate(prep.t_model, prep.u_model, prep.hold)[prep.first :]
+        fit = fit_metrics(prep.ys, y_model)
     return Rung(n, a, r, stable, fit)
 
 

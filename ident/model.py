@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import control
 import numpy as np
@@ -84,11 +85,14 @@ class AllPoleModel:
     def to_control(self) -> control.TransferFunction:
         return control.tf([1.0], list(self.a[::-1]))
 
-    def simulate(self, t_s: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def simulate(
+        self, t_s: np.ndarray, u: np.ndarray, hold: Hold = "foh", delay_s: float = 0.0
+    ) -> np.ndarray:
         """Response from rest to ``u`` on the equally spaced times ``t_s``.
 
-        The input is taken as linear between samples (first-order hold), which is exact
-        for a ramp whose corners lie on samples.
+        ``hold`` says what the input does between samples: ``"foh"``, linear (exact for a
+        ramp whose corners lie on samples), or ``"zoh"``, held (steps, staircases). An input
+        delay ``delay_s`` shifts the input; at rest before the record.
         """
         t = np.asarray(t_s, dtype=float)
         u = np.asarray(u, dtype=float)
@@ -97,54 +101,112 @@ class AllPoleModel:
         steps = np.diff(t)
         if not np.allclose(steps, steps[0], rtol=1e-6, atol=0):
             raise ValueError("t_s must be equally spaced")
-        return simulate_foh(self.a, float(steps[0]), u)
+        return simulate_states(self.a, float(steps[0]), u, states=1, hold=hold,
+                               delay_s=delay_s)[0]  # fmt: skip
 
 
-def simulate_foh(a: tuple[float, ...], h: float, u: np.ndarray) -> np.ndarray:
-    """Response of 1/A(s) to the piecewise-linear input ``u``, from rest (the first of
-    ``simulate_foh_states``)."""
-    return simulate_foh_states(a, h, u, states=1)[0]
+Hold = Literal["foh", "zoh"]
+HOLDS: tuple[Hold, ...] = ("foh", "zoh")
 
 
-def simulate_foh_states(
-    a: tuple[float, ...] | np.ndarray, h: float, u: np.ndarray, states: int | None = None
+def delayed(u: np.ndarray, h: float, delay_s: float) -> np.ndarray:
+    """u(t - Td) on the same grid, linear between samples, at rest (u[0]) before the start:
+    the delayed input of a first-order hold."""
+    if delay_s <= 0:
+        return u
+    t = np.arange(u.size) * h
+    return np.interp(t - delay_s, t, u, left=u[0])
+
+
+def _shift(u: np.ndarray, k: int) -> np.ndarray:
+    """u_(j - k), with u_0 before the start (at rest)."""
+    if k <= 0:
+        return u
+    if k >= u.size:
+        return np.full_like(u, u[0])
+    return np.concatenate((np.full(k, u[0]), u[:-k]))
+
+
+def delayed_samples(u: np.ndarray, h: float, delay_s: float, hold: Hold) -> np.ndarray:
+    """The delayed input's value at each sample time (what drives y' there)."""
+    if hold == "foh":
+        return delayed(u, h, delay_s)
+    d, tau = divmod(max(delay_s, 0.0), h)
+    return _shift(u, int(d) + (1 if tau > 1e-12 * h else 0))
+
+
+def _discrete(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """expm of the augmented matrix [[A h, B h, 0], [0, 0, 1], [0, 0, 0]]: Phi and the
+    responses to a held and to a unit-ramp input over the interval."""
+    M = expm(F)
+    return M[:n, :n], M[:n, n], M[:n, n + 1]
+
+
+def simulate_states(
+    a: tuple[float, ...] | np.ndarray,
+    h: float,
+    u: np.ndarray,
+    states: int | None = None,
+    hold: Hold = "foh",
+    delay_s: float = 0.0,
 ) -> np.ndarray:
-    """Exact discretisation of 1/A(s) for a piecewise-linear input, from rest: the first
-    ``states`` companion states (y, y', ..., y^(n-1)), one row each.
+    """Exact discretisation of 1/A(s) from rest: the first ``states`` companion states
+    (y, y', ..., y^(n-1)), one row each.
 
     With the companion state z and F = [[A, B, 0], [0, 0, 1], [0, 0, 0]], expm(F h) gives
-    z_{k+1} = Phi z_k + G1 u_k + G2 (u_{k+1} - u_k). In the complex Schur basis of Phi the
-    recursion is triangular: n first-order ``lfilter`` runs, each well conditioned, where one
-    polynomial filter of order 4 with poles clustered near z = 1 (fast sampling, repeated
-    poles) would lose most of its digits. The derivatives s^i y are what the refinement's
-    sensitivities need (``ident.refine``).
+    z_(k+1) = Phi z_k + G1 u_k + G2 (u_(k+1) - u_k) for a first-order hold; a zero-order
+    hold keeps G1 alone. A delay Td = d h + tau splits each interval of a held input at
+    tau: z_(k+1) = Phi z_k + e^(A (h - tau)) G1(tau) u_(k-d-1) + G1(h - tau) u_(k-d), exact;
+    the first-order hold's delayed input is interpolated on the grid.
+    In the complex Schur basis of Phi the recursion is triangular: n first-order
+    ``lfilter`` runs, each well conditioned, where one polynomial filter of order 4 with
+    poles clustered near z = 1 (fast sampling, repeated poles) would lose most of its
+    digits. The derivatives s^i y are what the refinement's sensitivities need.
     """
+    if hold not in HOLDS:
+        raise ValueError(f"hold must be one of {', '.join(HOLDS)}, got {hold!r}")
     n = len(a) - 1
     k = n if states is None else states
     an = a[-1]
     F = np.zeros((n + 2, n + 2))
-    F[: n - 1, 1:n] = np.eye(n - 1) * h
-    F[n - 1, :n] = -np.asarray(a[:-1]) / an * h
-    F[n - 1, n] = h / an
-    F[n, n + 1] = 1.0
-    M = expm(F)
-    phi, g1, q = M[:n, :n], M[:n, n], M[:n, n + 1]
-    # w_k = z_k - q u_k: w_{k+1} = Phi w_k + (Phi q + g1 - q) u_k; at rest w_0 = -q u_0.
-    b = phi @ q + g1 - q
+    F[: n - 1, 1:n] = np.eye(n - 1)
+    F[n - 1, :n] = -np.asarray(a[:-1]) / an
+    F[n - 1, n] = 1.0 / an
+    F[n, n + 1] = 1.0 / h  # the ramp state rises by 1 over one step
+    phi, g1, q = _discrete(F * h, n)
+    taps: list[tuple[np.ndarray, np.ndarray]]
+    if hold == "foh":
+        ud = delayed(u, h, delay_s)
+        # w_k = z_k - q u_k: w_(k+1) = Phi w_k + (Phi q + g1 - q) u_k; at rest w_0 = -q u_0.
+        taps = [(phi @ q + g1 - q, ud)]
+        x_start, q_out, u_out = -q * ud[0], q, ud
+    else:
+        d, tau = divmod(max(delay_s, 0.0), h)
+        d = int(d)
+        if tau <= 1e-12 * h:
+            taps = [(g1, _shift(u, d))]
+        else:
+            phi_rest, g_rest, _ = _discrete(F * (h - tau), n)
+            _, g_tau, _ = _discrete(F * tau, n)
+            taps = [(phi_rest @ g_tau, _shift(u, d + 1)), (g_rest, _shift(u, d))]
+        x_start, q_out, u_out = np.zeros(n), np.zeros(n), u
     T, U = schur(phi, output="complex")
-    bx = U.conj().T @ b
-    x0 = -(U.conj().T @ q) * u[0]
+    Uh = U.conj().T
+    bxs = [(Uh @ b, v) for b, v in taps]
+    x0 = Uh @ x_start
     xi = np.empty((n, u.size), dtype=complex)
     # Elementwise sums, not `@`: a threaded BLAS call on these long rows costs ms of thread
     # wake-up on a 2-core machine for microseconds of arithmetic.
     for i in range(n - 1, -1, -1):
-        drive = bx[i] * u
+        drive = bxs[0][0][i] * bxs[0][1]
+        for bx, v in bxs[1:]:
+            drive = drive + bx[i] * v
         for j in range(i + 1, n):
             drive = drive + T[i, j] * xi[j]
         xi[i] = lfilter([0.0, 1.0], [1.0, -T[i, i]], drive, zi=[x0[i]])[0]
     out = np.empty((k, u.size))
     for r in range(k):
-        z = q[r] * u
+        z = q_out[r] * u_out
         for j in range(n):
             z = z + (U[r, j] * xi[j]).real
         out[r] = z

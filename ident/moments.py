@@ -116,3 +116,15 @@ def model_moments(a: np.ndarray, p: np.ndarray, y_final: float, count: int) -> n
             rest -= (-1) ** (k + i + 1) * a_ext[i] * m[k - 1 - i]
         m[k - 1] = rest * (-1) ** (k + 1) / a_ext[0]
     return m
+
+
+def held_input_moments(t_s: np.ndarray, deficit: np.ndarray, count: int) -> np.ndarray:
+    """p_j for an input held between samples (zero-order hold), exactly: the deficit
+    e_k is constant over [t_k, t_(k+1)), so each interval adds
+    e_k (t_(k+1)^(j+1) - t_k^(j+1)) / (j+1)!. ``t_s`` starts at the input's start (0)."""
+    out = np.empty(count)
+    powers = t_s.copy()
+    for j in range(count):
+        out[j] = float(np.sum(deficit[:-1] * np.diff(powers))) / factorial(j + 1)
+        powers = powers * t_s
+    return out

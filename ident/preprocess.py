@@ -6,6 +6,7 @@ tail window, and the model input over the whole record.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 from scipy.ndimage import median_filter
@@ -13,6 +14,7 @@ from scipy.ndimage import median_filter
 from ident import moments as mom
 from ident.errors import NotSettledError, OutputError, RecordError
 from ident.inputs import InputFacts, InputKind, analyse_input, from_ramp
+from ident.model import Hold
 from ident.record import Record
 from ident.settings import Settings
 
@@ -32,18 +34,22 @@ class Prepared:
 
     t: np.ndarray
     y: np.ndarray
-    """The response, spikes repaired and drift removed (offset still in)."""
+    """The record's response, spikes repaired and drift removed (offset still in)."""
     h: float
+    hold: Hold
+    """The input between samples (the record's ``intersample``)."""
+    baseline: Literal["zero", "fit"]
+    """The output offset: zero (at rest at 0, the problem as the paper poses it) or fitted."""
     inp: InputFacts
     tail: slice
-    """The tail window (y(inf)), on the whole record."""
+    """The tail window (y(inf)), on the record."""
     tail_s: float
     n_pre: int
     """Samples before the ramp start."""
     y_offset: float
     noise_rms: float | None
     j0: int
-    """The first sample at or after the ramp start."""
+    """The record's first sample at or after the ramp start."""
     ts: np.ndarray
     """Time after the ramp start from sample j0 on."""
     ys: np.ndarray
@@ -52,14 +58,23 @@ class Prepared:
     """Input minus its initial value, from j0 on."""
     x_final: float
     y_final: float
+    t_model: np.ndarray
     u_model: np.ndarray
-    """The model input over the whole record, at rest before the ramp start."""
+    """The model input, at rest before the ramp start, on the record's grid extended back
+    by ``lead`` samples when the input started before the record did."""
+    lead: int
     weights: np.ndarray
     """Simpson weights on ``ts``."""
+
+    @property
+    def first(self) -> int:
+        """Index of sample j0 on the model grid: simulated outputs are sliced from here."""
+        return self.lead + self.j0
 
 
 def prepare(record: Record, settings: Settings, warnings: list[str]) -> Prepared:
     t, u, y, h = record.t_s, record.u, record.y, record.dt_s
+    hold: Hold = "zoh" if record.intersample == "zoh" else "foh"
     if record.resampled:
         warnings.append("time steps were uneven (jitter > 1%); resampled to a uniform grid")
     y, outliers = _repair_outliers(y)
@@ -71,7 +86,16 @@ def prepare(record: Record, settings: Settings, warnings: list[str]) -> Prepared
 
     # Input: analytic when known, else found in the measured samples.
     default_tail = slice(-max(MIN_TAIL_SAMPLES, round(DEFAULT_TAIL_FRACTION * t.size)), None)
-    inp = from_ramp(record.ramp) if record.ramp is not None else analyse_input(t, u, default_tail)
+    if record.ramp is not None:
+        inp = from_ramp(record.ramp)
+    else:
+        inp = analyse_input(t, u, default_tail, hold)
+    if inp.from_rest:
+        warnings.append(
+            "the input moves from the record's first sample (or never does): the instant "
+            "before the record is taken as rest, x = 0 and y = 0, as the paper's x(t) = 0 "
+            "for t < 0"
+        )
     t0 = inp.start_s
     ramp_end = t0 + (inp.ramp_time_s or 0.0)
     if t[-1] <= ramp_end:
@@ -86,21 +110,17 @@ def prepare(record: Record, settings: Settings, warnings: list[str]) -> Prepared
         # x(inf) over the same window as y(inf), so noise averages alike in both.
         inp = replace(inp, final=float(np.mean(u[tail])))
 
-    pre = t <= t0 + 1e-9 * h
+    pre = t <= t0 + 1e-9 * h if hold == "foh" else t < t0 - 1e-9 * h
+    n_pre = int(np.count_nonzero(pre))
     y, drift = _remove_drift(t, y, pre)
     if drift:
         warnings.append(
             f"the response drifts by {drift:.3g} per s before the ramp; that drift was "
             "taken off the whole record"
         )
-    noise_rms = None
-    if np.any(pre):
-        y_offset = float(np.mean(y[pre]))
-        if np.count_nonzero(pre) >= MIN_NOISE_SAMPLES:
-            noise_rms = float(np.std(y[pre], ddof=1))
-    else:
-        y_offset = 0.0
-        warnings.append("no samples before the ramp start; the response's offset is taken as 0")
+    noise_rms = float(np.std(y[pre], ddof=1)) if n_pre >= MIN_NOISE_SAMPLES else None
+    baseline = _baseline(settings.baseline, n_pre, warnings)
+    y_offset = float(np.mean(y[pre])) if baseline == "fit" and n_pre else 0.0
     j0 = int(np.searchsorted(t, t0 - 1e-9 * h))
     ts = t[j0:] - t0
     ts[0] = max(ts[0], 0.0)
@@ -121,16 +141,44 @@ def prepare(record: Record, settings: Settings, warnings: list[str]) -> Prepared
             f"the response settles at {y_final:+.4g} while the input changes by "
             f"{x_final:+.4g}; check the sign of the output or input column"
         )
-    # The model input over the whole record, at rest before the ramp start: for a ramp the
-    # analytic one that eq. (30) used, else the measured samples.
-    ramp = inp.as_ramp()
-    u_model = ramp(t) - inp.initial if ramp is not None else np.where(t < t0, 0.0, u - inp.initial)
+    t_model, u_model, lead = _model_input(t, u, h, inp, hold)
     return Prepared(
-        t=t, y=y, h=h, inp=inp, tail=tail, tail_s=tail_s, n_pre=int(np.count_nonzero(pre)),
-        y_offset=y_offset, noise_rms=noise_rms, j0=j0, ts=ts, ys=ys, xs=u[j0:] - inp.initial,
-        x_final=x_final, y_final=y_final, u_model=u_model,
-        weights=mom.simpson_weights(ts.size, h),
+        t=t, y=y, h=h, hold=hold, baseline=baseline, inp=inp, tail=tail, tail_s=tail_s,
+        n_pre=n_pre, y_offset=y_offset, noise_rms=noise_rms, j0=j0, ts=ts, ys=ys,
+        xs=u[j0:] - inp.initial, x_final=x_final, y_final=y_final, t_model=t_model,
+        u_model=u_model, lead=lead, weights=mom.simpson_weights(ts.size, h),
     )  # fmt: skip
+
+
+def _baseline(asked: str, n_pre: int, warnings: list[str]) -> Literal["zero", "fit"]:
+    """``auto``: fit the output offset only when samples before the ramp pin it."""
+    if asked == "fit" or (asked == "auto" and n_pre >= MIN_NOISE_SAMPLES):
+        if n_pre == 0:
+            warnings.append("no samples before the ramp start; the output offset is fitted")
+        return "fit"
+    if asked == "auto" and n_pre == 0:
+        warnings.append("no samples before the ramp start; the response's offset is taken as 0")
+    elif asked == "auto":
+        warnings.append(
+            f"{n_pre} sample(s) before the ramp start, too few to pin an offset; the "
+            "response's offset is taken as 0 (baseline='fit' fits it)"
+        )
+    return "zero"
+
+
+def _model_input(
+    t: np.ndarray, u: np.ndarray, h: float, inp: InputFacts, hold: Hold
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The model input over the record, at rest before the ramp start: for a continuous
+    ramp the analytic one that eq. (30) used, else the measured samples (held ones as they
+    are: a staircase is its own exact description). An input already moving at the first
+    sample started before the record: the grid is extended back to its start."""
+    ramp = inp.as_ramp()
+    if ramp is not None and hold == "foh":
+        lead = max(int(np.ceil((t[0] - inp.start_s) / h - 1e-9)), 0)
+        t_model = t[0] + h * np.arange(-lead, t.size)
+        return t_model, ramp(t_model) - inp.initial, lead
+    return t, np.where(t < inp.start_s - 1e-9 * h, 0.0, u - inp.initial), 0
 
 
 def _repair_outliers(y: np.ndarray) -> tuple[np.ndarray, int]:
@@ -198,10 +246,13 @@ def deficit_moments(
     x_final: float,
     y_final: float,
     count: int,
+    hold: Hold = "foh",
 ) -> tuple[np.ndarray, np.ndarray]:
     """m_j of the response deficit and p_j of the input deficit, j < count (eq. 17, 30)."""
     m = mom.moments(ts, y_final - ys, count, weights, head=y_final)
-    if inp.kind is InputKind.RAMP:
+    if hold == "zoh":
+        p = mom.held_input_moments(ts, x_final - xs, count)
+    elif inp.kind is InputKind.RAMP:
         p = mom.ramp_input_moments(inp.ramp_time_s or 0.0, x_final, count)
     else:
         p = mom.moments(ts, x_final - xs, count, weights, head=x_final)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -19,6 +20,9 @@ MIN_STEP_S = 1e-9
 """No recorder samples faster than a nanosecond; below it the weights t^k/k! underflow."""
 MAX_MAGNITUDE = 1e100
 """Any physical input or response in SI units is far below this ..."""
+INTERSAMPLES = ("auto", "foh", "zoh")
+STEP_SHARE = 0.9
+"""An input whose largest single-sample change is this share of all its change is a step."""
 MIN_MAGNITUDE = 1e-100
 """... and, unless it is zero throughout, reaches above this: squares of smaller values
 underflow in the fit's norms."""
@@ -63,12 +67,19 @@ class Record:
     resampled to a uniform grid by linear interpolation, and ``resampled`` says so; the moment
     integrals (Simpson's rule) need equal steps. ``ramp`` holds the analytic input when it is
     known rather than measured.
+
+    ``intersample`` says what the input did between samples, as MATLAB's iddata does:
+    ``"foh"``, it changed continuously (linear between samples: a command signal, a ramp);
+    ``"zoh"``, it was held (steps, staircase set-points, a drive's cycle commands). The
+    default ``"auto"`` reads it off the input's shape (``intersample_of``); the record then
+    holds the resolved one, and so does every result made from it.
     """
 
     t_s: np.ndarray
     u: np.ndarray
     y: np.ndarray
     ramp: Ramp | None = None
+    intersample: Literal["auto", "foh", "zoh"] = "auto"
     resampled: bool = field(default=False, init=False)
 
     def __post_init__(self) -> None:
@@ -118,11 +129,23 @@ class Record:
             )
         jitter = float(np.max(np.abs(steps - h))) / h
         u, y = arrays["u"], arrays["y"]
+        if self.intersample not in INTERSAMPLES:
+            raise RecordError(
+                f"intersample must be one of {', '.join(INTERSAMPLES)}, got {self.intersample!r}"
+            )
+        hold = self.intersample
+        if hold == "auto":
+            hold = _ramp_hold(self.ramp) if self.ramp is not None else intersample_of(u)
         resampled = jitter > JITTER_LIMIT
         if resampled:
             n_uniform = int(np.floor((t[-1] - t[0]) / h + 1e-9)) + 1
             grid = t[0] + h * np.arange(n_uniform)
-            u = self.ramp(grid) if self.ramp is not None else np.interp(grid, t, u)
+            if self.ramp is not None:
+                u = self.ramp(grid)
+            elif hold == "zoh":  # a held input stays held: the last value at or before
+                u = u[np.clip(np.searchsorted(t, grid + 1e-9 * h, side="right") - 1, 0, None)]
+            else:
+                u = np.interp(grid, t, u)
             y = np.interp(grid, t, y)
             t = grid
         elif jitter > 0:
@@ -133,6 +156,7 @@ class Record:
             a.setflags(write=False)
             object.__setattr__(self, name, a)
         object.__setattr__(self, "resampled", resampled)
+        object.__setattr__(self, "intersample", hold)
 
     @property
     def dt_s(self) -> float:
@@ -173,6 +197,27 @@ class Record:
         ramp = Ramp(ramp_time_s, input_final, start_s, input_initial)
         t = _as_1d("t_s", t_s)
         return cls(t, ramp(t), y, ramp=ramp)
+
+
+def intersample_of(u: np.ndarray) -> Literal["foh", "zoh"]:
+    """``"zoh"`` when the input moves in jumps: all of its change within one sample step (a
+    sampled step), or a staircase (most moving samples repeat the one before); else
+    ``"foh"`` (a sampled continuous signal, a ramp)."""
+    du = np.diff(u)
+    total = float(np.sum(np.abs(du)))
+    if total == 0:
+        return "zoh"  # it never moves: a step from rest at the first sample, if anything
+    if float(np.max(np.abs(du))) >= STEP_SHARE * total:
+        return "zoh"
+    moving = np.flatnonzero(np.abs(du) > 1e-9 * total)
+    span = du[moving[0] : moving[-1] + 1]
+    repeats = np.count_nonzero(np.abs(span) <= 1e-9 * total)
+    return "zoh" if repeats > 0.5 * span.size else "foh"
+
+
+def _ramp_hold(ramp: Ramp) -> Literal["foh", "zoh"]:
+    """An analytic step is held from its instant on; an analytic ramp is continuous."""
+    return "zoh" if ramp.ramp_time_s == 0 else "foh"
 
 
 def _as_1d(name: str, values: object) -> np.ndarray:

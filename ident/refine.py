@@ -5,8 +5,8 @@ from the best an unbiased estimator can do. Minimising the output error ||y - y(
 instead is the maximum-likelihood estimate for white Gaussian noise, which reaches the
 Cramer-Rao bound asymptotically. Gauss-Newton, started from the moment estimate:
 
-    y(theta)        response of 1/A(s) to the input delayed by Td (exact for a
-                    piecewise-linear input, ``ident.model.simulate_foh_states``)
+    y(theta)        response of 1/A(s) to the input delayed by Td (exact for the
+                    record's inter-sample behaviour, ``ident.model.simulate_states``)
     dy/da_i         = -s^i / A(s)^2 u  : the states of one simulation of 1/A(s)^2
     dy/dTd          = -y'              : a state of the model's own simulation
 
@@ -22,17 +22,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ident.model import AllPoleModel, simulate_foh_states
+from ident.model import AllPoleModel, Hold, delayed_samples, simulate_states
 
 MAX_ITERATIONS = 40
 MAX_HALVINGS = 30
-MIN_STEP = 1e-6
-"""A step below this share of every parameter counts as none."""
-REL_TOL = 1e-7
+MIN_STEP = 1e-13
+"""A step below this share of every parameter changes nothing in double precision."""
+REL_TOL = 1e-13
 COST_TOL = 1e-7
 """Stop when a step lowers the cost by less than this share: with N samples the parameters
 are then within about sqrt(COST_TOL N) of their standard errors' 3% of the minimum."""
-ROUND_OFF = 1e-8
+ROUND_OFF = 1e-10
 """Relative output error that counts as exact (simulation and sampling round-off)."""
 
 
@@ -68,27 +68,24 @@ class Refined:
         return float(base + 2 * p), float(base + p * np.log(n))
 
 
-def delayed(u: np.ndarray, h: float, delay_s: float) -> np.ndarray:
-    """u(t - Td) on the same grid, linear between samples, at rest before the start."""
-    if delay_s <= 0:
-        return u
-    t = np.arange(u.size) * h
-    return np.interp(t - delay_s, t, u, left=u[0])
-
-
 def response_and_jacobian(
-    a: np.ndarray, h: float, u: np.ndarray, delay_s: float | None, offset: float | None = None
+    a: np.ndarray,
+    h: float,
+    u: np.ndarray,
+    delay_s: float | None,
+    offset: float | None = None,
+    hold: Hold = "foh",
 ) -> tuple[np.ndarray, np.ndarray]:
     """y(theta) and dy/dtheta: one column per a_i, then Td if ``delay_s`` is not None, then
     the output offset if ``offset`` is not None."""
-    ud = delayed(u, h, delay_s or 0.0)
+    td = delay_s or 0.0
     n = a.size - 1
-    own = simulate_foh_states(tuple(a), h, ud, states=min(2, n))
+    own = simulate_states(tuple(a), h, u, states=min(2, n), hold=hold, delay_s=td)
     y = own[0]
-    sq = simulate_foh_states(tuple(np.convolve(a, a)), h, ud, states=n + 1)
+    sq = simulate_states(tuple(np.convolve(a, a)), h, u, states=n + 1, hold=hold, delay_s=td)
     cols = [-sq[i] for i in range(n + 1)]
     if delay_s is not None:
-        dy = own[1] if n >= 2 else (ud - a[0] * y) / a[1]
+        dy = own[1] if n >= 2 else (delayed_samples(u, h, td, hold) - a[0] * y) / a[1]
         cols.append(-dy)
     if offset is not None:
         y = y + offset
@@ -123,6 +120,7 @@ def refine(
     delay: bool = False,
     delay_start_s: float = 0.0,
     offset_start: float | None = None,
+    hold: Hold = "foh",
 ) -> Refined:
     """Gauss-Newton on ||y - y(theta)[j0:]||^2 from ``a_start`` (and ``delay_start_s``).
 
@@ -142,9 +140,10 @@ def refine(
         )
     )
     n_a = a.size
-    yhat, J = response_and_jacobian(a, h, u, td, c)
+    yhat, J = response_and_jacobian(a, h, u, td, c, hold)
     e = y - yhat[j0:]
     cost = float(np.sum(e * e))
+    floor = float(np.sum(y * y)) * ROUND_OFF**2
     converged = False
     it = 0
     for it in range(1, MAX_ITERATIONS + 1):  # noqa: B007 - reported after the loop
@@ -156,8 +155,8 @@ def refine(
         step = np.linalg.solve(G / np.outer(d, d) + 1e-12 * np.eye(d.size), g / d) / d * scale
         # The Gauss-Newton model predicts a cost reduction of g.delta / 2: below the
         # tolerance there is nothing left to gain but round-off.
-        if 0.5 * float(g @ (step / scale)) <= COST_TOL * cost:
-            converged = True
+        if 0.5 * float(g @ (step / scale)) <= COST_TOL * cost or cost <= floor:
+            converged = True  # nothing left but round-off (or the noise: at the minimum)
             break
         lam = 1.0
         relative = float(np.max(np.abs(step) / scale))
@@ -170,7 +169,7 @@ def refine(
             c_new = None if c is None else c + lam * step[-1]
             if _admissible(a_new, td_new):
                 try:
-                    y_new, J_new = response_and_jacobian(a_new, h, u, td_new, c_new)
+                    y_new, J_new = response_and_jacobian(a_new, h, u, td_new, c_new, hold)
                 except (FloatingPointError, np.linalg.LinAlgError):
                     lam *= 0.5  # a step into numerically wild territory: shorter
                     continue
@@ -201,11 +200,13 @@ def refine(
                    None if c is None else float(c))  # fmt: skip
 
 
-def delay_would_help(fit: Refined, h: float, u: np.ndarray, y: np.ndarray, j0: int) -> bool:
+def delay_would_help(
+    fit: Refined, h: float, u: np.ndarray, y: np.ndarray, j0: int, hold: Hold = "foh"
+) -> bool:
     """Whether the cost falls as a dead time grows from 0 at the no-delay ``fit``: the
     one-sided derivative 2 sum(e y'), e = y - y(a). If not, Td = 0 is the constrained optimum
     (locally), and the delay fit is not worth its cost."""
-    yhat, J = response_and_jacobian(np.asarray(fit.a), h, u, 0.0, fit.offset)
+    yhat, J = response_and_jacobian(np.asarray(fit.a), h, u, 0.0, fit.offset, hold)
     e = y - yhat[j0:]
     return float(np.sum(e * J[j0:, len(fit.a)])) > 0.0
 
@@ -217,14 +218,16 @@ def crlb(
     noise_std: float,
     delay_s: float | None = None,
     offset: bool = True,
+    hold: Hold = "foh",
 ) -> np.ndarray:
     """Cramer-Rao bound (covariance) for (a_0, ..., a_n[, Td][, offset]) from white Gaussian
-    noise of ``noise_std`` on the response to ``u`` at the equally spaced ``t_s``, from rest.
-    ``offset=True`` counts the output offset as unknown, as ``identify`` does."""
+    noise of ``noise_std`` on the response to ``u`` at the equally spaced ``t_s``, from rest,
+    the input ``hold`` between samples. ``offset=True`` counts the output offset as unknown."""
     t = np.asarray(t_s, dtype=float)
     h = float(t[1] - t[0])
     a = np.asarray(model.a)
-    _, J = response_and_jacobian(a, h, np.asarray(u, dtype=float), delay_s, 0.0 if offset else None)
+    u = np.asarray(u, dtype=float)
+    _, J = response_and_jacobian(a, h, u, delay_s, 0.0 if offset else None, hold)
     G, _ = _gram(J)
     return noise_std**2 * np.linalg.inv(G)
 

@@ -106,6 +106,10 @@ class IdentResult:
     delay_s: float = 0.0
     """Dead time Td of the model W(s) e^(-s Td); 0 unless the refinement found one."""
     uncertainty: Uncertainty | None = None
+    intersample: str = "foh"
+    """What the input did between samples, as the identification read it: foh or zoh."""
+    baseline: str = "zero"
+    """The output offset: zero (at rest at 0) or fit (a parameter)."""
 
     @property
     def lag_s(self) -> float:
@@ -162,6 +166,8 @@ class IdentResult:
                 for r in self.ladder
             ],
             "method": self.method,
+            "intersample": self.intersample,
+            "baseline": self.baseline,
             "delay_s": self.delay_s,
             "lag_s": self.lag_s,
             "uncertainty": None if self.uncertainty is None else self.uncertainty.as_dict(),

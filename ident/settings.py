@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 METHODS = ("refined", "moments")
+BASELINES = ("auto", "zero", "fit")
 MAX_ORDER_LIMIT = 6
 """Beyond this the t^k/k! weights turn the moments into noise for any real record."""
 
@@ -37,10 +38,18 @@ class Settings:
     estimate_required_length: bool = True
     """On an unsettled record, estimate how long it must be (a settling check run while
     recording only needs the yes or no)."""
+    baseline: Literal["auto", "zero", "fit"] = "auto"
+    """The response's offset: ``zero`` (at rest at 0 before the ramp, the problem as the
+    paper poses it), ``fit`` (a parameter of the refined fit), ``auto`` (fit only when at
+    least 10 samples before the ramp pin it)."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.baseline not in BASELINES:
+            raise ValueError(
+                f"baseline must be one of {', '.join(BASELINES)}, got {self.baseline!r}"
+            )
         _check_int("max_order", self.max_order, 1, MAX_ORDER_LIMIT)
         if self.order is not None:
             _check_int("order", self.order, 1, self.max_order)

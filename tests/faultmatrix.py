@@ -199,7 +199,8 @@ CASES: tuple[FaultCase, ...] = (
         status="aborted",
         reason="travel budget",
         identified=False,
-        campaign={"travel_m": 0.9},
+        # The first settling check only after 2 s held: the travel runs out before it.
+        campaign={"travel_m": 0.95, "settle_check_s": 2.0},
     ),
 )
 

@@ -42,13 +42,13 @@ def test_ramp_from_the_first_sample_has_no_baseline_to_lose() -> None:
     np.testing.assert_allclose(result.model.a, A2, rtol=1e-5)
 
 
-def test_step_at_a_sample_is_a_one_step_ramp() -> None:
+def test_a_step_read_as_linear_between_samples_is_a_one_step_ramp() -> None:
     t = np.arange(0.0, 60.0, DT)
     u = np.where(t >= 1.0 - DT / 2, 1.0, 0.0)
-    # The logged step is linear between its two samples: python-control sees the same input.
+    # Linear between its two samples (first-order hold): python-control sees the same input.
     y = control_response(A2, t, u)
-    result = ident.identify(ident.Record(t, u, y))
-    assert result.facts.ramp_time_s == pytest.approx(DT)
+    result = ident.identify(ident.Record(t, u, y, intersample="foh"))
+    assert result.facts.ramp_time_s == pytest.approx(DT) and result.intersample == "foh"
     np.testing.assert_allclose(result.model.a, A2, rtol=1e-3)
 
 
@@ -142,7 +142,7 @@ def test_response_of_wrong_sign_or_near_zero() -> None:
 def test_inputs_that_do_not_move_or_do_not_settle() -> None:
     t = np.arange(0.0, 10.0, DT)
     with pytest.raises(InputError, match="does not change"):
-        ident.identify(ident.Record(t, np.ones(t.size), t))
+        ident.identify(ident.Record(t, np.zeros(t.size), t + 1.0))
     with pytest.raises(InputError, match="not settled"):
         ident.identify(ident.Record(t, t, t))
 

@@ -31,9 +31,10 @@ def table1_record(volts: np.ndarray) -> ident.Record:
 
 
 def test_second_order_with_fit_above_95_percent(table1_volts: np.ndarray) -> None:
-    # The recording ends 0.5 s after the ramp: the paper's own record is short, so the
-    # truncation condition is relaxed to 5% here (see the next test for the default).
-    result = identify_moments(table1_record(table1_volts), tail_tolerance=0.05)
+    # The recording ends 0.5 s after the ramp: the paper's own record is short (its cut-off
+    # tail changes the moment coefficients by 6%), so the truncation condition is relaxed
+    # to 10% here (see the next test for the default).
+    result = identify_moments(table1_record(table1_volts), tail_tolerance=0.1)
     assert result.order == 2
     assert result.fit.fit_percent >= 95.0
     assert result.facts.y_final == pytest.approx(8.86 / VOLT_PER_M_S, rel=0.01)
