@@ -52,8 +52,14 @@ def refine_ladder(
 
     try:
         results: dict[int, ref.Refined] = {}
+        if order is not None and rungs[order - 1].stable:
+            # A fixed order with a usable moment start needs no other order refined.
+            try:
+                results[order] = fit(rungs[order - 1].a)
+            except (FloatingPointError, np.linalg.LinAlgError):
+                results.clear()
         previous: tuple[float, ...] | None = None
-        for rung in rungs:
+        for rung in rungs if not results else []:
             start = rung.a if rung.stable else _pad(previous, h)
             if start is None:
                 continue

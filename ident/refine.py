@@ -32,7 +32,7 @@ REL_TOL = 1e-13
 COST_TOL = 1e-7
 """Stop when a step lowers the cost by less than this share: with N samples the parameters
 are then within about sqrt(COST_TOL N) of their standard errors' 3% of the minimum."""
-ROUND_OFF = 1e-10
+ROUND_OFF = 1e-12
 """Relative output error that counts as exact (simulation and sampling round-off)."""
 
 
