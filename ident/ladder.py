@@ -129,7 +129,7 @@ def _uncertainty(best: ref.Refined) -> Uncertainty:
     derived = ref.derived_std(best.a, cov_a_td)
     return Uncertainty(
         a_std=tuple(float(v) for v in std[:n_a]),
-        K_std=float(derived["K"] or 0.0),
+        gain_std=float(derived["K"] or 0.0),
         t_eq_std_s=float(derived["T_eq_s"] or 0.0),
         wn_std_rad_s=derived["wn_rad_s"],
         zeta_std=derived["zeta"],

@@ -53,8 +53,9 @@ class AllPoleModel:
         return tuple(v / self.a[0] for v in self.a)
 
     @property
-    def t_eq_s(self) -> float:
-        """Equivalent lag a_1/a_0: the delay of the ramp response behind K x(t) in steady ramp."""
+    def a1_over_a0_s(self) -> float:
+        """a_1/a_0: the delay of the ramp response behind K x(t) in steady ramp. With a dead
+        time Td the lag T_eq is this plus Td (``IdentResult.t_eq_s``)."""
         return self.a[1] / self.a[0]
 
     @property

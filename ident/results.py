@@ -63,7 +63,7 @@ class Uncertainty:
     zeta); a 95% interval is the estimate +- 1.96 standard errors."""
 
     a_std: tuple[float, ...]
-    K_std: float
+    gain_std: float
     t_eq_std_s: float
     """Of the equivalent lag a_1/a_0 + Td."""
     wn_std_rad_s: float | None
@@ -76,9 +76,9 @@ class Uncertainty:
     def as_dict(self) -> dict[str, Any]:
         return {
             "a_std": list(self.a_std),
-            "gain_std": self.K_std,
+            "gain_std": self.gain_std,
             "t_eq_std_s": self.t_eq_std_s,
-            "wn_std": self.wn_std_rad_s,
+            "wn_std_rad_s": self.wn_std_rad_s,
             "zeta_std": self.zeta_std,
             "delay_std_s": self.delay_std_s,
             "z95": self.Z95,
@@ -112,9 +112,9 @@ class IdentResult:
     """The output offset: zero (at rest at 0) or fit (a parameter)."""
 
     @property
-    def lag_s(self) -> float:
-        """Equivalent lag of W(s) e^(-s Td) behind K x(t) on a steady ramp: a_1/a_0 + Td."""
-        return self.model.t_eq_s + self.delay_s
+    def t_eq_s(self) -> float:
+        """T_eq, the lag of W(s) e^(-s Td) behind K x(t) on a steady ramp: a_1/a_0 + Td."""
+        return self.model.a1_over_a0_s + self.delay_s
 
     @property
     def order(self) -> int:
@@ -127,9 +127,10 @@ class IdentResult:
             "order": m.order,
             "a": list(m.a),
             "gain": m.gain,
-            "wn": m.wn_rad_s,
+            "wn_rad_s": m.wn_rad_s,
             "zeta": m.zeta,
-            "t_eq_s": m.t_eq_s,
+            "a1_over_a0_s": m.a1_over_a0_s,
+            "t_eq_s": self.t_eq_s,
             "poles": [[float(p.real), float(p.imag)] for p in m.poles()],
             "fit_percent": self.fit.fit_percent,
             "rmse": self.fit.rmse,
@@ -169,7 +170,6 @@ class IdentResult:
             "intersample": self.intersample,
             "baseline": self.baseline,
             "delay_s": self.delay_s,
-            "lag_s": self.lag_s,
             "uncertainty": None if self.uncertainty is None else self.uncertainty.as_dict(),
             "warnings": list(self.warnings),
         }

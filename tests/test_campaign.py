@@ -85,7 +85,7 @@ def test_default_drive_small_signal_and_slew_limited(moments_campaign) -> None:
     assert m.wn_rad_s == pytest.approx(10.847, rel=0.03)  # paper's eq. (40)
     assert m.zeta == pytest.approx(0.6928, abs=0.03)
     # 90 m/min ramps at 4.3 m/s^2, beyond the pump's slew limit: a slower drive.
-    assert fast.ident.model.t_eq_s > 1.3 * m.t_eq_s
+    assert fast.ident.model.a1_over_a0_s > 1.3 * m.a1_over_a0_s
     rows = moments_campaign.rows
     assert rows[1]["dL_mm"] > 5 * rows[0]["dL_mm"] > 0
 
@@ -100,9 +100,9 @@ def test_default_campaign_refined_with_uncertainty(default_campaign) -> None:
     assert abs(res.model.wn_rad_s - 12.55) < max(3 * 1.96 * unc.wn_std_rad_s, 0.03 * 12.55)
     assert res.model.zeta == pytest.approx(0.70, abs=0.03)
     assert 0.010 < res.delay_s < 0.030
-    assert fast.ident.lag_s > 1.3 * res.lag_s
+    assert fast.ident.t_eq_s > 1.3 * res.t_eq_s
     row = default_campaign.rows[0]
-    assert row["wn_std_rad_s"] == unc.wn_std_rad_s and row["Td_s"] == res.delay_s
+    assert row["wn_std_rad_s"] == unc.wn_std_rad_s and row["delay_s"] == res.delay_s
 
 
 def test_offline_reidentification_equals_online(default_campaign) -> None:

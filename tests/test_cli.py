@@ -42,7 +42,7 @@ def test_table_output_for_the_bundled_example(capsys: pytest.CaptureFixture[str]
 def test_json_output(tuy_csv: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["identify", str(tuy_csv), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    for key in ("order", "a", "gain", "wn", "zeta", "t_eq_s", "fit_percent", "ramp_time_s"):
+    for key in ("order", "a", "gain", "wn_rad_s", "zeta", "t_eq_s", "fit_percent", "ramp_time_s"):
         assert key in doc
     assert {"x_final", "y_final", "warnings"} <= doc.keys()
     assert doc["order"] == 2

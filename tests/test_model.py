@@ -21,7 +21,7 @@ def test_paper_eq_39_and_40() -> None:
     assert b == pytest.approx(0.127735, abs=5e-5)
     assert m.wn_rad_s == pytest.approx(10.847, abs=5e-4)
     assert m.zeta == pytest.approx(0.6928, abs=5e-4)
-    assert m.t_eq_s == pytest.approx(b)
+    assert m.a1_over_a0_s == pytest.approx(b)
     assert m.gain == pytest.approx(1 / PAPER_A[0])
 
 

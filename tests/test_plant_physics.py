@@ -51,7 +51,7 @@ def test_second_order_identification_lands_on_eq_40() -> None:
     assert refined.model.wn_rad_s == pytest.approx(12.55, rel=0.03)
     assert refined.model.zeta == pytest.approx(0.70, abs=0.03)
     assert 0.010 < refined.delay_s < 0.025
-    assert refined.lag_s == pytest.approx(result.model.t_eq_s, rel=0.02)
+    assert refined.t_eq_s == pytest.approx(result.model.a1_over_a0_s, rel=0.02)
 
 
 def test_simulation_matches_python_control_on_the_linearisation() -> None:
@@ -132,7 +132,7 @@ def test_slew_rate_limit_on_a_step_and_its_effect_on_the_model() -> None:
         )
         for p in (plant, Plant.from_config(dataclasses.replace(cfg, effects=unlimited)))
     ]
-    assert models[0].model.t_eq_s > 1.3 * models[1].model.t_eq_s
+    assert models[0].model.a1_over_a0_s > 1.3 * models[1].model.a1_over_a0_s
 
 
 def test_saturation_is_reported() -> None:

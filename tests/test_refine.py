@@ -76,7 +76,7 @@ def test_dead_time_is_found_and_reported() -> None:
     r = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
     assert r.delay_s == pytest.approx(0.08, abs=3 * r.uncertainty.delay_std_s + 0.002)
     np.testing.assert_allclose(r.model.a, A2, rtol=0.03)
-    assert r.lag_s == pytest.approx(A2[1] / A2[0] + 0.08, rel=0.02)
+    assert r.t_eq_s == pytest.approx(A2[1] / A2[0] + 0.08, rel=0.02)
     assert ident.identify(ident.Record(t, u, control_response(A2, t, u))).delay_s == 0.0
 
 

@@ -51,10 +51,10 @@ def format_result(result: IdentResult, source: str) -> str:
         "",
         f"  {'order':<7}{'K':<18}{'wn rad/s':<18}{'zeta':<16}{'Td s':<16}{'T_eq s':<16}"
         f"{'fit %':<8}",
-        f"  {m.order:<7}{_pm(m.gain, unc and unc.K_std):<18}"
+        f"  {m.order:<7}{_pm(m.gain, unc and unc.gain_std):<18}"
         f"{_pm(m.wn_rad_s, unc and unc.wn_std_rad_s):<18}{_pm(m.zeta, unc and unc.zeta_std, 3):<16}"
         f"{_pm(result.delay_s, unc and unc.delay_std_s, 3):<16}"
-        f"{_pm(result.lag_s, unc and unc.t_eq_std_s):<16}{result.fit.fit_percent:<8.2f}",
+        f"{_pm(result.t_eq_s, unc and unc.t_eq_std_s):<16}{result.fit.fit_percent:<8.2f}",
         "",
         "ladder: moments (the paper's rule: a higher order is taken while it leaves at most "
         f"{result.order_threshold:g} of the misfit)"
@@ -97,10 +97,10 @@ def format_summary(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
             continue
         wn = _pm_fixed(r["wn_rad_s"], r.get("wn_std_rad_s"), 3)
         zeta = _pm_fixed(r["zeta"], r.get("zeta_std"), 3)
-        td = "-" if not r.get("Td_s") else f"{1e3 * r['Td_s']:.1f}"
+        td = "-" if not r.get("delay_s") else f"{1e3 * r['delay_s']:.1f}"
         lines.append(
-            f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['order']:>2} {r['K']:>7.4f} "
-            f"{wn:>15} {zeta:>13} {td:>6} {r['T_eq_s']:>7.4f} {r['fit_percent']:>6.2f} "
+            f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['order']:>2} {r['gain']:>7.4f} "
+            f"{wn:>15} {zeta:>13} {td:>6} {r['t_eq_s']:>7.4f} {r['fit_percent']:>6.2f} "
             f"{r['dL_mm']:>7.2f}"
         )
     lines.append(

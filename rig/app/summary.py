@@ -24,22 +24,22 @@ def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
     design = bench.campaign.design_t_eq_s
     row |= {
         "order": model.order if model else None,
-        "K": model.gain if model else None,
+        "gain": model.gain if model else None,
         "wn_rad_s": model.wn_rad_s if model else None,
         "zeta": model.zeta if model else None,
-        "T_eq_s": run.ident.lag_s if run.ident else None,
+        "t_eq_s": run.ident.t_eq_s if run.ident else None,
         "fit_percent": run.ident.fit.fit_percent if run.ident else None,
-        "dL_mm": 1e3 * run.setpoint_m_s * (run.ident.lag_s - design) if run.ident else None,
-        "Td_s": run.ident.delay_s if run.ident else None,
+        "dL_mm": 1e3 * run.setpoint_m_s * (run.ident.t_eq_s - design) if run.ident else None,
+        "delay_s": run.ident.delay_s if run.ident else None,
         "method": run.ident.method if run.ident else None,
     }
     unc = run.ident.uncertainty if run.ident else None
     row |= {
-        "K_std": unc.K_std if unc else None,
+        "gain_std": unc.gain_std if unc else None,
         "wn_std_rad_s": unc.wn_std_rad_s if unc else None,
         "zeta_std": unc.zeta_std if unc else None,
-        "T_eq_std_s": unc.t_eq_std_s if unc else None,
-        "Td_std_s": unc.delay_std_s if unc else None,
+        "t_eq_std_s": unc.t_eq_std_s if unc else None,
+        "delay_std_s": unc.delay_std_s if unc else None,
     }
     for i in range(bench.campaign.ident.max_order + 1):
         row[f"a{i}"] = model.a[i] if model and i < len(model.a) else None

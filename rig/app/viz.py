@@ -143,7 +143,7 @@ class CampaignRecording:
                 ("wn", model.wn_rad_s),
                 ("zeta", model.zeta),
                 ("K", model.gain),
-                ("T_eq", model.t_eq_s),
+                ("T_eq", run.ident.t_eq_s),
             ):
                 if value is not None and np.isfinite(value):
                     self.rec.log(f"schedule/{what}", rr.Scalars(value))
