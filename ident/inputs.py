@@ -94,7 +94,7 @@ def analyse_input(t_s: np.ndarray, u: np.ndarray, tail: slice, hold: str = "foh"
     end = int(away[-1]) + 1 if away.size else 0  # first sample of the final hold
     start_idx = max(dep - 1, 0)  # last sample at the initial value
     if hold == "zoh":
-        return _held(t_s, u, initial, final, from_rest)
+        return _held(t_s, u, final, from_rest)
     ramp = _fit_ramp(t_s, u, start_idx, end, initial, final)
     # The 2% band lets the ramp's first samples into the baseline (all of the baseline when
     # the ramp starts at the first sample); refit on the samples before the fitted start
@@ -119,14 +119,14 @@ def analyse_input(t_s: np.ndarray, u: np.ndarray, tail: slice, hold: str = "foh"
     return InputFacts(InputKind.GENERAL, float(t_s[start_idx]), None, initial, final, from_rest)
 
 
-def _held(
-    t_s: np.ndarray, u: np.ndarray, initial: float, final: float, from_rest: bool
-) -> InputFacts:
-    """A held input starts at the sample where it first leaves its initial value: a step
+def _held(t_s: np.ndarray, u: np.ndarray, final: float, from_rest: bool) -> InputFacts:
+    """A held input starts at the sample where it first leaves its initial value (the
+    samples before it, or rest at 0 when it is off zero from the first sample on): a step
     when it jumps to its final value there at once, else a staircase (its moments are then
     integrated exactly, interval by interval)."""
-    tiny = 1e-9 * abs(final - initial)
-    first = int(np.flatnonzero(np.abs(u - initial) > tiny)[0])
+    tiny = 1e-9 * max(abs(final - u[0]), abs(final))
+    first = 0 if from_rest else int(np.flatnonzero(np.abs(u - u[0]) > tiny)[0])
+    initial = 0.0 if from_rest else float(np.mean(u[:first]))
     start = float(t_s[first])
     if np.all(np.abs(u[first:] - final) <= tiny):
         return InputFacts(InputKind.RAMP, start, 0.0, initial, final, from_rest)

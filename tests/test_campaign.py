@@ -329,3 +329,16 @@ def test_a_lockstep_log_is_stamped_in_bus_time(default_campaign) -> None:
     assert feedback[-1] - syncs[0] == pytest.approx((syncs.size - 0.5) * 0.005, abs=0.006)
     # On the wall-clock epoch of the run's start.
     assert abs(syncs[0] - (run.folder / "frames.blf").stat().st_mtime) < 60
+
+
+def test_the_record_file_gives_the_runs_model(default_campaign, capsys) -> None:
+    """record.csv carries what the run knew in its sidecar (the input held between samples,
+    the ramp, the campaign's identification settings): the same model as the run folder."""
+    run = default_campaign.runs[0]
+    side = json.loads((run.folder / "record.json").read_text())
+    assert side["intersample"] == "zoh" and side["ident"]["order"] == 2
+    assert main(["identify", str(run.folder / "record.csv"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["order"] == 2 and doc["intersample"] == "zoh" and doc["baseline"] == "fit"
+    np.testing.assert_allclose(doc["a"], run.ident.model.a, rtol=1e-6)
+    assert doc["t_eq_s"] == pytest.approx(run.ident.t_eq_s, rel=1e-6)

@@ -204,7 +204,7 @@ def test_reading_a_csv_takes_memory_of_the_order_of_its_size(tmp_path: Path) -> 
     t = np.arange(0.0, 2000.0, 0.01)
     u = ramp(t, 0.5, 1.0, start_s=0.5)
     path = tmp_path / "big.csv"  # as the rig writes records: t to the us, 10 digits
-    write_run_record(path, RunRecord(t, u, control_response(A2, t, u)))
+    write_run_record(path, RunRecord(t, u, control_response(A2, t, u)), {})
     size = path.stat().st_size
     tracemalloc.start()
     record = read_csv_record(path, CsvLayout())

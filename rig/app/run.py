@@ -104,10 +104,14 @@ def identify_record(record: RunRecord, cfg: CampaignConfig, *, quick: bool = Fal
     method's strict truncation condition over the ladder, no required-length estimate)."""
     settings = cfg.ident
     if quick:
+        # Judged as the final identification will judge it: the refined method judges the
+        # rule's moment model, the moment method its own order's.
+        order = settings.order if settings.method == "moments" else None
         settings = dataclasses.replace(
-            settings, method="moments", order=None, estimate_required_length=False
+            settings, method="moments", order=order, estimate_required_length=False
         )
-    return ident.identify(ident.Record(record.t_s, record.u, record.y), settings)
+    rec = ident.Record(record.t_s, record.u, record.y, intersample=record.intersample)
+    return ident.identify(rec, settings)
 
 
 def run_one(

@@ -41,7 +41,9 @@ def write_run_files(run: RunResult, bench: BenchConfig, profile: Profile, driver
     a short result.json is still tried so that the reason survives if any byte can."""
     problems = []
     try:
-        write_run_record(run.folder / RECORD_FILE, run.record)
+        about = {"ramp_time_s": profile.ramp_time_s, "input_final": profile.setpoint_m_s,
+                 "ident": dataclasses.asdict(bench.campaign.ident)}  # fmt: skip
+        write_run_record(run.folder / RECORD_FILE, run.record, about)
     except StorageError as exc:
         problems.append(str(exc))
     if problems:

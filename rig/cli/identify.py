@@ -12,7 +12,13 @@ from rig.app.config import LOG_SUFFIXES, load_bench
 from rig.app.offline import identify_path
 from rig.app.report import format_result
 from rig.errors import RigError
-from rig.io.recordfile import CsvLayout, check_regular_file, read_csv_record
+from rig.io.recordfile import (
+    CsvLayout,
+    check_regular_file,
+    read_csv_record,
+    read_sidecar,
+    sidecar_path,
+)
 from rig.io.storage import to_json
 
 
@@ -39,6 +45,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ramp.add_argument("--input-final", type=float, metavar="X", help="input's final value x(inf)")
     ramp.add_argument(
         "--ramp-start", type=float, default=0.0, metavar="S", help="ramp start in s (default 0)"
+    )
+    cols.add_argument(
+        "--intersample",
+        choices=("auto", "foh", "zoh"),
+        help="the input between samples: foh linear (a continuous command), zoh held (steps, "
+        "staircases); default: the record's sidecar, else read off the input's shape",
     )
     d = Settings()  # the defaults live there, once
     method = p.add_argument_group(
@@ -70,6 +82,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="tail averaged for y(inf), in s (default: last 10%% after the ramp)",
     )
     method.add_argument(
+        "--baseline",
+        choices=("auto", "zero", "fit"),
+        help=f"the response's offset: zero (at rest at 0), fit (a parameter), auto (fit when "
+        f"samples before the ramp pin it; default {d.baseline})",
+    )
+    method.add_argument(
         "--tail-tolerance",
         type=float,
         metavar="F",
@@ -95,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
         check_regular_file(args.file)  # a FIFO or /dev/zero would block or never end
     if args.file.is_dir() or args.file.suffix.lower() in LOG_SUFFIXES:
         return _run_frames(args)
+    side = read_sidecar(args.file)  # what the run knew, beside a run's record.csv
     layout = CsvLayout(
         time_col=args.time_col,
         input_col=args.input_col,
@@ -103,9 +122,16 @@ def run(args: argparse.Namespace) -> int:
         ramp_time_s=args.ramp_time,
         input_final=args.input_final,
         ramp_start_s=args.ramp_start,
+        intersample=args.intersample or str(side.get("intersample", "auto")),
     )
     record = read_csv_record(args.file, layout)
-    result = identify(record, _settings(args, Settings()))
+    base = Settings()
+    if isinstance(side.get("ident"), dict):
+        try:
+            base = Settings(**side["ident"])
+        except (TypeError, ValueError) as exc:
+            raise RigError(f"{sidecar_path(args.file)}: its ident settings: {exc}") from None
+    result = identify(record, _settings(args, base))
     if args.json:
         sys.stdout.write(to_json({"file": str(args.file), **result.as_dict()}) + "\n")
     else:
@@ -121,6 +147,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, object]:
         "order_threshold": args.order_threshold,
         "tail_window_s": args.tail_window,
         "tail_tolerance": args.tail_tolerance,
+        "baseline": args.baseline,
     }
     return {k: v for k, v in given.items() if v is not None}
 

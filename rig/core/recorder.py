@@ -15,12 +15,11 @@ by the same rules (h11's "same rules for both sides"):
   identified.
 
 The record: sample j (j = 1, 2, ...) at t_j = j T after the span starts holds the velocity
-the drive measured at the end of cycle j - 1 and the input as the drive applied it. The
-drive holds each command for one cycle (a staircase); read as linear between samples, as
-``ident`` reads it, the staircase is the line through the midpoints of its steps, so the
-input at the boundary of cycles k and k + 1 is (c_k + c_(k+1)) / 2 of the commands c sent:
-exact along the ramp, and the first moment of the input exact everywhere. A free-running
-drive's feedback (``timestamped``) is kept at its bus timestamps instead.
+the drive measured at the end of cycle j - 1, and the command the drive holds over the next
+cycle, [t_j, t_(j+1)): the drive holds each command for one cycle, so the record's input is
+that staircase exactly, held between samples (``intersample = "zoh"``). A free-running
+drive's feedback (``timestamped``) is kept at its bus timestamps instead, the input read
+off the line through the staircase's step midpoints (``"foh"``).
 """
 
 from __future__ import annotations
@@ -46,6 +45,9 @@ class RunRecord:
     """The setpoint as the drive applied it, m/s."""
     y: np.ndarray
     """The velocity the drive measured, m/s (gaps interpolated)."""
+    intersample: str = "zoh"
+    """What the input did between samples: held (the drive's cycle commands) or, for a
+    free-running drive's timestamped record, linear."""
 
     @classmethod
     def empty(cls) -> RunRecord:
@@ -279,9 +281,9 @@ def _cycle_record(book: Book, start: int, end: int, cycle_s: float) -> RunRecord
     if cycles.size == 0:
         return RunRecord.empty()
     sent = np.array([book.commands.get(int(c), np.nan) for c in cycles])
-    # At the end of each cycle; the record ends with its last cycle, so the last sample
-    # takes that cycle's command (what follows, e.g. the ramp-down, is not in the record).
-    u = 0.5 * (sent + np.concatenate((sent[1:], sent[-1:])))
+    # The command held over the cycle after each sample; the record ends with its last
+    # cycle, so the last sample keeps that cycle's command (the ramp-down is not in it).
+    u = np.concatenate((sent[1:], sent[-1:]))
     y = np.array([fb.velocity_m_s if (fb := book.feedback.get(int(c))) else np.nan for c in cycles])
     t = (cycles - start + 1) * cycle_s
     known = np.isfinite(y)
@@ -305,7 +307,7 @@ def _timed_record(book: Book, start: int, end: int) -> RunRecord:
     ts = np.array([ts for ts, _ in samples])
     u = np.interp(ts, mids, values[: mids.size])
     y = np.array([fb.velocity_m_s for _, fb in samples])
-    return RunRecord(ts - t0, u, y)
+    return RunRecord(ts - t0, u, y, intersample="foh")
 
 
 def _timed_gaps(book: Book, start: int, end: int, cycle_s: float) -> int:

@@ -1,23 +1,32 @@
 """Records in CSV files: a header row, one sample per row, SI units. The one reader and
-writer of them: ``rig identify FILE.csv``, a run's ``record.csv``, ``--resume``."""
+writer of them: ``rig identify FILE.csv``, a run's ``record.csv``, ``--resume``.
+
+A CSV holds only numbers; what the run knew besides (how the input behaved between samples,
+where its ramp starts, the campaign's identification settings) travels in a sidecar
+``<name>.json`` beside it, which ``rig identify`` reads: so ``rig identify <run>/record.csv``
+gives the model the campaign gave.
+"""
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 import stat
 from array import array
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ident import Record
 from rig.core.recorder import RunRecord
 from rig.errors import RecordFileError, one_line
-from rig.io.storage import atomic_write_text
+from rig.io.storage import atomic_write_text, to_json
 
 RUN_COLUMNS = ("t", "u", "y")
+SIDECAR_KEYS = ("intersample", "ramp_start_s", "ramp_time_s", "input_final", "ident")
 
 
 @dataclass(frozen=True)
@@ -33,23 +42,48 @@ class CsvLayout:
     """With ``input_final``: the input is the analytic ramp, not read from the file."""
     input_final: float | None = None
     ramp_start_s: float = 0.0
+    intersample: str = "auto"
+    """What the input did between samples: auto (from its shape), foh or zoh."""
 
 
-def write_run_record(path: Path, record: RunRecord) -> None:
-    """A run's record.csv: t to the microsecond, u and y to 10 significant digits."""
+def sidecar_path(path: Path) -> Path:
+    return path.with_suffix(".json")
+
+
+def write_run_record(path: Path, record: RunRecord, about: dict[str, Any]) -> None:
+    """A run's record.csv (t to the microsecond, u and y to 10 significant digits) and its
+    sidecar: the record's inter-sample behaviour, ramp and ``about`` (the settings)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(RUN_COLUMNS)
     for t, u, y in zip(record.t_s, record.u, record.y, strict=True):
         w.writerow([f"{t:.6f}", f"{u:.10g}", f"{y:.10g}"])
     atomic_write_text(path, buf.getvalue())
+    moving = np.flatnonzero(record.u != 0)
+    start = float(record.t_s[moving[0]]) if moving.size else None
+    side = {"intersample": record.intersample, "ramp_start_s": start} | about
+    atomic_write_text(sidecar_path(path), to_json(side) + "\n")
+
+
+def read_sidecar(path: Path) -> dict[str, Any]:
+    """What the sidecar of the CSV ``path`` says, or {} without one."""
+    side = sidecar_path(path)
+    if not side.is_file():
+        return {}
+    try:
+        doc = json.loads(side.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise RecordFileError(f"{side}: not a record's sidecar: {one_line(exc)}") from None
+    if not isinstance(doc, dict):
+        raise RecordFileError(f"{side}: not a record's sidecar: not a JSON object")
+    return {k: doc[k] for k in SIDECAR_KEYS if k in doc}
 
 
 def read_run_record(path: Path) -> RunRecord:
-    """A run's record.csv as written by ``write_run_record``."""
+    """A run's record.csv as written by ``write_run_record``, with its sidecar."""
     columns = _read_columns(path)
     t, u, y = (_column(path, columns, name, "a run's record.csv") for name in RUN_COLUMNS)
-    return RunRecord(t, u, y)
+    return RunRecord(t, u, y, str(read_sidecar(path).get("intersample", "auto")))
 
 
 def read_csv_record(path: Path, layout: CsvLayout) -> Record:
@@ -75,7 +109,7 @@ def read_csv_record(path: Path, layout: CsvLayout) -> Record:
         layout.input_col,
         "--input-col, or --ramp-time and --input-final if only the response was recorded",
     )
-    return Record(t, u, y)
+    return Record(t, u, y, intersample=layout.intersample)
 
 
 def _read_columns(path: Path) -> dict[str, array]:
