@@ -116,9 +116,9 @@ def srivc(
         phi = [-yf[i] for i in range(n - 1, -1, -1)] + [uf]
         zeta = [-xf[i] for i in range(n - 1, -1, -1)] + [uf]
         if offset:
-            df = _filtered(alpha, h, ones, "zoh")[0]
-            phi.append(df)
-            zeta.append(df)
+            # y = b0/A u + c: A(s)/A_j(s) c, which is c itself once A_j = A.
+            phi.append(ones)
+            zeta.append(ones)
         P, Z = np.column_stack(phi), np.column_stack(zeta)
         new = np.linalg.solve(Z.T @ P, Z.T @ yf[n])
         alpha_new, b0_new = new[:n][::-1], new[n]
