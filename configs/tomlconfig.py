@@ -80,7 +80,14 @@ def _convert(hint: Any, value: Any, key: str, meta: Mapping[str, Any]) -> Any:
         options = [a for a in typing.get_args(hint) if a is not type(None)]
         if value is None:
             return None
-        return _convert(options[0], value, key, meta)
+        first: ConfigError | None = None
+        for option in options:  # the first that takes the value (a number, or "auto")
+            try:
+                return _convert(option, value, key, meta)
+            except ConfigError as exc:
+                first = first or exc
+        assert first is not None
+        raise first
     if origin is dict:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{key}: expected a table, got {_kind(value)}")

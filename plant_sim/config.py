@@ -121,7 +121,7 @@ class Sensor:
     adc_bits: int = bounded(0, min=0, max=32)
     """0: no quantisation."""
     delay_s: float = bounded(0.0, min=0.0, max=1.0)
-    """Transport delay, rounded to whole integration steps."""
+    """Transport delay; the delayed velocity is linear between integration steps."""
 
 
 @dataclass(frozen=True)

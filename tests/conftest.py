@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import itertools
 from pathlib import Path
 
 import control
 import numpy as np
 import pytest
 
+from rig.app.config import BenchConfig, BusConfig, PlantRef, load_bench
+
 DATA = Path(__file__).parent / "data"
+DEFAULT_PLANT = Path(__file__).parent.parent / "configs" / "plant" / "flying_saw.toml"
+_channels = itertools.count()
 
 
 def control_response(a: tuple[float, ...], t_s: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -33,3 +39,21 @@ def read_table(name: str) -> list[dict[str, float]]:
 @pytest.fixture
 def table1_volts() -> np.ndarray:
     return np.array([row["response_v"] for row in read_table("paper_table1_response.csv")])
+
+
+def bench(plant: Path = DEFAULT_PLANT, ident: dict | None = None, **campaign) -> BenchConfig:
+    """The default bench (configs/bench.toml) on its own virtual channel, so tests never
+    hear each other; ``ident`` changes its identification settings."""
+    base = load_bench().campaign
+    settings = dataclasses.replace(base.ident, **(ident or {}))
+    return BenchConfig(
+        bus=BusConfig(interface="virtual", channel=f"test_bench_{next(_channels)}"),
+        plant=PlantRef(path=str(plant)),
+        campaign=dataclasses.replace(base, ident=settings, **campaign),
+    )
+
+
+def linear_plant(tmp_path: Path, a: tuple[float, ...], extra: str = "") -> Path:
+    path = tmp_path / "plant.toml"
+    path.write_text(f'kind = "linear"\na = {list(a)}\n{extra}')
+    return path

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import json
 import os
@@ -12,35 +11,15 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from conftest import read_table
+from conftest import DEFAULT_PLANT, bench, linear_plant, read_table
 
 from rig.app.campaign import run_campaign
-from rig.app.config import BenchConfig, BusConfig, CampaignConfig, PlantRef, load_bench
+from rig.app.config import CampaignConfig, load_bench
 from rig.app.offline import identify_path
 from rig.cli import main
 from rig.core.driver import Driver, Phase
 
 ROOT = Path(__file__).parent.parent
-DEFAULT_PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
-_channels = itertools.count()
-
-
-def bench(plant: Path = DEFAULT_PLANT, ident: dict | None = None, **campaign) -> BenchConfig:
-    """The default bench (configs/bench.toml) on its own virtual channel, so tests never
-    hear each other; ``ident`` changes its identification settings."""
-    base = load_bench().campaign
-    settings = dataclasses.replace(base.ident, **(ident or {}))
-    return BenchConfig(
-        bus=BusConfig(interface="virtual", channel=f"test_campaign_{next(_channels)}"),
-        plant=PlantRef(path=str(plant)),
-        campaign=dataclasses.replace(base, ident=settings, **campaign),
-    )
-
-
-def linear_plant(tmp_path: Path, a: tuple[float, ...], extra: str = "") -> Path:
-    path = tmp_path / "plant.toml"
-    path.write_text(f'kind = "linear"\na = {list(a)}\n{extra}')
-    return path
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ recording are written whole, at the end, whatever stopped it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import time
 from collections.abc import Callable
@@ -25,8 +26,10 @@ from typing import Any, TextIO
 import can
 
 from ramprig_configs.contract import Contract
-from rig.app.config import BenchConfig
-from rig.app.embedded import BusError, open_buses, travel_budget_m
+from rig.app.autoramp import AutoRamp, next_ramp_time, ramp_try
+from rig.app.compensation import Compensation, compensation, write_compensation
+from rig.app.config import BenchConfig, CampaignConfig
+from rig.app.embedded import BusError, feedback_delay, open_buses, travel_budget_m
 from rig.app.report import Progress
 from rig.app.resume import (
     CAMPAIGN_FILE,
@@ -36,7 +39,7 @@ from rig.app.resume import (
     snapshot,
 )
 from rig.app.run import RunResult, profile_for, run_one
-from rig.app.runfiles import RESULT_FILE
+from rig.app.runfiles import RESULT_FILE, add_to_result
 from rig.app.summary import summary_row, write_summary
 from rig.app.viz import CampaignRecording
 from rig.core.codec import RigCodec
@@ -63,6 +66,8 @@ class CampaignResult:
     """Why the campaign stopped before its last run, if it did."""
     problems: list[str] = field(default_factory=list)
     """Campaign files that could not be written (summary, recording)."""
+    compensation: Compensation | None = None
+    """What the cut controller needs, from the runs that were made."""
 
     @property
     def all_ok(self) -> bool:
@@ -187,9 +192,10 @@ def _run_speeds(
                 run_folder = folder / names[i - 1]
                 set_aside(run_folder)
                 codec = RigCodec(node_id=bench.campaign.node_id, contract=contract)
-                run = run_one(bench, v, i, run_folder, bus, local=local, on_cycle=on_cycle,
-                              travel_m=travel_m, codec=codec)  # fmt: skip
-                show.done(run)
+                one = functools.partial(run_one, bench, v, i, run_folder, bus, local=local,
+                                        on_cycle=on_cycle, travel_m=travel_m,
+                                        codec=codec)  # fmt: skip
+                run = _run_speed(bench.campaign, one, codec, travel_m, show)
             result.runs.append(run)
             result.rows.append(summary_row(run, bench))
             recording.add_run(run)
@@ -200,18 +206,61 @@ def _run_speeds(
                 result.halted = run.halt
                 break
     finally:
+        result.compensation = compensation(
+            result.rows, bench.campaign.design_t_eq_s, *feedback_delay(bench)
+        )
         _write_campaign_files(result, recording, resuming)
     return result
+
+
+def _run_speed(
+    cfg: CampaignConfig,
+    one: Callable[..., RunResult],
+    codec: RigCodec,
+    travel_m: float,
+    show: Progress,
+) -> RunResult:
+    """One line speed: one run, or with ``auto_ramp`` runs with longer ramps until one
+    stays linear (``rig.app.autoramp``); the saturated tries are kept beside the run."""
+    run = one()
+    show.done(run)
+    if not cfg.auto_ramp:
+        return run
+    auto = AutoRamp()
+    while True:
+        if run.saturation is None or run.outcome.status != "ok" or run.halt is not None:
+            auto.tries.append(ramp_try(run))
+            break
+        longer = next_ramp_time(cfg, run, len(auto.tries) + 1, codec, travel_m)
+        if isinstance(longer, str):
+            auto.tries.append(ramp_try(run))
+            auto.stopped = longer
+            break
+        aside = set_aside(run.folder, f"saturated-{len(auto.tries) + 1}")
+        auto.tries.append(ramp_try(run, aside))
+        show.retry(run, aside, longer)
+        run = one(ramp_time_s=longer)
+        show.done(run)
+    run.auto_ramp = auto
+    if len(auto.tries) > 1:
+        show.note(auto.text())
+    add_to_result(run, {"auto_ramp": auto.as_dict()})
+    return run
 
 
 def _write_campaign_files(
     result: CampaignResult, recording: CampaignRecording, resuming: bool
 ) -> None:
-    """The summary and the recording, each whole or not at all; a resume that did not get
-    as far as the runs (a damaged run, a busy bus) leaves the old ones as they are."""
+    """The summary, the compensation and the recording, each whole or not at all; a resume
+    that did not get as far as the runs (a damaged run, a busy bus) leaves the old ones as
+    they are."""
+    comp = result.compensation
     try:
         if result.runs or not resuming:
-            for write in (lambda: write_summary(result.folder, result.rows), recording.save):
+            writes = [lambda: write_summary(result.folder, result.rows), recording.save]
+            if comp is not None:
+                writes.insert(1, lambda: write_compensation(result.folder, comp))
+            for write in writes:
                 try:
                     write()
                 except StorageError as exc:

@@ -17,6 +17,7 @@ from ramprig_configs.tomlconfig import ConfigError, bounded, from_table, read_to
 
 DEFAULT_CONFIG = ramprig_configs.path(ramprig_configs.BENCH_TOML)
 DEFAULT_RAMP_TIME_S = 0.35
+MAX_RAMP_TIME_S = 60.0
 LOG_SUFFIXES = (".blf", ".asc", ".log", ".mf4", ".trc")
 """python-can writers chosen by suffix (``can.Logger``); .mf4 needs asammdf installed. Not
 .csv: ``rig identify`` reads .csv files as records (t, u, y)."""
@@ -50,8 +51,9 @@ class PlantRef:
 @dataclass(frozen=True)
 class CampaignConfig:
     line_speeds_m_min: tuple[float, ...] = (6.0, 15.0, 30.0, 60.0, 90.0)
-    ramp_time_s: float | None = bounded(None, min=0.0, max=60.0)
-    """Ramp time of every run (default 0.35 s, the paper's); or ``acceleration_m_s2``."""
+    ramp_time_s: float | Literal["auto"] | None = bounded(None, min=0.0, max=MAX_RAMP_TIME_S)
+    """Ramp time of every run (default 0.35 s, the paper's); or ``acceleration_m_s2``; or
+    ``"auto"``: the default ramp, lengthened while the drive saturates (``auto_ramp``)."""
     acceleration_m_s2: float | None = bounded(None, min=1e-3, max=1e3, min_exclusive=True)
     hold_before_s: float = bounded(0.5, min=0.05, max=60.0)
     """Hold at zero before the ramp: the offsets are measured here."""
@@ -86,6 +88,11 @@ class CampaignConfig:
     design_wn_rad_s: float = bounded(12.55, min=1e-3, max=1e5)
     """The flying saw's design pair (paper eq. 41): T_eq_design = 2 zeta / wn."""
     design_zeta: float = bounded(0.70, min=1e-3, max=10.0)
+    feedback_delay_s: float | None = bounded(None, min=0.0, max=1.0)
+    """The velocity feedback's own transport delay (tacho filter, ADC sampling), from its
+    datasheet: the measured lag T_eq holds it, the carriage's position does not, so the
+    trigger advance leaves it out. On the virtual bus the simulated sensor's by default;
+    elsewhere 0 unless given (the advance then includes it)."""
     rest_band_m_s: float = bounded(0.005, min=1e-4, max=0.5)
     """After the ramp-down the drive is disabled only once its measured speed has stayed
     inside this band for ``rest_hold_s``."""
@@ -102,6 +109,13 @@ class CampaignConfig:
     """From mid-stroke, negative towards the rear end stop."""
     travel_margin_m: float = bounded(0.2, min=0.0, max=100.0)
     """Kept clear of the end stop: the budget is the travel less this."""
+    auto_ramp: bool = False
+    """When a run saturates the drive (a rate or stroke limit acts during the ramp or the
+    settling), run it again with a ramp ``auto_ramp_factor`` times longer, until the
+    response stays linear or ``auto_ramp_tries`` runs were made (``ramp_time_s = "auto"``
+    is the same)."""
+    auto_ramp_factor: float = bounded(1.6, min=1.05, max=10.0)
+    auto_ramp_tries: int = bounded(4, min=1, max=20)
     listen_s: float = bounded(0.2, min=0.0, max=10.0)
     """Before the first command: listen this long and refuse to start if another master
     (SYNC, NMT or this node's commands) is on the bus."""
@@ -117,6 +131,9 @@ class CampaignConfig:
                 )
         if self.ramp_time_s is not None and self.acceleration_m_s2 is not None:
             raise ConfigError("campaign: give one of ramp_time_s and acceleration_m_s2, not both")
+        if self.ramp_time_s == "auto":
+            object.__setattr__(self, "ramp_time_s", None)
+            object.__setattr__(self, "auto_ramp", True)
         if self.ramp_time_s is None and self.acceleration_m_s2 is None:
             object.__setattr__(self, "ramp_time_s", DEFAULT_RAMP_TIME_S)
         if self.frames_suffix not in LOG_SUFFIXES:
@@ -151,8 +168,8 @@ class CampaignConfig:
         return 2 * self.design_zeta / self.design_wn_rad_s
 
     def ramp_time_for(self, setpoint_m_s: float) -> float:
-        if self.ramp_time_s is not None:
-            return self.ramp_time_s
+        if isinstance(self.ramp_time_s, float | int):
+            return float(self.ramp_time_s)
         assert self.acceleration_m_s2 is not None
         return abs(setpoint_m_s) / self.acceleration_m_s2
 

@@ -23,7 +23,7 @@ from rig.app.config import BenchConfig, ConfigError
 from rig.errors import RigError, one_line
 from rig.io.loop import LocalDrive
 
-__all__ = ["BusError", "drive_cli", "open_buses", "travel_budget_m"]
+__all__ = ["BusError", "drive_cli", "feedback_delay", "open_buses", "travel_budget_m"]
 """``drive_cli``: the simulated drive's own command line, which ``rig sim`` is."""
 
 
@@ -46,6 +46,16 @@ def travel_budget_m(bench: BenchConfig) -> float:
             )
         travel = load_config(bench.plant_path).travel_ahead_m
     return travel - cfg.travel_margin_m if math.isfinite(travel) else travel
+
+
+def feedback_delay(bench: BenchConfig) -> tuple[float, str]:
+    """The feedback's own delay [s] and where it comes from: the config's, else the
+    simulated sensor's, else none given (0)."""
+    if bench.campaign.feedback_delay_s is not None:
+        return bench.campaign.feedback_delay_s, "campaign.feedback_delay_s"
+    if bench.embedded:
+        return load_config(bench.plant_path).sensor.delay_s, "the simulated sensor's"
+    return 0.0, "not given (campaign.feedback_delay_s): the advance includes it"
 
 
 @contextlib.contextmanager

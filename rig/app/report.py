@@ -87,27 +87,50 @@ def format_result(result: IdentResult, source: str) -> str:
 
 def format_summary(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
     head = (
-        f"{'v_line m/min':>12} {'status':<8} {'n':>2} {'K':>7} {'wn rad/s':>15} "
+        f"{'v_line m/min':>12} {'status':<8} {'ramp s':>6} {'n':>2} {'K':>7} {'wn rad/s':>15} "
         f"{'zeta':>13} {'Td ms':>6} {'T_eq s':>7} {'fit %':>6} {'dL mm':>7}"
     )
     lines = [head]
+    notes = []
     for r in rows:
+        ramp = "-" if r.get("ramp_time_s") is None else f"{r['ramp_time_s']:.3g}"
+        mark = "*" if r.get("rate_limited") else " "
         if r["order"] is None:
-            lines.append(f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['reason']}")
+            lines.append(f"{r['line_speed_m_min']:>12g} {r['status']:<8} {ramp:>6} {r['reason']}")
             continue
         wn = _pm_fixed(r["wn_rad_s"], r.get("wn_std_rad_s"), 3)
         zeta = _pm_fixed(r["zeta"], r.get("zeta_std"), 3)
         td = "-" if not r.get("delay_s") else f"{1e3 * r['delay_s']:.1f}"
         lines.append(
-            f"{r['line_speed_m_min']:>12g} {r['status']:<8} {r['order']:>2} {r['gain']:>7.4f} "
-            f"{wn:>15} {zeta:>13} {td:>6} {r['t_eq_s']:>7.4f} {r['fit_percent']:>6.2f} "
-            f"{r['dL_mm']:>7.2f}"
+            f"{r['line_speed_m_min']:>12g} {r['status'] + mark:<8} {ramp:>6} {r['order']:>2} "
+            f"{r['gain']:>7.4f} {wn:>15} {zeta:>13} {td:>6} {r['t_eq_s']:>7.4f} "
+            f"{r['fit_percent']:>6.2f} {r['dL_mm']:>7.2f}"
         )
+        notes += _row_notes(r)
     lines.append(
         f"+-: 95% intervals. T_eq = a_1/a_0 + Td. dL: cut-length error v_line (T_eq - "
         f"T_eq_design), T_eq_design {design_t_eq_s:.4f} s"
     )
-    return "\n".join(lines)
+    return "\n".join(lines + notes)
+
+
+def _row_notes(r: dict[str, Any]) -> list[str]:
+    at = f"{r['line_speed_m_min']:g} m/min"
+    notes = []
+    if r.get("rate_limited"):
+        hint = "" if r.get("ramp_runs", 1) > 1 else "; rig campaign --auto-ramp lengthens the ramp"
+        notes.append(
+            f"* {at}: the drive saturated in {r['saturated_samples']} samples; its model "
+            f"describes a rate-limited response, not the drive{hint}"
+        )
+    if r.get("rate_limit_saturated_m_s2") is not None:
+        linear = r.get("rate_limit_linear_m_s2")
+        below = f"linear at {linear:.2f}, " if linear is not None else ""
+        notes.append(
+            f"  {at}: measured rate limit: {below}saturated at "
+            f"{r['rate_limit_saturated_m_s2']:.2f} m/s^2 ({r['ramp_runs']} runs)"
+        )
+    return notes
 
 
 def _pm_fixed(value: float | None, std: float | None, digits: int) -> str:
@@ -160,7 +183,19 @@ class Progress:
             if model and model.wn_rad_s is not None
             else (f"order {model.order}" if model else run.outcome.reason)
         )
+        if run.saturation is not None:
+            what += f"; {run.saturation.text()}"
         self._print(f"{self._label}: {run.outcome.status} ({what}) -> {run.folder}")
+
+    def retry(self, run: RunResult, aside: str | None, ramp_time_s: float) -> None:
+        slope = run.setpoint_m_s / ramp_time_s
+        self._print(
+            f"{self._label}: that run is kept as {aside}; again with a {ramp_time_s:.3g} s "
+            f"ramp ({slope:.2f} m/s^2)"
+        )
+
+    def note(self, text: str) -> None:
+        self._print(f"{self._label}: {text}")
 
     def _print(self, text: str, end: str = "\n") -> None:
         if self.stream is None:

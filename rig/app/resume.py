@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ramprig_configs.tomlconfig import ConfigError, from_table
+from rig.app.autoramp import AutoRamp
 from rig.app.config import BenchConfig, table_from_json
 from rig.app.offline import identify_path
 from rig.app.run import RunResult
@@ -58,17 +59,17 @@ def _what(exc: BaseException) -> str:
     return one_line(exc)
 
 
-def set_aside(run_folder: Path) -> None:
-    """A run killed before its result.json: keep its partial frames under another name."""
+def set_aside(run_folder: Path, why: str = "interrupted") -> str | None:
+    """Keep a run folder under another name (``<run>.<why>``, numbered when taken): a run
+    killed before its result.json, a saturated auto-ramp try. Returns the new name."""
     if not run_folder.exists():
-        return
+        return None
     for n in range(1, 1000):
-        target = run_folder.with_name(
-            f"{run_folder.name}.interrupted" + ("" if n == 1 else f"-{n}")
-        )
+        target = run_folder.with_name(f"{run_folder.name}.{why}" + ("" if n == 1 else f"-{n}"))
         if not target.exists():
             run_folder.rename(target)
-            return
+            return target.name
+    raise RigError(f"{run_folder}: 999 folders {run_folder.name}.{why}-N already; clear some")
 
 
 def load_finished_run(run_folder: Path, index: int, v: float, bench: BenchConfig) -> RunResult:
@@ -90,10 +91,12 @@ def load_finished_run(run_folder: Path, index: int, v: float, bench: BenchConfig
         frames = doc.get("frames", {})
         if not isinstance(frames, dict):
             raise ValueError("frames is not a table")
+        auto = AutoRamp.from_dict(doc["auto_ramp"]) if doc.get("auto_ramp") else None
     except (OSError, ValueError, KeyError, TypeError, AttributeError, RigError) as exc:
         raise RigError(
             f"{run_folder}: damaged finished run ({_what(exc)}); it is left as it is: move it "
             "aside to run that line speed again"
         ) from None
+    ramp = (doc.get("profile") or {}).get("ramp_time_s")
     return RunResult(index, v, run_folder, outcome, result, record or RunRecord.empty(),
-                     frames, [])  # fmt: skip
+                     frames, [], ramp_time_s=ramp, auto_ramp=auto)  # fmt: skip

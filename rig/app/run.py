@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -32,7 +32,7 @@ from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.runfiles import RESERVE_FILE, result_bytes, write_run_files
 from rig.core.codec import RigCodec
 from rig.core.driver import DISABLE_CYCLES, Driver, Outcome, Profile
-from rig.core.recorder import RunRecord
+from rig.core.recorder import RunRecord, Saturation
 from rig.errors import StorageError, one_line
 from rig.io import signals
 from rig.io.framelog import FrameLog
@@ -48,6 +48,9 @@ from rig.io.loop import (
 )
 from rig.io.settle import InlineCheck, ThreadedCheck, worker_switch_interval
 from rig.io.storage import Reserve
+
+if TYPE_CHECKING:
+    from rig.app.autoramp import AutoRamp
 
 MAX_ERRORS_KEPT = 20
 
@@ -69,20 +72,34 @@ class RunResult:
     another master, a signal, files that cannot be written)."""
     errors: list[str] = field(default_factory=list)
     """Exceptions the safety net caught in the cycle loop."""
+    ramp_time_s: float | None = None
+    """The ramp this run was commanded with."""
+    auto_ramp: AutoRamp | None = None
+    """The runs of this speed that ``auto_ramp`` made, when it was on."""
 
     @property
     def setpoint_m_s(self) -> float:
         return self.line_speed_m_min / 60.0
 
+    @property
+    def saturation(self) -> Saturation | None:
+        """Where the drive's limits acted within the record (the ramp and the settling)."""
+        return self.record.saturation()
+
 
 def profile_for(
-    cfg: CampaignConfig, line_speed_m_min: float, codec: RigCodec, travel_m: float = math.inf
+    cfg: CampaignConfig,
+    line_speed_m_min: float,
+    codec: RigCodec,
+    travel_m: float = math.inf,
+    ramp_time_s: float | None = None,
 ) -> Profile:
-    """The run's profile, checked against the limits and the frame's setpoint resolution."""
+    """The run's profile, checked against the limits and the frame's setpoint resolution;
+    ``ramp_time_s`` instead of the config's (an auto-ramp try)."""
     setpoint = line_speed_m_min / 60.0
     profile = Profile(
         setpoint_m_s=setpoint,
-        ramp_time_s=cfg.ramp_time_for(setpoint),
+        ramp_time_s=cfg.ramp_time_for(setpoint) if ramp_time_s is None else ramp_time_s,
         cycle_s=cfg.cycle_s,
         hold_before_s=cfg.hold_before_s,
         min_record_s=cfg.min_record_s,
@@ -111,7 +128,11 @@ def identify_record(record: RunRecord, cfg: CampaignConfig, *, quick: bool = Fal
             settings, method="moments", order=order, estimate_required_length=False
         )
     rec = ident.Record(record.t_s, record.u, record.y, intersample=record.intersample)
-    return ident.identify(rec, settings)
+    result = ident.identify(rec, settings)
+    saturation = record.saturation()
+    if saturation is None or quick:
+        return result
+    return dataclasses.replace(result, warnings=(*result.warnings, saturation.text()))
 
 
 def run_one(
@@ -126,10 +147,11 @@ def run_one(
     frame_log: Callable[[Path], FrameLog] = FrameLog,
     travel_m: float = math.inf,
     codec: RigCodec | None = None,
+    ramp_time_s: float | None = None,
 ) -> RunResult:
     cfg = bench.campaign
     codec = codec if codec is not None else RigCodec(node_id=cfg.node_id)
-    profile = profile_for(cfg, line_speed_m_min, codec, travel_m)  # before any frame
+    profile = profile_for(cfg, line_speed_m_min, codec, travel_m, ramp_time_s)  # before frames
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -148,6 +170,7 @@ def run_one(
         driver, loop, errors, halt = _drive_run(cfg, profile, codec, bus, local, writer,
                                                 on_cycle, index)  # fmt: skip
         run = _conclude(driver, loop, writer, errors, halt, cfg, index, line_speed_m_min, folder)
+        run.ramp_time_s = profile.ramp_time_s
     finally:
         reserve.release()
     write_run_files(run, bench, profile, driver)

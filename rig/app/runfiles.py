@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rig.app.config import BenchConfig
 from rig.core.driver import Driver, Outcome, Profile
-from rig.errors import StorageError
+from rig.errors import StorageError, one_line
 from rig.io import signals
 from rig.io.recordfile import write_run_record
 from rig.io.storage import to_json, versions, write_json
@@ -65,6 +66,19 @@ def write_run_files(run: RunResult, bench: BenchConfig, profile: Profile, driver
             (run.folder / RESULT_FILE).write_text(to_json(short, indent=None))
 
 
+def add_to_result(run: RunResult, extra: dict[str, Any]) -> None:
+    """Keys the campaign learns after the run (its auto-ramp tries), added to result.json.
+    When that cannot be written the run keeps the file it had and the campaign stops."""
+    path = run.folder / RESULT_FILE
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        write_json(path, doc | extra)
+    except (OSError, ValueError, StorageError) as exc:
+        problem = f"{path}: the auto-ramp tries could not be added: {one_line(exc)}"
+        run.errors.append(problem)
+        run.halt = run.halt or problem
+
+
 def _storage_failed(run: RunResult, problem: str) -> None:
     reason = f"{run.outcome.reason}; {problem}" if run.outcome.reason else problem
     run.outcome = Outcome("aborted", reason)
@@ -98,5 +112,13 @@ def result_document(
             "p50": float(np.percentile(dev, 50)),
             "p99": float(np.percentile(dev, 99)),
         }
+    sat = run.saturation
+    doc["saturation"] = None if sat is None else {
+        "samples": sat.samples,
+        "of": sat.of,
+        "span_s": list(sat.span_s),
+        "rate_limited": True,
+        "note": sat.text(),
+    }  # fmt: skip
     doc["identification"] = run.ident.as_dict() if run.ident is not None else None
     return doc

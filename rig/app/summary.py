@@ -32,6 +32,15 @@ def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
         "dL_mm": 1e3 * run.setpoint_m_s * (run.ident.t_eq_s - design) if run.ident else None,
         "delay_s": run.ident.delay_s if run.ident else None,
         "method": run.ident.method if run.ident else None,
+        "ramp_time_s": run.ramp_time_s,
+        "saturated_samples": run.saturation.samples if run.saturation else 0,
+        "rate_limited": run.saturation is not None,
+        "ramp_runs": len(run.auto_ramp.tries) if run.auto_ramp else 1,
+    }
+    limit = run.auto_ramp.rate_limit() if run.auto_ramp else None
+    row |= {
+        "rate_limit_linear_m_s2": limit["linear_up_to_m_s2"] if limit else None,
+        "rate_limit_saturated_m_s2": limit["saturated_from_m_s2"] if limit else None,
     }
     unc = run.ident.uncertainty if run.ident else None
     row |= {

@@ -41,6 +41,12 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", help="campaign folder name (default: the start time)")
     p.add_argument("--spawn", action="store_true", help="stream to a live Rerun viewer")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--auto-ramp",
+        action="store_true",
+        help="run a speed that saturates the drive again with longer ramps until it stays "
+        "linear (the config's auto_ramp)",
+    )
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -85,6 +91,10 @@ def _bench(args: argparse.Namespace) -> BenchConfig:
     bench = load_bench(args.config)
     if args.plant is not None:
         bench = dataclasses.replace(bench, plant=PlantRef(path=str(args.plant.resolve())))
+    if args.auto_ramp:
+        bench = dataclasses.replace(
+            bench, campaign=dataclasses.replace(bench.campaign, auto_ramp=True)
+        )
     return bench
 
 
@@ -100,6 +110,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
                 ("--plant", args.plant),
                 ("--line-speeds", args.line_speeds),
                 ("--name", args.name),
+                ("--auto-ramp", args.auto_ramp),
             )
             if v
         ]
@@ -135,9 +146,13 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
 
 
 def _report(result: CampaignResult, bench: BenchConfig) -> int:
+    from rig.app.compensation import format_compensation
     from rig.app.report import format_summary
 
     print(format_summary(result.rows, bench.campaign.design_t_eq_s))
+    if result.compensation is not None and result.rows:
+        print()
+        print(format_compensation(result.compensation))
     print(f"campaign folder: {result.folder}")
     for problem in result.problems:
         print(f"error: {problem}", file=sys.stderr)

@@ -36,6 +36,24 @@ MAX_GAP_SHARE = 0.1
 
 
 @dataclass(frozen=True)
+class Saturation:
+    """A record in which the drive's limits acted: a model of it describes a rate-limited
+    response, not the drive's small-signal dynamics."""
+
+    samples: int
+    of: int
+    span_s: tuple[float, float]
+    """First and last saturated sample, on the record's time axis."""
+
+    def text(self) -> str:
+        a, b = self.span_s
+        return (
+            f"saturated in {self.samples} of {self.of} samples ({a:.2f}-{b:.2f} s): the model "
+            "describes a rate-limited response"
+        )
+
+
+@dataclass(frozen=True)
 class RunRecord:
     """A run's record, end to end: what the rig identifies, stores, shows and replays."""
 
@@ -48,10 +66,24 @@ class RunRecord:
     intersample: str = "zoh"
     """What the input did between samples: held (the drive's cycle commands) or, for a
     free-running drive's timestamped record, linear."""
+    saturated: np.ndarray | None = None
+    """Per sample, the drive's Saturated flag (a limit acted in that cycle); None when not
+    known (a record read from a file without the column)."""
 
     @classmethod
     def empty(cls) -> RunRecord:
-        return cls(np.empty(0), np.empty(0), np.empty(0))
+        return cls(np.empty(0), np.empty(0), np.empty(0), saturated=np.empty(0, dtype=bool))
+
+    @property
+    def saturated_samples(self) -> int:
+        return 0 if self.saturated is None else int(np.count_nonzero(self.saturated))
+
+    def saturation(self) -> Saturation | None:
+        """Where the drive's limits acted within the record, or None."""
+        if not self.saturated_samples:
+            return None
+        idx = np.flatnonzero(self.saturated)
+        return Saturation(idx.size, len(self), (float(self.t_s[idx[0]]), float(self.t_s[idx[-1]])))
 
     def __len__(self) -> int:
         return int(self.t_s.size)
@@ -284,12 +316,14 @@ def _cycle_record(book: Book, start: int, end: int, cycle_s: float) -> RunRecord
     # The command held over the cycle after each sample; the record ends with its last
     # cycle, so the last sample keeps that cycle's command (the ramp-down is not in it).
     u = np.concatenate((sent[1:], sent[-1:]))
-    y = np.array([fb.velocity_m_s if (fb := book.feedback.get(int(c))) else np.nan for c in cycles])
+    fbs = [book.feedback.get(int(c)) for c in cycles]
+    y = np.array([fb.velocity_m_s if fb else np.nan for fb in fbs])
+    saturated = np.array([bool(fb and fb.saturated) for fb in fbs])
     t = (cycles - start + 1) * cycle_s
     known = np.isfinite(y)
     if known.sum() >= 2 and not known.all():
         y = np.interp(t, t[known], y[known])
-    return RunRecord(t, u, y)
+    return RunRecord(t, u, y, saturated=saturated)
 
 
 def _timed_record(book: Book, start: int, end: int) -> RunRecord:
@@ -307,7 +341,8 @@ def _timed_record(book: Book, start: int, end: int) -> RunRecord:
     ts = np.array([ts for ts, _ in samples])
     u = np.interp(ts, mids, values[: mids.size])
     y = np.array([fb.velocity_m_s for _, fb in samples])
-    return RunRecord(ts - t0, u, y, intersample="foh")
+    saturated = np.array([fb.saturated for _, fb in samples])
+    return RunRecord(ts - t0, u, y, intersample="foh", saturated=saturated)
 
 
 def _timed_gaps(book: Book, start: int, end: int, cycle_s: float) -> int:

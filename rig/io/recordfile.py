@@ -26,6 +26,7 @@ from rig.errors import RecordFileError, one_line
 from rig.io.storage import atomic_write_text, to_json
 
 RUN_COLUMNS = ("t", "u", "y")
+FLAG_COLUMNS = ("saturated",)
 SIDECAR_KEYS = ("intersample", "ramp_start_s", "ramp_time_s", "input_final", "ident")
 
 
@@ -55,9 +56,12 @@ def write_run_record(path: Path, record: RunRecord, about: dict[str, Any]) -> No
     sidecar: the record's inter-sample behaviour, ramp and ``about`` (the settings)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(RUN_COLUMNS)
-    for t, u, y in zip(record.t_s, record.u, record.y, strict=True):
-        w.writerow([f"{t:.6f}", f"{u:.10g}", f"{y:.10g}"])
+    flags = record.saturated is not None and record.saturated.size == len(record)
+    w.writerow(RUN_COLUMNS + (FLAG_COLUMNS if flags else ()))
+    sat = record.saturated if flags else np.zeros(len(record), dtype=bool)
+    for t, u, y, s in zip(record.t_s, record.u, record.y, sat, strict=True):
+        row = [f"{t:.6f}", f"{u:.10g}", f"{y:.10g}"]
+        w.writerow([*row, int(s)] if flags else row)
     atomic_write_text(path, buf.getvalue())
     moving = np.flatnonzero(record.u != 0)
     start = float(record.t_s[moving[0]]) if moving.size else None
@@ -83,7 +87,9 @@ def read_run_record(path: Path) -> RunRecord:
     """A run's record.csv as written by ``write_run_record``, with its sidecar."""
     columns = _read_columns(path)
     t, u, y = (_column(path, columns, name, "a run's record.csv") for name in RUN_COLUMNS)
-    return RunRecord(t, u, y, str(read_sidecar(path).get("intersample", "auto")))
+    saturated = columns.get("saturated")
+    return RunRecord(t, u, y, str(read_sidecar(path).get("intersample", "auto")),
+                     None if saturated is None else np.asarray(saturated) != 0)  # fmt: skip
 
 
 def read_csv_record(path: Path, layout: CsvLayout) -> Record:

@@ -1,0 +1,188 @@
+"""What a campaign hands the line: saturation flagged, ramps lengthened until the drive stays
+linear, the cut controller's compensation, and the cut it gives on the simulated saw."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import DEFAULT_PLANT, bench
+
+from rig.app.campaign import resume_campaign, run_campaign
+from rig.app.compensation import (
+    COMPENSATION_CSV,
+    Compensation,
+    CompensationRow,
+    NotCoveredError,
+    compensation,
+)
+from rig.app.config import CampaignConfig
+from rig.app.cutcycle import CutSetting, cut_cycle, design_setting, offset_at_cut
+from rig.cli import main
+from rig.io.recordfile import read_run_record
+
+PLANT = tomllib.loads(DEFAULT_PLANT.read_text())
+# The pump's slew limit as the carriage feels it: swash plate rate x full flow / piston area.
+SLEW_LIMIT_M_S2 = (
+    PLANT["pump"]["slew_rate_limit_per_s"]
+    * PLANT["pump"]["displacement_m3_rev"]
+    * PLANT["pump"]["speed_rpm"]
+    / 60.0
+    / PLANT["cylinder"]["piston_area_m2"]
+)
+
+
+@pytest.fixture(scope="module")
+def auto_campaign(tmp_path_factory: pytest.TempPathFactory):
+    """60 and 90 m/min with the default 0.35 s ramp and auto_ramp: 90 m/min saturates."""
+    out = tmp_path_factory.mktemp("auto")
+    return run_campaign(bench(line_speeds_m_min=(60.0, 90.0), auto_ramp=True), out, progress=None)
+
+
+def test_a_saturated_run_is_flagged_everywhere(tmp_path: Path, capsys) -> None:
+    """Without auto_ramp the 90 m/min run keeps its ramp; its saturation is in the record,
+    result.json, the summary and the printed table, and its model is not used."""
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text(
+        f'[bus]\ninterface = "virtual"\nchannel = "sat_{tmp_path.name}"\n'
+        f'[plant]\npath = "{DEFAULT_PLANT}"\n[campaign]\nline_speeds_m_min = [90.0]\n'
+    )
+    assert main(["campaign", str(cfg), "--out", str(tmp_path), "--name", "c", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "ok*" in out and "--auto-ramp" in out and "rate-limited" in out
+    run = tmp_path / "c" / "01_90mpm"
+    doc = json.loads((run / "result.json").read_text())
+    record = read_run_record(run / "record.csv")
+    assert record.saturated is not None
+    assert doc["saturation"]["samples"] == record.saturated_samples > 10
+    assert any("rate-limited" in w for w in doc["identification"]["warnings"])
+    row = json.loads((tmp_path / "c" / "summary.json").read_text())["runs"][0]
+    assert row["rate_limited"] and row["saturated_samples"] == record.saturated_samples
+    comp = json.loads((tmp_path / "c" / "compensation.json").read_text())
+    assert comp["speeds"][0]["usable"] is False
+
+
+def test_auto_ramp_lengthens_the_ramp_until_linear(auto_campaign) -> None:
+    run60, run90 = auto_campaign.runs
+    assert run60.auto_ramp is not None and len(run60.auto_ramp.tries) == 1
+    auto = run90.auto_ramp
+    assert auto is not None and auto.linear and len(auto.tries) >= 2
+    assert run90.saturation is None and run90.outcome.status == "ok"
+    first = auto.tries[0]
+    assert first.ramp_time_s == pytest.approx(0.35) and first.saturated_samples > 10
+    aside = auto_campaign.folder / str(first.folder)
+    assert (aside / "result.json").exists() and aside.name.endswith(".saturated-1")
+    # The measured rate limit brackets the pump's slew limit as the carriage feels it, and
+    # the carriage's peak acceleration while saturated is that limit.
+    limit = auto.rate_limit()
+    assert limit is not None
+    assert limit["linear_up_to_m_s2"] < SLEW_LIMIT_M_S2 < limit["saturated_from_m_s2"]
+    assert limit["peak_acceleration_m_s2"] == pytest.approx(SLEW_LIMIT_M_S2, rel=0.1)
+    doc = json.loads((run90.folder / "result.json").read_text())
+    assert (
+        doc["auto_ramp"]["linear"] and doc["profile"]["ramp_time_s"] == auto.tries[-1].ramp_time_s
+    )
+    # A linear 90 m/min model: close to the small-signal 60 m/min one (the saturated
+    # first try had wn 7.9 rad/s).
+    assert run90.ident is not None and run60.ident is not None
+    assert run90.ident.model.wn_rad_s == pytest.approx(run60.ident.model.wn_rad_s, rel=0.05)
+
+
+def test_resume_keeps_the_auto_ramp_record(auto_campaign) -> None:
+    again = resume_campaign(auto_campaign.folder, progress=None)
+    assert [r["ramp_runs"] for r in again.rows] == [r["ramp_runs"] for r in auto_campaign.rows]
+    assert again.rows[1]["rate_limit_saturated_m_s2"] == pytest.approx(0.35**-1 * 1.5)
+
+
+def test_auto_ramp_stops_where_a_longer_ramp_cannot_help(tmp_path: Path) -> None:
+    """Beyond the pump's full flow (1.5625 m/s) the stroke limit holds at the speed: no
+    ramp relieves it; and a bounded number of tries is respected."""
+    result = run_campaign(bench(line_speeds_m_min=(95.0,), auto_ramp=True), tmp_path, progress=None)
+    auto = result.runs[0].auto_ramp
+    assert auto is not None and not auto.linear and len(auto.tries) == 1
+    assert "while holding" in str(auto.stopped)
+    capped = run_campaign(
+        bench(line_speeds_m_min=(90.0,), auto_ramp=True, auto_ramp_tries=1), tmp_path,
+        progress=None,
+    )  # fmt: skip
+    auto = capped.runs[0].auto_ramp
+    assert auto is not None and len(auto.tries) == 1 and "auto_ramp_tries" in str(auto.stopped)
+
+
+def test_ramp_time_auto_is_auto_ramp() -> None:
+    cfg = CampaignConfig(ramp_time_s="auto")
+    assert cfg.auto_ramp and cfg.ramp_time_s == pytest.approx(0.35)
+
+
+def test_offset_at_cut_on_a_carriage_that_follows_its_command_late() -> None:
+    """A carriage that follows K x its command exactly D late: with advance D and the setpoint
+    v/K the cut is on the mark; with no advance the carriage is v D behind."""
+    dt, v, gain, delay_steps = 0.005, 1.0, 0.97, 26
+    t = np.arange(0, 3.0, dt)
+    command = np.where(t > 0.2, np.minimum((t - 0.2) / 0.35, 1.0), 0.0) * v / gain
+    velocity = gain * np.concatenate((np.zeros(delay_steps), command[:-delay_steps]))
+    position = 2.0 + np.concatenate(([0.0], np.cumsum(velocity[1:] * dt)))
+    delay = delay_steps * dt
+    assert offset_at_cut(t, position, command, v, delay, 1.8) == pytest.approx(0, abs=1e-12)
+    assert offset_at_cut(t, position, command, v, 0.0, 1.8) == pytest.approx(-v * delay, rel=1e-9)
+
+
+def _row(v: float, t_eq: float, gain: float, usable: bool = True) -> CompensationRow:
+    return CompensationRow(v, usable, "measured", t_eq, 1e-3, t_eq, gain, 1e-3, 1 / gain)
+
+
+def test_between_speeds_the_rule_is_linear_in_one_over_v() -> None:
+    """K = 1 - b - a/v (losses a + b v): exact at any speed between two measured ones."""
+
+    def k(v: float) -> float:
+        return 1 - 0.01 - 0.3 / v
+
+    comp = Compensation((_row(10.0, 0.14, k(10.0)), _row(40.0, 0.13, k(40.0))), 0.11, 0.0)
+    assert comp.at(20.0).gain == pytest.approx(k(20.0), rel=1e-12)
+    assert comp.at(40.0).gain == k(40.0)
+    for outside in (5.0, 50.0):
+        with pytest.raises(NotCoveredError, match="outside"):
+            comp.at(outside)
+    limited = Compensation((_row(10.0, 0.14, 0.97), _row(40.0, 0.2, 0.9, usable=False)), 0.11, 0)
+    with pytest.raises(NotCoveredError, match="not usable"):
+        limited.at(20.0)
+
+
+def test_compensation_from_summary_rows() -> None:
+    rows = [
+        {"line_speed_m_min": 30.0, "status": "ok", "t_eq_s": 0.131, "t_eq_std_s": 1e-4,
+         "gain": 0.98, "gain_std": 2e-4, "rate_limited": False},
+        {"line_speed_m_min": 90.0, "status": "ok", "t_eq_s": 0.189, "t_eq_std_s": 1e-4,
+         "gain": 0.98, "gain_std": 2e-4, "rate_limited": True},
+        {"line_speed_m_min": 120.0, "status": "failed", "reason": "not settled",
+         "t_eq_s": None, "gain": None},
+    ]  # fmt: skip
+    comp = compensation(rows, design_t_eq_s=0.1116, feedback_delay_s=0.002)
+    ok, limited, failed = comp.rows
+    assert ok.usable and ok.advance_s == pytest.approx(0.129)
+    assert ok.residual_mm == pytest.approx(1e3 * 0.5 * 1.96e-4)
+    assert ok.design_lag_mm == pytest.approx(1e3 * 0.5 * (0.129 - 0.1116))
+    assert not limited.usable and limited.advance_s is None and "rate-limited" in limited.note
+    assert not failed.usable and "not settled" in failed.note
+
+
+def test_the_cut_with_the_identified_compensation(tmp_path: Path) -> None:
+    """The issue's goal on two speeds: |offset| <= 0.5 mm with the campaign's compensation,
+    where the design's setting leaves several mm."""
+    speeds = (15.0, 60.0)
+    cfg = bench(line_speeds_m_min=speeds)
+    result = run_campaign(cfg, tmp_path / "campaign", progress=None)
+    assert (result.folder / COMPENSATION_CSV).exists()
+    comp = result.compensation
+    assert comp is not None and comp.feedback_delay_s == pytest.approx(0.002)
+    for i, v in enumerate(speeds, start=1):
+        row = comp.at(v)
+        assert row.advance_s is not None and row.setpoint_factor is not None
+        identified = CutSetting("identified", row.advance_s, row.setpoint_factor)
+        after = cut_cycle(cfg, v, identified, tmp_path / f"after_{v:g}", run_index=i)
+        before = cut_cycle(cfg, v, design_setting(cfg), tmp_path / f"before_{v:g}", run_index=i)
+        assert abs(after.offset_mm) <= 0.5, (v, after)
+        assert before.offset_mm < -5.0 and abs(before.offset_mm) > 20 * abs(after.offset_mm)
