@@ -117,14 +117,18 @@ def test_rerun_recording_holds_the_curves_and_the_schedule(default_campaign) -> 
 
     store = RrdReader(str(default_campaign.folder / "campaign.rrd")).store()
     entities: dict[str, list[float]] = {}
+    static: dict[str, dict[str, object]] = {}
     for chunk in store.stream():
-        if chunk.is_static:
-            continue
         batch = chunk.to_record_batch()
+        if chunk.is_static:
+            static.setdefault(chunk.entity_path, {}).update(
+                {name: batch.column(name).to_pylist() for name in batch.schema.names}
+            )
+            continue
         column = next(c for c in batch.schema.names if c.endswith("Scalars:scalars"))
         values = [v[0] for v in batch.column(column).to_pylist()]
         entities.setdefault(chunk.entity_path, []).extend(values)
-    small = default_campaign.runs[0]
+    small, fast = default_campaign.runs
     name = small.folder.name
     assert {f"/runs/{name}/{s}" for s in ("command", "measured", "model", "residual")} <= set(
         entities
@@ -136,8 +140,18 @@ def test_rerun_recording_holds_the_curves_and_the_schedule(default_campaign) -> 
     assert np.sqrt(np.mean(residual**2)) == pytest.approx(small.ident.fit.rmse, rel=1e-9)
     model = np.asarray(entities[f"/runs/{name}/model"])
     np.testing.assert_allclose(model + residual, small.record.y[-residual.size :], atol=1e-12)
-    wn = entities["/schedule/wn"]
-    assert wn == pytest.approx([r.ident.model.wn_rad_s for r in default_campaign.runs])
+    # The 90 m/min run's saturated samples are marked at their measured values.
+    flagged = fast.record.saturated
+    assert flagged is not None and flagged.any()
+    saturated = entities[f"/runs/{fast.folder.name}/saturated"]
+    np.testing.assert_allclose(saturated, fast.record.y[flagged])
+    # The schedule is static (it shows on any timeline): a PNG plot and the table, whose
+    # T_eq is the summary's.
+    blob = static["/schedule/plot"]["EncodedImage:blob"][0][0]
+    assert bytes(blob[:4]) == b"\x89PNG"
+    text = static["/schedule/table"]["TextDocument:text"][0][0]
+    for run in default_campaign.runs:
+        assert f"| {1e3 * run.ident.t_eq_s:.1f} ± " in text
 
 
 def test_watchdog_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:

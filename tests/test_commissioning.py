@@ -4,6 +4,7 @@ linear, the cut controller's compensation, and the cut it gives on the simulated
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from pathlib import Path
 
@@ -186,3 +187,49 @@ def test_the_cut_with_the_identified_compensation(tmp_path: Path) -> None:
         before = cut_cycle(cfg, v, design_setting(cfg), tmp_path / f"before_{v:g}", run_index=i)
         assert abs(after.offset_mm) <= 0.5, (v, after)
         assert before.offset_mm < -5.0 and abs(before.offset_mm) > 20 * abs(after.offset_mm)
+
+
+def test_the_report_is_self_contained_and_rebuilt_from_the_folder(
+    auto_campaign, capsys, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    folder = auto_campaign.folder
+    page = (folder / "report.html").read_text(encoding="utf-8")
+    assert page.count("<svg") == 2 + len(auto_campaign.runs)  # schedule, cut, one per run
+    # Nothing fetched from elsewhere: no scripts, no links, no external images.
+    assert "<script" not in page and "<img" not in page and "src=" not in page
+    assert not re.findall(r'href="(?!#)', page)  # only the SVGs' references to themselves
+    for row in auto_campaign.rows:
+        assert f"{1e3 * row['t_eq_s']:.1f} ± " in page  # the table's T_eq
+    assert "auto-ramp" in page and "saturated-1" in page
+    (folder / "report.html").unlink()
+    assert main(["report", str(folder)]) == 0
+    again = (folder / "report.html").read_text(encoding="utf-8")
+    strip = "report made"
+    assert [line for line in again.splitlines() if strip not in line] == [
+        line for line in page.splitlines() if strip not in line
+    ]
+    capsys.readouterr()
+    assert main(["report", str(folder / "nowhere")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+
+
+def test_no_display_is_one_line_before_anything_runs(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "campaign.rrd").write_bytes(b"")
+    assert main(["view", str(tmp_path / "c")]) == 2
+    assert "rig view --web" in capsys.readouterr().err
+    out = tmp_path / "out"
+    assert main(["campaign", "--spawn", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--spawn" in err and not out.exists()
+
+
+def test_the_web_viewer_is_bound_to_loopback() -> None:
+    from rig.app.viz import web_viewer_command
+
+    cmd, url = web_viewer_command(Path("c.rrd"), 9876, 9090)
+    assert cmd[cmd.index("--bind") + 1] == "127.0.0.1" and "--web-viewer" in cmd
+    assert url.startswith("http://127.0.0.1:9090/") and "127.0.0.1%3A9876" in url

@@ -30,21 +30,22 @@ from rig.app.autoramp import AutoRamp, next_ramp_time, ramp_try
 from rig.app.compensation import Compensation, compensation, write_compensation
 from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.embedded import BusError, feedback_delay, open_buses, travel_budget_m
+from rig.app.htmlreport import REPORT_FILE, CampaignView, write_report
 from rig.app.report import Progress
 from rig.app.resume import (
     CAMPAIGN_FILE,
-    load_finished_run,
+    finished_runs,
     load_snapshot,
     set_aside,
     snapshot,
 )
 from rig.app.run import RunResult, profile_for, run_one
-from rig.app.runfiles import RESULT_FILE, add_to_result
+from rig.app.runfiles import add_to_result
 from rig.app.summary import summary_row, write_summary
-from rig.app.viz import CampaignRecording
+from rig.app.viz import CampaignRecording, require_display
 from rig.core.codec import RigCodec
 from rig.core.driver import Driver
-from rig.errors import RunRefusedError, StorageError
+from rig.errors import RunRefusedError, StorageError, one_line
 from rig.io import signals
 from rig.io.loop import LocalDrive
 from rig.io.storage import (
@@ -107,6 +108,8 @@ def run_campaign(
     )
     contract = Contract.load()
     travel = _check_profiles(bench, contract)  # before any folder or frame
+    if spawn:
+        require_display("--spawn (it streams to the native Rerun viewer)")
     hooks = Hooks(progress, on_run, on_cycle, spawn)
     with signals.guarded(), open_buses(bench, contract) as buses:
         _refuse_if_bus_has_a_master(buses[0], bench, contract)
@@ -132,14 +135,12 @@ def resume_campaign(
     bench = load_snapshot(folder)
     contract = Contract.load()
     travel = _check_profiles(bench, contract)
+    if spawn:
+        require_display("--spawn (it streams to the native Rerun viewer)")
     hooks = Hooks(progress, on_run, on_cycle, spawn)
     with campaign_lock(folder):
         speeds = bench.campaign.line_speeds_m_min
-        finished = {
-            i: load_finished_run(folder / run_dir_name(i, v), i, v, bench)
-            for i, v in enumerate(speeds, start=1)
-            if (folder / run_dir_name(i, v) / RESULT_FILE).exists()
-        }  # every finished run readable, or a one-line error before anything changes
+        finished = finished_runs(folder, bench)  # or a one-line error before anything changes
         with signals.guarded(), open_buses(bench, contract) as buses:
             if len(finished) < len(speeds):
                 _refuse_if_bus_has_a_master(buses[0], bench, contract)
@@ -199,6 +200,8 @@ def _run_speeds(
             result.runs.append(run)
             result.rows.append(summary_row(run, bench))
             recording.add_run(run)
+            if hooks.spawn:  # the live viewer follows the schedule run by run
+                _show_schedule(recording, result, _compensation(result, bench), bench)
             if hooks.on_run is not None:
                 hooks.on_run(run)
             if run.halt is not None:
@@ -206,10 +209,8 @@ def _run_speeds(
                 result.halted = run.halt
                 break
     finally:
-        result.compensation = compensation(
-            result.rows, bench.campaign.design_t_eq_s, *feedback_delay(bench)
-        )
-        _write_campaign_files(result, recording, resuming)
+        result.compensation = _compensation(result, bench)
+        _write_campaign_files(result, recording, bench, resuming)
     return result
 
 
@@ -248,25 +249,60 @@ def _run_speed(
     return run
 
 
-def _write_campaign_files(
-    result: CampaignResult, recording: CampaignRecording, resuming: bool
+def _show_schedule(
+    recording: CampaignRecording, result: CampaignResult, comp: Compensation, bench: BenchConfig
 ) -> None:
-    """The summary, the compensation and the recording, each whole or not at all; a resume
-    that did not get as far as the runs (a damaged run, a busy bus) leaves the old ones as
-    they are."""
+    try:
+        recording.show_schedule(result.rows, comp, bench.campaign.design_t_eq_s)
+    except Exception as exc:  # a plot's bug costs the recording its schedule, nothing more
+        problem = (
+            f"the recording's schedule could not be drawn ({type(exc).__name__}: {one_line(exc)})"
+        )
+        if problem not in result.problems:
+            result.problems.append(problem)
+
+
+def _compensation(result: CampaignResult, bench: BenchConfig) -> Compensation:
+    return compensation(result.rows, bench.campaign.design_t_eq_s, *feedback_delay(bench))
+
+
+def _write_campaign_files(
+    result: CampaignResult, recording: CampaignRecording, bench: BenchConfig, resuming: bool
+) -> None:
+    """The summary, the compensation, the recording and the report, each whole or not at
+    all; a resume that did not get as far as the runs (a damaged run, a busy bus) leaves the
+    old ones as they are."""
     comp = result.compensation
     try:
-        if result.runs or not resuming:
-            writes = [lambda: write_summary(result.folder, result.rows), recording.save]
-            if comp is not None:
-                writes.insert(1, lambda: write_compensation(result.folder, comp))
-            for write in writes:
-                try:
-                    write()
-                except StorageError as exc:
-                    result.problems.append(str(exc))
+        if not result.runs and resuming:
+            return
+        writes = [lambda: write_summary(result.folder, result.rows), recording.save]
+        if comp is not None:
+            writes.insert(1, lambda: write_compensation(result.folder, comp))
+            _show_schedule(recording, result, comp, bench)
+        for write in writes:
+            try:
+                write()
+            except StorageError as exc:
+                result.problems.append(str(exc))
+        if comp is not None:
+            _write_report(result, comp, bench)
     finally:
         recording.close()
+
+
+def _write_report(result: CampaignResult, comp: Compensation, bench: BenchConfig) -> None:
+    view = CampaignView(result.folder, bench, result.runs, result.rows, comp, result.halted,
+                        list(result.problems))  # fmt: skip
+    try:
+        write_report(view)
+    except StorageError as exc:
+        result.problems.append(str(exc))
+    except Exception as exc:  # a bug in a plot must not cost the campaign its files
+        result.problems.append(
+            f"{REPORT_FILE} could not be made (internal error {type(exc).__name__}: "
+            f"{one_line(exc)}); rig report {result.folder} tries again"
+        )
 
 
 def _refuse_if_bus_has_a_master(bus: can.BusABC, bench: BenchConfig, contract: Contract) -> None:

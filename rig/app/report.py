@@ -98,8 +98,8 @@ def format_summary(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
         if r["order"] is None:
             lines.append(f"{r['line_speed_m_min']:>12g} {r['status']:<8} {ramp:>6} {r['reason']}")
             continue
-        wn = _pm_fixed(r["wn_rad_s"], r.get("wn_std_rad_s"), 3)
-        zeta = _pm_fixed(r["zeta"], r.get("zeta_std"), 3)
+        wn = interval(r["wn_rad_s"], r.get("wn_std_rad_s"), 3)
+        zeta = interval(r["zeta"], r.get("zeta_std"), 3)
         td = "-" if not r.get("delay_s") else f"{1e3 * r['delay_s']:.1f}"
         lines.append(
             f"{r['line_speed_m_min']:>12g} {r['status'] + mark:<8} {ramp:>6} {r['order']:>2} "
@@ -133,13 +133,14 @@ def _row_notes(r: dict[str, Any]) -> list[str]:
     return notes
 
 
-def _pm_fixed(value: float | None, std: float | None, digits: int) -> str:
-    """value +- 1.96 std (the 95% interval), or the value alone."""
+def interval(value: float | None, std: float | None, digits: int, sep: str = "+-") -> str:
+    """value +- 1.96 std (the 95% interval), or the value alone; the one way every table
+    writes one."""
     if value is None:
         return "-"
     if std is None:
         return f"{value:.{digits}f}"
-    return f"{value:.{digits}f}+-{1.96 * std:.{digits}f}"
+    return f"{value:.{digits}f}{sep}{1.96 * std:.{digits}f}"
 
 
 class Progress:

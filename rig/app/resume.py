@@ -23,6 +23,7 @@ from rig.core.driver import Outcome
 from rig.core.recorder import RunRecord
 from rig.errors import RigError, one_line
 from rig.io.recordfile import read_run_record
+from rig.io.storage import run_dir_name
 
 CAMPAIGN_FILE = "campaign.json"
 
@@ -70,6 +71,16 @@ def set_aside(run_folder: Path, why: str = "interrupted") -> str | None:
             run_folder.rename(target)
             return target.name
     raise RigError(f"{run_folder}: 999 folders {run_folder.name}.{why}-N already; clear some")
+
+
+def finished_runs(folder: Path, bench: BenchConfig) -> dict[int, RunResult]:
+    """The campaign's finished runs by index, every one readable, or a one-line error."""
+    speeds = bench.campaign.line_speeds_m_min
+    return {
+        i: load_finished_run(folder / run_dir_name(i, v), i, v, bench)
+        for i, v in enumerate(speeds, start=1)
+        if (folder / run_dir_name(i, v) / RESULT_FILE).exists()
+    }
 
 
 def load_finished_run(run_folder: Path, index: int, v: float, bench: BenchConfig) -> RunResult:

@@ -1,63 +1,77 @@
-"""The campaign's Rerun recording: per run command, response, model and residual; the schedule.
+"""The campaign's Rerun recording: per run command, response, model, residual and the
+saturated samples; beside them the schedule against line speed and the tables.
 
-Entities: ``runs/<run>/command``, ``runs/<run>/measured``, ``runs/<run>/model``,
-``runs/<run>/residual`` on the ``time`` timeline (seconds into the record), and
-``schedule/wn``, ``schedule/zeta``, ``schedule/K`` and ``schedule/T_eq`` on the
-``line_speed_m_min`` timeline (a sequence in 0.1 m/min, Rerun's timelines are integers or
-durations). One file per campaign, ``campaign.rrd``, written whole at the end; ``--spawn``
-also streams to a viewer while the campaign runs.
+Entities: ``runs/<run>/command``, ``measured``, ``model``, ``residual`` and ``saturated``
+(the measured samples in which a limit of the drive acted) on the ``time`` timeline (seconds
+into the record). The schedule is static, so it shows whichever timeline is chosen:
+``schedule/plot``, K, wn, zeta and T_eq against line speed in m/min with their 95 %
+intervals (the report's figure), and ``schedule/table``, the schedule and the compensation
+as the CLI prints them (the same T_eq, a_1/a_0 + Td). The default layout shows the runs and
+the schedule together. One file per campaign, ``campaign.rrd``, written whole at the end;
+``--spawn`` also streams to a live viewer while the campaign runs.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
+from typing import Any
 
-import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from rig.app import plots
+from rig.app.compensation import Compensation
+from rig.app.report import interval
 from rig.app.run import RunResult
-from rig.errors import RigError
+from rig.errors import RigError, StorageError, one_line
 from rig.io.storage import atomic_write_bytes
 
 RRD_FILE = "campaign.rrd"
 VIEWER_PORT = 9876
+WEB_VIEWER_PORT = 9090
 FLUSH_TIMEOUT_S = 10.0
+VIEWER_START_S = 2.0
+"""A spawned viewer still running after this long has found its display."""
 
 
 class VizError(RigError):
     """The viewer cannot be started or the recording is missing."""
 
 
-SPEED_TIMELINE = "line_speed_m_min"
-SPEED_SCALE = 10  # 0.1 m/min steps on an integer timeline
 _SERIES = {
-    "command": ([120, 120, 120], "command"),
-    "measured": ([31, 119, 180], "measured"),
-    "model": ([255, 127, 14], "model"),
-    "residual": ([214, 39, 40], "residual"),
+    "command": plots.COLORS["command"],
+    "measured": plots.COLORS["measured"],
+    "model": plots.COLORS["model"],
+    "residual": plots.COLORS["residual"],
 }
+
+
+def _rgb(hex_color: str) -> list[int]:
+    return [int(hex_color[i : i + 2], 16) for i in (1, 3, 5)]
 
 
 def blueprint(run_names: list[str]) -> rrb.Blueprint:
     runs = [
         rrb.TimeSeriesView(origin=f"runs/{name}", name=name.replace("_", " ")) for name in run_names
     ]
-    schedule = [
-        rrb.TimeSeriesView(origin=f"schedule/{what}", name=label)
-        for what, label in (
-            ("wn", "wn rad/s vs line speed"),
-            ("zeta", "zeta vs line speed"),
-            ("K", "K vs line speed"),
-            ("T_eq", "T_eq s vs line speed"),
-        )
-    ]
+    schedule = rrb.Vertical(
+        rrb.Spatial2DView(origin="schedule/plot", name="schedule against line speed m/min"),
+        rrb.TextDocumentView(origin="schedule/table", name="schedule and compensation"),
+        row_shares=[3, 2],
+    )
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Grid(*runs) if runs else rrb.Spatial2DView(), rrb.Vertical(*schedule)),
+        rrb.Horizontal(
+            rrb.Grid(*runs) if runs else rrb.TextDocumentView(origin="schedule/table"),
+            schedule,
+            column_shares=[3, 2],
+        ),
         collapse_panels=True,
     )
 
@@ -70,6 +84,18 @@ def viewer_executable() -> str:
     return found
 
 
+def require_display(what: str = "the Rerun viewer") -> None:
+    """The native viewer needs a display; on a machine without one say so, in one line,
+    before anything runs (Rerun's own failure is a window-system traceback)."""
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise VizError(
+            f"no display here for {what} (DISPLAY and WAYLAND_DISPLAY are unset): "
+            "rig view --web <campaign folder> serves the web viewer on 127.0.0.1 instead"
+        )
+
+
 def spawn_viewer(port: int = VIEWER_PORT, *args: str) -> str:
     """Start the viewer bound to loopback (its own default is every interface) and return
     the gRPC url to stream to."""
@@ -78,79 +104,101 @@ def spawn_viewer(port: int = VIEWER_PORT, *args: str) -> str:
     return f"rerun+http://127.0.0.1:{port}/proxy"
 
 
+def web_viewer_command(rrd: Path, grpc_port: int, web_port: int) -> tuple[list[str], str]:
+    """The command that serves ``rrd`` in Rerun's web viewer on 127.0.0.1, and the address
+    to open in a browser."""
+    cmd = [viewer_executable(), "--web-viewer", "--bind", "127.0.0.1", "--port", str(grpc_port),
+           "--web-viewer-port", str(web_port), str(rrd)]  # fmt: skip
+    proxy = f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+    return cmd, f"http://127.0.0.1:{web_port}/?url={proxy}"
+
+
 class CampaignRecording:
     """The campaign's recording, kept in memory and written whole by ``save``.
 
     Rerun's own file sink writes from a thread of its own: on a full disk it fails where
     nobody hears it and its clean-up can block the process at exit. In memory, the rig
     writes the bytes itself (atomically, so ``--resume`` replaces a recording only with a
-    complete one) and a full disk is an ordinary error.
+    complete one) and a full disk is an ordinary error. A live viewer (``spawn``) gets a
+    stream of its own: a viewer that goes away costs the live view, never the file.
     """
 
     def __init__(
         self, folder: Path, campaign_id: str, run_names: list[str], spawn: bool = False
     ) -> None:
         self.path = folder / RRD_FILE
-        self.rec = rr.RecordingStream("ramprig", recording_id=campaign_id)
-        # Only our own timelines: the same campaign gives the same recording.
-        self.rec.set_log_time_enabled(False)
-        self.rec.set_log_tick_enabled(False)
         self._blueprint = blueprint(run_names)
+        self.rec = self._stream_for(campaign_id)
         self._stream = self.rec.binary_stream()
-        sinks: list[rr.BinaryStream | rr.GrpcSink] = [self._stream]
+        # Active as well as default: a viewer opening the file otherwise lays it out by its
+        # own heuristics first, and keeps that.
+        self.rec.set_sinks(self._stream)
+        self.rec.send_blueprint(self._blueprint, make_active=True, make_default=True)
+        self.live: rr.RecordingStream | None = None
+        self.live_problem: str | None = None
         if spawn:
-            url = spawn_viewer()
-            sinks.append(rr.GrpcSink(url=url))
-        self.rec.set_sinks(*sinks, default_blueprint=self._blueprint)
-        for name, (color, label) in _SERIES.items():
-            for run in run_names:
-                self.rec.log(
-                    f"runs/{run}/{name}",
-                    rr.SeriesLines(colors=[color], names=[label]),
-                    static=True,
-                )
-        for what in ("wn", "zeta", "K", "T_eq"):
-            self.rec.log(
-                f"schedule/{what}", rr.SeriesPoints(names=[what], marker_sizes=[4]), static=True
-            )
+            self.live = self._stream_for(campaign_id)
+            self.live.set_sinks(rr.GrpcSink(url=spawn_viewer()))
+            self.live.send_blueprint(self._blueprint, make_active=True, make_default=True)
+        self._each(lambda rec: self._styles(rec, run_names))
+
+    @staticmethod
+    def _stream_for(campaign_id: str) -> rr.RecordingStream:
+        rec = rr.RecordingStream("ramprig", recording_id=campaign_id)
+        # Only our own timelines: the same campaign gives the same recording.
+        rec.set_log_time_enabled(False)
+        rec.set_log_tick_enabled(False)
+        return rec
+
+    def _each(self, log: Any) -> None:
+        log(self.rec)
+        if self.live is not None:
+            try:
+                log(self.live)
+            except Exception as exc:  # the live viewer went away: the file goes on
+                self.live_problem = f"the live viewer stopped: {one_line(exc)}"
+                self._drop_live()
+
+    @staticmethod
+    def _styles(rec: rr.RecordingStream, run_names: list[str]) -> None:
+        for run in run_names:
+            for name, color in _SERIES.items():
+                rec.log(f"runs/{run}/{name}", rr.SeriesLines(colors=[_rgb(color)], names=[name]),
+                        static=True)  # fmt: skip
+            rec.log(
+                f"runs/{run}/saturated",
+                rr.SeriesPoints(colors=[_rgb(plots.SATURATED_COLOR)], names=["saturated"],
+                                markers=["cross"], marker_sizes=[3]),
+                static=True,
+            )  # fmt: skip
 
     def add_run(self, run: RunResult) -> None:
-        t, u, y = run.record.t_s, run.record.u, run.record.y
-        if t.size == 0:
-            return
-        name = run.folder.name
-        times = rr.TimeColumn("time", duration=t)
-        self.rec.send_columns(f"runs/{name}/command", [times], rr.Scalars.columns(scalars=u))
-        self.rec.send_columns(f"runs/{name}/measured", [times], rr.Scalars.columns(scalars=y))
-        if run.ident is not None:
-            model = run.ident.model
-            res = run.ident
-            # ident's own samples from the ramp start (resampled if the timing jittered):
-            # the model's response to the same command, offset added back, and the residual.
-            fit_times = rr.TimeColumn("time", duration=res.facts.ramp_start_s + res.t_s)
-            self.rec.send_columns(
-                f"runs/{name}/model",
-                [fit_times],
-                rr.Scalars.columns(scalars=res.facts.y_offset + res.y_model),
-            )
-            self.rec.send_columns(
-                f"runs/{name}/residual",
-                [fit_times],
-                rr.Scalars.columns(scalars=res.y - res.y_model),
-            )
-            self.rec.set_time(SPEED_TIMELINE, sequence=round(run.line_speed_m_min * SPEED_SCALE))
-            for what, value in (
-                ("wn", model.wn_rad_s),
-                ("zeta", model.zeta),
-                ("K", model.gain),
-                ("T_eq", run.ident.t_eq_s),
-            ):
-                if value is not None and np.isfinite(value):
-                    self.rec.log(f"schedule/{what}", rr.Scalars(value))
+        self._each(lambda rec: _log_run(rec, run))
+
+    def show_schedule(
+        self, rows: list[dict[str, Any]], comp: Compensation, design_t_eq_s: float
+    ) -> None:
+        """The schedule's plot and tables, static: they show on any timeline."""
+        with plots.quiet():
+            image = plots.png(plots.schedule_figure(rows)) if rows else None
+        table = _markdown(rows, comp, design_t_eq_s)
+
+        def log(rec: rr.RecordingStream) -> None:
+            if image is not None:
+                rec.log("schedule/plot", rr.EncodedImage(contents=image, media_type="image/png"),
+                        static=True)  # fmt: skip
+            rec.log("schedule/table", rr.TextDocument(table, media_type=rr.MediaType.MARKDOWN),
+                    static=True)  # fmt: skip
+
+        self._each(log)
 
     def save(self) -> None:
         """Write ``campaign.rrd`` whole (``StorageError`` if it cannot be written)."""
-        data = self._stream.read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S) or b""
+        try:
+            data = self._stream.read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S) or b""
+        except Exception as exc:
+            raise StorageError(f"{self.path}: the recording could not be read out: "
+                               f"{one_line(exc)}") from None  # fmt: skip
         atomic_write_bytes(self.path, data)
 
     def close(self) -> None:
@@ -159,3 +207,109 @@ class CampaignRecording:
             self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         with contextlib.suppress(Exception):
             self.rec.disconnect()
+        self._drop_live()
+
+    def _drop_live(self) -> None:
+        live, self.live = self.live, None
+        if live is not None:
+            with contextlib.suppress(Exception):
+                live.flush(timeout_sec=1.0)
+            with contextlib.suppress(Exception):
+                live.disconnect()
+
+
+def _log_run(rec: rr.RecordingStream, run: RunResult) -> None:
+    record = run.record
+    t, u, y = record.t_s, record.u, record.y
+    if t.size == 0:
+        return
+    name = run.folder.name
+    times = rr.TimeColumn("time", duration=t)
+    rec.send_columns(f"runs/{name}/command", [times], rr.Scalars.columns(scalars=u))
+    rec.send_columns(f"runs/{name}/measured", [times], rr.Scalars.columns(scalars=y))
+    if record.saturated is not None and record.saturated.any():
+        flagged = record.saturated
+        rec.send_columns(f"runs/{name}/saturated", [rr.TimeColumn("time", duration=t[flagged])],
+                         rr.Scalars.columns(scalars=y[flagged]))  # fmt: skip
+    res = run.ident
+    if res is not None:
+        # ident's own samples from the ramp start (resampled if the timing jittered): the
+        # model's response to the same command, offset added back, and the residual.
+        fit_times = rr.TimeColumn("time", duration=res.facts.ramp_start_s + res.t_s)
+        rec.send_columns(f"runs/{name}/model", [fit_times],
+                         rr.Scalars.columns(scalars=res.facts.y_offset + res.y_model))  # fmt: skip
+        rec.send_columns(f"runs/{name}/residual", [fit_times],
+                         rr.Scalars.columns(scalars=res.y - res.y_model))  # fmt: skip
+
+
+def _markdown(rows: list[dict[str, Any]], comp: Compensation, design_t_eq_s: float) -> str:
+    """The schedule and the compensation as two tables, with the CLI's figures."""
+    lines = [
+        "### Schedule",
+        "| v_line m/min | status | ramp s | K | wn rad/s | zeta | T_eq ms | fit % |",
+        "|---:|:---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        status = r["status"] + (" rate-limited" if r.get("rate_limited") else "")
+        if r["order"] is None:
+            lines.append(f"| {r['line_speed_m_min']:g} | {status} | | | | | | |")
+            continue
+        t_eq_std = 1e3 * r["t_eq_std_s"] if r.get("t_eq_std_s") else None
+        lines.append(
+            f"| {r['line_speed_m_min']:g} | {status} | {r.get('ramp_time_s') or 0:.3g} | "
+            f"{_pm(r['gain'], r.get('gain_std'), 4)} | "
+            f"{_pm(r['wn_rad_s'], r.get('wn_std_rad_s'), 3)} | "
+            f"{_pm(r['zeta'], r.get('zeta_std'), 3)} | {_pm(1e3 * r['t_eq_s'], t_eq_std, 1)} | "
+            f"{r['fit_percent']:.2f} |"
+        )
+    lines += [
+        "",
+        f"± 95 %. T_eq = a_1/a_0 + Td; T_eq_design {1e3 * design_t_eq_s:.1f} ms.",
+        "",
+        "### Compensation for the cut controller",
+        "| v_line m/min | advance ms | 1/K | after mm | before mm | |",
+        "|---:|---:|---:|---:|---:|:---|",
+    ]
+    for c in comp.rows:
+        if not c.usable or c.advance_s is None:
+            lines.append(f"| {c.line_speed_m_min:g} | | | | | {c.note} |")
+            continue
+        advance = _pm(1e3 * c.advance_s, 1e3 * (c.t_eq_ci95_s or 0) / 1.96, 1)
+        lines.append(
+            f"| {c.line_speed_m_min:g} | {advance} | {c.setpoint_factor:.4f} | "
+            f"{c.residual_mm:.2f} | {c.design_lag_mm:.2f} | {c.note} |"
+        )
+    lines += [
+        "",
+        f"advance = T_eq - feedback delay ({1e3 * comp.feedback_delay_s:.1f} ms); command "
+        "v_line/60 x 1/K. after: the offset at the cut the intervals leave; before: the "
+        "design lag's. Between speeds: " + comp.rule + ".",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _pm(value: float, std: float | None, digits: int) -> str:
+    return interval(value, std, digits, " ± ")
+
+
+def serve_web(rrd: Path, grpc_port: int = VIEWER_PORT, web_port: int = WEB_VIEWER_PORT) -> int:
+    """Serve ``rrd`` in Rerun's web viewer on 127.0.0.1 until Ctrl-C."""
+    cmd, url = web_viewer_command(rrd, grpc_port, web_port)
+    with tempfile.TemporaryFile("w+") as log:
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log)
+        try:
+            time.sleep(VIEWER_START_S)
+            if proc.poll() is not None:
+                log.seek(0)
+                lines = [line for line in log.read().splitlines() if line.strip()]
+                raise VizError(
+                    f"the web viewer did not start: {lines[-1] if lines else 'no message'}"
+                )
+            print(f"Rerun's web viewer for {rrd}: open {url} on this machine (Ctrl-C stops it)",
+                  flush=True)  # fmt: skip
+            return proc.wait()
+        finally:
+            if proc.poll() is None:
+                proc.terminate()
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(timeout=5)

@@ -26,7 +26,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from rig.cli import campaign, identify, sim, view
+    from rig.cli import campaign, identify, report, sim, view
 
     parser = _Parser(
         prog="rig",
@@ -36,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     campaign.add_subparser(sub)
     identify.add_subparser(sub)
+    report.add_subparser(sub)
     sim.add_subparser(sub)
     view.add_subparser(sub)
     return parser

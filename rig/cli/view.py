@@ -1,4 +1,5 @@
-"""``rig view <campaign folder>``: open a saved campaign recording in the Rerun viewer."""
+"""``rig view <campaign folder>``: open a saved campaign recording in the Rerun viewer, or
+with ``--web`` serve Rerun's web viewer on 127.0.0.1 (a machine without a display)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,15 @@ import argparse
 import subprocess
 from pathlib import Path
 
-from rig.app.viz import RRD_FILE, VizError, viewer_executable
+from rig.app.viz import (
+    RRD_FILE,
+    VIEWER_PORT,
+    WEB_VIEWER_PORT,
+    VizError,
+    require_display,
+    serve_web,
+    viewer_executable,
+)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -15,10 +24,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="open a campaign's recording in the Rerun viewer",
         description=(
             f"Open <campaign folder>/{RRD_FILE} (or an .rrd file) in the Rerun viewer, bound "
-            "to 127.0.0.1."
+            "to 127.0.0.1; with --web serve Rerun's web viewer on 127.0.0.1 and print the "
+            "address to open in a browser."
         ),
     )
     p.add_argument("path", type=Path, help="campaign folder or .rrd file")
+    p.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1")
+    p.add_argument("--port", type=int, default=WEB_VIEWER_PORT,
+                   help=f"web viewer port (default {WEB_VIEWER_PORT})")  # fmt: skip
+    p.add_argument("--grpc-port", type=int, default=VIEWER_PORT,
+                   help=f"the viewer's data port (default {VIEWER_PORT})")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -26,4 +41,7 @@ def run(args: argparse.Namespace) -> int:
     path = args.path / RRD_FILE if args.path.is_dir() else args.path
     if not path.is_file():
         raise VizError(f"{path}: no recording here (a campaign folder holds {RRD_FILE})")
+    if args.web:
+        return serve_web(path, grpc_port=args.grpc_port, web_port=args.port)
+    require_display()
     return subprocess.call([viewer_executable(), "--bind", "127.0.0.1", str(path)])
