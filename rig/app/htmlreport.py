@@ -22,8 +22,8 @@ from rig.app import plots
 from rig.app.compensation import Compensation, compensation
 from rig.app.config import BenchConfig
 from rig.app.embedded import feedback_delay
-from rig.app.resume import finished_runs, load_snapshot
 from rig.app.report import interval
+from rig.app.resume import finished_runs, load_snapshot
 from rig.app.run import RunResult
 from rig.app.summary import summary_row
 from rig.io.storage import atomic_write_text, versions
