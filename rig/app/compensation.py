@@ -19,6 +19,7 @@ rate-limited run's model describes the limit, not the drive, and is left out.
 from __future__ import annotations
 
 import bisect
+import textwrap
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -222,7 +223,7 @@ def format_compensation(comp: Compensation) -> str:
             f"{r.line_speed_m_min:>12g} {advance:>12} {r.setpoint_factor:>7.4f}   "
             f"{_mm(r.residual_mm):>9} {_mm(r.drift_mm_per_s):>5}   {before}  {r.note}"
         )
-    lines += [
+    notes = [
         "advance: start the ramp this much earlier than an ideal drive needs (T_eq - feedback "
         "delay, 95% interval); command v_line/60 x 1/K.",
         "after / before: the carriage's offset from the mark at the cut with this compensation "
@@ -230,6 +231,7 @@ def format_compensation(comp: Compensation) -> str:
         "plus mm per second synchronised before the cut.",
         f"between speeds: {comp.rule}.",
     ]
+    lines += [textwrap.fill(n, width=100, subsequent_indent="  ") for n in notes]
     return "\n".join(lines)
 
 

@@ -4,6 +4,7 @@ gain schedule, and the live progress line of a campaign."""
 from __future__ import annotations
 
 import contextlib
+import textwrap
 from typing import Any, TextIO
 
 from ident import IdentResult
@@ -111,7 +112,8 @@ def format_summary(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
         f"+-: 95% intervals. T_eq = a_1/a_0 + Td. dL: cut-length error v_line (T_eq - "
         f"T_eq_design), T_eq_design {design_t_eq_s:.4f} s"
     )
-    return "\n".join(lines + notes)
+    wrapped = [textwrap.fill(n, width=100, subsequent_indent="    ") for n in notes]
+    return "\n".join(lines + wrapped)
 
 
 def _row_notes(r: dict[str, Any]) -> list[str]:
