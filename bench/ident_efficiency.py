@@ -186,6 +186,7 @@ def run_cell(case: Case, kind: str, noise: float, records: int, seed: int) -> di
     est: dict[str, list[np.ndarray]] = {"refined": [], "moments": [], "srivc": []}
     right = {"refined": 0, "srivc": 0}
     refused = {"refined": 0, "moments": 0}
+    judged = 0
     for _ in range(records):
         y = y0 + sigma * rng.standard_normal(t.size)
         rec = ident.Record(t, u, y, intersample=hold)
@@ -206,14 +207,15 @@ def run_cell(case: Case, kind: str, noise: float, records: int, seed: int) -> di
             est["srivc"].append(srivc(t, u, y, hold, n, start, offset)[0])
         except (ident.IdentError, np.linalg.LinAlgError):
             pass
-        if records <= 200 or len(est["srivc"]) <= 100:  # the order choice is the slow part
+        if judged < (records if records <= 200 else 100):  # the order choice is the slow part
             right["srivc"] += srivc_free(t, u, y, hold, offset) == n
+            judged += 1
     out: dict = {"bound": bound, "n": n}
     for method, values in est.items():
         arr = np.asarray(values) if values else np.full((1, n + 1), np.nan)
         out[method] = np.sqrt(np.mean((arr - np.asarray(case.a)) ** 2, axis=0)) / bound
     out["refined_order"] = right["refined"] / max(len(est["refined"]), 1)
-    out["srivc_order"] = right["srivc"] / max(min(records, 100 if records > 200 else records), 1)
+    out["srivc_order"] = right["srivc"] / max(judged, 1)
     out["refused"] = refused
     return out
 

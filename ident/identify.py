@@ -206,7 +206,8 @@ def _refined(
     warnings: list[str],
 ) -> IdentResult:
     """The moment result refined by output error; the moment result if that fails."""
-    refined = refine_ladder(rungs, chosen, prep, settings.order, warnings)
+    noise_std = tail_noise(prep.y, prep.t, prep.tail, prep.noise_rms)
+    refined = refine_ladder(rungs, chosen, prep, settings.order, warnings, noise_std)
     if refined is None:
         return moments_result
     return replace(

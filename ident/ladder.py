@@ -37,6 +37,7 @@ def refine_ladder(
     prep: Prepared,
     order: int | None,
     warnings: list[str],
+    noise_std: float | None = None,
 ) -> Refinement | None:
     """Refine every order from its moment rung (an unstable rung starts from the order
     below with a fast pole added) over the whole record, with the output offset as a
@@ -52,12 +53,17 @@ def refine_ladder(
 
     try:
         results: dict[int, ref.Refined] = {}
+        fixed: ref.Refined | None = None
         if order is not None and rungs[order - 1].stable:
-            # A fixed order with a usable moment start needs no other order refined.
+            # A fixed order with a usable moment start needs no other order refined, unless
+            # its fit is far from the noise: then the moment start may have led to a local
+            # minimum, and the ladder from below gives the nested starts.
             try:
-                results[order] = fit(rungs[order - 1].a)
+                fixed = fit(rungs[order - 1].a)
             except (FloatingPointError, np.linalg.LinAlgError):
-                results.clear()
+                fixed = None
+            if fixed is not None and not _suspicious(fixed, noise_std, h):
+                results[order] = fixed
         previous: tuple[float, ...] | None = None
         for rung in rungs if not results else []:
             start = rung.a if rung.stable else _pad(previous, h)
@@ -67,6 +73,9 @@ def refine_ladder(
                 results[rung.order] = fit(start)
             except (FloatingPointError, np.linalg.LinAlgError):
                 continue  # over-parameterised for these data: this order is out
+            _nested_restart(results, rung.order, fit, h)
+            if fixed is not None and rung.order == order and fixed.rss < results[order].rss:
+                results[order] = fixed
             previous = results[rung.order].a
             if order is not None and rung.order >= order:
                 break  # the orders above a fixed one are not needed
@@ -120,6 +129,40 @@ def refine_ladder(
         )
     return Refinement(tuple(ladder), model, best.delay_s, fit_metrics(ys, y_model), y_model,
                       _uncertainty(best), offset)  # fmt: skip
+
+
+FAR_FROM_NOISE = 1.5
+"""A fit whose residual variance exceeds this many times the noise's is checked against the
+nested starts from the order below (at the optimum the two agree to a few per cent)."""
+UNSEEN_POLE = 20.0
+"""A pole this many times faster than the sampling rate is one the data cannot hold."""
+
+
+def _suspicious(r: ref.Refined, noise_std: float | None, h: float) -> bool:
+    """A fit that may sit in a local minimum: far from the noise, or with a pole the
+    samples cannot see (the highest coefficient collapsed towards 0)."""
+    if noise_std and r.rss / max(r.samples, 1) > FAR_FROM_NOISE * noise_std**2:
+        return True
+    poles = np.roots(np.asarray(r.a[::-1], dtype=float))
+    return bool(poles.size) and float(np.max(np.abs(poles))) * h > UNSEEN_POLE
+
+
+def _nested_restart(results: dict[int, ref.Refined], n: int, fit: Any, h: float) -> None:
+    """Order n nests order n - 1 (a_n -> 0), so its best fit cannot be worse: one that is
+    sits in a local minimum its moment start led it to (noisy high moments on a long record
+    put a_n far off). Start again from the order below with a fast pole added; keep the
+    better."""
+    below = results.get(n - 1)
+    if below is None or results[n].rss <= below.rss * (1 + 1e-9):
+        return
+    start = _pad(below.a, h)
+    assert start is not None
+    try:
+        again = fit(start)
+    except (FloatingPointError, np.linalg.LinAlgError):
+        return
+    if again.rss < results[n].rss:
+        results[n] = again
 
 
 def _uncertainty(best: ref.Refined) -> Uncertainty:

@@ -123,6 +123,34 @@ def test_a_tail_not_quite_settled_is_extrapolated_with_a_warning() -> None:
     np.testing.assert_allclose(r.model.a, a, rtol=1e-4)
 
 
+def _fast_system_step_record(draw: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """W = 1/(s^2 + 11 s + 30) (the paper's Table 2), a step held from the first sample,
+    60 s at 10 ms, 1% noise: the long settled tail makes the moments' a_2 noisy."""
+    t = np.arange(0.0, 60.0, 0.01)
+    u = np.ones_like(t)
+    y0 = control_response((30.0, 11.0, 1.0), t, u)
+    rng = np.random.default_rng(70210)
+    for _ in range(draw):
+        rng.standard_normal(t.size)
+    return t, u, y0 + 0.01 * y0[-1] * rng.standard_normal(t.size)
+
+
+@pytest.mark.parametrize("order", [2, None])
+def test_a_bad_moment_start_does_not_trap_the_refinement(order: int | None) -> None:
+    """On this record the moments give a_2 = 35 (truth 1): started there, Gauss-Newton
+    settled with a_2 -> 0 at a fit worse than the first-order model's, which order 2 nests.
+    The nested start from the order below finds the minimum: near the truth, and no worse
+    than order 1."""
+    t, u, y = _fast_system_step_record(288)
+    rec = ident.Record(t, u, y, intersample="zoh")
+    assert ident.identify(rec, ident.Settings(method="moments", order=2)).model.a[2] > 10
+    result = ident.identify(rec, ident.Settings(order=order))
+    assert result.model.order == 2
+    np.testing.assert_allclose(result.model.a, (30.0, 11.0, 1.0), rtol=0.1)
+    first = ident.identify(rec, ident.Settings(order=1))
+    assert result.fit.rmse <= first.fit.rmse
+
+
 def test_failed_refinement_falls_back_to_the_moments(monkeypatch) -> None:
     from ident import refine
 
