@@ -134,6 +134,10 @@ def refine_ladder(
 FAR_FROM_NOISE = 1.5
 """A fit whose residual variance exceeds this many times the noise's is checked against the
 nested starts from the order below (at the optimum the two agree to a few per cent)."""
+NESTED_SLACK = 1e-10
+"""Excess cost over the order below, as a share of the response's energy, that is still
+round-off (a noise-free record's fits differ by some 1e-16); a trapped fit exceeds it by far
+(1 % noise: some 1e-4)."""
 UNSEEN_POLE = 20.0
 """A pole this many times faster than the sampling rate is one the data cannot hold."""
 
@@ -153,8 +157,9 @@ def _nested_restart(results: dict[int, ref.Refined], n: int, fit: Any, h: float)
     put a_n far off). Start again from the order below with a fast pole added; keep the
     better."""
     below = results.get(n - 1)
-    if below is None or results[n].rss <= below.rss * (1 + 1e-9):
-        return
+    energy = results[n].rss_floor / ref.ROUND_OFF**2  # the response's sum of squares
+    if below is None or results[n].rss - below.rss <= NESTED_SLACK * energy:
+        return  # no worse than the order below, but for the simulation's round-off
     start = _pad(below.a, h)
     assert start is not None
     try:
