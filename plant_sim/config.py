@@ -169,6 +169,12 @@ class Faults:
     """CANopen error code of the injected emergency (default 0x5000, hardware)."""
     foreign_frames_per_cycle: int = bounded(0, min=0, max=100)
     """Another node's traffic on the bus: unknown and extended ids, wrong lengths."""
+    heartbeat_stop_at_s: float | None = bounded(None, min=0.0)
+    """The drive's heartbeat falls silent from this time on; its PDOs go on (CANopen)."""
+    nmt_stop_at_s: float | None = bounded(None, min=0.0)
+    """The drive enters NMT Stopped by itself (a local stop): no PDOs, axis to rest."""
+    sdo_abort_index: int | None = bounded(None, min=0x1000, max=0xFFFF)
+    """SDO writes to this object are refused (abort 0x08000020, data cannot be stored)."""
     creep_m_s: float = bounded(0.0, min=-1.0, max=1.0)
     """An uncompensated valve null offset: while enabled the drive adds this to every
     setpoint, so it creeps at a zero setpoint and only Enable low stops it."""
@@ -186,6 +192,8 @@ class Faults:
                 self.reboot_at_s is not None,
                 self.emergency_at_s is not None,
                 self.foreign_frames_per_cycle,
+                self.heartbeat_stop_at_s is not None,
+                self.nmt_stop_at_s is not None,
             )
         )
 

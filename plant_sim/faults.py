@@ -8,21 +8,32 @@ the run number, so a failing fault test reproduces exactly.
 
 from __future__ import annotations
 
+from typing import Any
+
 import can
 import numpy as np
 from cantools.autosar.end_to_end import apply_profile2_crc
 
 from plant_sim.config import Faults
-from plant_sim.protocol import Codec
 
 
 class FaultInjector:
-    def __init__(self, config: Faults, seed: int, codec: Codec) -> None:
+    """``feedback`` is the cantools message of an E2E-protected feedback frame (stale
+    counters need it); a protocol without one (CANopen PDOs) gets no stale counters."""
+
+    def __init__(
+        self,
+        config: Faults,
+        seed: int,
+        feedback_id: int,
+        feedback: Any | None = None,
+        data_id: int = 0,
+    ) -> None:
         self.config = config
         self._seed = seed
-        self._feedback_id = codec.frame_id("feedback")
-        self._feedback = codec.message("feedback")
-        self._data_id = codec.contract.data_id("feedback")
+        self._feedback_id = feedback_id
+        self._feedback = feedback
+        self._data_id = data_id
         self.reset(0)
 
     def reset(self, run: int) -> None:
@@ -87,11 +98,12 @@ class FaultInjector:
             if frame.arbitration_id != self._feedback_id:
                 out.append(frame)
                 continue
-            counter = self._raw(frame)["AliveCounter"]
-            if self._draw(cfg.stale_counter_probability) and self._last_counter is not None:
-                frame = self._with_counter(frame, self._last_counter)
-                self._count("stale_counter")
-            self._last_counter = counter
+            if self._feedback is not None and self._data_id:
+                counter = self._raw(frame)["AliveCounter"]
+                if self._draw(cfg.stale_counter_probability) and self._last_counter is not None:
+                    frame = self._with_counter(frame, self._last_counter)
+                    self._count("stale_counter")
+                self._last_counter = counter
             if self._draw(cfg.corrupt_crc_probability):
                 data = bytearray(frame.data)
                 data[0] ^= 0xA5

@@ -25,7 +25,7 @@ import can
 from plant_sim.config import Node
 from plant_sim.faults import FaultInjector
 from plant_sim.plant import Plant
-from plant_sim.protocol import Codec, FrameError
+from plant_sim.protocol import Codec, CounterCheck, FrameError
 
 EMCY_NO_ERROR = 0x0000
 EMCY_COMMAND_TIMEOUT = 0x8130
@@ -68,17 +68,23 @@ class DriveNode:
     def __init__(self, plant: Plant, codec: Codec | None = None, node: Node | None = None) -> None:
         self.plant = plant
         self.config = node or plant.config.node
+        self.status = NodeStatus()
+        self._pending: list[can.Message] = []
+        self._t0_s = 0.0
+        self.run = 0
+        self._started = False
+        self._setup_protocol(codec)
+        self._faults = self._fault_injector()
+        self._boot(0.0)
+
+    def _setup_protocol(self, codec: Codec | None) -> None:
+        """The frames' side: here ramprig's DBC (``Codec``); a CANopen node overrides it."""
         self.codec = codec or Codec(node_id=self.config.node_id)
         if self.codec.node_id != self.config.node_id:
             raise ValueError(
                 f"codec is for node {self.codec.node_id}, the node config says "
                 f"{self.config.node_id}"
             )
-        self.status = NodeStatus()
-        self._pending: list[can.Message] = []
-        self._faults = FaultInjector(plant.config.faults, plant.config.seed, self.codec)
-        self._t0_s = 0.0
-        self.run = 0
         contract = self.codec.contract
         self._sync_id = self.codec.frame_id("sync")
         self._reset_command = contract.value("nmt", "Command", "ResetNode")
@@ -90,8 +96,19 @@ class DriveNode:
         self._echo = contract.field("feedback", "SetpointEcho")
         self._cycle_modulo = contract.field("feedback", "Cycle").modulo
         self._detail = contract.field("emergency", "FaultDetail")
-        self._started = False
-        self._boot(0.0)
+
+    def _command_check(self) -> CounterCheck | None:
+        return self.codec.counter_check("command")
+
+    def _fault_injector(self) -> FaultInjector:
+        c = self.codec
+        return FaultInjector(
+            self.plant.config.faults,
+            self.plant.config.seed,
+            c.frame_id("feedback"),
+            c.message("feedback"),
+            c.contract.data_id("feedback"),
+        )
 
     # -- state --------------------------------------------------------------------------
 
@@ -102,7 +119,7 @@ class DriveNode:
         self._enable_seen_low = False
         self.setpoint_m_s = 0.0
         self._command_cycle = 0
-        self._counter_check = self.codec.counter_check("command")
+        self._counter_check = self._command_check()
         self._cycles_since_command = 0
         self._boot_done_s = now_s + self.config.boot_time_s
         self._last_sync_s: float | None = None
@@ -171,10 +188,14 @@ class DriveNode:
             return
         if self.nmt is not NmtState.OPERATIONAL:
             return
+        self._accept(bool(signals["Enable"]), float(signals["VelocitySetpoint"]),
+                     int(signals["Cycle"]))  # fmt: skip
+
+    def _accept(self, enable: bool, setpoint_m_s: float, cycle: int = 0) -> None:
+        """A valid command in the operational state: the one rule of enable and fault."""
         self.status.accepted += 1
         self._cycles_since_command = 0
-        self._command_cycle = int(signals["Cycle"])
-        enable = bool(signals["Enable"])
+        self._command_cycle = cycle
         if not enable:
             self._enable_seen_low = True
             if self.fault:
@@ -182,7 +203,7 @@ class DriveNode:
                 self._pending.append(self._emcy(EMCY_NO_ERROR, 0))
         self.enabled = enable and self._enable_seen_low and not self.fault
         creep = self._faults.config.creep_m_s
-        self.setpoint_m_s = float(signals["VelocitySetpoint"]) + creep if self.enabled else 0.0
+        self.setpoint_m_s = setpoint_m_s + creep if self.enabled else 0.0
 
     # -- time -----------------------------------------------------------------------------
 
@@ -205,13 +226,7 @@ class DriveNode:
             out.append(self._emcy(self._faults.config.emergency_code, 0))
         if self.config.mode == "sync":
             out += self._without_sync(now_s)
-        if self.nmt is NmtState.BOOT_UP:
-            out.append(self._heartbeat(clock))
-            self.nmt = NmtState.PRE_OPERATIONAL
-        if self.nmt is NmtState.PRE_OPERATIONAL and clock >= self._boot_done_s:
-            self.nmt = NmtState.OPERATIONAL
-        if clock >= self._next_heartbeat_s:
-            out.append(self._heartbeat(clock))
+        out += self._nmt_due(clock)
         if self.config.mode == "free":
             behind = 0
             while clock >= self._next_cycle_s and behind < 10:
@@ -220,6 +235,18 @@ class DriveNode:
                 behind += 1
             if clock >= self._next_cycle_s:  # too far behind: skip, do not race to catch up
                 self._next_cycle_s = clock + self.config.cycle_s
+        return out
+
+    def _nmt_due(self, clock: float) -> list[can.Message]:
+        """Boot-up, the drive's own start once booted, and the heartbeat."""
+        out: list[can.Message] = []
+        if self.nmt is NmtState.BOOT_UP:
+            out.append(self._heartbeat(clock))
+            self.nmt = NmtState.PRE_OPERATIONAL
+        if self.nmt is NmtState.PRE_OPERATIONAL and clock >= self._boot_done_s:
+            self.nmt = NmtState.OPERATIONAL
+        if clock >= self._next_heartbeat_s:
+            out.append(self._heartbeat(clock))
         return out
 
     def _without_sync(self, now_s: float) -> list[can.Message]:
@@ -249,7 +276,15 @@ class DriveNode:
         self.status.cycles += 1
         if self._faults.silent(self.plant.time_s):
             return []
-        frame = self.codec.encode(
+        frame = self._feedback(u)
+        if frame is None:
+            return []
+        self.status.feedback_sent += 1
+        return [frame]
+
+    def _feedback(self, u: float) -> can.Message | None:
+        """The cycle's feedback frame, with the setpoint ``u`` the drive applied."""
+        return self.codec.encode(
             "feedback",
             {
                 "Enabled": int(self.enabled),
@@ -264,8 +299,6 @@ class DriveNode:
             },
             strict=False,  # every value is clamped or masked to its signal's range above
         )
-        self.status.feedback_sent += 1
-        return [frame]
 
     def _enter_safe_state(self) -> None:
         if not self.fault:

@@ -25,10 +25,10 @@ from typing import Any, TextIO
 
 import can
 
-from ramprig_configs.contract import Contract
 from rig.app.autoramp import AutoRamp, next_ramp_time, ramp_try
 from rig.app.compensation import Compensation, compensation, write_compensation
 from rig.app.config import BenchConfig, CampaignConfig
+from rig.app.drivelink import Codec, DriveLink
 from rig.app.embedded import BusError, feedback_delay, open_buses, travel_budget_m
 from rig.app.htmlreport import REPORT_FILE, CampaignView, write_report
 from rig.app.report import Progress
@@ -43,7 +43,6 @@ from rig.app.run import RunResult, profile_for, run_one
 from rig.app.runfiles import add_to_result
 from rig.app.summary import summary_row, write_summary
 from rig.app.viz import CampaignRecording, require_display
-from rig.core.codec import RigCodec
 from rig.core.driver import Driver
 from rig.errors import RunRefusedError, StorageError, one_line
 from rig.io import signals
@@ -106,17 +105,17 @@ def run_campaign(
     bench = dataclasses.replace(
         bench, campaign=dataclasses.replace(bench.campaign, line_speeds_m_min=tuple(speeds))
     )
-    contract = Contract.load()
-    travel = _check_profiles(bench, contract)  # before any folder or frame
+    link = DriveLink.load(bench)
+    travel = _check_profiles(bench, link)  # before any folder or frame
     if spawn:
         require_display("--spawn (it streams to the native Rerun viewer)")
     hooks = Hooks(progress, on_run, on_cycle, spawn)
-    with signals.guarded(), open_buses(bench, contract) as buses:
-        _refuse_if_bus_has_a_master(buses[0], bench, contract)
+    with signals.guarded(), open_buses(bench, link) as buses:
+        _refuse_if_bus_has_a_master(buses[0], bench, link)
         folder = new_campaign_dir(out, name)
         with campaign_lock(folder):
             write_json(folder / CAMPAIGN_FILE, snapshot(bench))
-            return _run_speeds(bench, folder, travel, hooks, buses, contract, {},
+            return _run_speeds(bench, folder, travel, hooks, buses, link, {},
                                resuming=False)  # fmt: skip
 
 
@@ -133,24 +132,24 @@ def resume_campaign(
     runs as it would have. A finished run that cannot be read stops the resume before
     anything is touched, with its name."""
     bench = load_snapshot(folder)
-    contract = Contract.load()
-    travel = _check_profiles(bench, contract)
+    link = DriveLink.load(bench)
+    travel = _check_profiles(bench, link)
     if spawn:
         require_display("--spawn (it streams to the native Rerun viewer)")
     hooks = Hooks(progress, on_run, on_cycle, spawn)
     with campaign_lock(folder):
         speeds = bench.campaign.line_speeds_m_min
         finished = finished_runs(folder, bench)  # or a one-line error before anything changes
-        with signals.guarded(), open_buses(bench, contract) as buses:
+        with signals.guarded(), open_buses(bench, link) as buses:
             if len(finished) < len(speeds):
-                _refuse_if_bus_has_a_master(buses[0], bench, contract)
-            return _run_speeds(bench, folder, travel, hooks, buses, contract, finished,
+                _refuse_if_bus_has_a_master(buses[0], bench, link)
+            return _run_speeds(bench, folder, travel, hooks, buses, link, finished,
                                resuming=True)  # fmt: skip
 
 
-def _check_profiles(bench: BenchConfig, contract: Contract) -> float:
+def _check_profiles(bench: BenchConfig, link: DriveLink) -> float:
     travel = travel_budget_m(bench)
-    codec = RigCodec(node_id=bench.campaign.node_id, contract=contract)
+    codec = link.codec()
     for v in bench.campaign.line_speeds_m_min:
         profile_for(bench.campaign, v, codec, travel)
     return travel
@@ -162,7 +161,7 @@ def _run_speeds(
     travel_m: float,
     hooks: Hooks,
     buses: tuple[can.BusABC, LocalDrive | None],
-    contract: Contract,
+    link: DriveLink,
     finished: dict[int, RunResult],
     resuming: bool,
 ) -> CampaignResult:
@@ -192,7 +191,7 @@ def _run_speeds(
             else:
                 run_folder = folder / names[i - 1]
                 set_aside(run_folder)
-                codec = RigCodec(node_id=bench.campaign.node_id, contract=contract)
+                codec = link.codec()
                 one = functools.partial(run_one, bench, v, i, run_folder, bus, local=local,
                                         on_cycle=on_cycle, travel_m=travel_m,
                                         codec=codec)  # fmt: skip
@@ -217,7 +216,7 @@ def _run_speeds(
 def _run_speed(
     cfg: CampaignConfig,
     one: Callable[..., RunResult],
-    codec: RigCodec,
+    codec: Codec,
     travel_m: float,
     show: Progress,
 ) -> RunResult:
@@ -305,10 +304,10 @@ def _write_report(result: CampaignResult, comp: Compensation, bench: BenchConfig
         )
 
 
-def _refuse_if_bus_has_a_master(bus: can.BusABC, bench: BenchConfig, contract: Contract) -> None:
+def _refuse_if_bus_has_a_master(bus: can.BusABC, bench: BenchConfig, link: DriveLink) -> None:
     """Listen before the first command: SYNC, NMT or this node's commands from anyone else
     mean a second master would command the drive alongside this rig."""
-    codec = RigCodec(node_id=bench.campaign.node_id, contract=contract)
+    codec = link.codec()
     listen_s = bench.campaign.listen_s
     deadline = time.monotonic() + listen_s
     while (left := deadline - time.monotonic()) > 0:

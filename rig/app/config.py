@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 import ramprig_configs
 from ident import Settings
+from ramprig_configs.device import DriveConfig
 from ramprig_configs.tomlconfig import ConfigError, bounded, from_table, read_toml
 
 DEFAULT_CONFIG = ramprig_configs.path(ramprig_configs.BENCH_TOML)
@@ -179,6 +180,8 @@ class BenchConfig:
     bus: BusConfig = field(default_factory=lambda: BusConfig(interface="virtual"))
     plant: PlantRef = field(default_factory=PlantRef)
     campaign: CampaignConfig = field(default_factory=CampaignConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+    """The protocol the drive speaks: ramprig's DBC, or CANopen with an EDS and a mapping."""
     source: Path = DEFAULT_CONFIG
     """The file it came from: plant paths are relative to its folder."""
 
@@ -211,4 +214,14 @@ def table_from_json(table: Any) -> Any:
     the same checks as the TOML it came from."""
     if isinstance(table, dict):
         return {k: table_from_json(v) for k, v in table.items() if v is not None}
+    return table
+
+
+def drive_table(bench: BenchConfig) -> dict[str, Any]:
+    """``[drive]`` with its EDS as an absolute path, so a resume or a re-identification
+    from anywhere finds the same file."""
+    table = dataclasses.asdict(bench.drive)
+    if bench.drive.eds is not None:
+        eds = Path(bench.drive.eds)
+        table["eds"] = str(eds if eds.is_absolute() else (bench.source.parent / eds).resolve())
     return table

@@ -16,10 +16,11 @@ import can
 
 from plant_sim import Plant, load_config
 from plant_sim import cli as drive_cli
+from plant_sim.canopen_node import CanopenDriveNode
 from plant_sim.node import DriveNode
 from plant_sim.protocol import Codec
-from ramprig_configs.contract import Contract
 from rig.app.config import BenchConfig, ConfigError
+from rig.app.drivelink import DriveLink
 from rig.errors import RigError, one_line
 from rig.io.loop import LocalDrive
 
@@ -60,11 +61,11 @@ def feedback_delay(bench: BenchConfig) -> tuple[float, str]:
 
 @contextlib.contextmanager
 def open_buses(
-    bench: BenchConfig, contract: Contract | None = None
+    bench: BenchConfig, link: DriveLink | None = None
 ) -> Iterator[tuple[can.BusABC, LocalDrive | None]]:
     """The rig's bus and, on a virtual bus, the in-process drive on a second handle; the
-    drive speaks the same ``contract`` the rig does (one loaded object for both sides)."""
-    contract = contract if contract is not None else Contract.load()
+    drive speaks what the rig does (one loaded contract or device for both sides)."""
+    link = link if link is not None else DriveLink.load(bench)
     kwargs = bench.bus.bus_kwargs()
     try:
         bus = can.Bus(**kwargs)
@@ -86,9 +87,14 @@ def open_buses(
             )
             plant = Plant.from_config(dataclasses.replace(plant.config, node=node_cfg))
             drive_bus = can.Bus(**kwargs)
+            node: DriveNode = (
+                CanopenDriveNode(plant, link.device)
+                if link.device is not None
+                else DriveNode(plant, Codec(node_id=node_cfg.node_id, contract=link.contract))
+            )
             local = LocalDrive(
                 drive_bus,
-                DriveNode(plant, Codec(node_id=node_cfg.node_id, contract=contract)),
+                node,
                 reset_by_rig=bench.campaign.reset_drive,
                 travel_m=plant.config.travel_ahead_m,
             )

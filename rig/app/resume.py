@@ -15,7 +15,7 @@ from typing import Any
 
 from ramprig_configs.tomlconfig import ConfigError, from_table
 from rig.app.autoramp import AutoRamp
-from rig.app.config import BenchConfig, table_from_json
+from rig.app.config import BenchConfig, drive_table, table_from_json
 from rig.app.offline import identify_path
 from rig.app.run import RunResult
 from rig.app.runfiles import RECORD_FILE, RESULT_FILE
@@ -34,6 +34,7 @@ def snapshot(bench: BenchConfig) -> dict[str, Any]:
         "bus": dataclasses.asdict(bench.bus),
         "plant": {"path": str(bench.plant_path.resolve())},
         "campaign": dataclasses.asdict(bench.campaign),
+        "drive": drive_table(bench),
         "source": str(bench.source),
     }
 
@@ -45,6 +46,8 @@ def load_snapshot(folder: Path) -> BenchConfig:
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
         table = {k: table_from_json(doc[k]) for k in ("bus", "plant", "campaign")}
+        if "drive" in doc:
+            table["drive"] = table_from_json(doc["drive"])
         source = Path(doc.get("source", path))
         bench = from_table(BenchConfig, table, f"{path}:")
     except ConfigError as exc:

@@ -29,12 +29,14 @@ import can
 import ident
 from ident import IdentError, IdentResult
 from rig.app.config import BenchConfig, CampaignConfig
+from rig.app.drivelink import Codec, DriveLink
 from rig.app.runfiles import RESERVE_FILE, result_bytes, write_run_files
-from rig.core.codec import RigCodec
+from rig.core.canopen_codec import CanopenCodec
 from rig.core.driver import DISABLE_CYCLES, Driver, Outcome, Profile
 from rig.core.recorder import RunRecord, Saturation
 from rig.errors import StorageError, one_line
 from rig.io import signals
+from rig.io.canopen_master import MasterError, configure
 from rig.io.framelog import FrameLog
 from rig.io.loop import (
     DriverError,
@@ -76,6 +78,9 @@ class RunResult:
     """The ramp this run was commanded with."""
     auto_ramp: AutoRamp | None = None
     """The runs of this speed that ``auto_ramp`` made, when it was on."""
+    device: dict[str, Any] | None = None
+    """What the rig read from a CANopen drive by SDO before the run (identity, parameters,
+    PDO maps)."""
 
     @property
     def setpoint_m_s(self) -> float:
@@ -90,7 +95,7 @@ class RunResult:
 def profile_for(
     cfg: CampaignConfig,
     line_speed_m_min: float,
-    codec: RigCodec,
+    codec: Codec,
     travel_m: float = math.inf,
     ramp_time_s: float | None = None,
 ) -> Profile:
@@ -146,11 +151,11 @@ def run_one(
     on_cycle: Callable[[Driver], None] | None = None,
     frame_log: Callable[[Path], FrameLog] = FrameLog,
     travel_m: float = math.inf,
-    codec: RigCodec | None = None,
+    codec: Codec | None = None,
     ramp_time_s: float | None = None,
 ) -> RunResult:
     cfg = bench.campaign
-    codec = codec if codec is not None else RigCodec(node_id=cfg.node_id)
+    codec = codec if codec is not None else DriveLink.load(bench).codec()
     profile = profile_for(cfg, line_speed_m_min, codec, travel_m, ramp_time_s)  # before frames
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -167,10 +172,11 @@ def run_one(
             writer = frame_log(folder / f"frames{cfg.frames_suffix}")
         except OSError as exc:
             raise StorageError(f"cannot start the run in {folder}: {one_line(exc)}") from exc
-        driver, loop, errors, halt = _drive_run(cfg, profile, codec, bus, local, writer,
-                                                on_cycle, index)  # fmt: skip
+        driver, loop, errors, halt, device = _drive_run(bench, profile, codec, bus, local,
+                                                        writer, on_cycle, index)  # fmt: skip
         run = _conclude(driver, loop, writer, errors, halt, cfg, index, line_speed_m_min, folder)
         run.ramp_time_s = profile.ramp_time_s
+        run.device = device
     finally:
         reserve.release()
     write_run_files(run, bench, profile, driver)
@@ -178,16 +184,20 @@ def run_one(
 
 
 def _drive_run(
-    cfg: CampaignConfig,
+    bench: BenchConfig,
     profile: Profile,
-    codec: RigCodec,
+    codec: Codec,
     bus: can.BusABC,
     local: LocalDrive | None,
     writer: FrameLog,
     on_cycle: Callable[[Driver], None] | None,
     index: int,
-) -> tuple[Driver, Loop, list[str], str | None]:
-    """The run on the bus, inside the net; the frame log is closed whatever happens."""
+) -> tuple[Driver, Loop, list[str], str | None, dict[str, Any] | None]:
+    """The run on the bus, inside the net; the frame log is closed whatever happens. A
+    CANopen drive is configured first (``rig.io.canopen_master``), its frames logged and
+    recorded like the run's; a refusal stops the campaign before any set-point."""
+    cfg = bench.campaign
+    canopen = isinstance(codec, CanopenCodec)
 
     def settled(record: RunRecord) -> bool:
         try:
@@ -205,7 +215,7 @@ def _drive_run(
         watchdog_cycles=cfg.watchdog_cycles,
         boot_timeout_s=cfg.boot_timeout_s,
         timestamped=cfg.clock == "free",
-        reset_drive=cfg.reset_drive,
+        reset_drive=cfg.reset_drive and not canopen,  # the CANopen master resets it itself
     )
     loop: Loop = (
         Realtime(bus, writer, local=local)
@@ -221,12 +231,25 @@ def _drive_run(
 
     errors: list[str] = []
     halt: str | None = None
+    device: dict[str, Any] | None = None
     switch = worker_switch_interval() if realtime else contextlib.nullcontext()
     try:
         with signals.guarded(), switch:
             if local is not None:
                 local.start(run=index)
+            if isinstance(codec, CanopenCodec):
+                codec, device = configure(
+                    bus, codec.device, codec.node_id, local=local,
+                    sent=[writer, driver.sent], received=[writer, driver.on_frame],
+                    reset=cfg.reset_drive, sdo_timeout_s=bench.drive.sdo_timeout_s,
+                    boot_timeout_s=cfg.boot_timeout_s,
+                )  # fmt: skip
+                driver.use_codec(codec)
             halt = drive(driver, loop, bus, codec, writer, cycle_hook, errors)
+    except MasterError as exc:  # the drive refused its configuration: nothing was commanded
+        errors.append(str(exc))
+        halt = f"CANopen configuration: {exc}"
+        driver.halt(f"the run could not start: {halt}")
     except Exception as exc:  # starting the embedded drive failed: nothing was commanded
         errors.append(f"{type(exc).__name__}: {one_line(exc)}")
         if not driver.done:
@@ -234,7 +257,7 @@ def _drive_run(
     finally:
         check.close()
         writer.stop()
-    return driver, loop, errors, halt
+    return driver, loop, errors, halt, device
 
 
 def _conclude(
@@ -281,7 +304,7 @@ def drive(
     driver: Driver,
     loop: Loop,
     bus: can.BusABC,
-    codec: RigCodec,
+    codec: Codec,
     log: Log,
     hook: Callable[[Driver], None],
     errors: list[str],
@@ -318,7 +341,7 @@ def drive(
     return None
 
 
-def emergency_stop(bus: can.BusABC, codec: RigCodec, driver: Driver, log: Log, loop: Loop) -> None:
+def emergency_stop(bus: can.BusABC, codec: Codec, driver: Driver, log: Log, loop: Loop) -> None:
     """Ramp the setpoint down and disable with the codec alone, at the configured
     deceleration, one command and SYNC a cycle (the driver's own state is not trusted)."""
     p = driver.profile

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rig.app.config import BenchConfig
+from rig.app.config import BenchConfig, drive_table
 from rig.core.driver import Driver, Outcome, Profile
 from rig.errors import StorageError, one_line
 from rig.io import signals
@@ -103,9 +103,12 @@ def result_document(
             "bus": dataclasses.asdict(bench.bus),
             "plant": str(bench.plant_path) if bench.embedded else None,
             "campaign": dataclasses.asdict(bench.campaign),
+            "drive": drive_table(bench),
         },
         "versions": versions(),
     }
+    if run.device is not None:
+        doc["device"] = run.device
     if run.periods_s:
         dev = np.abs(np.asarray(run.periods_s) - profile.cycle_s)
         doc["cycle_period_deviation_s"] = {

@@ -35,7 +35,8 @@ class Feedback:
     saturated: bool
     fault: bool
     command_valid: bool
-    counter: int
+    counter: int | None
+    """The alive counter; None for a protocol without one (CANopen PDOs)."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,11 @@ class RigCodec:
         self.nmt_boot_up = c.value("heartbeat", "NmtState", "BootUp")
         self.nmt_operational = c.value("heartbeat", "NmtState", "Operational")
         self._command_counter = 0
+
+    @property
+    def heartbeat_period_s(self) -> float | None:
+        """The drive's heartbeat period (the DBC's cycle time), None if it has none."""
+        return self.contract.cycle_time_s("heartbeat")
 
     @property
     def setpoint_resolution_m_s(self) -> float:

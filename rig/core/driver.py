@@ -32,6 +32,8 @@ from rig.errors import RigError, one_line
 
 ARM_CYCLES = 3
 DISABLE_CYCLES = 3
+HEARTBEAT_TIMEOUT_PERIODS = 3
+"""The heartbeat consumer gives up on a drive silent for this many producer periods."""
 MIN_SETPOINT_STEPS = 10
 """A setpoint below this many steps of the frame's resolution is quantisation, not a ramp."""
 
@@ -239,6 +241,16 @@ class Driver:
         self._band_since = 0
         """The cycle after the last measurement outside the rest band (or entering REST)."""
         self.reset_drive = reset_drive
+        self._heartbeat_cycle = -1
+        """The cycle of the drive's newest heartbeat."""
+
+    def use_codec(self, codec: RigCodec) -> None:
+        """The codec a CANopen configuration produced (the PDO maps the drive reported),
+        before the first command."""
+        if self.cycle >= 0:
+            raise RuntimeError("the codec cannot change once the run has started")
+        self.codec = codec
+        self.recorder.codec = codec
 
     # -- what the loop calls ------------------------------------------------------------
 
@@ -314,8 +326,11 @@ class Driver:
             return
         event, verdict = self.recorder.received(frame)
         if isinstance(event, Heartbeat):
+            self._heartbeat_cycle = self.cycle
             if event.nmt_state == self.codec.nmt_boot_up and self._armed:
                 self.abort("drive rebooted during the run (boot-up heartbeat)")
+            elif event.nmt_state != self.codec.nmt_operational and self._armed:
+                self.abort(f"the drive left Operational (NMT state {event.nmt_state})")
         elif isinstance(event, Emergency):
             if event.error_code != 0 and self._armed:
                 self.abort(f"drive emergency 0x{event.error_code:04X} (detail {event.detail})")
@@ -402,6 +417,14 @@ class Driver:
                 f"watchdog: no valid feedback for {self.watchdog_cycles} cycles "
                 f"({self.watchdog_cycles * p.cycle_s:g} s)"
             )
+        period = self.codec.heartbeat_period_s
+        if watching and period:
+            silent = math.ceil(HEARTBEAT_TIMEOUT_PERIODS * period / p.cycle_s)
+            if self.cycle - max(self._heartbeat_cycle, armed_at) > silent:
+                self.abort(
+                    f"heartbeat lost: none from node {self.codec.node_id} for "
+                    f"{silent * p.cycle_s:g} s ({HEARTBEAT_TIMEOUT_PERIODS} periods)"
+                )
         if self.phase not in _ENABLED:
             return
         v = self._measured

@@ -128,6 +128,8 @@ class Book:
 
     def unwrap_command(self, echoed: int) -> int:
         """The full cycle number of a command whose frame carries it modulo its field."""
+        if self._command_modulo == 1:  # no cycle in the frame: commands count in order
+            return self.latest_command + 1
         if self.latest_command < 0:
             return echoed
         m = self._command_modulo
@@ -152,7 +154,7 @@ class Book:
 
     def add(self, fb: Feedback, timestamp: float) -> str:
         """'ok', 'late' (kept) or why it is not used: 'counter', 'cycle', 'duplicate'."""
-        if fb.counter == self._last_counter:
+        if fb.counter is not None and fb.counter == self._last_counter:
             return "counter"  # stale: the same alive counter again
         self._last_counter = fb.counter
         if self.timestamped:

@@ -1,0 +1,166 @@
+"""A CANopen drive as its EDS and the bench's ``[drive]`` mapping describe it, for both sides.
+
+The EDS (read by the ``canopen`` package) gives the object dictionary: types, defaults, the
+PDO communication and mapping records. The mapping says what the EDS cannot: which object
+is the velocity set-point and which the actual velocity, and their units. ``rig`` builds its
+master from this object and ``plant_sim`` serves it; neither types an index twice.
+
+CiA 408's device state machine, as this project's drives implement it (``configs/drive.eds``
+says where that departs from the profile): control word D|H|M (0x0007) makes the device
+ACTIVE, D|R (0x0009) disables it and resets a fault; the status word mirrors D/H/M of the
+state reached in bits 0-2 and sets bit 3 while no fault is pending.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import canopen
+from canopen.objectdictionary import ODArray, ODRecord, ODVariable
+
+from ramprig_configs import path as bundled
+from ramprig_configs.tomlconfig import ConfigError, bounded
+
+DRIVE_EDS = "drive.eds"
+
+CONTROL_ACTIVE = 0x0007
+"""D|H|M: device mode active, the set-point drives the axis."""
+CONTROL_DISABLE = 0x0009
+"""D|R: disabled, and a pending fault reset."""
+STATUS_ACTIVE_MASK = 0x0007
+STATUS_READY = 0x0008
+"""Set while no fault is pending."""
+
+
+@dataclass(frozen=True)
+class DeviceObjects:
+    """Which objects the rig commands and reads, and their units (``[drive.objects]``)."""
+
+    setpoint: int = bounded(0x6300, min=0x1000, max=0xFFFF)
+    setpoint_m_s: float = bounded(1e-4, min=1e-9, max=1.0, min_exclusive=True)
+    """Metres per second per count of the set-point."""
+    actual_velocity: int = bounded(0x6301, min=0x1000, max=0xFFFF)
+    actual_velocity_m_s: float = bounded(1e-6, min=1e-9, max=1.0, min_exclusive=True)
+    control_word: int = bounded(0x6040, min=0x1000, max=0xFFFF)
+    status_word: int = bounded(0x6041, min=0x1000, max=0xFFFF)
+    saturated_bit: int | None = bounded(8, min=0, max=15)
+    """Status-word bit set while a limit of the drive acted (manufacturer-specific); none:
+    the rig cannot see saturation."""
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """``[drive]``: the protocol the drive speaks and what describes it."""
+
+    protocol: Literal["dbc", "canopen"] = "dbc"
+    eds: str | None = None
+    """The drive's EDS, relative to the bench config's folder; the bundled drive.eds if
+    not given."""
+    objects: DeviceObjects = field(default_factory=DeviceObjects)
+    heartbeat_ms: int = bounded(100, min=10, max=10000)
+    """Producer heartbeat time the rig writes to 0x1017; it gives up on the drive after
+    three periods without one."""
+    sdo_timeout_s: float = bounded(0.3, min=0.01, max=10.0)
+
+
+class DeviceError(ConfigError):
+    """An EDS that cannot be read, or that lacks what the mapping names."""
+
+
+@dataclass(frozen=True)
+class PdoEntry:
+    """One mapped object, where it sits in its PDO."""
+
+    index: int
+    subindex: int
+    offset_bits: int
+    length_bits: int
+
+
+class Device:
+    """One EDS and one mapping; ``od(node_id)`` gives each node its own dictionary."""
+
+    def __init__(self, eds: Path, objects: DeviceObjects, heartbeat_ms: int = 100) -> None:
+        self.eds = eds
+        self.objects = objects
+        self.heartbeat_ms = heartbeat_ms
+        od = self.od(1)
+        for name in ("setpoint", "actual_velocity", "control_word", "status_word"):
+            index = getattr(objects, name)
+            obj = od.get(index)
+            if not isinstance(obj, ODVariable):
+                raise DeviceError(f"{eds}: drive.objects.{name}: no variable 0x{index:04X}")
+            if not obj.pdo_mappable:
+                raise DeviceError(
+                    f"{eds}: drive.objects.{name}: 0x{index:04X} ({obj.name}) cannot be mapped "
+                    "to a PDO (PDOMapping=0)"
+                )
+
+    @classmethod
+    def load(cls, eds: Path | None = None, objects: DeviceObjects | None = None,
+             heartbeat_ms: int = 100) -> Device:  # fmt: skip
+        """The bundled ``drive.eds``, or a device of one's own."""
+        return cls(eds if eds is not None else bundled(DRIVE_EDS), objects or DeviceObjects(),
+                   heartbeat_ms)  # fmt: skip
+
+    def od(self, node_id: int) -> canopen.ObjectDictionary:
+        try:
+            return canopen.import_od(str(self.eds), node_id)
+        except (OSError, ValueError, KeyError) as exc:
+            raise DeviceError(f"{self.eds}: cannot load the EDS: {exc}") from None
+        except Exception as exc:  # configparser's errors: a file that is not an EDS
+            raise DeviceError(f"{self.eds}: not an EDS: {type(exc).__name__}: {exc}") from None
+
+    def parameters(self, od: canopen.ObjectDictionary) -> list[tuple[int, int, str]]:
+        """(index, subindex, name) of what the rig reads into each run's result: the
+        identity and versions, and every readable parameter of the device (manufacturer
+        and profile objects that no PDO carries)."""
+        mapped = {
+            self.objects.setpoint,
+            self.objects.actual_velocity,
+            self.objects.control_word,
+            self.objects.status_word,
+        }
+        out: list[tuple[int, int, str]] = []
+        for obj in od.values():
+            index = obj.index
+            communication = index in (0x1000, 0x1008, 0x1009, 0x100A, 0x1017, 0x1018)
+            if not communication and (index < 0x2000 or index in mapped):
+                continue
+            members: list[Any] = (
+                [obj] if isinstance(obj, ODVariable) else
+                [m for m in obj.values() if m.subindex > 0] if isinstance(obj, ODRecord | ODArray)
+                else []
+            )  # fmt: skip
+            for var in members:
+                if var.readable:
+                    out.append((index, var.subindex, var.name))
+        return out
+
+
+def type_limits(od: Any) -> tuple[int, int]:
+    """The integer range of an object's data type."""
+    bits = len(od)
+    if od.data_type in (0x2, 0x3, 0x4):  # INTEGER8/16/32
+        return -(1 << (bits - 1)), (1 << (bits - 1)) - 1
+    return 0, (1 << bits) - 1
+
+
+def to_counts(value: float, scale: float, od: Any) -> int:
+    """``value`` in counts of ``scale``, held inside the object's type (NaN: 0)."""
+    counts = round(value / scale) if math.isfinite(value) else 0
+    lo, hi = type_limits(od)
+    return int(min(max(counts, lo), hi))
+
+
+def device_for(drive: DriveConfig, folder: Path) -> Device:
+    """The device a bench config's ``[drive]`` describes (paths relative to ``folder``)."""
+    eds = None
+    if drive.eds is not None:
+        eds = Path(drive.eds) if Path(drive.eds).is_absolute() else folder / drive.eds
+        if not eds.is_file():
+            raise DeviceError(f"drive.eds: {eds}: no such file")
+    return Device.load(eds, drive.objects, drive.heartbeat_ms)

@@ -1,0 +1,191 @@
+"""The rig's side of a CANopen drive: the codec the driver and the recorder use, by PDO map.
+
+Same interface as ``RigCodec`` (the DBC's), so the driver, the recorder, the loops and
+``rig identify`` do not know which protocol runs. The ``canopen`` package holds the remote
+node: its object dictionary from the EDS, its PDO maps as the drive reported them by SDO
+(``rig.io.canopen_master``) or, offline, as the EDS defines them; PDO payloads are packed
+and unpacked by the library's PDO variables.
+
+What CANopen does not carry, and how the rig does without: a PDO has no cycle number, so a
+command is the next cycle's in the order sent, and a synchronous TPDO answers the latest
+SYNC (``*_cycle_modulo = 1``: the recorder's book matches in order); no alive counter or CRC
+(``counter=None``); no set-point echo. Frames that are part of the protocol but not the
+drive's events (SDO, NMT, SYNC, our RPDO) decode to None.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Any
+
+import can
+import canopen
+from canopen.pdo import PdoMap
+
+from ramprig_configs.device import (
+    CONTROL_ACTIVE,
+    CONTROL_DISABLE,
+    STATUS_ACTIVE_MASK,
+    STATUS_READY,
+    Device,
+    DeviceError,
+    to_counts,
+)
+from rig.core.codec import Emergency, Event, Feedback, Heartbeat, Rejected
+
+NMT_RESET_NODE = 0x81
+NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
+
+
+class CanopenCodec:
+    command_cycle_modulo = 1
+    feedback_cycle_modulo = 1
+    nmt_boot_up = NMT_BOOT_UP
+    nmt_operational = NMT_OPERATIONAL
+
+    def __init__(self, device: Device, node_id: int = 1, remote: Any | None = None) -> None:
+        """``remote``: a ``canopen.RemoteNode`` whose PDO maps were read from the drive;
+        without one, the maps are the EDS's own."""
+        self.device = device
+        self.node_id = node_id
+        if remote is None:
+            remote = canopen.RemoteNode(node_id, device.od(node_id))
+            canopen.Network().add_node(remote)
+            for pdo in (*remote.rpdo.map.values(), *remote.tpdo.map.values()):
+                pdo.read(from_od=True)
+        self.remote = remote
+        objects = device.objects
+        self._rpdo = _map_with(remote.rpdo, device, objects.setpoint, objects.control_word)
+        self._tpdo = _map_with(remote.tpdo, device, objects.actual_velocity, objects.status_word)
+        self._tpdo_bytes = math.ceil(self._tpdo.length / 8)
+        od = remote.object_dictionary
+        self.sync_id = int(od[0x1005].default) & 0x7FF if 0x1005 in od else 0x80
+        self.nmt_id = 0
+        self.command_id = self._rpdo.cob_id
+        self.feedback_id = self._tpdo.cob_id
+        self.heartbeat_id = 0x700 + node_id
+        self.emergency_id = 0x80 + node_id
+        self.sdo_request_id = 0x600 + node_id
+        self.sdo_response_id = 0x580 + node_id
+        self._setpoint_scale = objects.setpoint_m_s
+        self._setpoint_var = self._rpdo[objects.setpoint]
+
+    @property
+    def heartbeat_period_s(self) -> float:
+        return self.device.heartbeat_ms / 1000
+
+    @property
+    def setpoint_resolution_m_s(self) -> float:
+        return self._setpoint_scale
+
+    def quantise(self, setpoint_m_s: float) -> float:
+        return round(setpoint_m_s / self._setpoint_scale) * self._setpoint_scale
+
+    def pdo_layout(self) -> dict[str, Any]:
+        """The two PDOs as used, for the run's result."""
+        return {name: {"cob_id": pdo.cob_id, "map": [
+            {"index": f"0x{v.index:04X}", "subindex": v.subindex, "name": v.name,
+             "offset_bits": v.offset, "length_bits": v.length} for v in pdo.map if v.length]}
+            for name, pdo in (("rpdo", self._rpdo), ("tpdo", self._tpdo))}  # fmt: skip
+
+    # -- sending ------------------------------------------------------------------------
+
+    def command(self, setpoint_m_s: float, enable: bool, cycle: int) -> can.Message:
+        objects = self.device.objects
+        pdo = self._rpdo
+        pdo[objects.control_word].raw = CONTROL_ACTIVE if enable else CONTROL_DISABLE
+        var = self._setpoint_var
+        var.raw = to_counts(setpoint_m_s, self._setpoint_scale, var.od)
+        return can.Message(arbitration_id=pdo.cob_id, data=bytes(pdo.data), is_extended_id=False)
+
+    def sync(self) -> can.Message:
+        return can.Message(arbitration_id=self.sync_id, data=b"", is_extended_id=False)
+
+    def reset_node(self) -> can.Message:
+        return self.nmt(NMT_RESET_NODE)
+
+    def nmt(self, command: int) -> can.Message:
+        return can.Message(arbitration_id=0, data=bytes([command, self.node_id]),
+                           is_extended_id=False)  # fmt: skip
+
+    def is_master_frame(self, frame: can.Message) -> bool:
+        """SYNC, NMT, our RPDO or an SDO request to our drive: frames only a master sends."""
+        return not frame.is_extended_id and frame.arbitration_id in (
+            self.sync_id,
+            self.nmt_id,
+            self.command_id,
+            self.sdo_request_id,
+        )
+
+    def is_reset(self, frame: can.Message) -> bool:
+        if frame.arbitration_id != self.nmt_id or frame.is_extended_id or len(frame.data) != 2:
+            return False
+        return frame.data[0] == NMT_RESET_NODE and frame.data[1] in (0, self.node_id)
+
+    # -- receiving ----------------------------------------------------------------------
+
+    def decode(self, frame: can.Message) -> Event | Rejected | None:
+        if frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame:
+            return Rejected.FOREIGN
+        fid = frame.arbitration_id
+        data = bytes(frame.data)
+        if fid in (self.command_id, self.sync_id, self.nmt_id, self.sdo_request_id,
+                   self.sdo_response_id):  # fmt: skip
+            return None
+        if fid == self.heartbeat_id:
+            if len(data) != 1:
+                return Rejected.DLC
+            return Heartbeat(data[0] & 0x7F)
+        if fid == self.emergency_id:
+            if len(data) != 8:
+                return Rejected.DLC
+            code, _register, detail = struct.unpack_from("<HBH", data)
+            return Emergency(code, detail)
+        if fid != self.feedback_id:
+            return Rejected.FOREIGN
+        if len(data) != self._tpdo_bytes:
+            return Rejected.DLC
+        objects = self.device.objects
+        pdo = self._tpdo
+        pdo.data = bytearray(data)
+        status = int(pdo[objects.status_word].raw)
+        velocity = int(pdo[objects.actual_velocity].raw) * objects.actual_velocity_m_s
+        bit = objects.saturated_bit
+        return Feedback(
+            cycle=0,
+            velocity_m_s=velocity,
+            setpoint_echo_m_s=math.nan,
+            enabled=(status & STATUS_ACTIVE_MASK) == STATUS_ACTIVE_MASK,
+            saturated=bit is not None and bool(status >> bit & 1),
+            fault=not status & STATUS_READY,
+            command_valid=True,
+            counter=None,
+        )
+
+    def decode_command(self, frame: can.Message) -> tuple[int, float, bool] | None:
+        if frame.arbitration_id != self.command_id or frame.is_extended_id:
+            return None
+        data = bytes(frame.data)
+        if len(data) != len(self._rpdo.data):
+            return None
+        objects = self.device.objects
+        pdo = self._rpdo
+        saved = pdo.data
+        pdo.data = bytearray(data)
+        try:
+            control = int(pdo[objects.control_word].raw)
+            setpoint = int(pdo[objects.setpoint].raw) * self._setpoint_scale
+        finally:
+            pdo.data = saved
+        return 0, setpoint, (control & CONTROL_ACTIVE) == CONTROL_ACTIVE
+
+
+def _map_with(pdos: Any, device: Device, *indices: int) -> PdoMap:
+    for pdo in pdos.map.values():
+        if pdo.enabled and all(any(v.index == i and v.length for v in pdo.map) for i in indices):
+            return pdo
+    names = ", ".join(f"0x{i:04X}" for i in indices)
+    raise DeviceError(
+        f"{device.eds}: no enabled PDO of node maps {names} (drive.objects names them)"
+    )
