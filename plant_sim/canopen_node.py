@@ -139,7 +139,8 @@ class CanopenDriveNode(DriveNode):
         return None  # PDOs carry no alive counter
 
     def _fault_injector(self) -> FaultInjector:
-        return FaultInjector(self.plant.config.faults, self.plant.config.seed, self._tpdo.cob_id)
+        return FaultInjector(self.plant.config.faults, self.plant.config.seed, self._tpdo.cob_id,
+                             feedback_length=len(self._tpdo.data))  # fmt: skip
 
     @property
     def nmt_state(self) -> str:

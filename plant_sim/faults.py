@@ -28,10 +28,12 @@ class FaultInjector:
         feedback_id: int,
         feedback: Any | None = None,
         data_id: int = 0,
+        feedback_length: int = 8,
     ) -> None:
         self.config = config
         self._seed = seed
         self._feedback_id = feedback_id
+        self._feedback_length = feedback_length
         self._feedback = feedback
         self._data_id = data_id
         self.reset(0)
@@ -66,7 +68,9 @@ class FaultInjector:
 
     def foreign(self) -> list[can.Message]:
         """One cycle's worth of another node's frames: unknown standard ids, extended ids
-        (some with the drive's own id bits), and the drive's feedback id with a wrong length."""
+        (some with the drive's own id bits), and the drive's feedback id with a wrong length
+        (with the right one, a frame of a protocol without a CRC would pass for the drive's:
+        keeping COB-IDs unique is the network's design, not the rig's)."""
         out = []
         for _ in range(self.config.foreign_frames_per_cycle):
             kind = int(self._rng.integers(3))
@@ -78,7 +82,7 @@ class FaultInjector:
                 fid, ext = self._feedback_id | int(self._rng.integers(1, 0x1000)) << 11, True
             else:
                 fid, ext = self._feedback_id, False
-                data = data[:7] if len(data) == 8 else data
+                data = data[:-1] if len(data) == self._feedback_length else data
             out.append(can.Message(arbitration_id=fid, is_extended_id=ext, data=data))
         self._count("foreign", len(out))
         return out

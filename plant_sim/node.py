@@ -108,6 +108,7 @@ class DriveNode:
             c.frame_id("feedback"),
             c.message("feedback"),
             c.contract.data_id("feedback"),
+            c.message("feedback").length,
         )
 
     # -- state --------------------------------------------------------------------------

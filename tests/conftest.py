@@ -11,6 +11,7 @@ import control
 import numpy as np
 import pytest
 
+from ramprig_configs.device import DriveConfig
 from rig.app.config import BenchConfig, BusConfig, PlantRef, load_bench
 
 DATA = Path(__file__).parent / "data"
@@ -41,15 +42,21 @@ def table1_volts() -> np.ndarray:
     return np.array([row["response_v"] for row in read_table("paper_table1_response.csv")])
 
 
-def bench(plant: Path = DEFAULT_PLANT, ident: dict | None = None, **campaign) -> BenchConfig:
+def bench(
+    plant: Path = DEFAULT_PLANT,
+    ident: dict | None = None,
+    drive: DriveConfig | None = None,
+    **campaign,
+) -> BenchConfig:
     """The default bench (configs/bench.toml) on its own virtual channel, so tests never
-    hear each other; ``ident`` changes its identification settings."""
+    hear each other; ``ident`` changes its identification settings, ``drive`` the protocol."""
     base = load_bench().campaign
     settings = dataclasses.replace(base.ident, **(ident or {}))
     return BenchConfig(
         bus=BusConfig(interface="virtual", channel=f"test_bench_{next(_channels)}"),
         plant=PlantRef(path=str(plant)),
         campaign=dataclasses.replace(base, ident=settings, **campaign),
+        drive=drive or DriveConfig(),
     )
 
 

@@ -39,9 +39,11 @@ from typing import Any
 from unittest import mock
 
 import can
+import canopen
 import cantools
 
 import rig.app.run
+from ramprig_configs.device import Device, DriveConfig
 from rig.app.campaign import run_campaign
 from rig.app.config import DEFAULT_CONFIG, BenchConfig, BusConfig, PlantRef, load_bench
 from rig.app.embedded import open_buses, travel_budget_m
@@ -87,6 +89,10 @@ class FaultCase:
     """The drive answers to the end: its rest must be seen before the disable."""
     disabled_last: bool = True
     """The last command on the bus is Enable low at 0 (not when the bus refuses frames)."""
+    commanded: bool = True
+    """False: the run must end before any set-point (a refused configuration)."""
+    protocol: str = "dbc"
+    """'canopen': the drive serves configs/drive.eds and the rig is its CANopen master."""
 
 
 CASES: tuple[FaultCase, ...] = (
@@ -202,6 +208,59 @@ CASES: tuple[FaultCase, ...] = (
         # The first settling check only after 2 s held: the travel runs out before it.
         campaign={"travel_m": 0.95, "settle_check_s": 2.0},
     ),
+    FaultCase("canopen: none", protocol="canopen"),
+    FaultCase(
+        "canopen: heartbeat lost mid-ramp",
+        {"heartbeat_stop_at_s": MID_RAMP_S},
+        status="aborted",
+        reason="heartbeat lost",
+        identified=False,
+        onset_s=MID_RAMP_S,
+        # 3 periods of 100 ms after the last heartbeat, which came up to a period before.
+        max_detect_cycles=61,
+        protocol="canopen",
+    ),
+    FaultCase(
+        "canopen: drive goes to NMT Stopped mid-ramp",
+        {"nmt_stop_at_s": MID_RAMP_S},
+        status="aborted",
+        identified=False,
+        onset_s=MID_RAMP_S,
+        max_detect_cycles=WATCHDOG_CYCLES + 1,
+        rest_confirmed=False,
+        protocol="canopen",
+    ),
+    FaultCase(
+        "canopen: EMCY 0x5000",
+        {"emergency_at_s": MID_RAMP_S, "emergency_code": 0x5000},
+        status="aborted",
+        reason="0x5000",
+        identified=False,
+        onset_s=MID_RAMP_S,
+        max_detect_cycles=2,
+        protocol="canopen",
+    ),
+    FaultCase(
+        "canopen: SDO abort on the heartbeat write",
+        {"sdo_abort_index": 0x1017},
+        status="aborted",
+        reason="SDO abort 0x08000020",
+        identified=False,
+        commanded=False,
+        protocol="canopen",
+    ),
+    FaultCase(
+        "canopen: TPDO of the wrong length, foreign node",
+        {"foreign_frames_per_cycle": 10},
+        rejected=("foreign", "dlc"),
+        protocol="canopen",
+    ),
+    FaultCase(
+        "canopen: a second node on the bus",
+        rejected=("foreign",),
+        inject="second node",
+        protocol="canopen",
+    ),
 )
 
 
@@ -243,18 +302,55 @@ class Audit:
         return 2 * len(seen) >= REST_CYCLES and all(abs(v) <= band_m_s for v in seen)
 
 
-def audit(frames: list[can.Message]) -> Audit:
+def _dbc_frame(frame: can.Message) -> tuple[str, bool, float] | None:
+    """('command', Enable, setpoint) or ('feedback', -, velocity), by the DBC alone."""
+    if frame.is_extended_id or len(frame.data) != 8:
+        return None
+    if frame.arbitration_id == COMMAND.frame_id:
+        s = COMMAND.decode(bytes(frame.data), decode_choices=False)
+        return "command", bool(s["Enable"]), float(s["VelocitySetpoint"])
+    if frame.arbitration_id == FEEDBACK.frame_id:
+        s = FEEDBACK.decode(bytes(frame.data), decode_choices=False)
+        return "feedback", False, float(s["MeasuredVelocity"])
+    return None
+
+
+def _canopen_frames() -> Callable[[can.Message], tuple[str, bool, float] | None]:
+    """The same, by the canopen package and configs/drive.eds alone (node 1, the EDS's
+    PDO maps; control word 0x0007 enables, 0x6300 in 0.1 mm/s, 0x6301 in um/s)."""
+    network = canopen.Network()
+    node = network.add_node(1, str(ROOT / "configs" / "drive.eds"))
+    for pdo in (*node.rpdo.map.values(), *node.tpdo.map.values()):
+        pdo.read(from_od=True)
+    rpdo, tpdo = node.rpdo[1], node.tpdo[1]
+
+    def decode(frame: can.Message) -> tuple[str, bool, float] | None:
+        if frame.is_extended_id:
+            return None
+        for pdo, kind in ((rpdo, "command"), (tpdo, "feedback")):
+            if frame.arbitration_id == pdo.cob_id and len(frame.data) == len(pdo.data):
+                pdo.data = bytearray(frame.data)
+                if kind == "command":
+                    return kind, pdo[0x6040].raw & 0x7 == 0x7, pdo[0x6300].raw * 1e-4
+                return kind, False, pdo[0x6301].raw * 1e-6
+        return None
+
+    return decode
+
+
+def audit(frames: list[can.Message], protocol: str = "dbc") -> Audit:
     commands: list[tuple[int, bool, float]] = []
     feedback: list[tuple[int, float]] = []
+    decode = _canopen_frames() if protocol == "canopen" else _dbc_frame
     for k, frame in enumerate(frames):
-        if frame.is_extended_id or len(frame.data) != 8:
+        seen = decode(frame)
+        if seen is None:
             continue
-        if frame.arbitration_id == COMMAND.frame_id:
-            s = COMMAND.decode(bytes(frame.data), decode_choices=False)
-            commands.append((k, bool(s["Enable"]), float(s["VelocitySetpoint"])))
-        elif frame.arbitration_id == FEEDBACK.frame_id:
-            s = FEEDBACK.decode(bytes(frame.data), decode_choices=False)
-            feedback.append((k, float(s["MeasuredVelocity"])))
+        kind, enable, value = seen
+        if kind == "command":
+            commands.append((k, enable, value))
+        else:
+            feedback.append((k, value))
     if not commands:
         return Audit(None, 0.0, [])
     enabled = [j for j, (_, enable, _) in enumerate(commands) if enable]
@@ -350,6 +446,7 @@ def bench_for(case: FaultCase, folder: Path, channel: str) -> BenchConfig:
         bus=BusConfig(interface="virtual", channel=channel),
         plant=PlantRef(path=str(plant)),
         campaign=campaign,
+        drive=DriveConfig(protocol="canopen") if case.protocol == "canopen" else base.drive,
     )
 
 
@@ -389,8 +486,34 @@ def _injected(case: FaultCase, local: LocalDrive, channel: str) -> Iterator[Call
                     other.send(sync)
 
             yield hook
+    elif case.inject == "second node":
+        yield from _second_node(channel)
     else:
         yield None
+
+
+def _second_node(channel: str) -> Iterator[Callable]:
+    """Node 2, another CANopen drive on the same bus, started and answering every SYNC."""
+    from plant_sim import Plant
+    from plant_sim.canopen_node import CanopenDriveNode
+
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        plant = Plant.from_toml(DEFAULT_PLANT)
+        node_cfg = dataclasses.replace(plant.config.node, node_id=2)
+        other = CanopenDriveNode(plant, Device.load(), node_cfg)
+        start = can.Message(arbitration_id=0, data=bytes([0x01, 2]), is_extended_id=False)
+        for frame in [*other.start(0.0), *other.on_frame(start, 0.0)]:
+            bus.send(frame)
+
+        def hook(driver: Any) -> None:
+            now = driver.cycle * driver.profile.cycle_s
+            while (frame := bus.recv(timeout=0.0)) is not None:
+                for out in other.on_frame(frame, now):
+                    bus.send(out)
+            for out in other.poll(now):
+                bus.send(out)
+
+        yield hook
 
 
 def run_case(case: FaultCase, folder: Path, channel: str | None = None) -> Row:
@@ -406,7 +529,7 @@ def run_case(case: FaultCase, folder: Path, channel: str | None = None) -> Row:
                           frame_log=frame_log, on_cycle=hook,
                           travel_m=travel_budget_m(bench))  # fmt: skip
         drive = _drive_state(local, bench.campaign.cycle_s, run)
-    return _check(case, run, drive, audit(tap.frames), bench.campaign.cycle_s)
+    return _check(case, run, drive, audit(tap.frames, case.protocol), bench.campaign.cycle_s)
 
 
 def _drive_state(local: LocalDrive, cycle_s: float, run: RunResult) -> str:
@@ -435,9 +558,12 @@ def _check(case: FaultCase, run: RunResult, drive: str, seen: Audit, cycle_s: fl
             why.append(f"no {reason} rejections counted")
     if drive != "at rest, disabled":
         why.append(f"drive {drive}")
-    if case.disabled_last and not seen.disabled_at_zero:
+    if not case.commanded:
+        if seen.peak_setpoint_m_s != 0.0 or (seen.last_command or (False, 0.0))[0]:
+            why.append(f"commanded before its configuration: {seen.last_command}")
+    elif case.disabled_last and not seen.disabled_at_zero:
         why.append(f"last command on the bus {seen.last_command}, not (Enable low, 0)")
-    if case.rest_confirmed and not seen.rested():
+    if case.commanded and case.rest_confirmed and not seen.rested():
         why.append(f"not at rest before the disable: {_speeds(seen)}")
     said = ("did not come to rest", "not confirmed")
     if not case.rest_confirmed and not any(w in run.outcome.reason for w in said):

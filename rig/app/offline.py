@@ -21,10 +21,13 @@ import can
 
 from ident import IdentResult
 from ramprig_configs.contract import Contract
+from ramprig_configs.device import DriveConfig, device_for
 from ramprig_configs.tomlconfig import ConfigError, from_table
 from rig.app.config import LOG_SUFFIXES, CampaignConfig, table_from_json
+from rig.app.drivelink import Codec
 from rig.app.run import identify_record
 from rig.app.runfiles import RESULT_FILE
+from rig.core.canopen_codec import CanopenCodec
 from rig.core.codec import RigCodec
 from rig.core.recorder import Recorder, RunRecord
 from rig.errors import RigError, one_line
@@ -76,8 +79,37 @@ def campaign_settings(folder: Path, doc: dict[str, Any]) -> CampaignConfig:
         raise LogFileError(str(exc)) from None
 
 
+def drive_settings(folder: Path, doc: dict[str, Any]) -> DriveConfig | None:
+    """The run's ``[drive]`` (its protocol, EDS and mapping); None for a run from before
+    there was a choice (ramprig's DBC)."""
+    table = doc.get("config", {}).get("drive") if isinstance(doc.get("config"), dict) else None
+    if table is None:
+        return None
+    try:
+        return from_table(
+            DriveConfig, table_from_json(dict(table)), f"{folder / RESULT_FILE}: config.drive"
+        )
+    except (TypeError, ValueError) as exc:
+        raise LogFileError(f"{folder / RESULT_FILE}: config.drive: {one_line(exc)}") from None
+    except ConfigError as exc:
+        raise LogFileError(str(exc)) from None
+
+
+def offline_codec(
+    drive: DriveConfig, folder: Path, node_id: int, dbc: Path | None = None,
+    eds: Path | None = None,
+) -> Codec:  # fmt: skip
+    """The codec a log is read with: ``eds`` (a CANopen drive's), else the drive's own
+    protocol; a CANopen log is read with the EDS's PDO maps."""
+    if eds is not None:
+        drive = dataclasses.replace(drive, protocol="canopen", eds=str(eds.resolve()))
+    if drive.protocol == "canopen":
+        return CanopenCodec(device_for(drive, folder), node_id)
+    return RigCodec(node_id=node_id, contract=Contract.load(dbc))
+
+
 def read_frames(
-    path: Path, codec: RigCodec, cycle_s: float, timestamped: bool = False
+    path: Path, codec: Codec, cycle_s: float, timestamped: bool = False
 ) -> tuple[OfflineRecord, Recorder]:
     """The log replayed through a ``Recorder``: the record and the recorder's verdicts."""
     if not path.exists():
@@ -127,13 +159,22 @@ def identify_path(
     node_id: int | None = None,
     overrides: dict[str, Any] | None = None,
     dbc: Path | None = None,
+    *,
+    drive: DriveConfig | None = None,
+    eds: Path | None = None,
+    folder: Path | None = None,
 ) -> tuple[IdentResult, OfflineRecord, CampaignConfig]:
-    """Identify from a run folder or a log file; settings from the run, else ``fallback``,
-    then ``overrides`` (``ident.Settings`` fields)."""
+    """Identify from a run folder or a log file; settings from the run, else ``fallback``
+    (and ``drive``, with EDS paths relative to ``folder``), then ``overrides``
+    (``ident.Settings`` fields)."""
+    drive = drive if drive is not None else DriveConfig()
+    folder = folder if folder is not None else Path.cwd()
     if path.is_dir():
         log = find_log(path)
         doc = run_document(path)
         cfg = campaign_settings(path, doc) if doc is not None else fallback
+        if doc is not None:
+            drive, folder = drive_settings(path, doc) or DriveConfig(), path
         if doc is not None and doc.get("status") == "aborted":
             raise LogFileError(
                 f"{path}: the campaign ended this run aborted ({doc.get('reason', '')}); it is "
@@ -144,7 +185,7 @@ def identify_path(
     if overrides:
         cfg = dataclasses.replace(cfg, ident=dataclasses.replace(cfg.ident, **overrides))
     node = node_id if node_id is not None else cfg.node_id
-    codec = RigCodec(node_id=node, contract=Contract.load(dbc))
+    codec = offline_codec(drive, folder, node, dbc, eds)
     rec, recorder = read_frames(log, codec, cfg.cycle_s, timestamped=cfg.clock == "free")
     verdict = recorder.verdict()
     if verdict is not None:

@@ -104,6 +104,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     frames.add_argument("--node-id", type=int, help="the drive's node id (default: the run's)")
     frames.add_argument("--dbc", type=Path, help="the protocol (default configs/drive.dbc)")
+    frames.add_argument(
+        "--eds",
+        type=Path,
+        help="a CANopen drive's EDS: read the log as CANopen (mapping from --config's [drive])",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
 
@@ -160,10 +165,11 @@ def _settings(args: argparse.Namespace, base: Settings) -> Settings:
 
 
 def _run_frames(args: argparse.Namespace) -> int:
-    fallback = load_bench(args.config).campaign
+    bench = load_bench(args.config)
     result, rec, _ = identify_path(
-        args.file, fallback, args.node_id, _overrides(args), dbc=args.dbc
-    )
+        args.file, bench.campaign, args.node_id, _overrides(args), dbc=args.dbc,
+        drive=bench.drive, eds=args.eds, folder=bench.source.parent,
+    )  # fmt: skip
     source = f"{rec.source} ({rec.commands} commands, {rec.feedback} feedback frames)"
     if rec.damaged:
         print(

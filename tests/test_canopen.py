@@ -1,0 +1,224 @@
+"""The drive as a CANopen device and the rig as its master, against outside parties.
+
+The oracles: CiA 301's frames written out byte by byte (an SDO upload answer, the boot-up),
+a master that uses only the ``canopen`` package and the EDS, and the DBC campaign of the
+same simulated drive: the physics are the protocol's business no more than the models are.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import struct
+import threading
+from pathlib import Path
+
+import can
+import canopen
+import pytest
+from conftest import bench
+
+from plant_sim import Plant
+from plant_sim.canopen_node import CanopenDriveNode
+from plant_sim.runner import serve
+from ramprig_configs.device import DeviceError, DeviceObjects, DriveConfig
+from rig.app.campaign import run_campaign
+from rig.app.offline import identify_path
+from rig.cli import main
+
+ROOT = Path(__file__).parent.parent
+EDS = ROOT / "configs" / "drive.eds"
+ALT_EDS = ROOT / "configs" / "drive_alt.eds"
+PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
+CANOPEN = DriveConfig(protocol="canopen")
+ALT = DriveConfig(
+    protocol="canopen",
+    eds=str(ALT_EDS),
+    objects=DeviceObjects(setpoint_m_s=1e-6, actual_velocity_m_s=1e-5),
+)
+
+
+def frame(can_id: int, data: list[int] | bytes) -> can.Message:
+    return can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False)
+
+
+def drive_node(eds: DriveConfig = CANOPEN, mode: str = "sync") -> CanopenDriveNode:
+    from ramprig_configs.device import device_for
+
+    plant = Plant.from_toml(PLANT)
+    node = dataclasses.replace(plant.config.node, mode=mode)
+    return CanopenDriveNode(Plant.from_config(dataclasses.replace(plant.config, node=node)),
+                            device_for(eds, ROOT / "configs"))  # fmt: skip
+
+
+@pytest.mark.parametrize("path", [EDS, ALT_EDS], ids=["drive.eds", "drive_alt.eds"])
+def test_the_eds_files_are_cia408_devices_for_the_canopen_package(path: Path) -> None:
+    od = canopen.import_od(str(path), 5)
+    assert od[0x1000].default & 0xFFFF == 408  # CiA 408: fluid power technology
+    assert od[0x1014].default == 0x80 + 5  # $NODEID resolved
+    assert od[0x1017].default == 100
+    assert od[0x1018][1].default == 0x0A17
+    assert od[0x6040].pdo_mappable and od[0x6301].pdo_mappable
+
+
+def test_sdo_upload_of_the_vendor_id_gets_the_cia301_answer() -> None:
+    node = drive_node()
+    node.start()
+    # Initiate upload of 0x1018 sub 1; answer: expedited, size indicated, 4 bytes (0x43),
+    # the index and sub-index echoed, the vendor id 0x00000A17 little-endian.
+    out = node.on_frame(frame(0x601, [0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0]), 0.0)
+    assert [(f.arbitration_id, bytes(f.data)) for f in out] == [
+        (0x581, bytes([0x43, 0x18, 0x10, 0x01, 0x17, 0x0A, 0x00, 0x00]))
+    ]
+
+
+def test_a_segmented_upload_and_a_refused_write() -> None:
+    node = drive_node()
+    node.start()
+    first = node.on_frame(frame(0x601, [0x40, 0x08, 0x10, 0x00, 0, 0, 0, 0]), 0.0)
+    assert bytes(first[0].data) == bytes([0x41, 0x08, 0x10, 0x00, 24, 0, 0, 0])  # 24 bytes follow
+    text, toggle = b"", 0
+    while True:
+        (seg,) = node.on_frame(frame(0x601, [0x60 | toggle << 4, 0, 0, 0, 0, 0, 0, 0]), 0.0)
+        data = bytes(seg.data)
+        assert data[0] >> 4 & 1 == toggle
+        unused = (data[0] >> 1) & 0x7
+        text += data[1 : 8 - unused]
+        toggle ^= 1
+        if data[0] & 1:
+            break
+    assert text == b"ramprig flying-saw drive"
+    # A read-only object: abort 0x06010002, "attempt to write a read only object".
+    (abort,) = node.on_frame(frame(0x601, [0x23, 0x00, 0x10, 0x00, 1, 0, 0, 0]), 0.0)
+    assert bytes(abort.data) == bytes([0x80, 0x00, 0x10, 0x00, 0x02, 0x00, 0x01, 0x06])
+
+
+def test_nmt_reset_gives_a_boot_up_and_start_the_pdos() -> None:
+    node = drive_node()
+    assert [(f.arbitration_id, bytes(f.data)) for f in node.start()] == [(0x701, b"\x00")]
+    assert node.on_frame(frame(0x080, []), 0.0) == []  # pre-operational: no PDO
+    out = node.on_frame(frame(0x000, [0x81, 0x01]), 0.0)  # reset node, addressed to node 1
+    assert [(f.arbitration_id, bytes(f.data)) for f in out] == [(0x701, b"\x00")]
+    assert node.on_frame(frame(0x000, [0x81, 0x02]), 0.0) == []  # node 2's business
+    node.on_frame(frame(0x000, [0x01, 0x00]), 0.0)  # start all nodes
+    (tpdo,) = node.on_frame(frame(0x080, []), 0.0)
+    status, velocity = struct.unpack("<Hi", bytes(tpdo.data))
+    assert tpdo.arbitration_id == 0x181 and status == 0x0009  # disabled, ready
+    assert abs(velocity) < 2000  # um/s: at rest, sensor noise
+
+
+def test_a_master_with_only_the_canopen_package_drives_the_simulated_drive() -> None:
+    """The EDS and canopen, nothing of this project on the master's side."""
+    channel = "canopen_master_only"
+    node = drive_node()
+    stop = threading.Event()
+    with can.Bus(interface="virtual", channel=channel) as drive_bus:
+        thread = threading.Thread(target=serve, args=(drive_bus, node), kwargs={"stop": stop})
+        thread.start()
+        network = canopen.Network()
+        try:
+            network.connect(interface="virtual", channel=channel)
+            master = network.add_node(1, str(EDS))
+            master.nmt.send_command(0x81)
+            master.nmt.wait_for_bootup(5)
+            assert master.sdo["Manufacturer device name"].raw == "ramprig flying-saw drive"
+            assert master.sdo["Identity object"]["Product code"].raw == 0x408
+            master.tpdo.read()
+            master.rpdo.read()
+            master.nmt.state = "OPERATIONAL"
+            rpdo, tpdo = master.rpdo[1], master.tpdo[1]
+            velocities = []
+            for k in range(120):
+                rpdo["Device control word"].raw = 0x0009 if k < 3 else 0x0007
+                rpdo["Velocity set-point"].raw = 1000  # 0.1 mm/s per count: 0.1 m/s
+                rpdo.transmit()
+                network.sync.transmit()
+                assert tpdo.wait_for_reception(2.0) is not None
+                velocities.append(tpdo["Velocity actual value"].raw * 1e-6)
+            assert tpdo["Device status word"].raw & 0x000F == 0x000F  # active and ready
+            assert 0.08 < velocities[-1] < 0.105  # 0.55 s into a step to 0.1 m/s
+            assert max(abs(v) for v in velocities[:3]) < 0.003
+        finally:
+            stop.set()
+            thread.join(5)
+            network.disconnect()
+
+
+@pytest.fixture(scope="module")
+def campaigns(tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("canopen")
+    speeds = {"line_speeds_m_min": (15.0, 60.0)}
+    return {
+        name: run_campaign(bench(drive=drive, **speeds), out / name, progress=None)
+        for name, drive in (("dbc", None), ("canopen", CANOPEN), ("alt", ALT))
+    }
+
+
+def test_campaigns_on_both_protocols_give_the_same_models(campaigns) -> None:
+    for a, b in zip(campaigns["dbc"].runs, campaigns["canopen"].runs, strict=True):
+        assert a.outcome.status == b.outcome.status == "ok"
+        ma, mb = a.ident.model, b.ident.model
+        # The same drive; only the noise realisation differs (the boot takes other cycles).
+        both = 1.96 * (a.ident.uncertainty.wn_std_rad_s + b.ident.uncertainty.wn_std_rad_s)
+        assert abs(ma.wn_rad_s - mb.wn_rad_s) < both
+        assert ma.zeta == pytest.approx(mb.zeta, abs=0.01)
+        assert a.ident.t_eq_s == pytest.approx(b.ident.t_eq_s, rel=0.01)
+
+
+def test_a_differently_mapped_drive_is_no_code_just_its_eds_and_mapping(campaigns) -> None:
+    for a, b in zip(campaigns["canopen"].runs, campaigns["alt"].runs, strict=True):
+        assert b.outcome.status == "ok"
+        # The same cycles, the same noise: only the frames' scaling differs.
+        assert b.ident.model.wn_rad_s == pytest.approx(a.ident.model.wn_rad_s, rel=2e-3)
+        assert b.ident.t_eq_s == pytest.approx(a.ident.t_eq_s, rel=1e-3)
+    doc = json.loads((campaigns["alt"].runs[0].folder / "result.json").read_text())
+    pdo = doc["device"]["pdo"]
+    assert pdo["rpdo"]["cob_id"] == 0x301 and pdo["tpdo"]["cob_id"] == 0x281
+    assert [m["index"] for m in pdo["tpdo"]["map"]] == ["0x6301", "0x6041"]
+    assert doc["device"]["objects"]["0x1008"]["value"] == "ramprig AX-4 pump axis"
+
+
+def test_each_run_keeps_what_the_master_read_by_sdo(campaigns) -> None:
+    run = campaigns["canopen"].runs[0]
+    doc = json.loads((run.folder / "result.json").read_text())
+    objects = doc["device"]["objects"]
+    assert objects["0x1000"]["value"] == 0x198
+    assert objects["0x1018.1"]["value"] == 0x0A17 and objects["0x1018.2"]["value"] == 0x408
+    assert objects["0x1017"]["value"] == 100  # written by the rig, read back
+    assert objects["0x2003"]["value"] == 2000  # the simulated sensor's delay, us
+    assert doc["config"]["drive"]["protocol"] == "canopen"
+    assert doc["device"]["pdo"]["tpdo"]["cob_id"] == 0x181
+
+
+def test_a_canopen_run_reidentifies_offline_as_it_did_online(campaigns, capsys) -> None:
+    for run in campaigns["alt"].runs:
+        result, _, _ = identify_path(run.folder, bench().campaign)
+        assert result.model.a == run.ident.model.a
+    run = campaigns["canopen"].runs[1]
+    assert main(["identify", str(run.folder / "frames.blf"), "--json"]) == 2  # read as DBC
+    assert "no ramp run" in capsys.readouterr().err
+    assert main(["identify", str(run.folder / "frames.blf"), "--eds", str(EDS), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["a"] == list(run.ident.model.a)
+
+
+def test_lockstep_canopen_is_deterministic(campaigns, tmp_path: Path) -> None:
+    again = run_campaign(bench(drive=CANOPEN, line_speeds_m_min=(15.0,)), tmp_path, progress=None)
+    assert again.runs[0].ident.model.a == campaigns["canopen"].runs[0].ident.model.a
+
+
+def test_a_mapping_the_eds_cannot_serve_is_one_line(tmp_path: Path, capsys) -> None:
+    config = tmp_path / "bench.toml"
+    config.write_text(
+        '[bus]\ninterface = "virtual"\nchannel = "bad_mapping"\n'
+        f'[plant]\npath = "{PLANT}"\n'
+        f'[drive]\nprotocol = "canopen"\neds = "{EDS}"\n'
+        "[drive.objects]\nsetpoint = 0x6042\n"  # device mode: not PDO-mappable
+    )
+    assert main(["campaign", str(config), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "cannot be mapped to a PDO" in err
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(DeviceError, match="no such file"):
+        from ramprig_configs.device import device_for
+
+        device_for(DriveConfig(protocol="canopen", eds="missing.eds"), tmp_path)
