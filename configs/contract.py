@@ -31,6 +31,61 @@ ROLES = {
 }
 """Each role and the message that plays it in ramprig's own DBC."""
 
+SIGNALS: dict[str, dict[str, bool]] = {
+    "nmt": {"Command": True, "NodeId": True},
+    "sync": {},
+    "command": {"VelocitySetpoint": True, "Enable": True, "Cycle": False,
+                "AliveCounter": False, "CRC": False},
+    "feedback": {"MeasuredVelocity": True, "Enabled": True, "Fault": True, "Saturated": False,
+                 "CommandValid": False, "SetpointEcho": False, "Cycle": False,
+                 "AliveCounter": False, "CRC": False},
+    "heartbeat": {"NmtState": True},
+    "emergency": {"ErrorCode": True, "ErrorRegister": False, "FaultDetail": False},
+}  # fmt: skip
+"""Each role's signals by their names in ramprig's DBC (the codecs' keys), and whether a
+drive's DBC must have them. Without a Cycle, frames match in order; the E2E CRC and alive
+counter only where the DBC declares both and an ``E2EDataId``."""
+
+
+@dataclass(frozen=True)
+class DbcNames:
+    """``[drive.dbc_names]``: the messages and signals of a drive's own DBC that play
+    ramprig's roles (defaults: ramprig's DBC). Sizes, scales, byte order and ids come from
+    the DBC; the alive counter and CRC are used where the DBC has them (and an E2EDataId),
+    the cycle echo where it has one; Saturated is optional."""
+
+    command: str = "RigCommand"
+    feedback: str = "DriveFeedback"
+    heartbeat: str = "Heartbeat"
+    emergency: str = "Emergency"
+    nmt: str = "NMT"
+    sync: str = "SYNC"
+    setpoint: str = "VelocitySetpoint"
+    """command: the velocity set-point, m/s after the DBC's scale."""
+    enable: str = "Enable"
+    actual_velocity: str = "MeasuredVelocity"
+    """feedback: the measured velocity, m/s after the DBC's scale."""
+    status: str = "Enabled"
+    """feedback: the drive is enabled."""
+    fault: str = "Fault"
+    saturated: str = "Saturated"
+    alive_counter: str = "AliveCounter"
+    crc: str = "CRC"
+    cycle: str = "Cycle"
+
+    def messages(self) -> dict[str, str]:
+        return {role: getattr(self, role) for role in ROLES}
+
+    def signals(self) -> dict[str, dict[str, str]]:
+        """role -> {ramprig's name -> this DBC's}, where they differ."""
+        both = {"AliveCounter": self.alive_counter, "CRC": self.crc, "Cycle": self.cycle}
+        table = {
+            "command": {"VelocitySetpoint": self.setpoint, "Enable": self.enable, **both},
+            "feedback": {"MeasuredVelocity": self.actual_velocity, "Enabled": self.status,
+                         "Fault": self.fault, "Saturated": self.saturated, **both},
+        }  # fmt: skip
+        return {role: {k: v for k, v in m.items() if k != v} for role, m in table.items()}
+
 
 class ContractError(ConfigError):
     """A DBC that cannot be read, or lacks what a role needs."""
@@ -61,28 +116,89 @@ class Field:
 
 
 class Contract:
-    def __init__(self, db: Any, source: Path, names: Mapping[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        db: Any,
+        source: Path,
+        names: Mapping[str, str] | None = None,
+        signals: Mapping[str, Mapping[str, str]] | None = None,
+    ) -> None:
+        """``names``: role -> message name; ``signals``: role -> {ramprig's signal name ->
+        the DBC's}, for a drive's own DBC."""
         self.source = source
         self._db = db
         self.names = dict(ROLES) | dict(names or {})
         self._messages = {}
+        self._signals: dict[str, dict[str, str]] = {}
+        """role -> {ramprig's name -> the DBC's}, for the signals the message has."""
         for role, name in self.names.items():
             try:
-                self._messages[role] = db.get_message_by_name(name)
+                msg = self._messages[role] = db.get_message_by_name(name)
             except KeyError:
                 raise ContractError(
                     f"{source}: not the drive's DBC: no message {name!r} for the {role} frame"
                 ) from None
+            renamed = dict((signals or {}).get(role, {}))
+            present = {sig.name for sig in msg.signals}
+            self._signals[role] = {}
+            for key, required in SIGNALS[role].items():
+                actual = renamed.get(key, key)
+                if actual in present:
+                    self._signals[role][key] = actual
+                elif required or key in renamed:
+                    raise ContractError(
+                        f"{source}: message {name} ({role}) has no signal {actual!r}"
+                    )
 
     @classmethod
-    def load(cls, dbc: Path | None = None, names: Mapping[str, str] | None = None) -> Contract:
+    def load(
+        cls,
+        dbc: Path | None = None,
+        names: Mapping[str, str] | None = None,
+        signals: Mapping[str, Mapping[str, str]] | None = None,
+    ) -> Contract:
         """The bundled ``drive.dbc``, or a DBC file of one's own."""
         source = dbc if dbc is not None else path(DRIVE_DBC)
         try:
             db = cantools.database.load_file(str(source))
         except (OSError, ValueError, cantools.database.UnsupportedDatabaseFormatError) as exc:
             raise ContractError(f"{source}: cannot load the DBC: {exc}") from None
-        return cls(db, Path(source), names)
+        except Exception as exc:  # cantools' parser errors: a file that is not a DBC
+            raise ContractError(f"{source}: not a DBC: {type(exc).__name__}: {exc}") from None
+        return cls(db, Path(source), names, signals)
+
+    @classmethod
+    def for_drive(cls, dbc: Path | None, names: DbcNames) -> Contract:
+        """A drive's DBC with its names (``[drive]``)."""
+        return cls.load(dbc, names.messages(), names.signals())
+
+    def has(self, role: str, signal: str) -> bool:
+        """Whether the drive's DBC has ``signal`` (ramprig's name) in ``role``'s message."""
+        return signal in self._signals[role]
+
+    def protected(self, role: str) -> bool:
+        """E2E profile 2: an ``E2EDataId`` and both a CRC and an alive counter."""
+        return bool(self.data_id(role)) and self.has(role, "CRC") and self.has(role, "AliveCounter")
+
+    def encode(self, role: str, values: Mapping[str, Any], strict: bool = True) -> bytes:
+        """A payload from values by ramprig's signal names; what the message lacks is left
+        out, what only the drive's DBC has is sent as its initial value (or 0)."""
+        msg = self._messages[role]
+        if not msg.signals:
+            return b""
+        names = self._signals[role]
+        data = {names[k]: v for k, v in values.items() if k in names}
+        for sig in msg.signals:
+            data.setdefault(sig.name, sig.initial if sig.initial is not None else 0)
+        return bytes(msg.encode(data, strict=strict))
+
+    def decode(self, role: str, data: bytes, scaling: bool = True) -> dict[str, Any]:
+        """A payload's values by ramprig's signal names (the ones the message has)."""
+        msg = self._messages[role]
+        if not msg.signals:
+            return {}
+        raw = msg.decode(data, decode_choices=False, scaling=scaling)
+        return {key: raw[name] for key, name in self._signals[role].items()}
 
     def message(self, role: str) -> Any:
         """The cantools message that plays ``role``."""
@@ -97,16 +213,21 @@ class Contract:
         return self._attribute(self._messages[role], "E2EDataId")
 
     def field(self, role: str, signal: str) -> Field:
-        s = self._messages[role].get_signal_by_name(signal)
+        """Signal ``signal`` (ramprig's name) of ``role``'s message as the DBC defines it."""
+        s = self._messages[role].get_signal_by_name(self._signals[role][signal])
         return Field(s.name, float(s.scale), float(s.offset), float(s.minimum),
                      float(s.maximum), int(s.length))  # fmt: skip
 
-    def value(self, role: str, signal: str, choice: str) -> int:
-        """The number the DBC's value table gives ``choice`` (``VAL_``)."""
-        choices = self._messages[role].get_signal_by_name(signal).choices or {}
+    def value(self, role: str, signal: str, choice: str, standard: int | None = None) -> int:
+        """The number the DBC's value table gives ``choice`` (``VAL_``); a DBC without a
+        table for the signal gets ``standard`` (CiA 301's number), if there is one."""
+        sig = self._messages[role].get_signal_by_name(self._signals[role][signal])
+        choices = sig.choices or {}
         for number, named in choices.items():
             if str(named) == choice:
                 return int(number)
+        if not choices and standard is not None:
+            return standard
         raise ContractError(f"{self.source}: {role}.{signal} has no value named {choice!r}")
 
     def cycle_time_s(self, role: str) -> float | None:

@@ -22,6 +22,7 @@ import canopen
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 
 from ramprig_configs import path as bundled
+from ramprig_configs.contract import Contract, DbcNames
 from ramprig_configs.tomlconfig import ConfigError, bounded
 
 DRIVE_EDS = "drive.eds"
@@ -56,6 +57,10 @@ class DriveConfig:
     """``[drive]``: the protocol the drive speaks and what describes it."""
 
     protocol: Literal["dbc", "canopen"] = "dbc"
+    dbc: str | None = None
+    """The drive's DBC, relative to the bench config's folder; ramprig's drive.dbc if not
+    given. Its names: ``dbc_names``."""
+    dbc_names: DbcNames = field(default_factory=DbcNames)
     eds: str | None = None
     """The drive's EDS, relative to the bench config's folder; the bundled drive.eds if
     not given."""
@@ -164,3 +169,14 @@ def device_for(drive: DriveConfig, folder: Path) -> Device:
         if not eds.is_file():
             raise DeviceError(f"drive.eds: {eds}: no such file")
     return Device.load(eds, drive.objects, drive.heartbeat_ms)
+
+
+def contract_for(drive: DriveConfig, folder: Path) -> Contract:
+    """The DBC a bench config's ``[drive]`` names, with its names (paths relative to
+    ``folder``)."""
+    dbc = None
+    if drive.dbc is not None:
+        dbc = Path(drive.dbc) if Path(drive.dbc).is_absolute() else folder / drive.dbc
+        if not dbc.is_file():
+            raise DeviceError(f"drive.dbc: {dbc}: no such file")
+    return Contract.for_drive(dbc, drive.dbc_names)

@@ -18,24 +18,22 @@ from plant_sim.config import Faults
 
 
 class FaultInjector:
-    """``feedback`` is the cantools message of an E2E-protected feedback frame (stale
-    counters need it); a protocol without one (CANopen PDOs) gets no stale counters."""
+    """``contract``: the DBC of an E2E-protected feedback frame (stale counters need it);
+    feedback without an alive counter (CANopen PDOs, a DBC without one) gets none."""
 
     def __init__(
         self,
         config: Faults,
         seed: int,
         feedback_id: int,
-        feedback: Any | None = None,
-        data_id: int = 0,
+        contract: Any | None = None,
         feedback_length: int = 8,
     ) -> None:
         self.config = config
         self._seed = seed
         self._feedback_id = feedback_id
         self._feedback_length = feedback_length
-        self._feedback = feedback
-        self._data_id = data_id
+        self._contract = contract
         self.reset(0)
 
     def reset(self, run: int) -> None:
@@ -102,7 +100,7 @@ class FaultInjector:
             if frame.arbitration_id != self._feedback_id:
                 out.append(frame)
                 continue
-            if self._feedback is not None and self._data_id:
+            if self._contract is not None:
                 counter = self._raw(frame)["AliveCounter"]
                 if self._draw(cfg.stale_counter_probability) and self._last_counter is not None:
                     frame = self._with_counter(frame, self._last_counter)
@@ -135,12 +133,19 @@ class FaultInjector:
             self.injected[what] = self.injected.get(what, 0) + n
 
     def _raw(self, frame: can.Message) -> dict[str, int]:
-        return self._feedback.decode(bytes(frame.data), decode_choices=False, scaling=False)
+        return self._contract.decode("feedback", bytes(frame.data), scaling=False)
 
     def _with_counter(self, frame: can.Message, counter: int) -> can.Message:
-        raw = self._raw(frame) | {"AliveCounter": counter, "CRC": 0}
-        data = self._feedback.encode(raw, scaling=False)
-        return _copy(frame, bytes(apply_profile2_crc(data, self._data_id)))
+        """The frame again with an old counter, its CRC made right: only the receiver's
+        counter check can tell."""
+        msg = self._contract.message("feedback")
+        raw = msg.decode(bytes(frame.data), decode_choices=False, scaling=False)
+        names = {"AliveCounter": counter, "CRC": 0}
+        for key, value in names.items():
+            raw[self._contract.field("feedback", key).name] = value
+        data = msg.encode(raw, scaling=False)
+        data_id = self._contract.data_id("feedback")
+        return _copy(frame, bytes(apply_profile2_crc(data, data_id)))
 
 
 def _copy(frame: can.Message, data: bytes) -> can.Message:

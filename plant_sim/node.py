@@ -87,15 +87,22 @@ class DriveNode:
             )
         contract = self.codec.contract
         self._sync_id = self.codec.frame_id("sync")
-        self._reset_command = contract.value("nmt", "Command", "ResetNode")
+        self._reset_command = contract.value("nmt", "Command", "ResetNode", 0x81)
         self._nmt_wire = {
-            state: contract.value("heartbeat", "NmtState", name)
+            state: contract.value("heartbeat", "NmtState", name, int(state))
             for state, name in _NMT_NAMES.items()
         }
         self._velocity = contract.field("feedback", "MeasuredVelocity")
-        self._echo = contract.field("feedback", "SetpointEcho")
-        self._cycle_modulo = contract.field("feedback", "Cycle").modulo
-        self._detail = contract.field("emergency", "FaultDetail")
+        has = contract.has
+        self._echo = (
+            contract.field("feedback", "SetpointEcho") if has("feedback", "SetpointEcho") else None
+        )
+        self._cycle_modulo = (
+            contract.field("feedback", "Cycle").modulo if has("feedback", "Cycle") else 1
+        )
+        self._detail = (
+            contract.field("emergency", "FaultDetail") if has("emergency", "FaultDetail") else None
+        )
 
     def _command_check(self) -> CounterCheck | None:
         return self.codec.counter_check("command")
@@ -106,9 +113,8 @@ class DriveNode:
             self.plant.config.faults,
             self.plant.config.seed,
             c.frame_id("feedback"),
-            c.message("feedback"),
-            c.contract.data_id("feedback"),
-            c.message("feedback").length,
+            c.contract if c.contract.protected("feedback") else None,
+            feedback_length=c.message("feedback").length,
         )
 
     # -- state --------------------------------------------------------------------------
@@ -183,14 +189,15 @@ class DriveNode:
         if name != "command":
             return  # our own frames echoed, or another node's traffic of the same protocol
         try:
-            self._counter_check.accept(int(signals["AliveCounter"]))
+            if self._counter_check is not None:
+                self._counter_check.accept(int(signals["AliveCounter"]))
         except FrameError as exc:
             self.status.rejected[exc.reason] += 1
             return
         if self.nmt is not NmtState.OPERATIONAL:
             return
         self._accept(bool(signals["Enable"]), float(signals["VelocitySetpoint"]),
-                     int(signals["Cycle"]))  # fmt: skip
+                     int(signals.get("Cycle", 0)))  # fmt: skip
 
     def _accept(self, enable: bool, setpoint_m_s: float, cycle: int = 0) -> None:
         """A valid command in the operational state: the one rule of enable and fault."""
@@ -295,7 +302,7 @@ class DriveNode:
                 "MeasuredVelocity": self._velocity.quantise(
                     self._velocity.clamp(self.plant.measure())
                 ),
-                "SetpointEcho": self._echo.quantise(self._echo.clamp(u)),
+                "SetpointEcho": self._echo.quantise(self._echo.clamp(u)) if self._echo else 0.0,
                 "Cycle": self._command_cycle % self._cycle_modulo,
             },
             strict=False,  # every value is clamped or masked to its signal's range above
@@ -322,5 +329,5 @@ class DriveNode:
         return self.codec.encode(
             "emergency",
             {"ErrorCode": code, "ErrorRegister": register,
-             "FaultDetail": int(self._detail.clamp(detail))},
+             "FaultDetail": int(self._detail.clamp(detail)) if self._detail else 0},
         )  # fmt: skip

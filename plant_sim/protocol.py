@@ -72,8 +72,10 @@ class Codec:
     def cycle_time_s(self, role: str) -> float | None:
         return self.contract.cycle_time_s(role)
 
-    def counter_check(self, role: str) -> CounterCheck:
-        """The receiver's alive-counter check for ``role``'s frames."""
+    def counter_check(self, role: str) -> CounterCheck | None:
+        """The receiver's alive-counter check for ``role``'s frames (None: not protected)."""
+        if not self.contract.protected(role):
+            return None
         return CounterCheck(self.contract.field(role, "AliveCounter").modulo)
 
     def encode(
@@ -81,17 +83,17 @@ class Codec:
     ) -> can.Message:
         """A frame; for E2E messages the alive counter and CRC are filled in here.
         ``strict=False`` skips cantools' range checks for values the caller has clamped."""
-        msg = self.contract.message(role)
-        data_id = self.contract.data_id(role)
+        c = self.contract
+        protected = c.protected(role)
         values = dict(signals)
-        if data_id:
-            modulo = self.contract.field(role, "AliveCounter").modulo
+        if protected:
+            modulo = c.field(role, "AliveCounter").modulo
             counter = (self._counters.get(role, -1) + 1) % modulo
             self._counters[role] = counter
             values.update(CRC=0, AliveCounter=counter)
-        payload = msg.encode(values, strict=strict) if msg.signals else b""
-        if data_id:
-            payload = bytes(apply_profile2_crc(payload, data_id))
+        payload = c.encode(role, values, strict=strict)
+        if protected:
+            payload = bytes(apply_profile2_crc(payload, c.data_id(role)))
         return can.Message(
             arbitration_id=self.frame_id(role),
             is_extended_id=False,
@@ -111,8 +113,8 @@ class Codec:
             raise FrameError(
                 "dlc", f"{msg.name}: {frame.dlc} data bytes, the DBC says {msg.length}"
             )
-        data_id = self.contract.data_id(role)
-        if data_id and not check_profile2_crc(bytes(frame.data), data_id):
+        if self.contract.protected(role) and not check_profile2_crc(
+            bytes(frame.data), self.contract.data_id(role)
+        ):
             raise FrameError("crc", f"{msg.name}: CRC mismatch")
-        signals = msg.decode(bytes(frame.data), decode_choices=False) if msg.signals else {}
-        return role, signals
+        return role, self.contract.decode(role, bytes(frame.data))

@@ -3,14 +3,21 @@ codecs follow, with no number of theirs to change."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import can
+import cantools
 import pytest
+from conftest import bench
 
 from plant_sim.protocol import Codec
 from ramprig_configs import path
-from ramprig_configs.contract import Contract, ContractError
+from ramprig_configs.contract import Contract, ContractError, DbcNames
+from ramprig_configs.device import DriveConfig
+from rig.app.campaign import run_campaign
+from rig.app.config import CampaignConfig
+from rig.app.offline import identify_path
 from rig.core.codec import Feedback, RigCodec
 
 
@@ -70,3 +77,41 @@ def test_a_dbc_without_the_drives_messages_is_named(tmp_path: Path) -> None:
     )
     with pytest.raises(ContractError, match="not the drive's DBC: no message 'NMT'"):
         Contract.load(dbc)
+
+
+OTHER_DBC = Path(__file__).parent / "data" / "other_drive.dbc"
+OTHER_NAMES = DbcNames(
+    command="SpeedCmd", feedback="SpeedFb", heartbeat="Alive", emergency="Emcy",
+    nmt="NmtCtl", sync="Sync", setpoint="SpeedRef", enable="DriveOn",
+    actual_velocity="SpeedAct", status="Ready", fault="Trip",
+)  # fmt: skip
+
+
+def test_a_users_dbc_names_its_signals_in_the_bench_config(tmp_path: Path) -> None:
+    """Other names, ids, byte order and scaling; no counter, CRC, cycle echo or saturation
+    flag: a campaign runs on it, and the frames on the bus are that DBC's (read back with
+    cantools from the file alone)."""
+    drive = DriveConfig(dbc=str(OTHER_DBC), dbc_names=OTHER_NAMES)
+    own = run_campaign(bench(drive=drive, line_speeds_m_min=(30.0,)), tmp_path / "own",
+                       progress=None)  # fmt: skip
+    ours = run_campaign(bench(line_speeds_m_min=(30.0,)), tmp_path / "ours", progress=None)
+    (a,), (b,) = own.runs, ours.runs
+    assert a.outcome.status == "ok"
+    interval = 1.96 * (a.ident.uncertainty.wn_std_rad_s + b.ident.uncertainty.wn_std_rad_s)
+    assert abs(a.ident.model.wn_rad_s - b.ident.model.wn_rad_s) < interval
+    assert a.ident.t_eq_s == pytest.approx(b.ident.t_eq_s, rel=0.01)
+    db = cantools.database.load_file(str(OTHER_DBC))
+    cmd = db.get_message_by_name("SpeedCmd")
+    with can.LogReader(str(a.folder / "frames.blf")) as reader:
+        frames = [f for f in reader if f.arbitration_id == cmd.frame_id]
+    peak = max(cmd.decode(bytes(f.data))["SpeedRef"] for f in frames)
+    assert peak == pytest.approx(0.5)  # 30 m/min
+    assert frames[0].data.hex()[:2] in ("00", "03")  # DriveOn low, Mode at its initial value
+    result, _, _ = identify_path(a.folder, CampaignConfig())  # the run's own [drive]
+    assert result.model.a == a.ident.model.a
+
+
+def test_a_signal_the_users_dbc_lacks_is_named(tmp_path: Path) -> None:
+    names = dataclasses.replace(OTHER_NAMES, fault="Tripped")
+    with pytest.raises(ContractError, match=r"SpeedFb \(feedback\) has no signal 'Tripped'"):
+        Contract.for_drive(OTHER_DBC, names)

@@ -218,10 +218,12 @@ def table_from_json(table: Any) -> Any:
 
 
 def drive_table(bench: BenchConfig) -> dict[str, Any]:
-    """``[drive]`` with its EDS as an absolute path, so a resume or a re-identification
+    """``[drive]`` with its EDS or DBC as an absolute path, so a resume or a re-identification
     from anywhere finds the same file."""
     table = dataclasses.asdict(bench.drive)
-    if bench.drive.eds is not None:
-        eds = Path(bench.drive.eds)
-        table["eds"] = str(eds if eds.is_absolute() else (bench.source.parent / eds).resolve())
+    for key in ("eds", "dbc"):
+        given = getattr(bench.drive, key)
+        if given is not None:
+            file = Path(given)
+            table[key] = str(file if file.is_absolute() else (bench.source.parent / file).resolve())
     return table

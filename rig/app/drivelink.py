@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ramprig_configs.contract import Contract
-from ramprig_configs.device import Device, DriveConfig, device_for
+from ramprig_configs.device import Device, DriveConfig, contract_for, device_for
 from rig.app.config import BenchConfig
 from rig.core.canopen_codec import CanopenCodec
 from rig.core.codec import RigCodec
@@ -27,7 +27,8 @@ class DriveLink:
     def load(cls, bench: BenchConfig) -> DriveLink:
         drive = bench.drive
         device = device_for(drive, bench.source.parent) if drive.protocol == "canopen" else None
-        return cls(drive, bench.campaign.node_id, Contract.load(), device)
+        contract = contract_for(drive, bench.source.parent) if device is None else Contract.load()
+        return cls(drive, bench.campaign.node_id, contract, device)
 
     @property
     def canopen(self) -> bool:

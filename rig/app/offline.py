@@ -21,7 +21,7 @@ import can
 
 from ident import IdentResult
 from ramprig_configs.contract import Contract
-from ramprig_configs.device import DriveConfig, device_for
+from ramprig_configs.device import DriveConfig, contract_for, device_for
 from ramprig_configs.tomlconfig import ConfigError, from_table
 from rig.app.config import LOG_SUFFIXES, CampaignConfig, table_from_json
 from rig.app.drivelink import Codec
@@ -105,7 +105,9 @@ def offline_codec(
         drive = dataclasses.replace(drive, protocol="canopen", eds=str(eds.resolve()))
     if drive.protocol == "canopen":
         return CanopenCodec(device_for(drive, folder), node_id)
-    return RigCodec(node_id=node_id, contract=Contract.load(dbc))
+    if dbc is not None:
+        return RigCodec(node_id=node_id, contract=Contract.for_drive(dbc, drive.dbc_names))
+    return RigCodec(node_id=node_id, contract=contract_for(drive, folder))
 
 
 def read_frames(

@@ -8,6 +8,7 @@ alive counter.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -70,13 +71,19 @@ class RigCodec:
         self._emergency = c.message("emergency")
         self._nmt = c.message("nmt")
         self._setpoint = c.field("command", "VelocitySetpoint")
-        self._command_counter_modulo = c.field("command", "AliveCounter").modulo
-        self.command_cycle_modulo = c.field("command", "Cycle").modulo
-        self.feedback_cycle_modulo = c.field("feedback", "Cycle").modulo
-        """Feedback echoes the command's cycle in this many values."""
-        self._reset = c.value("nmt", "Command", "ResetNode")
-        self.nmt_boot_up = c.value("heartbeat", "NmtState", "BootUp")
-        self.nmt_operational = c.value("heartbeat", "NmtState", "Operational")
+        self._command_protected = c.protected("command")
+        self._feedback_protected = c.protected("feedback")
+        self._command_counter_modulo = (
+            c.field("command", "AliveCounter").modulo if self._command_protected else 1
+        )
+        self.command_cycle_modulo = _modulo(c, "command")
+        """Commands carry their cycle in this many values (1: none, they count in order)."""
+        self.feedback_cycle_modulo = _modulo(c, "feedback")
+        """Feedback echoes the command's cycle in this many values (1: none, it answers the
+        latest SYNC)."""
+        self._reset = c.value("nmt", "Command", "ResetNode", 0x81)
+        self.nmt_boot_up = c.value("heartbeat", "NmtState", "BootUp", 0)
+        self.nmt_operational = c.value("heartbeat", "NmtState", "Operational", 5)
         self._command_counter = 0
 
     @property
@@ -96,7 +103,8 @@ class RigCodec:
 
     def command(self, setpoint_m_s: float, enable: bool, cycle: int) -> can.Message:
         self._command_counter = (self._command_counter + 1) % self._command_counter_modulo
-        payload = self._command.encode(
+        data = self.contract.encode(
+            "command",
             {
                 "CRC": 0,
                 "AliveCounter": self._command_counter,
@@ -104,9 +112,9 @@ class RigCodec:
                 "VelocitySetpoint": self.quantise(setpoint_m_s),
                 "Cycle": cycle % self.command_cycle_modulo,
             },
-            strict=True,
         )
-        data = bytes(apply_profile2_crc(payload, self.contract.data_id("command")))
+        if self._command_protected:
+            data = bytes(apply_profile2_crc(data, self.contract.data_id("command")))
         return can.Message(arbitration_id=self.command_id, data=data, is_extended_id=False)
 
     def sync(self) -> can.Message:
@@ -114,7 +122,7 @@ class RigCodec:
 
     def reset_node(self) -> can.Message:
         """CANopen NMT reset node for our drive: it restarts as at power-on."""
-        data = self._nmt.encode({"Command": self._reset, "NodeId": self.node_id})
+        data = self.contract.encode("nmt", {"Command": self._reset, "NodeId": self.node_id})
         return can.Message(arbitration_id=self.nmt_id, data=data, is_extended_id=False)
 
     def is_master_frame(self, frame: can.Message) -> bool:
@@ -131,7 +139,7 @@ class RigCodec:
             return False
         if len(frame.data) != self._nmt.length:
             return False
-        s = self._nmt.decode(bytes(frame.data), decode_choices=False)
+        s = self.contract.decode("nmt", bytes(frame.data))
         return s["Command"] == self._reset and s["NodeId"] in (0, self.node_id)
 
     # -- receiving ----------------------------------------------------------------------
@@ -154,23 +162,25 @@ class RigCodec:
         data = bytes(frame.data)
         if len(data) != msg.length:
             return Rejected.DLC
+        c = self.contract
         if msg is self._heartbeat:
-            return Heartbeat(int(msg.decode(data, decode_choices=False)["NmtState"]))
+            return Heartbeat(int(c.decode("heartbeat", data)["NmtState"]))
         if msg is self._emergency:
-            s = msg.decode(data, decode_choices=False)
-            return Emergency(int(s["ErrorCode"]), int(s["FaultDetail"]))
-        if not check_profile2_crc(data, self.contract.data_id("feedback")):
+            s = c.decode("emergency", data)
+            return Emergency(int(s["ErrorCode"]), int(s.get("FaultDetail", 0)))
+        if self._feedback_protected and not check_profile2_crc(data, c.data_id("feedback")):
             return Rejected.CRC
-        s = msg.decode(data, decode_choices=False)
+        s = c.decode("feedback", data)
+        counter = s.get("AliveCounter") if self._feedback_protected else None
         return Feedback(
-            cycle=int(s["Cycle"]),
+            cycle=int(s.get("Cycle", 0)),
             velocity_m_s=float(s["MeasuredVelocity"]),
-            setpoint_echo_m_s=float(s["SetpointEcho"]),
+            setpoint_echo_m_s=float(s.get("SetpointEcho", math.nan)),
             enabled=bool(s["Enabled"]),
-            saturated=bool(s["Saturated"]),
+            saturated=bool(s.get("Saturated", 0)),
             fault=bool(s["Fault"]),
-            command_valid=bool(s["CommandValid"]),
-            counter=int(s["AliveCounter"]),
+            command_valid=bool(s.get("CommandValid", 1)),
+            counter=None if counter is None else int(counter),
         )
 
     def decode_command(self, frame: can.Message) -> tuple[int, float, bool] | None:
@@ -178,9 +188,15 @@ class RigCodec:
         if frame.arbitration_id != self.command_id or frame.is_extended_id:
             return None
         data = bytes(frame.data)
-        if len(data) != self._command.length or not check_profile2_crc(
+        if len(data) != self._command.length:
+            return None
+        if self._command_protected and not check_profile2_crc(
             data, self.contract.data_id("command")
         ):
             return None
-        s = self._command.decode(data, decode_choices=False)
-        return int(s["Cycle"]), float(s["VelocitySetpoint"]), bool(s["Enable"])
+        s = self.contract.decode("command", data)
+        return int(s.get("Cycle", 0)), float(s["VelocitySetpoint"]), bool(s["Enable"])
+
+
+def _modulo(contract: Contract, role: str) -> int:
+    return contract.field(role, "Cycle").modulo if contract.has(role, "Cycle") else 1
