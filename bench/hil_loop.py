@@ -1,13 +1,16 @@
 """The whole loop's speed: rig driver, CAN frames, drive node and physics, frame log, ident.
 
 Setup: configs/bench.toml (python-can virtual bus, the default flying-saw drive in-process),
-one run at 30 m/min (0.5 m/s, 0.35 s ramp, held until settled), 5 ms cycle.
+one run at 30 m/min (0.5 m/s, 0.35 s ramp, held until settled), 5 ms cycle; on ramprig's
+DBC (the baseline) and as a CANopen device (configs/drive.eds: the canopen package on both
+sides, its SDO configuration before the run included), side by side.
 
 - lockstep: cycles per wall second and the real-time factor (target: at least 20x);
 - realtime: the same run on the wall clock; the deviation of the cycle period from 5 ms,
   p50 and p99 (python threads and the GIL set the floor here: DESIGN.md).
 
-Run: ``.venv/bin/python bench/hil_loop.py`` (``--repeat N`` lockstep runs, median).
+Run: ``.venv/bin/python bench/hil_loop.py`` (``--repeat N`` lockstep runs, median;
+``--protocol dbc|canopen`` for one of them).
 """
 
 from __future__ import annotations
@@ -21,52 +24,54 @@ from pathlib import Path
 
 import numpy as np
 
+from ramprig_configs.device import DriveConfig
 from rig.app.campaign import run_campaign
 from rig.app.config import load_bench
 
 LINE_SPEED_M_MIN = 30.0
 
 
-def one_run(clock: str, out: Path) -> tuple[float, int, list[float], str]:
+def one_run(clock: str, out: Path, protocol: str) -> tuple[float, int, list[float], str]:
     bench = load_bench()
     campaign = dataclasses.replace(
         bench.campaign, line_speeds_m_min=(LINE_SPEED_M_MIN,), clock=clock
     )
-    bench = dataclasses.replace(bench, campaign=campaign)
+    bench = dataclasses.replace(bench, campaign=campaign, drive=DriveConfig(protocol=protocol))
     start = time.perf_counter()
     result = run_campaign(bench, out, progress=None)
     wall = time.perf_counter() - start
     run = result.runs[0]
-    cycles = run.counters["sent"] // 2  # a command and a SYNC per cycle
+    cycles = run.counters["last_feedback_cycle"] + 1  # the driver's cycles, boot included
     return wall, cycles, run.periods_s, run.outcome.status
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="lockstep runs (default 5)")
+    parser.add_argument("--protocol", choices=("dbc", "canopen"), help="only this one")
     args = parser.parse_args()
+    protocols = [args.protocol] if args.protocol else ["dbc", "canopen"]
     cycle_s = load_bench().campaign.cycle_s
+    print(
+        f"one run at {LINE_SPEED_M_MIN:g} m/min, default drive, virtual bus, "
+        f"{cycle_s * 1e3:g} ms cycle; lockstep: median of {args.repeat} (target >= 20x)"
+    )
+    print(f"{'protocol':<10}{'clock':<10}{'cycles':>7}{'cycles/s':>10}{'x real time':>13}"
+          f"{'status':>8}  realtime period deviation p50 / p99 / max")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        lock = [one_run("lockstep", out) for _ in range(args.repeat)]
-        wall = statistics.median(w for w, *_ in lock)
-        cycles = lock[0][1]
-        print(
-            f"one run at {LINE_SPEED_M_MIN:g} m/min, default drive, virtual bus, "
-            f"{cycle_s * 1e3:g} ms cycle, {cycles} cycles ({cycles * cycle_s:.2f} s simulated)"
-        )
-        print(f"{'clock':<10}{'cycles/s':>10}{'x real time':>13}{'status':>8}")
-        print(f"{'lockstep':<10}{cycles / wall:>10.0f}{cycles * cycle_s / wall:>13.1f}"
-              f"{lock[0][3]:>8}  (median of {args.repeat}; target >= 20x)")  # fmt: skip
-        wall_rt, cycles_rt, periods, status = one_run("realtime", out)
-        dev_ms = np.abs(np.asarray(periods) - cycle_s) * 1e3
-        print(f"{'realtime':<10}{cycles_rt / wall_rt:>10.0f}"
-              f"{cycles_rt * cycle_s / wall_rt:>13.2f}{status:>8}")  # fmt: skip
-        print(
-            f"realtime cycle period deviation: p50 {np.percentile(dev_ms, 50):.3f} ms, "
-            f"p99 {np.percentile(dev_ms, 99):.3f} ms, max {np.max(dev_ms):.3f} ms "
-            f"over {dev_ms.size} periods"
-        )
+        for protocol in protocols:
+            lock = [one_run("lockstep", out, protocol) for _ in range(args.repeat)]
+            wall = statistics.median(w for w, *_ in lock)
+            cycles = lock[0][1]
+            print(f"{protocol:<10}{'lockstep':<10}{cycles:>7}{cycles / wall:>10.0f}"
+                  f"{cycles * cycle_s / wall:>13.1f}{lock[0][3]:>8}")  # fmt: skip
+            wall_rt, cycles_rt, periods, status = one_run("realtime", out, protocol)
+            dev_ms = np.abs(np.asarray(periods) - cycle_s) * 1e3
+            print(f"{protocol:<10}{'realtime':<10}{cycles_rt:>7}{cycles_rt / wall_rt:>10.0f}"
+                  f"{cycles_rt * cycle_s / wall_rt:>13.2f}{status:>8}  "
+                  f"{np.percentile(dev_ms, 50):.3f} / {np.percentile(dev_ms, 99):.3f} / "
+                  f"{np.max(dev_ms):.3f} ms over {dev_ms.size} periods")  # fmt: skip
 
 
 if __name__ == "__main__":

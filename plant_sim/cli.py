@@ -15,11 +15,15 @@ from pathlib import Path
 
 import can
 
+from plant_sim.canopen_node import CanopenDriveNode
 from plant_sim.config import config_from_table, load_config
 from plant_sim.node import DriveNode
 from plant_sim.plant import Plant
+from plant_sim.protocol import Codec
 from plant_sim.runner import serve, status_line
+from ramprig_configs.device import DriveConfig, contract_for, device_for
 from ramprig_configs.errors import ConfigError, one_line
+from ramprig_configs.tomlconfig import from_table, read_toml
 
 DEFAULT_PLANT = Path(__file__).resolve().parent.parent / "configs" / "plant" / "flying_saw.toml"
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
@@ -70,6 +74,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     faults.add_argument(
         "--creep", type=float, metavar="V", help="valve null offset in m/s while enabled"
     )
+    drive = p.add_argument_group("protocol (default: ramprig's DBC)")
+    drive.add_argument(
+        "--bench", type=Path, metavar="TOML",
+        help="serve the drive this bench config's [drive] describes (protocol, DBC or EDS, "
+        "mapping)",
+    )  # fmt: skip
+    drive.add_argument("--protocol", choices=("dbc", "canopen"), help="dbc or canopen")
+    drive.add_argument("--eds", type=Path, help="serve this EDS as a CANopen device")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S s of wall time")
     p.add_argument("--quiet", action="store_true", help="no live status line")
 
@@ -94,7 +106,23 @@ def build_node(args: argparse.Namespace) -> DriveNode:
         table["seed"] = args.seed
     # Round-trip through the validating loader so option values get the TOML's checks.
     cfg = config_from_table(table, where="options")
-    return DriveNode(Plant.from_config(cfg))
+    plant = Plant.from_config(cfg)
+    drive, folder = _drive(args)
+    if drive.protocol == "canopen":
+        return CanopenDriveNode(plant, device_for(drive, folder))
+    return DriveNode(plant, Codec(cfg.node.node_id, contract_for(drive, folder)))
+
+
+def _drive(args: argparse.Namespace) -> tuple[DriveConfig, Path]:
+    drive, folder = DriveConfig(), Path.cwd()
+    if args.bench is not None:
+        table = read_toml(args.bench).get("drive", {})
+        drive, folder = from_table(DriveConfig, table, f"{args.bench}: drive"), args.bench.parent
+    if args.protocol is not None:
+        drive = dataclasses.replace(drive, protocol=args.protocol)
+    if args.eds is not None:
+        drive = dataclasses.replace(drive, protocol="canopen", eds=str(args.eds.resolve()))
+    return drive, folder
 
 
 def _as_table(cfg: object) -> dict:

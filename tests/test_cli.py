@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -290,3 +291,18 @@ def test_a_diverging_simulation_is_a_typed_error() -> None:
     plant.state[6] = float("inf")
     with pytest.raises(PlantDivergedError, match="not finite"):
         plant.advance(0.0, 0.0, 0.005)
+
+
+def test_a_signal_swallowed_during_start_up_still_stops_the_campaign(tmp_path: Path) -> None:
+    """Library code that catches everything (a parser's bare except) can swallow the
+    ``Interrupted`` a start-up signal raises: the request must still hold."""
+    from conftest import bench
+
+    from rig.app.campaign import run_campaign
+    from rig.io import signals
+
+    with signals.installed():
+        with contextlib.suppress(KeyboardInterrupt):  # as the library code did
+            signal.raise_signal(signal.SIGTERM)
+        result = run_campaign(bench(line_speeds_m_min=(30.0,)), tmp_path, progress=None)
+    assert result.stopped_by == signal.SIGTERM and not result.runs

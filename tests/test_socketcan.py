@@ -12,6 +12,7 @@ where a missing vcan0 is a failure: these tests must never pass by being skipped
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -25,6 +26,7 @@ from pathlib import Path
 import can
 import pytest
 
+from ramprig_configs.device import DriveConfig
 from rig.app.campaign import run_campaign
 from rig.app.config import BenchConfig, BusConfig, CampaignConfig, PlantRef
 from rig.app.offline import identify_path
@@ -196,6 +198,77 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
     assert doc["status"] == "aborted" and doc["reason"].startswith("watchdog")
     with can.LogReader(str(frames)) as reader:
         assert sum(1 for _ in reader) == doc["frames"]["log_written"]
+
+
+EDS = ROOT / "configs" / "drive.eds"
+CANOPEN = DriveConfig(protocol="canopen", sdo_timeout_s=5.0)  # an emulated VM is slow
+
+
+@pytest.fixture
+def canopen_plant():
+    p = PlantProcess("--eds", str(EDS))
+    yield p
+    p.stop()
+
+
+def _candump(*args: str, cwd: Path | None = None) -> subprocess.Popen:
+    if shutil.which("candump") is None or shutil.which("cansend") is None:
+        pytest.fail("candump/cansend (can-utils) are not installed")
+    proc = subprocess.Popen(["candump", *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+    time.sleep(0.5)
+    return proc
+
+
+def _first_line(dump: subprocess.Popen) -> list[str]:
+    out, _ = dump.communicate(timeout=60)
+    return out.split()
+
+
+def test_canopen_campaign_matches_the_virtual_bus_and_candump_reads_it(
+    canopen_plant: PlantProcess, tmp_path: Path
+) -> None:
+    dump = _candump("-l", CHANNEL, cwd=tmp_path)
+    try:
+        bench = dataclasses.replace(socketcan_bench(line_speeds_m_min=(30.0,)), drive=CANOPEN)
+        over_vcan = run_campaign(bench, tmp_path / "vcan", progress=None).runs[0]
+        time.sleep(0.5)
+    finally:
+        dump.send_signal(signal.SIGINT)
+        dump.wait(timeout=10)
+    virtual = dataclasses.replace(virtual_bench(line_speeds_m_min=(30.0,)), drive=CANOPEN)
+    reference = run_campaign(virtual, tmp_path / "virtual", progress=None).runs[0]
+    assert over_vcan.outcome.status == reference.outcome.status == "ok"
+    assert over_vcan.ident.model.a == reference.ident.model.a
+    doc = json.loads((over_vcan.folder / "result.json").read_text())
+    assert doc["device"]["objects"]["0x1018.1"]["value"] == 0x0A17
+    (log,) = tmp_path.glob("candump-*.log")
+    result, rec, _ = identify_path(log, CampaignConfig(), drive=CANOPEN)
+    assert rec.commands > 100
+    assert result.model.a == over_vcan.ident.model.a
+
+
+def test_cansend_sdo_upload_of_the_vendor_id(canopen_plant: PlantProcess) -> None:
+    dump = _candump("-n", "1", f"{CHANNEL},581:7FF")
+    subprocess.run(["cansend", CHANNEL, "601#4018100100000000"], check=True)
+    # CiA 301 expedited upload response: 0x43 (4 bytes), index 0x1018, sub 1, 0x00000A17.
+    assert _first_line(dump)[1:] == ["581", "[8]", "43", "18", "10", "01", "17", "0A", "00", "00"]
+
+
+def test_cansend_nmt_reset_gives_a_boot_up(canopen_plant: PlantProcess) -> None:
+    dump = _candump("-n", "1", f"{CHANNEL},701:7FF")
+    subprocess.run(["cansend", CHANNEL, "000#8101"], check=True)
+    assert _first_line(dump)[1:] == ["701", "[1]", "00"]
+
+
+def test_a_canopen_only_master_drives_the_plant_process(canopen_plant: PlantProcess) -> None:
+    script = ROOT / "tests" / "data" / "canopen_master.py"
+    done = subprocess.run([sys.executable, str(script), str(EDS), "socketcan", CHANNEL],
+                          capture_output=True, text=True, timeout=600, check=True)  # fmt: skip
+    out = json.loads(done.stdout)
+    assert out["name"] == "ramprig flying-saw drive" and out["vendor"] == 0x0A17
+    assert out["status"] & 0x000F == 0x000F
+    assert 0.08 < out["velocities"][-1] < 0.105
 
 
 def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) -> None:

@@ -32,6 +32,7 @@ class Interrupted(KeyboardInterrupt):
 class _State:
     signum: int | None = None
     guarded = 0
+    installed = 0
 
 
 _state = _State()
@@ -53,15 +54,19 @@ def installed() -> Iterator[None]:
     """Take over the stop signals for the block (the CLI's whole run), then put back what
     was there: outside ``guarded()`` blocks a signal raises ``Interrupted``."""
     previous = {sig: signal.signal(sig, _handler) for sig in HANDLED} if _main_thread() else {}
+    _state.signum = None
+    _state.installed += 1
     try:
         yield
     finally:
+        _state.installed -= 1
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
 
 def requested() -> int | None:
-    """The first stop signal received inside the outermost ``guarded()`` block, or None."""
+    """The first stop signal received since ``installed()`` (under the CLI), else inside
+    the outermost ``guarded()`` block; or None."""
     return _state.signum
 
 
@@ -83,7 +88,11 @@ def guarded() -> Iterator[None]:
     outermost = _state.guarded == 0
     previous = {}
     if outermost:
-        _state.signum = None
+        # Under the CLI a signal stays requested once received: one that arrived during
+        # start-up inside library code that swallowed its ``Interrupted`` still stops the
+        # campaign before its first run.
+        if not _state.installed:
+            _state.signum = None
         if _main_thread():
             previous = {sig: signal.signal(sig, _handler) for sig in HANDLED}
     _state.guarded += 1
