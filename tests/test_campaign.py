@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from conftest import DEFAULT_PLANT, bench, linear_plant, read_table
 
+from ramprig_configs.device import DriveConfig
 from rig.app.campaign import run_campaign
 from rig.app.config import CampaignConfig, load_bench
 from rig.app.offline import identify_path
@@ -172,9 +173,17 @@ def test_watchdog_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
     assert any(f.arbitration_id == 0x181 for f in frames)  # what was received is kept
 
 
-def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path) -> None:
+PROTOCOLS = pytest.mark.parametrize(
+    "drive", [DriveConfig(), DriveConfig(protocol="canopen")], ids=["dbc", "canopen"]
+)
+
+
+@PROTOCOLS
+def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path, drive: DriveConfig) -> None:
     """A real SIGINT mid-ramp (the user's Ctrl-C): ramp down, rest, disable, then stop."""
-    cfg = bench(linear_plant(tmp_path, (1.0, 0.2, 0.01)), line_speeds_m_min=(30.0, 60.0))
+    cfg = bench(
+        linear_plant(tmp_path, (1.0, 0.2, 0.01)), line_speeds_m_min=(30.0, 60.0), drive=drive
+    )
     cycles = itertools.count()
     last: list[Driver] = []
     before = signal.getsignal(signal.SIGINT)
@@ -198,9 +207,11 @@ def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path) -> None:
     assert signal.getsignal(signal.SIGINT) is before  # put back
 
 
-def test_realtime_clock_on_the_virtual_bus(tmp_path: Path) -> None:
+@PROTOCOLS
+def test_realtime_clock_on_the_virtual_bus(tmp_path: Path, drive: DriveConfig) -> None:
     cfg = bench(
         linear_plant(tmp_path, (1.0, 0.05)),
+        drive=drive,
         line_speeds_m_min=(30.0,),
         clock="realtime",
         hold_before_s=0.2,
@@ -214,12 +225,14 @@ def test_realtime_clock_on_the_virtual_bus(tmp_path: Path) -> None:
     assert run.ident.model.a[1] == pytest.approx(0.05, rel=0.1)
 
 
-def test_free_running_drive_recorded_by_timestamps(tmp_path: Path) -> None:
+@PROTOCOLS
+def test_free_running_drive_recorded_by_timestamps(tmp_path: Path, drive: DriveConfig) -> None:
     """A drive on its own 5 ms period, not answering SYNC: the record is timed by the bus
     timestamps, resampled by ident if they jitter, and re-identified alike from the log."""
     a = (1.0, 0.3, 0.02)
     cfg = bench(
         linear_plant(tmp_path, a),
+        drive=drive,
         line_speeds_m_min=(30.0,),
         clock="free",
         hold_before_s=0.2,

@@ -222,3 +222,21 @@ def test_a_mapping_the_eds_cannot_serve_is_one_line(tmp_path: Path, capsys) -> N
         from ramprig_configs.device import device_for
 
         device_for(DriveConfig(protocol="canopen", eds="missing.eds"), tmp_path)
+
+
+def test_a_canopen_campaign_resumes_as_it_ran(campaigns, tmp_path: Path) -> None:
+    """The snapshot keeps [drive]: a resume from another folder finds the EDS and runs the
+    unfinished speed on CANopen again, to the same model (lockstep is deterministic)."""
+    import shutil
+
+    from rig.app.campaign import resume_campaign
+
+    folder = tmp_path / "copy"
+    shutil.copytree(campaigns["alt"].folder, folder)
+    second = campaigns["alt"].runs[1]
+    (folder / second.folder.name / "result.json").unlink()
+    again = resume_campaign(folder, progress=None)
+    assert [r.outcome.status for r in again.runs] == ["ok", "ok"]
+    assert again.runs[1].ident.model.a == second.ident.model.a
+    doc = json.loads((folder / second.folder.name / "result.json").read_text())
+    assert doc["device"]["pdo"]["tpdo"]["cob_id"] == 0x281
