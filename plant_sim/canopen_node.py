@@ -224,7 +224,7 @@ class CanopenDriveNode(DriveNode):
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         if index == self.plant.config.faults.sdo_abort_index:
-            self._faults._count("sdo_abort")
+            self._faults.count("sdo_abort")
             raise SdoAbortedError(ABORT_CANNOT_STORE)
         if index == 0x2001:
             timeout = struct.unpack("<H", data)[0]
@@ -256,7 +256,7 @@ class CanopenDriveNode(DriveNode):
             self._set_nmt(NmtState.PRE_OPERATIONAL)  # and its heartbeat producer
         at = self._faults.config.nmt_stop_at_s
         if at is not None and clock >= at and self.nmt is NmtState.OPERATIONAL:
-            self._faults._count("nmt_stop")
+            self._faults.count("nmt_stop")
             self._set_nmt(NmtState.STOPPED)
         out += self._outbox.take()
         stop = self._faults.config.heartbeat_stop_at_s
@@ -290,9 +290,6 @@ class CanopenDriveNode(DriveNode):
         if bit is not None and self.plant.saturation.any:
             word |= 1 << bit
         return word
-
-    def _heartbeat(self, clock: float) -> can.Message:
-        raise AssertionError("the CANopen node's heartbeat is the library's")
 
     def _emcy(self, code: int, detail: int) -> can.Message:
         register = 0

@@ -53,7 +53,7 @@ class FaultInjector:
         if at is None or self._rebooted or clock_s < at:
             return False
         self._rebooted = True
-        self._count("reboot")
+        self.count("reboot")
         return True
 
     def emergency_due(self, clock_s: float) -> bool:
@@ -61,7 +61,7 @@ class FaultInjector:
         if at is None or self._emergency_sent or clock_s < at:
             return False
         self._emergency_sent = True
-        self._count("emergency")
+        self.count("emergency")
         return True
 
     def foreign(self) -> list[can.Message]:
@@ -82,7 +82,7 @@ class FaultInjector:
                 fid, ext = self._feedback_id, False
                 data = data[:-1] if len(data) == self._feedback_length else data
             out.append(can.Message(arbitration_id=fid, is_extended_id=ext, data=data))
-        self._count("foreign", len(out))
+        self.count("foreign", len(out))
         return out
 
     def filter(self, frames: list[can.Message], clock_s: float) -> list[can.Message]:
@@ -104,31 +104,32 @@ class FaultInjector:
                 counter = self._raw(frame)["AliveCounter"]
                 if self._draw(cfg.stale_counter_probability) and self._last_counter is not None:
                     frame = self._with_counter(frame, self._last_counter)
-                    self._count("stale_counter")
+                    self.count("stale_counter")
                 self._last_counter = counter
             if self._draw(cfg.corrupt_crc_probability):
                 data = bytearray(frame.data)
                 data[0] ^= 0xA5
                 frame = _copy(frame, bytes(data))
-                self._count("corrupt_crc")
+                self.count("corrupt_crc")
             if self._draw(cfg.drop_probability):
-                self._count("drop")
+                self.count("drop")
                 continue
             if cfg.delay_s > 0 and self._draw(cfg.delay_probability):
                 self._held.append((clock_s + cfg.delay_s, frame))
-                self._count("delay")
+                self.count("delay")
                 continue
             out.append(frame)
             out += self.foreign()
             if self._draw(cfg.duplicate_probability):
                 out.append(_copy(frame, bytes(frame.data)))
-                self._count("duplicate")
+                self.count("duplicate")
         return out
 
     def _draw(self, probability: float) -> bool:
         return probability > 0 and float(self._rng.random()) < probability
 
-    def _count(self, what: str, n: int = 1) -> None:
+    def count(self, what: str, n: int = 1) -> None:
+        """One more injected fault of this kind (the node counts the ones it carries out)."""
         if n:
             self.injected[what] = self.injected.get(what, 0) + n
 

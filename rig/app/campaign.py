@@ -223,6 +223,7 @@ def _run_speed(
     """One line speed: one run, or with ``auto_ramp`` runs with longer ramps until one
     stays linear (``rig.app.autoramp``); the saturated tries are kept beside the run."""
     run = one()
+    show.device(run)
     show.done(run)
     if not cfg.auto_ramp:
         return run

@@ -22,7 +22,7 @@ from rig.app import plots
 from rig.app.compensation import Compensation, compensation
 from rig.app.config import BenchConfig
 from rig.app.embedded import feedback_delay
-from rig.app.report import interval
+from rig.app.report import device_line, interval
 from rig.app.resume import finished_runs, load_snapshot
 from rig.app.run import RunResult
 from rig.app.summary import summary_row
@@ -98,12 +98,20 @@ def _drive(view: CampaignView) -> str:
     drive = (
         f"the simulated drive {bench.plant_path.name} on the rig's virtual bus"
         if bench.embedded
-        else "the drive on the bus (its protocol reports no identity: the bench config's)"
+        else "the drive on the bus"
     )
+    device = next((run.device for run in view.runs if run.device is not None), None)
+    if bench.drive.protocol == "canopen":
+        eds = Path(bench.drive.eds).name if bench.drive.eds else "drive.eds"
+        protocol = f"CANopen, EDS {eds}"
+    else:
+        protocol = f"DBC {Path(bench.drive.dbc).name if bench.drive.dbc else 'drive.dbc'}"
     made = time.strftime("%Y-%m-%d %H:%M", time.localtime())
     return _table(
         [
             ("drive", drive),
+            ("protocol", protocol),
+            *([("device (SDO)", device_line(device))] if device is not None else []),
             ("node", f"{cfg.node_id} on {where}"),
             ("line speeds", ", ".join(f"{v:g}" for v in cfg.line_speeds_m_min) + " m/min"),
             (

@@ -150,6 +150,8 @@ class Progress:
 
     A terminal that goes away (SIGHUP, a closed pipe) silences it; it never stops a run."""
 
+    _device_shown = False
+
     def __init__(self, stream: TextIO | None, total: int) -> None:
         self.stream = stream
         self.total = total
@@ -176,6 +178,13 @@ class Progress:
 
     def kept(self, run: RunResult) -> None:
         self._print(f"{self._label}: {run.outcome.status}, kept from before")
+
+    def device(self, run: RunResult) -> None:
+        """A CANopen drive's identity, once: what the rig is talking to."""
+        if run.device is None or self._device_shown:
+            return
+        self._device_shown = True
+        self._print(f"{self._label}: {device_line(run.device)}")
 
     def done(self, run: RunResult) -> None:
         if self.live:
@@ -214,3 +223,23 @@ def _isatty(stream: TextIO) -> bool:
     with contextlib.suppress(OSError, ValueError, AttributeError):
         return stream.isatty()
     return False
+
+
+def device_line(device: dict) -> str:
+    """``node: name (vendor, product, revision, serial), device type``, from its SDO reads."""
+    objects = device.get("objects", {})
+
+    def value(key: str) -> object:
+        return objects.get(key, {}).get("value", "?")
+
+    def hex32(key: str) -> str:
+        v = value(key)
+        return f"0x{v:08X}" if isinstance(v, int) else str(v)
+
+    kind = value("0x1000")
+    profile = f"CiA {kind & 0xFFFF}" if isinstance(kind, int) else f"device type {kind}"
+    return (
+        f"CANopen {value('0x1008')} ({profile}; vendor {hex32('0x1018.1')}, product "
+        f"{hex32('0x1018.2')}, revision {hex32('0x1018.3')}, serial {value('0x1018.4')}), "
+        f"heartbeat {device.get('heartbeat_ms', '?')} ms"
+    )

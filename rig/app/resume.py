@@ -112,5 +112,6 @@ def load_finished_run(run_folder: Path, index: int, v: float, bench: BenchConfig
             "aside to run that line speed again"
         ) from None
     ramp = (doc.get("profile") or {}).get("ramp_time_s")
+    device = doc.get("device") if isinstance(doc.get("device"), dict) else None
     return RunResult(index, v, run_folder, outcome, result, record or RunRecord.empty(),
-                     frames, [], ramp_time_s=ramp, auto_ramp=auto)  # fmt: skip
+                     frames, [], ramp_time_s=ramp, auto_ramp=auto, device=device)  # fmt: skip
