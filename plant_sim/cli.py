@@ -9,21 +9,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import can
-
-from plant_sim.canopen_node import CanopenDriveNode
-from plant_sim.config import config_from_table, load_config
-from plant_sim.node import DriveNode
-from plant_sim.plant import Plant
-from plant_sim.protocol import Codec
-from plant_sim.runner import serve, status_line
-from ramprig_configs.device import DriveConfig, contract_for, device_for
+from ramprig_configs.canbus import quiet_library_logs
 from ramprig_configs.errors import ConfigError, one_line
-from ramprig_configs.tomlconfig import from_table, read_toml
+
+if TYPE_CHECKING:  # the rest is imported when it runs: --help needs none of it
+    import can
+
+    from plant_sim.node import DriveNode
+    from ramprig_configs.device import DriveConfig
 
 DEFAULT_PLANT = Path(__file__).resolve().parent.parent / "configs" / "plant" / "flying_saw.toml"
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
@@ -49,9 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--plant", type=Path, default=DEFAULT_PLANT, help="plant TOML (default: the flying saw)"
     )
     bus = p.add_argument_group("bus (python-can; unset ones come from its config and CAN_*)")
-    bus.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan")
-    bus.add_argument("--channel", help="channel, e.g. vcan0 or can0")
-    bus.add_argument("--bitrate", type=int, help="bit rate in bit/s")
+    bus.add_argument("-i", "--interface", help="python-can interface, e.g. socketcan, virtual")
+    bus.add_argument("-c", "--channel", help="channel, e.g. vcan0 or can0")
+    bus.add_argument("-b", "--bitrate", type=int, help="bit rate in bit/s")
     node = p.add_argument_group("node (override [node])")
     node.add_argument("--node-id", type=int, help="CANopen node id 1..127")
     node.add_argument("--mode", choices=("sync", "free"), help="one cycle per SYNC, or free")
@@ -88,6 +87,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def build_node(args: argparse.Namespace) -> DriveNode:
     """The node the options describe; ``ValueError`` (``ConfigError``) names a bad one."""
+    from plant_sim.canopen_node import CanopenDriveNode
+    from plant_sim.config import config_from_table, load_config
+    from plant_sim.node import DriveNode
+    from plant_sim.plant import Plant
+    from plant_sim.protocol import Codec
+    from ramprig_configs.device import contract_for, device_for
+
     cfg = load_config(args.plant)
     node_changes = {
         k: v
@@ -104,8 +110,23 @@ def build_node(args: argparse.Namespace) -> DriveNode:
     table["faults"].update(fault_changes)
     if args.seed is not None:
         table["seed"] = args.seed
-    # Round-trip through the validating loader so option values get the TOML's checks.
-    cfg = config_from_table(table, where="options")
+    # Round-trip through the validating loader so option values get the TOML's checks; an
+    # error about a value a flag gave names that flag.
+    flags = {f"faults.{field}": opt for opt, field in _FAULT_OPTIONS.items()}
+    flags |= {"node.node_id": "node_id", "node.mode": "mode", "node.cycle_s": "cycle"}
+    try:
+        cfg = config_from_table(table, where="options")
+    except ConfigError as exc:
+        match = re.match(r"options: ([\w.]+): (.*)$", str(exc))
+        key = match.group(1) if match else ""
+        opt = flags.get(key, "seed" if key == "seed" else None)
+        if match is None or opt is None or getattr(args, opt, None) is None:
+            raise
+        value = getattr(args, opt)
+        rest = match.group(2).removeprefix(f"{value} ").removeprefix(f"{float(value)} ")
+        rest = rest.removeprefix("is ")
+        flag = "--" + opt.replace("_", "-")
+        raise ConfigError(f"{flag} {value}: {rest}") from None
     plant = Plant.from_config(cfg)
     drive, folder = _drive(args)
     if drive.protocol == "canopen":
@@ -114,6 +135,9 @@ def build_node(args: argparse.Namespace) -> DriveNode:
 
 
 def _drive(args: argparse.Namespace) -> tuple[DriveConfig, Path]:
+    from ramprig_configs.device import DriveConfig
+    from ramprig_configs.tomlconfig import from_table, read_toml
+
     drive, folder = DriveConfig(), Path.cwd()
     if args.bench is not None:
         table = read_toml(args.bench).get("drive", {})
@@ -139,34 +163,15 @@ def _untuple(value: object) -> object:
 
 
 def open_bus(args: argparse.Namespace) -> can.BusABC:
-    kwargs = {
-        k: v
-        for k, v in (
-            ("interface", args.interface),
-            ("channel", args.channel),
-            ("bitrate", args.bitrate),
-        )
-        if v is not None
-    }
-    try:
-        return can.Bus(**kwargs)
-    except can.CanInterfaceNotImplementedError as exc:
-        if "interface" not in kwargs and '"None"' in str(exc):
-            raise ConfigError(
-                "no CAN interface given: pass --interface (e.g. socketcan, virtual) or set "
-                "CAN_INTERFACE or a python-can config file"
-            ) from None
-        raise ConfigError(f"cannot open the CAN bus ({_describe(kwargs)}): {exc}") from None
-    except (can.CanError, ValueError, TypeError, OSError, ImportError) as exc:
-        text = one_line(exc)
-        raise ConfigError(f"cannot open the CAN bus ({_describe(kwargs)}): {text}") from None
+    from ramprig_configs.canbus import open_bus
 
-
-def _describe(kwargs: dict) -> str:
-    return ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
+    given = (("interface", args.interface), ("channel", args.channel), ("bitrate", args.bitrate))
+    return open_bus({k: v for k, v in given if v is not None})
 
 
 def run(args: argparse.Namespace) -> int:
+    from plant_sim.runner import serve, status_line
+
     node = build_node(args)
     show = not args.quiet and sys.stderr.isatty()
 
@@ -201,6 +206,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
+    if not args.debug:
+        quiet_library_logs()
     try:
         return run(args)
     except (ValueError, OSError) as exc:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -200,12 +201,32 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
         assert sum(1 for _ in reader) == doc["frames"]["log_written"]
 
 
+def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) -> None:
+    """The run must finish; its timing is printed, not asserted (an emulated VM's timing
+    says little)."""
+    run = run_campaign(
+        socketcan_bench(line_speeds_m_min=(30.0,), clock="realtime", watchdog_cycles=200),
+        tmp_path,
+        progress=None,
+    ).runs[0]
+    doc = json.loads((run.folder / "result.json").read_text())
+    dev = doc["cycle_period_deviation_s"]
+    print(
+        f"\nrealtime over vcan0, plant in another process: cycle-period deviation "
+        f"p50 {1e3 * dev['p50']:.3f} ms, p99 {1e3 * dev['p99']:.3f} ms; run {doc['status']}"
+    )
+    assert run.outcome.status == "ok", run.outcome.reason
+    assert doc["motion"]["rest_confirmed"]
+
+
 EDS = ROOT / "configs" / "drive.eds"
 CANOPEN = DriveConfig(protocol="canopen", sdo_timeout_s=5.0)  # an emulated VM is slow
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def canopen_plant():
+    """One CANopen plant process for the CANopen tests (the last in this file, so no DBC
+    plant shares vcan0 with it): starting one costs minutes in an emulated VM."""
     p = PlantProcess("--eds", str(EDS))
     yield p
     p.stop()
@@ -256,9 +277,23 @@ def test_cansend_sdo_upload_of_the_vendor_id(canopen_plant: PlantProcess) -> Non
 
 
 def test_cansend_nmt_reset_gives_a_boot_up(canopen_plant: PlantProcess) -> None:
-    dump = _candump("-n", "1", f"{CHANNEL},701:7FF")
+    """Its heartbeats share the id: the boot-up (one 0x00 byte) must be among what follows."""
+    dump = _candump(f"{CHANNEL},701:7FF")
     subprocess.run(["cansend", CHANNEL, "000#8101"], check=True)
-    assert _first_line(dump)[1:] == ["701", "[1]", "00"]
+    seen: list[list[str]] = []
+    deadline = time.monotonic() + 60
+    assert dump.stdout is not None
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([dump.stdout], [], [], 1.0)
+        if not ready:
+            continue
+        line = dump.stdout.readline().split()
+        seen.append(line)
+        if line[1:] == ["701", "[1]", "00"]:
+            break
+    dump.terminate()
+    dump.wait(timeout=10)
+    assert ["701", "[1]", "00"] in [s[1:] for s in seen], seen
 
 
 def test_a_canopen_only_master_drives_the_plant_process(canopen_plant: PlantProcess) -> None:
@@ -269,21 +304,3 @@ def test_a_canopen_only_master_drives_the_plant_process(canopen_plant: PlantProc
     assert out["name"] == "ramprig flying-saw drive" and out["vendor"] == 0x0A17
     assert out["status"] & 0x000F == 0x000F
     assert 0.08 < out["velocities"][-1] < 0.105
-
-
-def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) -> None:
-    """The run must finish; its timing is printed, not asserted (an emulated VM's timing
-    says little)."""
-    run = run_campaign(
-        socketcan_bench(line_speeds_m_min=(30.0,), clock="realtime", watchdog_cycles=200),
-        tmp_path,
-        progress=None,
-    ).runs[0]
-    doc = json.loads((run.folder / "result.json").read_text())
-    dev = doc["cycle_period_deviation_s"]
-    print(
-        f"\nrealtime over vcan0, plant in another process: cycle-period deviation "
-        f"p50 {1e3 * dev['p50']:.3f} ms, p99 {1e3 * dev['p99']:.3f} ms; run {doc['status']}"
-    )
-    assert run.outcome.status == "ok", run.outcome.reason
-    assert doc["motion"]["rest_confirmed"]

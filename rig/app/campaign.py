@@ -208,6 +208,7 @@ def _run_speeds(
                 result.halted = run.halt
                 break
     finally:
+        show.close()
         result.compensation = _compensation(result, bench)
         _write_campaign_files(result, recording, bench, resuming)
     return result

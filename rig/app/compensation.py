@@ -24,6 +24,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from rich.console import Group
+from rich.text import Text
+
+from rig.app.console import table, to_text
 from rig.errors import RigError
 from rig.io.storage import write_json, write_table_csv
 
@@ -202,26 +206,28 @@ def write_compensation(folder: Path, comp: Compensation) -> None:
     write_table_csv(folder / COMPENSATION_CSV, [asdict(r) for r in comp.rows])
 
 
-def format_compensation(comp: Compensation) -> str:
+def compensation_view(comp: Compensation) -> Group:
     """The table ``rig campaign`` prints under the schedule."""
     source = comp.feedback_delay_source
     delay = f"{1e3 * comp.feedback_delay_s:.1f} ms" + (f", {source}" if source else "")
-    lines = [
-        f"compensation for the cut controller (feedback delay {delay}, left out of the advance):",
-        f"{'v_line m/min':>12} {'advance ms':>12} {'1/K':>7}   {'after: mm':>9} {'mm/s':>5}"
-        f"   {'before: mm':>10} {'mm/s':>5}  note",
-    ]
+    t = table("v_line m/min", "advance ms", "1/K", "after mm", "after mm/s", "before mm",
+              "before mm/s", ("note", "left"),
+              title=f"compensation for the cut controller (feedback delay {delay}, left out "
+              "of the advance)")  # fmt: skip
     for r in comp.rows:
-        before = f"{_mm(r.design_lag_mm):>10} {_mm(r.design_drift_mm_per_s):>5}"
+        before = (_mm(r.design_lag_mm), _mm(r.design_drift_mm_per_s))
         if not r.usable:
-            lines.append(f"{r.line_speed_m_min:>12g} {'-':>12} {'-':>7}   {'-':>9} {'-':>5}   "
-                         f"{before}  {r.note}")  # fmt: skip
+            t.add_row(f"{r.line_speed_m_min:g}", "-", "-", "-", "-", *before, r.note)
             continue
         assert r.advance_s is not None and r.t_eq_ci95_s is not None
-        advance = f"{1e3 * r.advance_s:.1f}+-{1e3 * r.t_eq_ci95_s:.1f}"
-        lines.append(
-            f"{r.line_speed_m_min:>12g} {advance:>12} {r.setpoint_factor:>7.4f}   "
-            f"{_mm(r.residual_mm):>9} {_mm(r.drift_mm_per_s):>5}   {before}  {r.note}"
+        t.add_row(
+            f"{r.line_speed_m_min:g}",
+            f"{1e3 * r.advance_s:.1f} +-{1e3 * r.t_eq_ci95_s:.1f}",
+            f"{r.setpoint_factor:.4f}",
+            _mm(r.residual_mm),
+            _mm(r.drift_mm_per_s),
+            *before,
+            r.note,
         )
     notes = [
         "advance: start the ramp this much earlier than an ideal drive needs (T_eq - feedback "
@@ -231,8 +237,12 @@ def format_compensation(comp: Compensation) -> str:
         "plus mm per second synchronised before the cut.",
         f"between speeds: {comp.rule}.",
     ]
-    lines += [textwrap.fill(n, width=100, subsequent_indent="  ") for n in notes]
-    return "\n".join(lines)
+    wrapped = [textwrap.fill(n, width=100, subsequent_indent="  ") for n in notes]
+    return Group(t, *(Text(n) for n in wrapped))
+
+
+def format_compensation(comp: Compensation) -> str:
+    return to_text(compensation_view(comp))
 
 
 def _mm(value: float | None) -> str:

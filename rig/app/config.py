@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 import ramprig_configs
 from ident import Settings
+from ramprig_configs.canbus import resolved
 from ramprig_configs.device import DriveConfig
 from ramprig_configs.tomlconfig import ConfigError, bounded, from_table, read_toml
 
@@ -192,8 +193,9 @@ class BenchConfig:
 
     @property
     def embedded(self) -> bool:
-        """A virtual bus: python-can's is in-process only, so the plant runs in here."""
-        return self.bus.bus_kwargs().get("interface") == "virtual"
+        """A virtual bus, however chosen (flag, config, CAN_INTERFACE, python-can's config
+        file): python-can's is in-process only, so the plant runs in here."""
+        return resolved(self.bus.bus_kwargs()).get("interface") == "virtual"
 
 
 def load_bench(path: str | Path | None = None) -> BenchConfig:
@@ -227,3 +229,19 @@ def drive_table(bench: BenchConfig) -> dict[str, Any]:
             file = Path(given)
             table[key] = str(file if file.is_absolute() else (bench.source.parent / file).resolve())
     return table
+
+
+def check_bus(bus: BusConfig) -> BusConfig:
+    """A bus changed by command-line flags, checked as the config's would be; the error
+    names the flag."""
+    if bus.bitrate is not None:
+        lo, hi = 10_000, 8_000_000
+        if not lo <= bus.bitrate <= hi:
+            raise ConfigError(f"--bitrate {bus.bitrate}: outside {lo}..{hi} bit/s")
+    return bus
+
+
+def check_node_id(node_id: int) -> int:
+    if not 1 <= node_id <= 127:
+        raise ConfigError(f"--node-id {node_id}: a CANopen node id is 1..127")
+    return node_id

@@ -19,9 +19,10 @@ from plant_sim import cli as drive_cli
 from plant_sim.canopen_node import CanopenDriveNode
 from plant_sim.node import DriveNode
 from plant_sim.protocol import Codec
+from ramprig_configs.canbus import BusOpenError, open_bus
 from rig.app.config import BenchConfig, ConfigError
 from rig.app.drivelink import DriveLink
-from rig.errors import RigError, one_line
+from rig.errors import RigError
 from rig.io.loop import LocalDrive
 
 __all__ = ["BusError", "drive_cli", "feedback_delay", "open_buses", "travel_budget_m"]
@@ -68,10 +69,9 @@ def open_buses(
     link = link if link is not None else DriveLink.load(bench)
     kwargs = bench.bus.bus_kwargs()
     try:
-        bus = can.Bus(**kwargs)
-    except (can.CanError, ValueError, TypeError, OSError, ImportError) as exc:
-        what = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
-        raise BusError(f"cannot open the CAN bus ({what}): {one_line(exc)}") from None
+        bus = open_bus(kwargs)
+    except BusOpenError as exc:
+        raise BusError(str(exc)) from None
     drive_bus = None
     try:
         local = None
@@ -86,7 +86,7 @@ def open_buses(
                 mode="free" if bench.campaign.clock == "free" else "sync",
             )
             plant = Plant.from_config(dataclasses.replace(plant.config, node=node_cfg))
-            drive_bus = can.Bus(**kwargs)
+            drive_bus = open_bus(kwargs)
             node: DriveNode = (
                 CanopenDriveNode(plant, link.device)
                 if link.device is not None

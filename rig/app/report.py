@@ -5,9 +5,16 @@ from __future__ import annotations
 
 import contextlib
 import textwrap
+from collections.abc import Callable
 from typing import Any, TextIO
 
+from rich.console import Group
+from rich.progress import BarColumn, TaskID, TextColumn, TimeElapsedColumn
+from rich.progress import Progress as RichProgress
+from rich.text import Text
+
 from ident import IdentResult
+from rig.app.console import console_for, table, to_text
 from rig.app.run import RunResult
 from rig.core.driver import Driver
 
@@ -25,95 +32,121 @@ def polynomial(a: tuple[float, ...]) -> str:
     return " + ".join(terms).replace("+ -", "- ")
 
 
-def _pm(value: float | None, std: float | None, digits: int = 4) -> str:
+def _pm(value: float | None, std: float | None, digits: int = 4, scale: float = 1.0) -> str:
+    """value +-95% interval, each to ``digits`` significant figures (times ``scale``)."""
     if value is None:
         return "-"
-    return _num(value, digits) + ("" if std is None else f" +-{1.96 * std:.2g}")
+    text = f"{scale * value:#.{digits}g}".rstrip(".")
+    return text if std is None else f"{text} +-{_num(1.96 * scale * std, 2)}"
 
 
-def format_result(result: IdentResult, source: str) -> str:
+def result_view(result: IdentResult, source: str) -> Group:
+    """What ``rig identify`` prints: the model, its figures with intervals, the ladder."""
     m, f, unc = result.model, result.facts, result.uncertainty
     ramp = "step" if f.ramp_time_s == 0 else f"ramp {_num(f.ramp_time_s)} s"
     if f.ramp_time_s is None:
         ramp = "general input"
     delay = f" e^(-{result.delay_s:.4g} s)" if result.delay_s else ""
-    lines = [
+    head = [
         f"{source}: {f.samples} samples, dt {_num(f.dt_s)} s, {ramp} from "
         f"t = {_num(f.ramp_start_s)} s, x(inf) {_num(f.x_final)}, y(inf) {_num(f.y_final)}",
         "",
         f"W(s) = 1 / ({polynomial(m.a)}){delay}    [{result.method}]",
     ]
     if unc is not None:
-        lines.append(
+        head.append(
             "  a_0 .. a_n 95%: "
             + ", ".join(f"{v:.5g} +-{1.96 * s:.2g}" for v, s in zip(m.a, unc.a_std, strict=True))
         )
-    lines += [
-        "",
-        f"  {'order':<7}{'K':<18}{'wn rad/s':<18}{'zeta':<16}{'Td s':<16}{'T_eq s':<16}"
-        f"{'fit %':<8}",
-        f"  {m.order:<7}{_pm(m.gain, unc and unc.gain_std):<18}"
-        f"{_pm(m.wn_rad_s, unc and unc.wn_std_rad_s):<18}{_pm(m.zeta, unc and unc.zeta_std, 3):<16}"
-        f"{_pm(result.delay_s, unc and unc.delay_std_s, 3):<16}"
-        f"{_pm(result.t_eq_s, unc and unc.t_eq_std_s):<16}{result.fit.fit_percent:<8.2f}",
-        "",
+    figures = table("order", "K", "wn rad/s", "zeta", "Td ms", "T_eq ms", "fit %")
+    figures.add_row(
+        str(m.order),
+        _pm(m.gain, unc and unc.gain_std),
+        _pm(m.wn_rad_s, unc and unc.wn_std_rad_s),
+        _pm(m.zeta, unc and unc.zeta_std, 3),
+        _pm(result.delay_s, unc and unc.delay_std_s, 3, scale=1e3) if result.delay_s else "-",
+        _pm(result.t_eq_s, unc and unc.t_eq_std_s, 4, scale=1e3),
+        f"{result.fit.fit_percent:.2f}",
+    )
+    refined = result.method == "refined"
+    title = (
         "ladder: moments (the paper's rule: a higher order is taken while it leaves at most "
-        f"{result.order_threshold:g} of the misfit)"
-        + ("; refined (lowest BIC)" if result.method == "refined" else "")
-        + ":",
-        f"  {'n':<3}{'fit %':<9}{'r_n':<10}{'stable':<8}"
-        + (f"{'refined %':<11}{'AIC':<12}{'BIC':<12}" if result.method == "refined" else "")
-        + "a_0 .. a_n (moments)",
-    ]
+        f"{result.order_threshold:g} of the misfit)" + ("; refined (lowest BIC)" if refined else "")
+    )
+    ladder = table(" ", "n", "fit %", "r_n", ("stable", "left"),
+                   *(["refined %", "AIC", "BIC"] if refined else []),
+                   ("a_0 .. a_n (moments)", "left"))  # fmt: skip
     for rung in result.ladder:
-        mark = "*" if rung.order == m.order else " "
         fit = "-" if rung.fit is None else f"{rung.fit.fit_percent:.2f}"
-        coeffs = ", ".join(f"{v:.5g}" for v in rung.a)
-        refined = ""
-        if result.method == "refined":
+        cells = ["*" if rung.order == m.order else "", str(rung.order), fit,
+                 _num(rung.significance, 3), "yes" if rung.stable else "no"]  # fmt: skip
+        if refined:
             rfit = "-" if rung.refined_fit is None else f"{rung.refined_fit.fit_percent:.2f}"
-            refined = f"{rfit:<11}{_num(rung.aic, 6):<12}{_num(rung.bic, 6):<12}"
-        lines.append(
-            f"{mark} {rung.order:<3}{fit:<9}{_num(rung.significance, 3):<10}"
-            f"{'yes' if rung.stable else 'no':<8}{refined}{coeffs}"
-        )
-    lines.append(
-        f"\ntail: y(inf) from the last {_num(f.tail_window_s, 3)} s; the unrecorded tail "
+            cells += [rfit, _num(rung.aic, 6), _num(rung.bic, 6)]
+        cells.append(", ".join(f"{v:.5g}" for v in rung.a))
+        ladder.add_row(*cells)
+    tail = (
+        f"tail: y(inf) from the last {_num(f.tail_window_s, 3)} s; the unrecorded tail "
         f"changes the coefficients by {100 * f.tail_remainder:.2g}% (eq. 16)"
     )
-    for w in result.warnings:
-        lines.append(f"warning: {w}")
-    return "\n".join(lines) + "\n"
+    warnings = [Text(f"warning: {w}", style="yellow") for w in result.warnings]
+    title = textwrap.fill(title + ":", width=100, subsequent_indent="  ")
+    return Group(Text("\n".join(head)), Text(""), figures, Text(""), Text(title), ladder,
+                 Text(""), Text(tail), *warnings)  # fmt: skip
+
+
+def format_result(result: IdentResult, source: str) -> str:
+    return to_text(result_view(result, source))
+
+
+def summary_view(rows: list[dict[str, Any]], design_t_eq_s: float) -> Group:
+    """The gain schedule ``rig campaign`` prints: a row per line speed, 95% intervals."""
+    t = table("v_line m/min", ("status", "left"), "ramp s", "n", "K", "wn rad/s", "zeta",
+              "Td ms", "T_eq ms", "fit %", "dL mm")  # fmt: skip
+    notes: list[str] = []
+    for r in rows:
+        ramp = "-" if r.get("ramp_time_s") is None else f"{r['ramp_time_s']:.3g}"
+        mark = "*" if r.get("rate_limited") else ""
+        status = Text(r["status"] + mark, style=_STATUS_STYLE.get(r["status"], ""))
+        if r["order"] is None:
+            t.add_row(f"{r['line_speed_m_min']:g}", status, ramp, *["-"] * 8)
+            notes.append(f"{r['line_speed_m_min']:g} m/min: {r['reason']}")
+            continue
+        td = (
+            "-" if not r.get("delay_s")
+            else interval(_ms(r["delay_s"]), _ms(r.get("delay_std_s")), 1, sep=" +-")
+        )  # fmt: skip
+        t.add_row(
+            f"{r['line_speed_m_min']:g}",
+            status,
+            ramp,
+            str(r["order"]),
+            interval(r["gain"], r.get("gain_std"), 4, sep=" +-"),
+            interval(r["wn_rad_s"], r.get("wn_std_rad_s"), 3, sep=" +-"),
+            interval(r["zeta"], r.get("zeta_std"), 3, sep=" +-"),
+            td,
+            interval(_ms(r["t_eq_s"]), _ms(r.get("t_eq_std_s")), 1, sep=" +-"),
+            f"{r['fit_percent']:.2f}",
+            f"{r['dL_mm']:.2f}",
+        )
+        notes += _row_notes(r)
+    foot = (
+        "+-: 95% intervals. T_eq = a_1/a_0 + Td. dL: cut-length error v_line (T_eq - "
+        f"T_eq_design), T_eq_design {1e3 * design_t_eq_s:.1f} ms"
+    )
+    wrapped = [textwrap.fill(n, width=100, subsequent_indent="    ") for n in notes]
+    return Group(t, Text(foot), *(Text(n) for n in wrapped))
 
 
 def format_summary(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
-    head = (
-        f"{'v_line m/min':>12} {'status':<8} {'ramp s':>6} {'n':>2} {'K':>7} {'wn rad/s':>15} "
-        f"{'zeta':>13} {'Td ms':>6} {'T_eq s':>7} {'fit %':>6} {'dL mm':>7}"
-    )
-    lines = [head]
-    notes = []
-    for r in rows:
-        ramp = "-" if r.get("ramp_time_s") is None else f"{r['ramp_time_s']:.3g}"
-        mark = "*" if r.get("rate_limited") else " "
-        if r["order"] is None:
-            lines.append(f"{r['line_speed_m_min']:>12g} {r['status']:<8} {ramp:>6} {r['reason']}")
-            continue
-        wn = interval(r["wn_rad_s"], r.get("wn_std_rad_s"), 3)
-        zeta = interval(r["zeta"], r.get("zeta_std"), 3)
-        td = "-" if not r.get("delay_s") else f"{1e3 * r['delay_s']:.1f}"
-        lines.append(
-            f"{r['line_speed_m_min']:>12g} {r['status'] + mark:<8} {ramp:>6} {r['order']:>2} "
-            f"{r['gain']:>7.4f} {wn:>15} {zeta:>13} {td:>6} {r['t_eq_s']:>7.4f} "
-            f"{r['fit_percent']:>6.2f} {r['dL_mm']:>7.2f}"
-        )
-        notes += _row_notes(r)
-    lines.append(
-        f"+-: 95% intervals. T_eq = a_1/a_0 + Td. dL: cut-length error v_line (T_eq - "
-        f"T_eq_design), T_eq_design {design_t_eq_s:.4f} s"
-    )
-    wrapped = [textwrap.fill(n, width=100, subsequent_indent="    ") for n in notes]
-    return "\n".join(lines + wrapped)
+    return to_text(summary_view(rows, design_t_eq_s))
+
+
+_STATUS_STYLE = {"ok": "green", "failed": "yellow", "aborted": "bold red"}
+
+
+def _ms(value: float | None) -> float | None:
+    return None if value is None else 1e3 * value
 
 
 def _row_notes(r: dict[str, Any]) -> list[str]:
@@ -146,9 +179,11 @@ def interval(value: float | None, std: float | None, digits: int, sep: str = "+-
 
 
 class Progress:
-    """One line per run that updates while the run goes: phase, time, setpoint, velocity.
-
-    A terminal that goes away (SIGHUP, a closed pipe) silences it; it never stops a run."""
+    """The campaign as it goes. On a terminal: a bar for the campaign and one for the run
+    (cycles, phase, drive time, setpoint, velocity, elapsed), redrawn by the loop every 40
+    cycles (no refresh thread beside the cycle loop); run results printed above them.
+    Piped: one line as each run ends. A terminal that goes away (SIGHUP, a closed pipe)
+    silences it; it never stops a run."""
 
     _device_shown = False
 
@@ -158,26 +193,58 @@ class Progress:
         self.live = stream is not None and _isatty(stream)
         self._count = 0
         self._label = ""
+        self._bars: RichProgress | None = None
+        self._run_task: TaskID | None = None
+        if self.live:
+            assert stream is not None
+            self._guard(self._open, stream)
+
+    def _open(self, stream: TextIO) -> None:
+        self._bars = RichProgress(
+            TextColumn("{task.description}"),
+            BarColumn(bar_width=12),
+            TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(),
+            console=console_for(stream),
+            auto_refresh=False,
+            redirect_stdout=False,
+            redirect_stderr=False,
+        )
+        self._campaign_task = self._bars.add_task("campaign", total=self.total, info="")
+        self._bars.start()
 
     def start(self, index: int, v: float) -> None:
         self._label = f"run {index}/{self.total} at {v:g} m/min"
         self._count = 0
+        if self._bars is not None:
+            self._guard(self._new_run_bar)
+
+    def _new_run_bar(self) -> None:
+        assert self._bars is not None
+        if self._run_task is not None:
+            self._bars.remove_task(self._run_task)
+        self._run_task = self._bars.add_task(self._label.replace(" at", ","), total=None,
+                                             info="starting")  # fmt: skip
+        self._bars.refresh()
 
     def cycle(self, driver: Driver) -> None:
         self._count += 1
-        if not self.live or self._count % 40:
+        if self._bars is None or self._run_task is None or self._count % 40:
             return
         t = driver.cycle * driver.profile.cycle_s
         fb = driver.last_velocity_m_s
         v = "-" if fb is None else f"{fb:+.4f}"
-        self._print(
-            f"\r{self._label}: {driver.phase.value:<13} t {t:7.2f} s  "
-            f"setpoint {driver.setpoint_m_s:+.4f}  v {v} m/s ",
-            end="",
-        )
+        info = f"{driver.phase.value:<13} {t:6.2f} s  v {v} m/s"
+        self._guard(self._update, info)
+
+    def _update(self, info: str) -> None:
+        assert self._bars is not None and self._run_task is not None
+        self._bars.update(self._run_task, info=info)
+        self._bars.refresh()
 
     def kept(self, run: RunResult) -> None:
         self._print(f"{self._label}: {run.outcome.status}, kept from before")
+        self._advance()
 
     def device(self, run: RunResult) -> None:
         """A CANopen drive's identity, once: what the rig is talking to."""
@@ -187,8 +254,6 @@ class Progress:
         self._print(f"{self._label}: {device_line(run.device)}")
 
     def done(self, run: RunResult) -> None:
-        if self.live:
-            self._print("\r\033[K", end="")
         model = run.ident.model if run.ident else None
         what = (
             f"order {model.order}, wn {model.wn_rad_s:.3f} rad/s, zeta {model.zeta:.3f}"
@@ -197,7 +262,9 @@ class Progress:
         )
         if run.saturation is not None:
             what += f"; {run.saturation.text()}"
-        self._print(f"{self._label}: {run.outcome.status} ({what}) -> {run.folder}")
+        style = _STATUS_STYLE.get(run.outcome.status, "")
+        self._print(f"{self._label}: {run.outcome.status} ({what}) -> {run.folder}", style)
+        self._advance()
 
     def retry(self, run: RunResult, aside: str | None, ramp_time_s: float) -> None:
         slope = run.setpoint_m_s / ramp_time_s
@@ -209,12 +276,35 @@ class Progress:
     def note(self, text: str) -> None:
         self._print(f"{self._label}: {text}")
 
-    def _print(self, text: str, end: str = "\n") -> None:
+    def close(self) -> None:
+        """Leave the bars where they are, finished."""
+        if self._bars is not None:
+            bars, self._bars = self._bars, None
+            with contextlib.suppress(Exception):
+                bars.stop()
+
+    def _advance(self) -> None:
+        if self._bars is not None:
+            self._guard(self._bars.advance, self._campaign_task)
+
+    def _print(self, text: str, style: str = "") -> None:
+        if self._bars is not None:
+            self._guard(self._bars.console.print, Text(text, style=style))
+            return
         if self.stream is None:
             return
         try:
-            print(text, end=end, file=self.stream, flush=True)
+            print(text, file=self.stream, flush=True)
         except (OSError, ValueError):
+            self.stream = None
+            self.live = False
+
+    def _guard(self, call: Callable[..., object], *args: object) -> None:
+        """A display that fails (a terminal gone) falls silent; the run goes on."""
+        try:
+            call(*args)
+        except Exception:
+            self._bars = None
             self.stream = None
             self.live = False
 

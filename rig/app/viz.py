@@ -29,13 +29,11 @@ import rerun.blueprint as rrb
 from rig.app import plots
 from rig.app.compensation import Compensation
 from rig.app.report import interval
+from rig.app.rrd import RRD_FILE, VIEWER_PORT, WEB_VIEWER_PORT
 from rig.app.run import RunResult
 from rig.errors import RigError, StorageError, one_line
 from rig.io.storage import atomic_write_bytes
 
-RRD_FILE = "campaign.rrd"
-VIEWER_PORT = 9876
-WEB_VIEWER_PORT = 9090
 FLUSH_TIMEOUT_S = 10.0
 VIEWER_START_S = 2.0
 """A spawned viewer still running after this long has found its display."""

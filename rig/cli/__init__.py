@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rig",
         description="ramprig: ramp tests over CAN that identify electrohydraulic drives",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     campaign.add_subparser(sub)
@@ -39,7 +40,20 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_subparser(sub)
     sim.add_subparser(sub)
     view.add_subparser(sub)
+    for command in sub.choices.values():  # before or after the subcommand alike
+        if not any("--debug" in a.option_strings for a in command._actions):
+            command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                                 help="show tracebacks on errors")  # fmt: skip
     return parser
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ramprig")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
 
 
 def _user_errors() -> tuple[type[Exception], ...]:
@@ -62,6 +76,10 @@ def _main(argv: Sequence[str] | None) -> int:
             args = parser.parse_args(argv)
         except SystemExit as exc:  # --help, or a usage error already printed as one line
             return int(exc.code or 0)
+        if not debug:
+            from ramprig_configs.canbus import quiet_library_logs
+
+            quiet_library_logs()
         return int(args.func(args))
     except KeyboardInterrupt as exc:  # signals.Interrupted, or a Ctrl-C before installed()
         if debug:

@@ -47,6 +47,14 @@ def _common(p: argparse.ArgumentParser) -> None:
         help="run a speed that saturates the drive again with longer ramps until it stays "
         "linear (the config's auto_ramp)",
     )
+    bus = p.add_argument_group(
+        "bus (over the config's [bus]; what neither gives: python-can's CAN_INTERFACE, "
+        "CAN_CHANNEL, CAN_BITRATE and config files)"
+    )
+    bus.add_argument("-i", "--interface", help="python-can interface, e.g. socketcan, virtual")
+    bus.add_argument("-c", "--channel", help="channel, e.g. vcan0 or can0")
+    bus.add_argument("-b", "--bitrate", type=int, help="bit rate in bit/s")
+    bus.add_argument("--node-id", type=int, help="the drive's node id (over [campaign] node_id)")
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -86,9 +94,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _bench(args: argparse.Namespace) -> BenchConfig:
-    from rig.app.config import PlantRef, load_bench
+    from rig.app.config import PlantRef, check_bus, check_node_id, load_bench
 
     bench = load_bench(args.config)
+    given = {k: getattr(args, k) for k in ("interface", "channel", "bitrate")}
+    if any(v is not None for v in given.values()):
+        bus = dataclasses.replace(bench.bus, **{k: v for k, v in given.items() if v is not None})
+        bench = dataclasses.replace(bench, bus=check_bus(bus))
+    if args.node_id is not None:
+        campaign = dataclasses.replace(bench.campaign, node_id=check_node_id(args.node_id))
+        bench = dataclasses.replace(bench, campaign=campaign)
     if args.plant is not None:
         bench = dataclasses.replace(bench, plant=PlantRef(path=str(args.plant.resolve())))
     if args.auto_ramp:
@@ -111,6 +126,10 @@ def run_campaign_command(args: argparse.Namespace) -> int:
                 ("--line-speeds", args.line_speeds),
                 ("--name", args.name),
                 ("--auto-ramp", args.auto_ramp),
+                ("--interface", args.interface),
+                ("--channel", args.channel),
+                ("--bitrate", args.bitrate),
+                ("--node-id", args.node_id),
             )
             if v
         ]
@@ -146,14 +165,14 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
 
 
 def _report(result: CampaignResult, bench: BenchConfig) -> int:
-    from rig.app.compensation import format_compensation
-    from rig.app.report import format_summary
+    from rig.app.compensation import compensation_view
+    from rig.app.console import show
+    from rig.app.report import summary_view
 
-    print(format_summary(result.rows, bench.campaign.design_t_eq_s))
+    parts = [summary_view(result.rows, bench.campaign.design_t_eq_s)]
     if result.compensation is not None and result.rows:
-        print()
-        print(format_compensation(result.compensation))
-    print(f"campaign folder: {result.folder}")
+        parts += ["", compensation_view(result.compensation)]
+    show(sys.stdout, *parts, f"campaign folder: {result.folder}")
     for problem in result.problems:
         print(f"error: {problem}", file=sys.stderr)
     if result.stopped_by is not None:

@@ -7,19 +7,12 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from ident import Settings, identify
-from rig.app.config import LOG_SUFFIXES, load_bench
-from rig.app.offline import identify_path
-from rig.app.report import format_result
+from ident import Settings
+from rig.app.config import LOG_SUFFIXES
 from rig.errors import RigError
-from rig.io.recordfile import (
-    CsvLayout,
-    check_regular_file,
-    read_csv_record,
-    read_sidecar,
-    sidecar_path,
-)
-from rig.io.storage import to_json
+
+RECORD_SUFFIXES = (".csv", ".txt")
+"""Text records with a header row (what ``rig.io.recordfile`` reads)."""
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -114,10 +107,27 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ident import identify
+    from rig.app.console import show
+    from rig.app.report import result_view
+    from rig.io.recordfile import (
+        CsvLayout,
+        check_regular_file,
+        read_csv_record,
+        read_sidecar,
+        sidecar_path,
+    )
+    from rig.io.storage import to_json
+
     if not args.file.is_dir():
         check_regular_file(args.file)  # a FIFO or /dev/zero would block or never end
     if args.file.is_dir() or args.file.suffix.lower() in LOG_SUFFIXES:
         return _run_frames(args)
+    if args.file.suffix.lower() not in RECORD_SUFFIXES:
+        raise RigError(
+            f"{args.file}: rig identify reads a CSV record (.csv, .txt), a run folder or a CAN "
+            f"log ({', '.join(LOG_SUFFIXES)}), not a {args.file.suffix or 'suffix-less'} file"
+        )
     side = read_sidecar(args.file)  # what the run knew, beside a run's record.csv
     layout = CsvLayout(
         time_col=args.time_col,
@@ -140,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         sys.stdout.write(to_json({"file": str(args.file), **result.as_dict()}) + "\n")
     else:
-        sys.stdout.write(format_result(result, source=str(args.file)))
+        show(sys.stdout, result_view(result, source=str(args.file)))
     return 0
 
 
@@ -165,6 +175,12 @@ def _settings(args: argparse.Namespace, base: Settings) -> Settings:
 
 
 def _run_frames(args: argparse.Namespace) -> int:
+    from rig.app.config import load_bench
+    from rig.app.console import show
+    from rig.app.offline import identify_path
+    from rig.app.report import result_view
+    from rig.io.storage import to_json
+
     bench = load_bench(args.config)
     result, rec, _ = identify_path(
         args.file, bench.campaign, args.node_id, _overrides(args), dbc=args.dbc,
@@ -179,5 +195,5 @@ def _run_frames(args: argparse.Namespace) -> int:
     if args.json:
         sys.stdout.write(to_json({"file": str(rec.source), **result.as_dict()}) + "\n")
     else:
-        sys.stdout.write(format_result(result, source=source))
+        show(sys.stdout, result_view(result, source=source))
     return 0

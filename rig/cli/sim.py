@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rig.app.embedded import drive_cli
+from plant_sim import cli as drive_cli
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

@@ -7,15 +7,7 @@ import argparse
 import subprocess
 from pathlib import Path
 
-from rig.app.viz import (
-    RRD_FILE,
-    VIEWER_PORT,
-    WEB_VIEWER_PORT,
-    VizError,
-    require_display,
-    serve_web,
-    viewer_executable,
-)
+from rig.app.rrd import RRD_FILE, VIEWER_PORT, WEB_VIEWER_PORT
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -38,6 +30,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rig.app.viz import VizError, require_display, serve_web, viewer_executable
+
     path = args.path / RRD_FILE if args.path.is_dir() else args.path
     if not path.is_file():
         raise VizError(f"{path}: no recording here (a campaign folder holds {RRD_FILE})")

@@ -1,0 +1,70 @@
+"""Opening a python-can bus, for both sides: python-can's precedence, readable failures.
+
+What is given (command-line flags over the config's ``[bus]``) is passed to python-can,
+which fills the rest from ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` and its
+config files, in that order (``can.util.load_config``). ``resolved`` says what that gives,
+so the rig knows a virtual bus however it was chosen; ``open_bus`` turns python-can's
+assorted exceptions into one sentence naming what to change.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from ramprig_configs.errors import ConfigError, one_line
+
+
+class BusOpenError(ConfigError):
+    """The CAN bus cannot be opened as configured."""
+
+
+def describe(kwargs: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
+
+
+def resolved(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """The bus python-can would open for ``kwargs``: interface, channel and the rest."""
+    import can
+
+    try:
+        return dict(can.util.load_config(config=dict(kwargs)))
+    except can.CanInterfaceNotImplementedError as exc:
+        if not kwargs.get("interface") and '"None"' in str(exc):
+            raise BusOpenError(
+                "no CAN interface given: pass -i/--interface (e.g. socketcan, virtual), or "
+                "set [bus] interface, CAN_INTERFACE or a python-can config file"
+            ) from None
+        raise BusOpenError(f"cannot open the CAN bus ({describe(kwargs)}): {exc}") from None
+
+
+def open_bus(kwargs: Mapping[str, Any]) -> Any:
+    import can
+
+    config = resolved(kwargs)
+    interface = config.get("interface")
+    try:
+        return can.Bus(**kwargs)
+    except TypeError as exc:
+        if "channel" in str(exc) and config.get("channel") is None:
+            raise BusOpenError(
+                f"interface {interface} needs a channel: pass -c/--channel (or set [bus] "
+                "channel or CAN_CHANNEL)"
+            ) from None
+        raise BusOpenError(
+            f"cannot open the CAN bus ({describe(kwargs)}): {one_line(exc)}"
+        ) from None
+    except (can.CanError, ValueError, OSError, ImportError) as exc:
+        raise BusOpenError(
+            f"cannot open the CAN bus ({describe(kwargs)}): {one_line(exc)}"
+        ) from None
+
+
+def quiet_library_logs() -> None:
+    """python-can and canopen log warnings (a missing vendor driver, a retried SDO) that the
+    CLIs' one-line errors already say better; ``--debug`` leaves them on."""
+    import logging
+
+    for name in ("can", "canopen"):
+        logging.getLogger(name).addHandler(logging.NullHandler())
+        logging.getLogger(name).propagate = False
