@@ -9,6 +9,7 @@ assorted exceptions into one sentence naming what to change.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Mapping
 from typing import Any
 
@@ -38,11 +39,49 @@ def resolved(kwargs: Mapping[str, Any]) -> dict[str, Any]:
         raise BusOpenError(f"cannot open the CAN bus ({describe(kwargs)}): {exc}") from None
 
 
-def open_bus(kwargs: Mapping[str, Any]) -> Any:
+def check_options(interface: str, options: Mapping[str, Any]) -> None:
+    """Backend options the interface's bus does not take are refused by name: python-can
+    passes unknown keyword arguments on and many backends ignore them, so a misspelt
+    ``receive_own_mesages`` would silently do nothing. Unknown when the backend cannot be
+    imported (a vendor driver missing): then python-can's own error says so."""
+    import importlib
+    import inspect
+
+    import can
+
+    where = can.interfaces.BACKENDS.get(interface)
+    if where is None or not options:
+        return
+    try:
+        cls = getattr(importlib.import_module(where[0]), where[1])
+    except Exception:
+        return
+    named: set[str] = set()
+    for klass in inspect.getmro(cls):
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        with contextlib.suppress(TypeError, ValueError):
+            for p in inspect.signature(init).parameters.values():
+                if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and p.name != "self":
+                    named.add(p.name)
+    unknown = sorted(set(options) - named)
+    if unknown:
+        takes = ", ".join(sorted(named - {"channel"})) or "no options"
+        raise BusOpenError(
+            f"bus.options.{unknown[0]}: not an option of python-can's {interface} bus "
+            f"(it takes: {takes})"
+        )
+
+
+def open_bus(kwargs: Mapping[str, Any], options: Mapping[str, Any] | None = None) -> Any:
+    """``options``: the ones from ``[bus.options]`` among ``kwargs``, checked by name."""
     import can
 
     config = resolved(kwargs)
     interface = config.get("interface")
+    if interface is not None and options:
+        check_options(str(interface), options)
     try:
         return can.Bus(**kwargs)
     except TypeError as exc:

@@ -16,8 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cantools
-
 from ramprig_configs import DRIVE_DBC, path
 from ramprig_configs.tomlconfig import ConfigError
 
@@ -158,6 +156,8 @@ class Contract:
         signals: Mapping[str, Mapping[str, str]] | None = None,
     ) -> Contract:
         """The bundled ``drive.dbc``, or a DBC file of one's own."""
+        import cantools  # when a contract is loaded, not when its names are read
+
         source = dbc if dbc is not None else path(DRIVE_DBC)
         try:
             db = cantools.database.load_file(str(source))

@@ -16,14 +16,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
-
-import canopen
-from canopen.objectdictionary import ODArray, ODRecord, ODVariable
+from typing import TYPE_CHECKING, Any, Literal
 
 from ramprig_configs import path as bundled
 from ramprig_configs.contract import Contract, DbcNames
 from ramprig_configs.tomlconfig import ConfigError, bounded
+
+if TYPE_CHECKING:  # canopen (and python-can under it) load when a device does, not before
+    import canopen
 
 DRIVE_EDS = "drive.eds"
 
@@ -92,6 +92,8 @@ class Device:
         self.eds = eds
         self.objects = objects
         self.heartbeat_ms = heartbeat_ms
+        from canopen.objectdictionary import ODVariable
+
         od = self.od(1)
         for name in ("setpoint", "actual_velocity", "control_word", "status_word"):
             index = getattr(objects, name)
@@ -112,6 +114,8 @@ class Device:
                    heartbeat_ms)  # fmt: skip
 
     def od(self, node_id: int) -> canopen.ObjectDictionary:
+        import canopen
+
         try:
             return canopen.import_od(str(self.eds), node_id)
         except (OSError, ValueError, KeyError) as exc:
@@ -123,6 +127,8 @@ class Device:
         """(index, subindex, name) of what the rig reads into each run's result: the
         identity and versions, and every readable parameter of the device (manufacturer
         and profile objects that no PDO carries)."""
+        from canopen.objectdictionary import ODArray, ODRecord, ODVariable
+
         mapped = {
             self.objects.setpoint,
             self.objects.actual_velocity,

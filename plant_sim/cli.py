@@ -40,6 +40,9 @@ _FAULT_OPTIONS = {
     "emergency_code": "emergency_code",
     "foreign": "foreign_frames_per_cycle",
     "creep": "creep_m_s",
+    "heartbeat_stop_at": "heartbeat_stop_at_s",
+    "nmt_stop_at": "nmt_stop_at_s",
+    "sdo_abort": "sdo_abort_index",
 }
 
 
@@ -59,13 +62,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     faults = p.add_argument_group("faults (override [faults])")
     faults.add_argument("--drop", type=float, metavar="P", help="feedback drop probability")
     faults.add_argument("--delay", type=float, metavar="S", help="extra delay of delayed frames")
-    faults.add_argument("--delay-probability", type=float, metavar="P")
+    faults.add_argument("--delay-probability", type=float, metavar="P",
+                        help="probability that a feedback frame is delayed")  # fmt: skip
     faults.add_argument("--duplicate", type=float, metavar="P", help="duplicate probability")
     faults.add_argument("--corrupt-crc", type=float, metavar="P", help="bad-CRC probability")
     faults.add_argument("--stale-counter", type=float, metavar="P", help="repeated counter")
     faults.add_argument("--stop-after", type=float, metavar="S", help="fall silent after S s")
     faults.add_argument("--reboot-at", type=float, metavar="S", help="reboot at S s")
     faults.add_argument("--emergency-at", type=float, metavar="S", help="report a fault at S s")
+    faults.add_argument("--heartbeat-stop-at", type=float, metavar="S",
+                        help="heartbeat falls silent at S s, PDOs go on (CANopen)")  # fmt: skip
+    faults.add_argument("--nmt-stop-at", type=float, metavar="S",
+                        help="enter NMT Stopped by itself at S s (CANopen)")  # fmt: skip
+    faults.add_argument("--sdo-abort", type=lambda x: int(x, 0), metavar="INDEX",
+                        help="refuse SDO writes to this object, e.g. 0x1017 (CANopen)")  # fmt: skip
     faults.add_argument(
         "--emergency-code", type=lambda x: int(x, 0), metavar="CODE", help="EMCY code (0x5000)"
     )
@@ -199,7 +209,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _Parser(prog="python -m plant_sim", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="python -m plant_sim",
+        description="The simulated drive on any python-can bus, until Ctrl-C or --duration.",
+    )
     add_arguments(parser)
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     try:

@@ -15,7 +15,7 @@ from conftest import DEFAULT_PLANT, bench, linear_plant, read_table
 
 from ramprig_configs.device import DriveConfig
 from rig.app.campaign import run_campaign
-from rig.app.config import CampaignConfig, load_bench
+from rig.app.config import LOG_SUFFIXES, CampaignConfig, load_bench
 from rig.app.offline import identify_path
 from rig.cli import main
 from rig.core.driver import Driver, Phase
@@ -249,14 +249,32 @@ def test_free_running_drive_recorded_by_timestamps(tmp_path: Path, drive: DriveC
     np.testing.assert_allclose(offline.model.a, run.ident.model.a, rtol=1e-6)
 
 
-@pytest.mark.parametrize("suffix", [".asc", ".log"])
-def test_other_frame_log_formats(suffix: str, tmp_path: Path) -> None:
+@pytest.mark.parametrize("suffix", LOG_SUFFIXES)
+def test_every_frame_log_format_writes_and_reads_back(suffix: str, tmp_path: Path) -> None:
+    """Each suffix the config allows: written by python-can, read back by python-can to the
+    same model, and as many frames as the run counted."""
     cfg = bench(linear_plant(tmp_path, (1.0, 0.3, 0.02)), line_speeds_m_min=(30.0,),
                 frames_suffix=suffix)  # fmt: skip
     run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
-    assert (run.folder / f"frames{suffix}").exists()
-    result, _, _ = identify_path(run.folder / f"frames{suffix}", cfg.campaign)
+    log = run.folder / f"frames{suffix}"
+    with can.LogReader(str(log)) as reader:
+        assert sum(1 for _ in reader) == run.counters["log_written"]
+    result, _, _ = identify_path(log, cfg.campaign)
     assert result.model.a == run.ident.model.a
+
+
+def test_an_mf4_log_reads_back_with_asammdf(tmp_path: Path) -> None:
+    """Not only python-can: asammdf, the MDF library itself, sees the bus frames (the ASAM
+    bus-logging layout CANalyzer and CANape open)."""
+    from asammdf import MDF
+
+    cfg = bench(linear_plant(tmp_path, (1.0, 0.3, 0.02)), line_speeds_m_min=(30.0,),
+                frames_suffix=".mf4")  # fmt: skip
+    run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
+    mdf = MDF(str(run.folder / "frames.mf4"))
+    ids = mdf.get("CAN_DataFrame.ID", raw=True).samples
+    assert len(ids) > 0.9 * run.counters["log_written"]
+    assert {0x080, 0x181, 0x201} <= {int(i) & 0x1FFFFFFF for i in ids}  # SYNC, feedback, command
 
 
 def test_profile_beyond_the_limits_sends_nothing(tmp_path: Path, capsys) -> None:
@@ -348,3 +366,29 @@ def test_the_record_file_gives_the_runs_model(default_campaign, capsys) -> None:
     assert doc["order"] == 2 and doc["intersample"] == "zoh" and doc["baseline"] == "fit"
     np.testing.assert_allclose(doc["a"], run.ident.model.a, rtol=1e-6)
     assert doc["t_eq_s"] == pytest.approx(run.ident.t_eq_s, rel=1e-6)
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".trc"])
+def test_a_bad_line_in_a_text_log_is_skipped_and_counted(
+    suffix: str, tmp_path: Path, capsys
+) -> None:
+    """The same rule for every text format: a line that does not parse is skipped and
+    counted (a warning), the rest identified; a clean log counts none."""
+    from rig.app.offline import LogSource
+
+    cfg = bench(linear_plant(tmp_path, (1.0, 0.3, 0.02)), line_speeds_m_min=(30.0,),
+                frames_suffix=suffix)  # fmt: skip
+    run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
+    log = run.folder / f"frames{suffix}"
+    clean = LogSource(log)
+    frames = sum(1 for _ in clean.frames())
+    clean.close()
+    assert clean.bad_lines == 0 and frames == run.counters["log_written"]
+    lines = log.read_text().splitlines()
+    k = next(i for i in range(len(lines) // 2, len(lines)) if "181" in lines[i])  # feedback
+    lines[k] = lines[k][: len(lines[k]) // 2] + " garbage ZZ"
+    log.write_text("\n".join(lines) + "\n")
+    assert main(["identify", str(log), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert "1 line(s) that are not CAN frames skipped" in err
+    assert json.loads(out)["order"] == run.ident.model.order

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import importlib.util
 import json
 import os
+import re
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -14,6 +18,9 @@ import pytest
 from conftest import control_response, ramp
 
 from rig.cli import main
+from rig.errors import RigError
+
+DEFAULT_PLANT = Path(__file__).parents[1] / "configs" / "plant" / "flying_saw.toml"
 
 EXAMPLE = Path(__file__).parents[1] / "examples" / "paper_table1.csv"
 TABLE1_ARGS = ["--ramp-time", "0.35", "--input-final", "1.5", "--tail-tolerance", "0.05"]
@@ -37,7 +44,7 @@ def test_table_output_for_the_bundled_example(capsys: pytest.CaptureFixture[str]
     out = capsys.readouterr().out
     assert "W(s) = 1 / (" in out
     assert "ladder" in out
-    assert "\n* 2 " in out  # the chosen order is marked in the ladder
+    assert re.search(r"\n\*\s+2\s", out)  # the chosen order is marked in the ladder
 
 
 def test_json_output(tuy_csv: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -150,9 +157,7 @@ def test_python_m_plant_sim_is_the_same_command() -> None:
         timeout=60,
     )
     assert done.returncode == 2
-    assert done.stderr.strip() == (
-        "error: options: faults.drop_probability: -1.0 is outside the allowed range [0, 1]"
-    )
+    assert done.stderr.strip() == "error: --drop -1.0: outside the allowed range [0, 1]"
 
 
 def test_an_unexpected_exception_is_still_one_line(monkeypatch, capsys) -> None:
@@ -306,3 +311,153 @@ def test_a_signal_swallowed_during_start_up_still_stops_the_campaign(tmp_path: P
             signal.raise_signal(signal.SIGTERM)
         result = run_campaign(bench(line_speeds_m_min=(30.0,)), tmp_path, progress=None)
     assert result.stopped_by == signal.SIGTERM and not result.runs
+
+
+def test_mf4_without_asammdf_is_refused_before_anything(tmp_path: Path, capsys) -> None:
+    from unittest import mock
+
+    config = tmp_path / "bench.toml"
+    config.write_text('[bus]\ninterface = "virtual"\n[campaign]\nframes_suffix = ".mf4"\n')
+    real = importlib.util.find_spec
+    gone = lambda name, *a: None if name == "asammdf" else real(name, *a)  # noqa: E731
+    with mock.patch("importlib.util.find_spec", gone):
+        assert main(["campaign", str(config), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "needs asammdf" in err and "ramprig[mf4]" in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+# -- the CLI as the can-utils / python-can user expects it ---------------------------------
+
+RIG = [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())"]
+
+
+def _rig(*args: str, env: dict | None = None, cwd: Path | None = None):
+    import subprocess
+
+    return subprocess.run([*RIG, *args], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **(env or {})}, cwd=cwd)  # fmt: skip
+
+
+def test_version_and_debug_on_either_side(tmp_path: Path, capsys) -> None:
+    from importlib.metadata import version
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"rig {version('ramprig')}"
+    for argv in (["--debug", "identify", "x.json"], ["identify", "x.json", "--debug"]):
+        with pytest.raises(RigError):  # --debug: the exception itself, not one line
+            main(argv)
+
+
+def test_help_imports_nothing_heavy_and_has_no_markup() -> None:
+    import subprocess
+
+    probe = (
+        "import sys; from rig.cli import build_parser; build_parser(); "
+        "print(sorted(m for m in ('numpy', 'scipy', 'control', 'rerun', 'matplotlib', "
+        "'cantools') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout  # fmt: skip
+    assert out.strip() == "[]"
+    from rig.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, command in sub.choices.items():
+        text = command.format_help()
+        assert "``" not in text and ":func:" not in text, name
+        for action in command._actions:
+            assert action.help, f"rig {name} {action.option_strings or action.dest}: no help"
+
+
+def test_a_virtual_bus_from_the_environment_starts_the_drive(tmp_path: Path) -> None:
+    config = tmp_path / "bench.toml"
+    config.write_text(
+        f'[plant]\npath = "{DEFAULT_PLANT}"\n[campaign]\nline_speeds_m_min = [30.0]\n'
+    )
+    done = _rig("campaign", str(config), "--out", str(tmp_path / "out"), "--quiet",
+                env={"CAN_INTERFACE": "virtual", "CAN_CHANNEL": "from_env"})  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    flags = _rig("run", str(config), "--line-speed", "30", "-i", "virtual", "-c", "flag",
+                 "--node-id", "3", "--out", str(tmp_path / "out2"), "--quiet")  # fmt: skip
+    assert flags.returncode == 0, flags.stderr
+    (result,) = (tmp_path / "out2").glob("*/01_30mpm/result.json")
+    doc = json.loads(result.read_text())
+    assert doc["config"]["bus"]["channel"] == "flag" and doc["config"]["campaign"]["node_id"] == 3
+
+
+@pytest.mark.parametrize(
+    ("argv", "said"),
+    [
+        (["sim", "-i", "kvaser"], "interface kvaser needs a channel: pass -c/--channel"),
+        (["sim", "-i", "virtual", "--drop", "1.5"], "--drop 1.5: outside the allowed range"),
+        (["run", "--line-speed", "30", "--node-id", "300"], "--node-id 300: a CANopen node id"),
+        (["run", "--line-speed", "30", "--out", ""], "argument --out: empty"),
+        (["identify", "result.json"], "reads a CSV record (.csv, .txt), a run folder or a CAN"),
+    ],
+)
+def test_errors_name_what_the_user_typed(argv, said, tmp_path: Path, capsys) -> None:
+    (tmp_path / "result.json").write_text("{}")
+    with contextlib.chdir(tmp_path):
+        assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert said in err and err.count("\n") == 1, err
+
+
+def test_config_and_os_errors_read_as_sentences(tmp_path: Path, capsys) -> None:
+    utf = tmp_path / "latin1.toml"
+    utf.write_bytes(b'[bus]\ninterface = "virtual"\n# caf\xe9\n')
+    assert main(["campaign", str(utf), "--out", str(tmp_path)]) == 2
+    assert (
+        capsys.readouterr().err
+        == f"error: {utf}: not valid TOML: not UTF-8 text (byte 0xe9 at offset 33)\n"
+    )
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert main(["run", "--line-speed", "30", "--out", str(afile)]) == 2
+    assert f"{afile}: exists and is not a folder" in capsys.readouterr().err
+    options = tmp_path / "options.toml"
+    options.write_text(f'[bus]\ninterface = "virtual"\n[bus.options]\nreceive_own_mesages = true\n'
+                       f'[plant]\npath = "{DEFAULT_PLANT}"\n')  # fmt: skip
+    assert main(["run", str(options), "--line-speed", "30", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "bus.options.receive_own_mesages: not an option of python-can's virtual bus" in err
+    assert "receive_own_messages" in err and not (tmp_path / "o").exists()
+
+
+def _pty_run(*args: str, env: dict | None = None) -> str:
+    """The CLI on a pseudo-terminal, as a person sees it."""
+    import pty
+    import subprocess
+
+    leader, follower = pty.openpty()
+    proc = subprocess.Popen([*RIG, *args], stdout=follower, stderr=follower, close_fds=True,
+                            env={**os.environ, "COLUMNS": "120", **(env or {})})  # fmt: skip
+    os.close(follower)
+    chunks = []
+    while True:
+        try:
+            data = os.read(leader, 65536)
+        except OSError:
+            break
+        if not data:
+            break
+        chunks.append(data)
+    proc.wait(timeout=300)
+    os.close(leader)
+    return b"".join(chunks).decode(errors="replace")
+
+
+def test_colour_on_a_terminal_only_and_never_with_no_color(tmp_path: Path) -> None:
+    argv = ("run", "--line-speed", "30", "--out", str(tmp_path))
+    tty = _pty_run(*argv)
+    assert "\x1b[32m" in tty or "\x1b[1;32m" in tty  # "ok" in green
+    assert "campaign" in tty and "━" in tty  # the progress bars
+    plain = _pty_run(*argv, env={"NO_COLOR": "1"})
+    assert not re.search(r"\x1b\[[0-9;]*3[0-7]m", plain)  # bold is fine, no colour
+    piped = _rig(*argv)
+    assert "\x1b" not in piped.stdout + piped.stderr
+    rows = [line for line in piped.stdout.splitlines() if line.strip().startswith("30 ")]
+    # Aligned columns: every field of the row stands apart from its neighbours.
+    assert len(re.split(r"\s{2,}", rows[0].strip())) == 11, rows

@@ -7,6 +7,7 @@ their limits are errors that name the key (``ramprig_configs.tomlconfig`` does t
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -142,6 +143,11 @@ class CampaignConfig:
             raise ConfigError(
                 f"campaign.frames_suffix: {self.frames_suffix!r} is not one of "
                 + ", ".join(LOG_SUFFIXES)
+            )
+        if self.frames_suffix == ".mf4" and importlib.util.find_spec("asammdf") is None:
+            raise ConfigError(
+                'campaign.frames_suffix = ".mf4" needs asammdf (python-can writes MF4 with '
+                "it): pip install 'ramprig[mf4]'"
             )
         if self.min_record_s > self.max_record_s:
             raise ConfigError("campaign.min_record_s: larger than max_record_s")

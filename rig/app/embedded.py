@@ -69,7 +69,7 @@ def open_buses(
     link = link if link is not None else DriveLink.load(bench)
     kwargs = bench.bus.bus_kwargs()
     try:
-        bus = open_bus(kwargs)
+        bus = open_bus(kwargs, bench.bus.options)
     except BusOpenError as exc:
         raise BusError(str(exc)) from None
     drive_bus = None

@@ -12,12 +12,15 @@ ends in damage (a writer killed mid-frame) is read up to the damage, with a warn
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import can
+from can.io.canutils import CanutilsLogReader
 
 from ident import IdentResult
 from ramprig_configs.contract import Contract
@@ -45,6 +48,80 @@ class OfflineRecord:
     feedback: int
     damaged: str | None = None
     """Why reading stopped early, when the log ends in damage (a killed writer)."""
+    bad_lines: int = 0
+    """Lines of a text log that do not parse: skipped (and said)."""
+
+
+class LogSource:
+    """A CAN log's frames by python-can's readers, with one rule for bad lines in every
+    text format (.log, .asc, .trc): skipped and counted, never the whole file lost. A
+    candump .log is parsed line by line (python-can's parser stops at the first bad one);
+    the .asc and .trc readers skip what they cannot parse themselves, and their frame lines
+    (timestamped lines of .asc, the non-comment lines of .trc) that gave no frame are
+    counted here. Binary logs (.blf, .mf4) end at damage."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.bad_lines = 0
+        self._reader: Any = None
+
+    def frames(self) -> Iterator[can.Message]:
+        suffix = self.path.suffix.lower()
+        if suffix == ".log":
+            return self._canutils()
+        try:
+            self._reader = can.LogReader(str(self.path))
+        except Exception as exc:
+            raise LogFileError(f"{self.path}: cannot read as a CAN log: {one_line(exc)}") from None
+        if suffix in (".asc", ".trc"):
+            return self._counted(iter(self._reader), suffix)
+        return iter(self._reader)
+
+    def _canutils(self) -> Iterator[can.Message]:
+        for line in self._lines():
+            if not line.strip():
+                continue
+            try:
+                yield from CanutilsLogReader(io.StringIO(line))
+            except (ValueError, IndexError):
+                self.bad_lines += 1
+
+    def _counted(self, frames: Iterator[can.Message], suffix: str) -> Iterator[can.Message]:
+        read = 0
+        for frame in frames:
+            read += 1
+            yield frame
+        candidates = sum(1 for line in self._lines() if _frame_line(line, suffix))
+        self.bad_lines = max(candidates - read, 0)
+
+    def _lines(self) -> list[str]:
+        try:
+            return self.path.read_text(encoding="ascii", errors="replace").splitlines()
+        except OSError as exc:
+            raise LogFileError(f"{self.path}: cannot read as a CAN log: {one_line(exc)}") from None
+
+    def close(self) -> None:
+        stop = getattr(self._reader, "stop", None)
+        if stop is not None:
+            stop()
+
+
+_ASC_EVENTS = ("Start of measurement", "TriggerBlock", "Status:", "Statistic:")
+
+
+def _frame_line(line: str, suffix: str) -> bool:
+    """A line of a text log that ought to hold one frame."""
+    text = line.strip()
+    if not text:
+        return False
+    if suffix == ".trc":
+        return not text.startswith(";")
+    first = text.split(maxsplit=1)[0]
+    try:
+        float(first)
+    except ValueError:
+        return False
+    return not any(event in text for event in _ASC_EVENTS)
 
 
 def find_log(folder: Path) -> Path:
@@ -118,15 +195,12 @@ def read_frames(
         raise LogFileError(f"{path}: no such file")
     recorder = Recorder(codec, cycle_s, timestamped)
     damaged = None
+    source = LogSource(path)
     # python-can's parsers meet damaged files with assorted exception types (struct.error,
     # BLFParseError, ValueError, ...): at the start it means "not readable", later "ends
-    # damaged" (what came before stands).
+    # damaged" (what came before stands). Text logs skip and count a bad line instead.
     try:
-        reader = can.LogReader(str(path))
-    except Exception as exc:
-        raise LogFileError(f"{path}: cannot read as a CAN log: {one_line(exc)}") from None
-    try:
-        frames = iter(reader)
+        frames = source.frames()
         while True:
             try:
                 frame = next(frames)
@@ -140,9 +214,7 @@ def read_frames(
             else:
                 recorder.received(frame)
     finally:
-        stop = getattr(reader, "stop", None)
-        if stop is not None:
-            stop()
+        source.close()
     book = recorder.book
     record = recorder.record()
     if not len(record):
@@ -152,7 +224,8 @@ def read_frames(
             f"commands, {len(book.feedback) + len(book.stream)} feedback frames)"
         )
     feedback = len(book.feedback) + len(book.stream)
-    return OfflineRecord(path, record, len(book.commands), feedback, damaged), recorder
+    rec = OfflineRecord(path, record, len(book.commands), feedback, damaged, source.bad_lines)
+    return rec, recorder
 
 
 def identify_path(

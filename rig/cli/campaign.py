@@ -32,11 +32,21 @@ def _line_speed(text: str) -> float:
     return value
 
 
+def _out_folder(text: str) -> Path:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty: give the folder for the campaigns")
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: exists and is not a folder")
+    return path
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "config", nargs="?", type=Path, help="bench config TOML (default: configs/bench.toml)"
     )
-    p.add_argument("--out", type=Path, default=Path("logs"), help="output folder (default logs/)")
+    p.add_argument("--out", type=_out_folder, default=Path("logs"),
+                   help="output folder (default logs/)")  # fmt: skip
     p.add_argument("--plant", type=Path, help="plant TOML instead of the config's [plant]")
     p.add_argument("--name", help="campaign folder name (default: the start time)")
     p.add_argument("--spawn", action="store_true", help="stream to a live Rerun viewer")

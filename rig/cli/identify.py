@@ -187,6 +187,11 @@ def _run_frames(args: argparse.Namespace) -> int:
         drive=bench.drive, eds=args.eds, folder=bench.source.parent,
     )  # fmt: skip
     source = f"{rec.source} ({rec.commands} commands, {rec.feedback} feedback frames)"
+    if rec.bad_lines:
+        print(
+            f"warning: {rec.source}: {rec.bad_lines} line(s) that are not CAN frames skipped",
+            file=sys.stderr,
+        )
     if rec.damaged:
         print(
             f"warning: {rec.source} ends damaged ({rec.damaged}); identified from what came before",

@@ -11,7 +11,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sim",
         help="run the simulated drive on a CAN bus until Ctrl-C",
-        description=drive_cli.__doc__.splitlines()[0] if drive_cli.__doc__ else None,
+        description=(
+            "The simulated drive (plant_sim) on any python-can bus, until Ctrl-C or "
+            "--duration: ramprig's DBC, or a CANopen device from an EDS; the same command "
+            "as python -m plant_sim."
+        ),
     )
     drive_cli.add_arguments(p)
     p.set_defaults(func=drive_cli.run)

@@ -315,6 +315,9 @@ def _cycle_record(book: Book, start: int, end: int, cycle_s: float) -> RunRecord
     if cycles.size == 0:
         return RunRecord.empty()
     sent = np.array([book.commands.get(int(c), np.nan) for c in cycles])
+    held = np.isfinite(sent)
+    if held.sum() >= 2 and not held.all():  # a command missing from a damaged log
+        sent = np.interp(cycles, cycles[held], sent[held])
     # The command held over the cycle after each sample; the record ends with its last
     # cycle, so the last sample keeps that cycle's command (the ramp-down is not in it).
     u = np.concatenate((sent[1:], sent[-1:]))

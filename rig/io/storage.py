@@ -161,8 +161,26 @@ def new_campaign_dir(out: Path, name: str | None = None) -> Path:
             except FileExistsError:
                 continue
     except OSError as exc:
-        raise StorageError(f"cannot make a campaign folder in {out}: {one_line(exc)}") from exc
+        raise StorageError(f"cannot make a campaign folder in {out}: {os_sentence(exc)}") from exc
     raise StorageError(f"{out}: too many campaigns named {base}")
+
+
+_OS_SENTENCES = {
+    errno.EEXIST: "it exists and is not a folder",
+    errno.ENOTDIR: "a part of the path is a file, not a folder",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "permission denied",
+    errno.ENOSPC: "the disk is full",
+    errno.EROFS: "the file system is read-only",
+    errno.ENOENT: "no such file or folder",
+    errno.ENAMETOOLONG: "the name is too long",
+}
+
+
+def os_sentence(exc: OSError) -> str:
+    """An OS error as the words a person reads, not ``[Errno 17] File exists: '...'``."""
+    said = _OS_SENTENCES.get(exc.errno or 0)
+    return said if said is not None else (exc.strerror or one_line(exc)).lower()
 
 
 def safe_name(text: str) -> str:
