@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import control
 import numpy as np
 from scipy.linalg import expm, schur
 from scipy.signal import lfilter
+
+if TYPE_CHECKING:
+    import control
 
 from ident.errors import ModelError
 
@@ -84,6 +86,8 @@ class AllPoleModel:
         return np.inf if rate == 0 else 1.0 / rate
 
     def to_control(self) -> control.TransferFunction:
+        import control  # python-control pulls in matplotlib: only for who asks for it
+
         return control.tf([1.0], list(self.a[::-1]))
 
     def simulate(

@@ -28,14 +28,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 from scipy import optimize
 
 from plant_sim.config import HydraulicConfig, Integration
 from plant_sim.plant import Plant
 from ramprig_configs.tomlconfig import ConfigError
+
+if TYPE_CHECKING:
+    import control  # python-control (and matplotlib under it): for linearize only
 
 _STATES = ("spool", "spool_rate", "swash", "position_m", "velocity_m_s", "p1_pa", "p2_pa")
 _JACOBIAN_STATES = (0, 1, 2, 4, 5, 6)
@@ -258,6 +261,8 @@ class HydraulicPlant(Plant):
         """Jacobian of the equations about the steady state, the piston's position frozen
         (it only moves the chamber volumes, slowly). Coulomb friction enters only by its
         Stribeck slope away from rest; at rest its smoothed sign is no small-signal effect."""
+        import control
+
         s_eq, u_eq = self._steady_state(velocity_m_s)
         saved = self._k
         k = list(saved)
@@ -356,6 +361,8 @@ def _stable_step(modes: np.ndarray) -> float:
 def _drop_roundoff(tf: control.TransferFunction) -> control.TransferFunction:
     """Zero the numerator terms that are round-off of ss2tf: negligible against the largest
     term at the fastest pole's frequency."""
+    import control
+
     num = np.array(tf.num[0][0], dtype=float)
     den = np.array(tf.den[0][0], dtype=float)
     w = max(float(np.max(np.abs(np.roots(den)))), 1.0)

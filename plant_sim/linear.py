@@ -7,12 +7,16 @@ against the paper's Table 2 then measures the rig and ``ident``, not an integrat
 
 from __future__ import annotations
 
-import control
+from typing import TYPE_CHECKING
+
 import numpy as np
 from scipy.linalg import expm
 
 from plant_sim.config import LinearConfig
 from plant_sim.plant import Plant
+
+if TYPE_CHECKING:
+    import control  # python-control (and matplotlib under it): for linearize only
 
 
 class LinearPlant(Plant):
@@ -67,4 +71,6 @@ class LinearPlant(Plant):
         self._tacho.record(self.time_s, self.velocity_m_s)
 
     def linearize(self, velocity_m_s: float = 0.0) -> control.TransferFunction:
+        import control
+
         return control.tf([1.0], list(self.config.a[::-1]))

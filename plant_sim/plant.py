@@ -9,14 +9,16 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import control
 import numpy as np
 
 from plant_sim.config import HydraulicConfig, LinearConfig, PlantConfig, Sensor, load_config
 from plant_sim.sensor import Tacho
 from ramprig_configs.tomlconfig import ConfigError
+
+if TYPE_CHECKING:
+    import control  # python-control (and matplotlib under it): for linearize only
 
 
 @dataclass

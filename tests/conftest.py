@@ -7,7 +7,6 @@ import dataclasses
 import itertools
 from pathlib import Path
 
-import control
 import numpy as np
 import pytest
 
@@ -21,6 +20,8 @@ _channels = itertools.count()
 
 def control_response(a: tuple[float, ...], t_s: np.ndarray, u: np.ndarray) -> np.ndarray:
     """y for W(s) = 1 / sum a_i s^i driven by u, from rest, by python-control."""
+    import control  # here, not at the top: the socketcan tests in a VM need none of it
+
     sys = control.tf([1.0], list(a[::-1]))
     return np.asarray(control.forced_response(sys, T=t_s, U=u).outputs)
 

@@ -233,3 +233,26 @@ def test_the_web_viewer_is_bound_to_loopback() -> None:
     cmd, url = web_viewer_command(Path("c.rrd"), 9876, 9090)
     assert cmd[cmd.index("--bind") + 1] == "127.0.0.1" and "--web-viewer" in cmd
     assert url.startswith("http://127.0.0.1:9090/") and "127.0.0.1%3A9876" in url
+
+
+def test_report_false_skips_the_plots_and_rig_report_makes_them_later(tmp_path: Path) -> None:
+    """Unattended re-identification: no report.html and no schedule plot (matplotlib is not
+    even imported), the rest as always; ``rig report`` draws it from the folder later."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys, dataclasses; from pathlib import Path; sys.path.insert(0, 'tests'); "
+        "from conftest import bench; from rig.app.campaign import run_campaign; "
+        f"r = run_campaign(bench(line_speeds_m_min=(30.0,), report=False), Path({str(tmp_path)!r}),"
+        " name='c', progress=None); "
+        "print('matplotlib' in sys.modules, r.runs[0].outcome.status)"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          cwd=Path(__file__).parents[1], timeout=300, check=True)  # fmt: skip
+    assert done.stdout.split() == ["False", "ok"]
+    folder = tmp_path / "c"
+    assert (folder / "summary.json").exists() and (folder / "campaign.rrd").exists()
+    assert not (folder / "report.html").exists()
+    assert main(["report", str(folder)]) == 0
+    assert (folder / "report.html").exists()

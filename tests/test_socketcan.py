@@ -38,7 +38,7 @@ DEFAULT_PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
 # real drive's SYNC timeout. Both sides get time to spare; nothing else changes.
 PLANT = Path(os.environ.get("TMPDIR", "/tmp")) / "ramprig_socketcan_plant.toml"
 PLANT.write_text(DEFAULT_PLANT.read_text() + "\n[node]\nsync_timeout_s = 10.0\n")
-SLOW = {"feedback_timeout_s": 2.0}
+SLOW = {"feedback_timeout_s": 2.0, "report": False}  # no plots: minutes under emulation
 TRAVEL = {"travel_m": 4.7}  # the default drive's stroke ahead of its start position
 CHANNEL = "vcan0"
 HOW = "run them with .ci/vm-tests, or create vcan0 (see this file's docstring)"
@@ -119,14 +119,48 @@ def virtual_bench(**campaign) -> BenchConfig:
     )
 
 
+REFERENCE = os.environ.get("RAMPRIG_VM_REFERENCE")
+"""The virtual-bus campaigns the VM's are compared with, run on the host beforehand by
+``.ci/vm-tests`` (``write_references``): the same deterministic lockstep runs, minutes
+faster than under emulation. Without the file they run here."""
+
+
+def _reference_benches() -> dict[str, BenchConfig]:
+    return {
+        "dbc": virtual_bench(line_speeds_m_min=(30.0, 90.0)),
+        "canopen": dataclasses.replace(virtual_bench(line_speeds_m_min=(30.0,)), drive=CANOPEN),
+    }
+
+
+def _models(bench: BenchConfig, out: Path) -> list[dict]:
+    runs = run_campaign(bench, out, progress=None).runs
+    return [{"status": r.outcome.status, "a": list(r.ident.model.a) if r.ident else None,
+             "delay_s": r.ident.delay_s if r.ident else None} for r in runs]  # fmt: skip
+
+
+def write_references(path: str) -> None:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        refs = {name: _models(b, Path(tmp) / name) for name, b in _reference_benches().items()}
+    Path(path).write_text(json.dumps(refs))
+
+
+def reference(name: str, out: Path) -> list[dict]:
+    if REFERENCE and Path(REFERENCE).is_file():
+        return json.loads(Path(REFERENCE).read_text())[name]
+    return _models(_reference_benches()[name], out)
+
+
+def _same_models(over_vcan: list[dict], ref: list[dict]) -> None:
+    for a, b in zip(over_vcan, ref, strict=True):
+        assert a["status"] == b["status"] == "ok", (a, b)
+        assert a["a"] == b["a"] and a["delay_s"] == b["delay_s"]
+
+
 def test_lockstep_campaign_matches_the_virtual_bus(plant: PlantProcess, tmp_path: Path) -> None:
-    speeds = (30.0, 90.0)
-    over_vcan = run_campaign(socketcan_bench(line_speeds_m_min=speeds), tmp_path, progress=None)
-    reference = run_campaign(virtual_bench(line_speeds_m_min=speeds), tmp_path, progress=None)
-    for a, b in zip(over_vcan.runs, reference.runs, strict=True):
-        assert a.outcome.status == b.outcome.status == "ok", (a.outcome, b.outcome)
-        assert a.ident.model.a == b.ident.model.a
-        assert a.ident.delay_s == b.ident.delay_s
+    over_vcan = _models(socketcan_bench(line_speeds_m_min=(30.0, 90.0)), tmp_path)
+    _same_models(over_vcan, reference("dbc", tmp_path / "reference"))
 
 
 def test_candump_log_gives_the_same_model(plant: PlantProcess, tmp_path: Path) -> None:
@@ -182,7 +216,7 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
     bench_toml.write_text(
         f'[bus]\ninterface = "socketcan"\nchannel = "{CHANNEL}"\n'
         "[campaign]\nline_speeds_m_min = [30.0]\nmin_record_s = 5.0\nfeedback_timeout_s = 0.2\n"
-        "travel_m = 4.7\n"
+        "travel_m = 4.7\nreport = false\n"
     )
     rig = subprocess.Popen(
         _rig("campaign", str(bench_toml), "--out", str(tmp_path), "--name", "c", "--quiet"),
@@ -257,10 +291,11 @@ def test_canopen_campaign_matches_the_virtual_bus_and_candump_reads_it(
     finally:
         dump.send_signal(signal.SIGINT)
         dump.wait(timeout=10)
-    virtual = dataclasses.replace(virtual_bench(line_speeds_m_min=(30.0,)), drive=CANOPEN)
-    reference = run_campaign(virtual, tmp_path / "virtual", progress=None).runs[0]
-    assert over_vcan.outcome.status == reference.outcome.status == "ok"
-    assert over_vcan.ident.model.a == reference.ident.model.a
+    _same_models(
+        [{"status": over_vcan.outcome.status, "a": list(over_vcan.ident.model.a),
+          "delay_s": over_vcan.ident.delay_s}],
+        reference("canopen", tmp_path / "reference"),
+    )  # fmt: skip
     doc = json.loads((over_vcan.folder / "result.json").read_text())
     assert doc["device"]["objects"]["0x1018.1"]["value"] == 0x0A17
     (log,) = tmp_path.glob("candump-*.log")

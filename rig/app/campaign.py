@@ -278,15 +278,17 @@ def _write_campaign_files(
         if not result.runs and resuming:
             return
         writes = [lambda: write_summary(result.folder, result.rows), recording.save]
+        plots = bench.campaign.report
         if comp is not None:
             writes.insert(1, lambda: write_compensation(result.folder, comp))
-            _show_schedule(recording, result, comp, bench)
+            if plots:
+                _show_schedule(recording, result, comp, bench)
         for write in writes:
             try:
                 write()
             except StorageError as exc:
                 result.problems.append(str(exc))
-        if comp is not None:
+        if comp is not None and plots:
             _write_report(result, comp, bench)
     finally:
         recording.close()

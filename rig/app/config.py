@@ -119,6 +119,10 @@ class CampaignConfig:
     is the same)."""
     auto_ramp_factor: float = bounded(1.6, min=1.05, max=10.0)
     auto_ramp_tries: int = bounded(4, min=1, max=20)
+    report: bool = True
+    """Write report.html and the schedule's plot into campaign.rrd (matplotlib, about half
+    a short campaign's time); off for unattended re-identification where seconds count
+    (``rig report <folder>`` makes it later)."""
     listen_s: float = bounded(0.2, min=0.0, max=10.0)
     """Before the first command: listen this long and refuse to start if another master
     (SYNC, NMT or this node's commands) is on the bus."""
