@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import can
+import cantools
 import pytest
 
 from ramprig_configs.device import DriveConfig
@@ -224,13 +225,24 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
         stderr=subprocess.DEVNULL,
     )
     frames = tmp_path / "c" / "01_30mpm" / "frames.blf"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and (not frames.exists() or frames.stat().st_size < 8000):
-        time.sleep(0.2)
+    # Killed while the carriage moves: as soon as the bus carries an enabled set-point of at
+    # least 0.1 m/s (decoded with cantools from the DBC, as any observer would).
+    command = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc")).get_message_by_name(
+        "RigCommand"
+    )
+    deadline = time.monotonic() + 300
+    with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
+        while time.monotonic() < deadline:
+            frame = bus.recv(timeout=1.0)
+            if frame is None or frame.arbitration_id != command.frame_id or len(frame.data) != 8:
+                continue
+            s = command.decode(bytes(frame.data))
+            if s["Enable"] and s["VelocitySetpoint"] >= 0.1:
+                break
     plant.kill()
     assert rig.wait(timeout=300) == 1  # the run was aborted
     doc = json.loads((tmp_path / "c" / "01_30mpm" / "result.json").read_text())
-    assert doc["status"] == "aborted" and doc["reason"].startswith("watchdog")
+    assert doc["status"] == "aborted" and doc["reason"].startswith("watchdog"), doc["reason"]
     with can.LogReader(str(frames)) as reader:
         assert sum(1 for _ in reader) == doc["frames"]["log_written"]
 
