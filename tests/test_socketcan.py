@@ -26,12 +26,14 @@ from pathlib import Path
 
 import can
 import cantools
+import numpy as np
 import pytest
 
 from ramprig_configs.device import DriveConfig
 from rig.app.campaign import run_campaign
 from rig.app.config import BenchConfig, BusConfig, CampaignConfig, PlantRef
 from rig.app.offline import identify_path
+from rig.app.run import RunResult
 
 ROOT = Path(__file__).parent.parent
 DEFAULT_PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
@@ -123,7 +125,10 @@ def virtual_bench(**campaign) -> BenchConfig:
 REFERENCE = os.environ.get("RAMPRIG_VM_REFERENCE")
 """The virtual-bus campaigns the VM's are compared with, run on the host beforehand by
 ``.ci/vm-tests`` (``write_references``): the same deterministic lockstep runs, minutes
-faster than under emulation. Without the file they run here."""
+faster than under emulation. Without the file they run here. Another CPU (the emulated one)
+rounds the physics and the fits in its own last bits, so the comparison is of what crossed
+the bus (the same commands, velocities within one step of the frame's 1 um/s) and of the
+models to 1e-5, not bit for bit."""
 
 
 def _reference_benches() -> dict[str, BenchConfig]:
@@ -134,9 +139,13 @@ def _reference_benches() -> dict[str, BenchConfig]:
 
 
 def _models(bench: BenchConfig, out: Path) -> list[dict]:
-    runs = run_campaign(bench, out, progress=None).runs
-    return [{"status": r.outcome.status, "a": list(r.ident.model.a) if r.ident else None,
-             "delay_s": r.ident.delay_s if r.ident else None} for r in runs]  # fmt: skip
+    return [_run_doc(r) for r in run_campaign(bench, out, progress=None).runs]
+
+
+def _run_doc(r: RunResult) -> dict:
+    return {"status": r.outcome.status, "a": list(r.ident.model.a) if r.ident else None,
+            "delay_s": r.ident.delay_s if r.ident else None,
+            "u": r.record.u.tolist(), "y": r.record.y.tolist()}  # fmt: skip
 
 
 def write_references(path: str) -> None:
@@ -155,8 +164,12 @@ def reference(name: str, out: Path) -> list[dict]:
 
 def _same_models(over_vcan: list[dict], ref: list[dict]) -> None:
     for a, b in zip(over_vcan, ref, strict=True):
-        assert a["status"] == b["status"] == "ok", (a, b)
-        assert a["a"] == b["a"] and a["delay_s"] == b["delay_s"]
+        assert a["status"] == b["status"] == "ok", (a["status"], b["status"])
+        assert a["u"] == b["u"]  # the rig's commands, bit for bit
+        np.testing.assert_allclose(a["y"], b["y"], rtol=0, atol=1.01e-6)
+        assert len(a["a"]) == len(b["a"])  # the same order
+        np.testing.assert_allclose(a["a"], b["a"], rtol=1e-5)
+        assert a["delay_s"] == pytest.approx(b["delay_s"], abs=1e-6)
 
 
 def test_lockstep_campaign_matches_the_virtual_bus(plant: PlantProcess, tmp_path: Path) -> None:
@@ -303,11 +316,7 @@ def test_canopen_campaign_matches_the_virtual_bus_and_candump_reads_it(
     finally:
         dump.send_signal(signal.SIGINT)
         dump.wait(timeout=10)
-    _same_models(
-        [{"status": over_vcan.outcome.status, "a": list(over_vcan.ident.model.a),
-          "delay_s": over_vcan.ident.delay_s}],
-        reference("canopen", tmp_path / "reference"),
-    )  # fmt: skip
+    _same_models([_run_doc(over_vcan)], reference("canopen", tmp_path / "reference"))
     doc = json.loads((over_vcan.folder / "result.json").read_text())
     assert doc["device"]["objects"]["0x1018.1"]["value"] == 0x0A17
     (log,) = tmp_path.glob("candump-*.log")
