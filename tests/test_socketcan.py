@@ -128,7 +128,7 @@ REFERENCE = os.environ.get("RAMPRIG_VM_REFERENCE")
 faster than under emulation. Without the file they run here. Another CPU (the emulated one)
 rounds the physics and the fits in its own last bits, so the comparison is of what crossed
 the bus (the same commands, velocities within one step of the frame's 1 um/s) and of the
-models to 1e-5, not bit for bit."""
+models to 1e-5 of their largest coefficient, not bit for bit."""
 
 
 def _reference_benches() -> dict[str, BenchConfig]:
@@ -168,7 +168,9 @@ def _same_models(over_vcan: list[dict], ref: list[dict]) -> None:
         assert a["u"] == b["u"]  # the rig's commands, bit for bit
         np.testing.assert_allclose(a["y"], b["y"], rtol=0, atol=1.01e-6)
         assert len(a["a"]) == len(b["a"])  # the same order
-        np.testing.assert_allclose(a["a"], b["a"], rtol=1e-5)
+        # The fits' round-off against the largest coefficient (an order-4 fit's a_4 is a
+        # millionth of a_0 and carries the CPU's last bits relatively larger).
+        np.testing.assert_allclose(a["a"], b["a"], rtol=1e-5, atol=1e-7 * max(map(abs, b["a"])))
         assert a["delay_s"] == pytest.approx(b["delay_s"], abs=1e-6)
 
 
