@@ -1,7 +1,10 @@
 """The whole loop's speed: rig driver, CAN frames, drive node and physics, frame log, ident.
 
 Setup: configs/bench.toml (python-can virtual bus, the default flying-saw drive in-process),
-one run at 30 m/min (0.5 m/s, 0.35 s ramp, held until settled), 5 ms cycle; on ramprig's
+one run at 30 m/min (0.5 m/s, 0.35 s ramp, held until settled), 5 ms cycle, the campaign's
+files and Rerun recording written but no report.html (``report = false``: its plots are
+not the loop) and no 0.2 s listen for another master before the first command
+(``listen_s = 0``: wall time, not the loop's); on ramprig's
 DBC (the baseline) and as a CANopen device (configs/drive.eds: the canopen package on both
 sides, its SDO configuration before the run included), side by side.
 
@@ -34,7 +37,11 @@ LINE_SPEED_M_MIN = 30.0
 def one_run(clock: str, out: Path, protocol: str) -> tuple[float, int, list[float], str]:
     bench = load_bench()
     campaign = dataclasses.replace(
-        bench.campaign, line_speeds_m_min=(LINE_SPEED_M_MIN,), clock=clock
+        bench.campaign,
+        line_speeds_m_min=(LINE_SPEED_M_MIN,),
+        clock=clock,
+        report=False,
+        listen_s=0.0,
     )
     bench = dataclasses.replace(bench, campaign=campaign, drive=DriveConfig(protocol=protocol))
     start = time.perf_counter()
