@@ -15,7 +15,6 @@ from collections.abc import Iterator
 import can
 
 from plant_sim import Plant, load_config
-from plant_sim import cli as drive_cli
 from plant_sim.canopen_node import CanopenDriveNode
 from plant_sim.node import DriveNode
 from plant_sim.protocol import Codec
@@ -25,8 +24,7 @@ from rig.app.drivelink import DriveLink
 from rig.errors import RigError
 from rig.io.loop import LocalDrive
 
-__all__ = ["BusError", "drive_cli", "feedback_delay", "open_buses", "travel_budget_m"]
-"""``drive_cli``: the simulated drive's own command line, which ``rig sim`` is."""
+__all__ = ["BusError", "feedback_delay", "open_buses", "travel_budget_m"]
 
 
 class BusError(RigError):

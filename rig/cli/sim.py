@@ -1,4 +1,7 @@
-"""``rig sim``: the simulated drive on a CAN bus, the same as ``python -m plant_sim``."""
+"""``rig sim``: the simulated drive on a CAN bus, the same as ``python -m plant_sim``.
+
+With ``rig.app.embedded`` the only part of ``rig`` that imports ``plant_sim``: this is its
+command line under rig's name (light to import; the drive loads when it runs)."""
 
 from __future__ import annotations
 
