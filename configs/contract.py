@@ -147,6 +147,18 @@ class Contract:
                     raise ContractError(
                         f"{source}: message {name} ({role}) has no signal {actual!r}"
                     )
+        # What every frame asks for, read from the DBC once: its attributes, and the values
+        # a message's signals that ramprig does not set are sent with.
+        self._data_ids = {r: self._attribute(m, "E2EDataId") for r, m in self._messages.items()}
+        self._scoped = {r: self._attribute(m, "NodeScoped") for r, m in self._messages.items()}
+        self._protected = {
+            r: bool(self._data_ids[r]) and {"CRC", "AliveCounter"} <= set(self._signals[r])
+            for r in self._messages
+        }
+        self._initial = {
+            r: {sig.name: sig.initial if sig.initial is not None else 0 for sig in m.signals}
+            for r, m in self._messages.items()
+        }
 
     @classmethod
     def load(
@@ -178,7 +190,7 @@ class Contract:
 
     def protected(self, role: str) -> bool:
         """E2E profile 2: an ``E2EDataId`` and both a CRC and an alive counter."""
-        return bool(self.data_id(role)) and self.has(role, "CRC") and self.has(role, "AliveCounter")
+        return self._protected[role]
 
     def encode(self, role: str, values: Mapping[str, Any], strict: bool = True) -> bytes:
         """A payload from values by ramprig's signal names; what the message lacks is left
@@ -187,9 +199,8 @@ class Contract:
         if not msg.signals:
             return b""
         names = self._signals[role]
-        data = {names[k]: v for k, v in values.items() if k in names}
-        for sig in msg.signals:
-            data.setdefault(sig.name, sig.initial if sig.initial is not None else 0)
+        data = dict(self._initial[role])
+        data.update({names[k]: v for k, v in values.items() if k in names})
         return bytes(msg.encode(data, strict=strict))
 
     def decode(self, role: str, data: bytes, scaling: bool = True) -> dict[str, Any]:
@@ -205,12 +216,11 @@ class Contract:
         return self._messages[role]
 
     def frame_id(self, role: str, node_id: int) -> int:
-        msg = self._messages[role]
-        return msg.frame_id + (node_id - 1 if self._attribute(msg, "NodeScoped") else 0)
+        return self._messages[role].frame_id + (node_id - 1 if self._scoped[role] else 0)
 
     def data_id(self, role: str) -> int:
         """The E2E profile 2 data id, 0 for an unprotected message."""
-        return self._attribute(self._messages[role], "E2EDataId")
+        return self._data_ids[role]
 
     def field(self, role: str, signal: str) -> Field:
         """Signal ``signal`` (ramprig's name) of ``role``'s message as the DBC defines it."""
