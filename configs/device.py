@@ -31,6 +31,9 @@ CONTROL_ACTIVE = 0x0007
 """D|H|M: device mode active, the set-point drives the axis."""
 CONTROL_DISABLE = 0x0009
 """D|R: disabled, and a pending fault reset."""
+NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
+NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
+"""CiA 301 NMT commands, as master and slave send and read them."""
 STATUS_ACTIVE_MASK = 0x0007
 STATUS_READY = 0x0008
 """Set while no fault is pending."""

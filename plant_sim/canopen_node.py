@@ -34,6 +34,11 @@ from plant_sim.node import DriveNode, NmtState
 from plant_sim.plant import Plant
 from ramprig_configs.device import (
     CONTROL_ACTIVE,
+    NMT_PRE_OPERATIONAL,
+    NMT_RESET_COMMUNICATION,
+    NMT_RESET_NODE,
+    NMT_START,
+    NMT_STOP,
     STATUS_READY,
     Device,
     to_counts,
@@ -44,12 +49,10 @@ EMCY_PDO_LENGTH = 0x8210
 ABORT_CANNOT_STORE = 0x08000020
 ERROR_REGISTER_GENERIC = 0x01
 ERROR_REGISTER_COMMUNICATION = 0x10
-_NMT_START, _NMT_STOP, _NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
-_NMT_RESET_NODE, _NMT_RESET_COMMUNICATION = 0x81, 0x82
 _COMMAND_FOR = {
-    NmtState.OPERATIONAL: _NMT_START,
-    NmtState.STOPPED: _NMT_STOP,
-    NmtState.PRE_OPERATIONAL: _NMT_PRE_OPERATIONAL,
+    NmtState.OPERATIONAL: NMT_START,
+    NmtState.STOPPED: NMT_STOP,
+    NmtState.PRE_OPERATIONAL: NMT_PRE_OPERATIONAL,
 }
 
 
@@ -198,19 +201,19 @@ class CanopenDriveNode(DriveNode):
         command, node_id = data[0], data[1]
         if node_id not in (0, self.config.node_id):
             return
-        if command == _NMT_RESET_NODE:
+        if command == NMT_RESET_NODE:
             self._reset_node(self._now_s)
-        elif command == _NMT_RESET_COMMUNICATION:
+        elif command == NMT_RESET_COMMUNICATION:
             self._to_rest()
             self.nmt = NmtState.BOOT_UP
             self._restore_communication()
-        elif command == _NMT_START and self.nmt is not NmtState.BOOT_UP:
+        elif command == NMT_START and self.nmt is not NmtState.BOOT_UP:
             for pdo in (self._rpdo, self._tpdo):  # as the master may have mapped them
                 pdo.read(from_od=False)
             self._set_nmt(NmtState.OPERATIONAL)
-        elif command == _NMT_STOP:
+        elif command == NMT_STOP:
             self._set_nmt(NmtState.STOPPED)
-        elif command == _NMT_PRE_OPERATIONAL:
+        elif command == NMT_PRE_OPERATIONAL:
             self._set_nmt(NmtState.PRE_OPERATIONAL)
 
     def _on_rpdo(self, pdo: PdoMap) -> None:
@@ -252,7 +255,7 @@ class CanopenDriveNode(DriveNode):
         out: list[can.Message] = []
         if self.nmt is NmtState.BOOT_UP:
             self._outbox.clock_s = clock
-            self.local.nmt.send_command(_NMT_RESET_NODE)  # the library's boot-up frame
+            self.local.nmt.send_command(NMT_RESET_NODE)  # the library's boot-up frame
             self._set_nmt(NmtState.PRE_OPERATIONAL)  # and its heartbeat producer
         at = self._faults.config.nmt_stop_at_s
         if at is not None and clock >= at and self.nmt is NmtState.OPERATIONAL:

@@ -163,6 +163,12 @@ def test_campaigns_on_both_protocols_give_the_same_models(campaigns) -> None:
         assert abs(ma.wn_rad_s - mb.wn_rad_s) < both
         assert ma.zeta == pytest.approx(mb.zeta, abs=0.01)
         assert a.ident.t_eq_s == pytest.approx(b.ident.t_eq_s, rel=0.01)
+    # And the drive the CANopen campaign measured is the physical one: at 60 m/min the
+    # design pair of the paper's eq. (41), wn 12.55 rad/s and zeta 0.70, from the plant TOML.
+    fast = campaigns["canopen"].runs[1].ident
+    assert abs(fast.model.wn_rad_s - 12.55) < max(3 * 1.96 * fast.uncertainty.wn_std_rad_s,
+                                                   0.03 * 12.55)  # fmt: skip
+    assert fast.model.zeta == pytest.approx(0.70, abs=0.03)
 
 
 def test_a_differently_mapped_drive_is_no_code_just_its_eds_and_mapping(campaigns) -> None:

@@ -107,7 +107,8 @@ def summary_view(rows: list[dict[str, Any]], design_t_eq_s: float) -> Group:
     for r in rows:
         ramp = "-" if r.get("ramp_time_s") is None else f"{r['ramp_time_s']:.3g}"
         mark = "*" if r.get("rate_limited") else ""
-        status = Text(r["status"] + mark, style=_STATUS_STYLE.get(r["status"], ""))
+        style = "yellow" if mark else _STATUS_STYLE.get(r["status"], "")  # ok, but rate-limited
+        status = Text(r["status"] + mark, style=style)
         if r["order"] is None:
             t.add_row(f"{r['line_speed_m_min']:g}", status, ramp, *["-"] * 8)
             notes.append(f"{r['line_speed_m_min']:g} m/min: {r['reason']}")

@@ -26,6 +26,7 @@ from canopen.pdo import PdoMap
 from ramprig_configs.device import (
     CONTROL_ACTIVE,
     CONTROL_DISABLE,
+    NMT_RESET_NODE,
     STATUS_ACTIVE_MASK,
     STATUS_READY,
     Device,
@@ -34,8 +35,8 @@ from ramprig_configs.device import (
 )
 from rig.core.codec import Emergency, Event, Feedback, Heartbeat, Rejected
 
-NMT_RESET_NODE = 0x81
 NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
+"""CiA 301 NMT states in the heartbeat."""
 
 
 class CanopenCodec:
@@ -103,11 +104,7 @@ class CanopenCodec:
         return can.Message(arbitration_id=self.sync_id, data=b"", is_extended_id=False)
 
     def reset_node(self) -> can.Message:
-        return self.nmt(NMT_RESET_NODE)
-
-    def nmt(self, command: int) -> can.Message:
-        return can.Message(arbitration_id=0, data=bytes([command, self.node_id]),
-                           is_extended_id=False)  # fmt: skip
+        return nmt_frame(NMT_RESET_NODE, self.node_id)
 
     def is_master_frame(self, frame: can.Message) -> bool:
         """SYNC, NMT, our RPDO or an SDO request to our drive: frames only a master sends."""
@@ -179,6 +176,11 @@ class CanopenCodec:
         finally:
             pdo.data = saved
         return 0, setpoint, (control & CONTROL_ACTIVE) == CONTROL_ACTIVE
+
+
+def nmt_frame(command: int, node_id: int) -> can.Message:
+    """NMT ``command`` for ``node_id`` (0: every node)."""
+    return can.Message(arbitration_id=0, data=bytes([command, node_id]), is_extended_id=False)
 
 
 def _map_with(pdos: Any, device: Device, *indices: int) -> PdoMap:

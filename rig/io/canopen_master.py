@@ -26,12 +26,11 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from ramprig_configs.device import Device
-from rig.core.canopen_codec import NMT_BOOT_UP, NMT_RESET_NODE, CanopenCodec
+from ramprig_configs.device import NMT_RESET_NODE, NMT_START, Device
+from rig.core.canopen_codec import NMT_BOOT_UP, CanopenCodec, nmt_frame
 from rig.errors import RigError, one_line
 from rig.io.loop import LocalDrive
 
-NMT_START = 0x01
 Log = Callable[[can.Message], None]
 
 
@@ -127,7 +126,7 @@ def configure(
     remote.nmt.add_heartbeat_callback(booted.append)
     with port.listening():
         if reset:
-            port.send(_nmt(NMT_RESET_NODE, node_id))
+            port.send(nmt_frame(NMT_RESET_NODE, node_id))
             if not port.wait(lambda: NMT_BOOT_UP in booted, boot_timeout_s):
                 raise MasterError(
                     f"node {node_id} sent no boot-up within {boot_timeout_s:g} s of the NMT reset"
@@ -142,12 +141,8 @@ def configure(
             raise MasterError(f"node {node_id}: reading its PDO maps: {_sdo_text(exc)}") from None
         codec = CanopenCodec(device, node_id, remote)
         report["pdo"] = codec.pdo_layout()
-        port.send(_nmt(NMT_START, node_id))
+        port.send(nmt_frame(NMT_START, node_id))
     return codec, report
-
-
-def _nmt(command: int, node_id: int) -> can.Message:
-    return can.Message(arbitration_id=0, data=bytes([command, node_id]), is_extended_id=False)
 
 
 def _read_device(remote: Any, device: Device) -> dict[str, Any]:
