@@ -8,6 +8,7 @@ same simulated drive: the physics are the protocol's business no more than the m
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import struct
 import threading
@@ -16,7 +17,7 @@ from pathlib import Path
 import can
 import canopen
 import pytest
-from conftest import bench
+from conftest import DATA, bench
 
 from plant_sim import Plant
 from plant_sim.canopen_node import CanopenDriveNode
@@ -27,6 +28,10 @@ from rig.app.offline import identify_path
 from rig.cli import main
 
 ROOT = Path(__file__).parent.parent
+_spec = importlib.util.spec_from_file_location("canopen_master", DATA / "canopen_master.py")
+canopen_master = importlib.util.module_from_spec(_spec)  # a script of the tests' own, no ramprig
+_spec.loader.exec_module(canopen_master)
+
 EDS = ROOT / "configs" / "drive.eds"
 ALT_EDS = ROOT / "configs" / "drive_alt.eds"
 PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
@@ -110,38 +115,23 @@ def test_nmt_reset_gives_a_boot_up_and_start_the_pdos() -> None:
 def test_a_master_with_only_the_canopen_package_drives_the_simulated_drive() -> None:
     """The EDS and canopen, nothing of this project on the master's side."""
     channel = "canopen_master_only"
-    node = drive_node()
     stop = threading.Event()
     with can.Bus(interface="virtual", channel=channel) as drive_bus:
-        thread = threading.Thread(target=serve, args=(drive_bus, node), kwargs={"stop": stop})
+        thread = threading.Thread(
+            target=serve, args=(drive_bus, drive_node()), kwargs={"stop": stop}
+        )
         thread.start()
-        network = canopen.Network()
         try:
-            network.connect(interface="virtual", channel=channel)
-            master = network.add_node(1, str(EDS))
-            master.nmt.send_command(0x81)
-            master.nmt.wait_for_bootup(5)
-            assert master.sdo["Manufacturer device name"].raw == "ramprig flying-saw drive"
-            assert master.sdo["Identity object"]["Product code"].raw == 0x408
-            master.tpdo.read()
-            master.rpdo.read()
-            master.nmt.state = "OPERATIONAL"
-            rpdo, tpdo = master.rpdo[1], master.tpdo[1]
-            velocities = []
-            for k in range(120):
-                rpdo["Device control word"].raw = 0x0009 if k < 3 else 0x0007
-                rpdo["Velocity set-point"].raw = 1000  # 0.1 mm/s per count: 0.1 m/s
-                rpdo.transmit()
-                network.sync.transmit()
-                assert tpdo.wait_for_reception(2.0) is not None
-                velocities.append(tpdo["Velocity actual value"].raw * 1e-6)
-            assert tpdo["Device status word"].raw & 0x000F == 0x000F  # active and ready
-            assert 0.08 < velocities[-1] < 0.105  # 0.55 s into a step to 0.1 m/s
-            assert max(abs(v) for v in velocities[:3]) < 0.003
+            out = canopen_master.drive(str(EDS), "virtual", channel)
         finally:
             stop.set()
             thread.join(5)
-            network.disconnect()
+    assert out["name"] == "ramprig flying-saw drive" and out["vendor"] == 0x0A17
+    assert out["product"] == 0x408
+    assert out["status"] & 0x000F == 0x000F  # active and ready
+    velocities = out["velocities"]
+    assert 0.08 < velocities[-1] < 0.105  # 0.55 s into a step to 0.1 m/s
+    assert max(abs(v) for v in velocities[:3]) < 0.003
 
 
 @pytest.fixture(scope="module")

@@ -357,7 +357,8 @@ def test_cansend_nmt_reset_gives_a_boot_up(canopen_plant: PlantProcess) -> None:
 def test_a_canopen_only_master_drives_the_plant_process(canopen_plant: PlantProcess) -> None:
     script = ROOT / "tests" / "data" / "canopen_master.py"
     done = subprocess.run([sys.executable, str(script), str(EDS), "socketcan", CHANNEL],
-                          capture_output=True, text=True, timeout=600, check=True)  # fmt: skip
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
     out = json.loads(done.stdout)
     assert out["name"] == "ramprig flying-saw drive" and out["vendor"] == 0x0A17
     assert out["status"] & 0x000F == 0x000F
