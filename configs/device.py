@@ -60,6 +60,10 @@ class DriveConfig:
     """``[drive]``: the protocol the drive speaks and what describes it."""
 
     protocol: Literal["dbc", "canopen"] = "dbc"
+    name: str | None = None
+    """How the history knows this drive (``rig history --drive``) when it tells no CANopen
+    identity (0x1018) of its own: a DBC drive. Default: the simulated plant's name on the
+    virtual bus, else the bench config's file name."""
     dbc: str | None = None
     """The drive's DBC, relative to the bench config's folder; ramprig's drive.dbc if not
     given. Its names: ``dbc_names``."""

@@ -8,7 +8,9 @@ full disk); the drive was brought to rest first.
 
 from ramprig_configs.errors import ConfigError, one_line
 
-EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_INPUT, EXIT_DRIFT = 0, 1, 2, 3
+"""EXIT_DRIFT: every run went well but the drive has drifted from its baseline
+(``rig.app.drift``): a line's scheduler re-commissions on it."""
 
 
 class RigError(Exception):
@@ -35,6 +37,7 @@ class StorageError(RigError):
 
 __all__ = [
     "EXIT_BAD_INPUT",
+    "EXIT_DRIFT",
     "EXIT_OK",
     "EXIT_RUN_FAILED",
     "ConfigError",

@@ -30,6 +30,8 @@ from rig.app.compensation import Compensation, compensation, write_compensation
 from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.drivelink import Codec, DriveLink
 from rig.app.embedded import BusError, feedback_delay, open_buses, travel_budget_m
+from rig.app.history import HistoryNote, campaign_identity, record_campaign
+from rig.app.history import history_url as _url
 from rig.app.htmlreport import REPORT_FILE, CampaignView, write_report
 from rig.app.report import Progress
 from rig.app.resume import (
@@ -68,6 +70,8 @@ class CampaignResult:
     """Campaign files that could not be written (summary, recording)."""
     compensation: Compensation | None = None
     """What the cut controller needs, from the runs that were made."""
+    history: HistoryNote | None = None
+    """What became of the history entry, and the drift against the drive's baseline."""
 
     @property
     def all_ok(self) -> bool:
@@ -100,7 +104,9 @@ def run_campaign(
     on_run: Callable[[RunResult], None] | None = None,
     on_cycle: Callable[[Driver], None] | None = None,
     spawn: bool = False,
+    history_url: str | None = None,
 ) -> CampaignResult:
+    """``history_url`` over the config's ``[history] url``."""
     speeds = line_speeds_m_min or bench.campaign.line_speeds_m_min
     bench = dataclasses.replace(
         bench, campaign=dataclasses.replace(bench.campaign, line_speeds_m_min=tuple(speeds))
@@ -114,9 +120,18 @@ def run_campaign(
         _refuse_if_bus_has_a_master(buses[0], bench, link)
         folder = new_campaign_dir(out, name)
         with campaign_lock(folder):
-            write_json(folder / CAMPAIGN_FILE, snapshot(bench))
-            return _run_speeds(bench, folder, travel, hooks, buses, link, {},
-                               resuming=False)  # fmt: skip
+            write_json(folder / CAMPAIGN_FILE, snapshot(bench) | campaign_identity())
+            result = _run_speeds(bench, folder, travel, hooks, buses, link, {},
+                                 resuming=False)  # fmt: skip
+    return _with_history(result, bench, history_url)
+
+
+def _with_history(result: CampaignResult, bench: BenchConfig, url: str | None) -> CampaignResult:
+    """After the drive is at rest and the files are written: never before, never instead."""
+    if bench.history.enabled and result.runs:
+        url = _url(bench.history, result.folder.parent, url)
+        result.history = record_campaign(result.folder, bench, url)
+    return result
 
 
 def resume_campaign(
@@ -126,6 +141,7 @@ def resume_campaign(
     on_run: Callable[[RunResult], None] | None = None,
     on_cycle: Callable[[Driver], None] | None = None,
     spawn: bool = False,
+    history_url: str | None = None,
 ) -> CampaignResult:
     """Continue a campaign that was killed: finished runs (those with a result.json) stay as
     they are; an unfinished run's folder is kept beside as ``<run>.interrupted``; the rest
@@ -143,8 +159,9 @@ def resume_campaign(
         with signals.guarded(), open_buses(bench, link) as buses:
             if len(finished) < len(speeds):
                 _refuse_if_bus_has_a_master(buses[0], bench, link)
-            return _run_speeds(bench, folder, travel, hooks, buses, link, finished,
-                               resuming=True)  # fmt: skip
+            result = _run_speeds(bench, folder, travel, hooks, buses, link, finished,
+                                 resuming=True)  # fmt: skip
+    return _with_history(result, bench, history_url)
 
 
 def _check_profiles(bench: BenchConfig, link: DriveLink) -> float:
@@ -277,7 +294,7 @@ def _write_campaign_files(
     try:
         if not result.runs and resuming:
             return
-        writes = [lambda: write_summary(result.folder, result.rows), recording.save]
+        writes = [lambda: write_summary(result.folder, result.rows, result.halted), recording.save]
         plots = bench.campaign.report
         if comp is not None:
             writes.insert(1, lambda: write_compensation(result.folder, comp))

@@ -187,12 +187,30 @@ class CampaignConfig:
 
 
 @dataclass(frozen=True)
+class HistoryConfig:
+    """``[history]``: where finished campaigns are appended, and what counts as drift."""
+
+    enabled: bool = True
+    url: str | None = None
+    """SQLAlchemy URL (``postgresql://user@host/db`` for a plant's server) or a SQLite file;
+    default ``<out>/history.sqlite`` beside the campaign folders."""
+    tolerance_mm: float = bounded(0.5, min=0.0, max=1000.0)
+    """A change smaller than this cut-length error is no drift, however certain."""
+    cut_after_sync_s: float = bounded(0.9, min=0.0, max=600.0)
+    """How long the carriage runs synchronised before the saw cuts: the gain's share of
+    the cut-length error grows with it (``rig.app.drift``)."""
+    connect_timeout_s: float = bounded(5.0, min=0.1, max=120.0)
+    """How long a server that is down may hold the end of a campaign."""
+
+
+@dataclass(frozen=True)
 class BenchConfig:
     bus: BusConfig = field(default_factory=lambda: BusConfig(interface="virtual"))
     plant: PlantRef = field(default_factory=PlantRef)
     campaign: CampaignConfig = field(default_factory=CampaignConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     """The protocol the drive speaks: ramprig's DBC, or CANopen with an EDS and a mapping."""
+    history: HistoryConfig = field(default_factory=HistoryConfig)
     source: Path = DEFAULT_CONFIG
     """The file it came from: plant paths are relative to its folder."""
 

@@ -69,15 +69,15 @@ def write_report(view: CampaignView) -> Path:
 def render(view: CampaignView) -> str:
     with plots.quiet():
         body = [
-            f"<h1>Campaign {_e(view.folder.name)}</h1>",
+            f"<h1>Campaign {escape(view.folder.name)}</h1>",
             _drive(view),
             _warnings(view),
             "<h2>Gain schedule</h2>",
-            _svg(plots.schedule_figure(view.rows)),
+            svg_block(plots.schedule_figure(view.rows)),
             _schedule_table(view.rows, view.bench.campaign.design_t_eq_s),
             "<h2>Compensation for the cut controller</h2>",
             _compensation(view.compensation),
-            _svg(plots.cut_figure(view.compensation))
+            svg_block(plots.cut_figure(view.compensation))
             if any(r.usable for r in view.compensation.rows)
             else "",
             "<h2>Runs</h2>",
@@ -85,7 +85,12 @@ def render(view: CampaignView) -> str:
             _config(view.bench),
             _versions(),
         ]
-    return _PAGE.format(title=_e(f"ramprig campaign {view.folder.name}"), body="\n".join(body))
+    return page(f"ramprig campaign {view.folder.name}", body)
+
+
+def page(title: str, body: Sequence[str]) -> str:
+    """A self-contained page: the report's styles around ``body`` (HTML parts)."""
+    return _PAGE.format(title=escape(title), body="\n".join(body))
 
 
 # -- sections -------------------------------------------------------------------------------
@@ -145,7 +150,7 @@ def _warnings(view: CampaignView) -> str:
             items.append(f"{at}: caught in the run loop: {error}")
     if not items:
         return '<p class="ok">No warnings: every run ended ok and linear.</p>'
-    return '<ul class="warn">' + "".join(f"<li>{_e(i)}</li>" for i in items) + "</ul>"
+    return '<ul class="warn">' + "".join(f"<li>{escape(i)}</li>" for i in items) + "</ul>"
 
 
 def _schedule_table(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
@@ -177,7 +182,7 @@ def _schedule_table(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
         "+- are 95 % intervals. T_eq = a_1/a_0 + Td. dL = v_line (T_eq - T_eq_design), "
         f"T_eq_design {1e3 * design_t_eq_s:.1f} ms (paper eq. 40)."
     )
-    return _grid(head, body) + f'<p class="note">{_e(note)}</p>'
+    return grid(head, body) + f'<p class="note">{escape(note)}</p>'
 
 
 def _compensation(comp: Compensation) -> str:
@@ -208,12 +213,12 @@ def _compensation(comp: Compensation) -> str:
         "mm, plus mm per second synchronised before the cut.",
         f"Between speeds: {comp.rule}.",
     ]
-    return _grid(head, body) + "".join(f'<p class="note">{_e(n)}</p>' for n in notes)
+    return grid(head, body) + "".join(f'<p class="note">{escape(n)}</p>' for n in notes)
 
 
 def _run(run: RunResult) -> str:
     title = f"Run {run.index}: {run.line_speed_m_min:g} m/min, {run.outcome.status}"
-    parts = [f"<h3>{_e(title)}</h3>"]
+    parts = [f"<h3>{escape(title)}</h3>"]
     facts = [("folder", run.folder.name)]
     if run.ramp_time_s is not None:
         slope = run.setpoint_m_s / max(run.ramp_time_s, 1e-9)
@@ -235,7 +240,7 @@ def _run(run: RunResult) -> str:
         facts.append(("reason", run.outcome.reason))
     parts.append(_table(facts))
     if len(run.record):
-        parts.append(_svg(plots.run_figure(run)))
+        parts.append(svg_block(plots.run_figure(run)))
     return "\n".join(parts)
 
 
@@ -246,7 +251,7 @@ def _config(bench: BenchConfig) -> str:
     if bench.embedded:
         rows.append(("plant", str(bench.plant_path)))
     return (
-        f"<details><summary>Bench config ({_e(str(bench.source))})</summary>"
+        f"<details><summary>Bench config ({escape(str(bench.source))})</summary>"
         f"{_table(rows)}</details>"
     )
 
@@ -258,12 +263,12 @@ def _versions() -> str:
 # -- html -----------------------------------------------------------------------------------
 
 
-def _svg(fig: Figure) -> str:
+def svg_block(fig: Figure) -> str:
     text = plots.svg(fig)
     return '<div class="fig">' + text[text.index("<svg") :] + "</div>"
 
 
-def _e(text: str) -> str:
+def escape(text: str) -> str:
     return html.escape(str(text))
 
 
@@ -276,13 +281,13 @@ def _pm(value: float | None, std: float | None, digits: int) -> str:
 
 
 def _table(rows: Iterable[tuple[str, str]]) -> str:
-    cells = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows)
+    cells = "".join(f"<tr><th>{escape(k)}</th><td>{escape(v)}</td></tr>" for k, v in rows)
     return f'<table class="kv">{cells}</table>'
 
 
-def _grid(head: Sequence[str], body: Sequence[Sequence[str]]) -> str:
-    top = "".join(f"<th>{_e(h)}</th>" for h in head)
-    rows = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in r) + "</tr>" for r in body)
+def grid(head: Sequence[str], body: Sequence[Sequence[str]]) -> str:
+    top = "".join(f"<th>{escape(h)}</th>" for h in head)
+    rows = "".join("<tr>" + "".join(f"<td>{escape(c)}</td>" for c in r) + "</tr>" for r in body)
     return f'<table class="grid"><tr>{top}</tr>{rows}</table>'
 
 

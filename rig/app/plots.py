@@ -49,19 +49,21 @@ def png(fig: Figure, dpi: int = 110) -> bytes:
 
 # -- figures --------------------------------------------------------------------------------
 
+PANELS = (
+    ("gain", "gain_std", 1.0, "K"),
+    ("wn_rad_s", "wn_std_rad_s", 1.0, "wn rad/s"),
+    ("zeta", "zeta_std", 1.0, "zeta"),
+    ("t_eq_s", "t_eq_std_s", 1e3, "T_eq ms"),
+)
+"""(row key, its standard error's key, scale, label) of the figures a schedule shows."""
+
 
 def schedule_figure(rows: list[dict[str, Any]]) -> Figure:
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(10, 5.2))
     axes = fig.subplots(2, 2, sharex=True)
-    panels = (
-        ("gain", "gain_std", 1.0, "K"),
-        ("wn_rad_s", "wn_std_rad_s", 1.0, "wn rad/s"),
-        ("zeta", "zeta_std", 1.0, "zeta"),
-        ("t_eq_s", "t_eq_std_s", 1e3, "T_eq ms"),
-    )
-    for ax, (key, std, scale, label) in zip(axes.flat, panels, strict=True):
+    for ax, (key, std, scale, label) in zip(axes.flat, PANELS, strict=True):
         for limited, style in ((False, {"fmt": "o", "color": COLORS["measured"]}),
                                (True, {"fmt": "s", "color": SATURATED_COLOR,
                                        "mfc": "none"})):  # fmt: skip
@@ -146,3 +148,35 @@ def _spans(t: np.ndarray, flags: np.ndarray | None) -> Iterable[tuple[float, flo
     edges = np.diff(np.concatenate(([0], flags.astype(int), [0])))
     starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
     return [(t[a] - dt / 2, t[b] + dt / 2) for a, b in zip(starts, ends, strict=True)]
+
+
+def trend_figure(points: dict[float, list[tuple[Any, dict[str, Any]]]], baseline: Any) -> Figure:
+    """Each figure against campaign time, one series per line speed (95 % intervals); the
+    baseline's time dashed. ``points``: per line speed, (time, row) of its usable runs."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 5.2))
+    axes = fig.subplots(2, 2, sharex=True)
+    for ax, (key, std, scale, label) in zip(axes.flat, PANELS, strict=True):
+        for v, series in sorted(points.items()):
+            pts = [(t, r) for t, r in series if r.get(key) is not None]
+            if not pts:
+                continue
+            x = [t for t, _ in pts]
+            y = [scale * r[key] for _, r in pts]
+            err = [scale * 1.96 * (r.get(std) or 0.0) for _, r in pts]
+            ax.errorbar(x, y, yerr=err, capsize=3, ms=4, fmt="o-", lw=1, elinewidth=1,
+                        label=f"{v:g} m/min")  # fmt: skip
+        if baseline is not None:
+            ax.axvline(baseline, color="#555", ls="--", lw=1)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("campaign start (UTC)")
+        for tick in ax.get_xticklabels():
+            tick.set_rotation(20)
+    if axes[0][0].get_legend_handles_labels()[0]:
+        axes[0][0].legend(fontsize=8)
+    fig.suptitle("The drive's figures campaign by campaign (95 % intervals; dashed: the "
+                 "baseline)", fontsize=10)  # fmt: skip
+    return fig

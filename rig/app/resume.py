@@ -35,6 +35,7 @@ def snapshot(bench: BenchConfig) -> dict[str, Any]:
         "plant": {"path": str(bench.plant_path.resolve())},
         "campaign": dataclasses.asdict(bench.campaign),
         "drive": drive_table(bench),
+        "history": dataclasses.asdict(bench.history),
         "source": str(bench.source),
     }
 
@@ -46,8 +47,9 @@ def load_snapshot(folder: Path) -> BenchConfig:
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
         table = {k: table_from_json(doc[k]) for k in ("bus", "plant", "campaign")}
-        if "drive" in doc:
-            table["drive"] = table_from_json(doc["drive"])
+        for key in ("drive", "history"):  # not in the snapshots of older campaigns
+            if key in doc:
+                table[key] = table_from_json(doc[key])
         source = Path(doc.get("source", path))
         bench = from_table(BenchConfig, table, f"{path}:")
     except ConfigError as exc:

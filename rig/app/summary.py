@@ -55,6 +55,6 @@ def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
     return row
 
 
-def write_summary(folder: Path, rows: list[dict[str, Any]]) -> None:
-    write_json(folder / SUMMARY_JSON, {"runs": rows})
+def write_summary(folder: Path, rows: list[dict[str, Any]], halted: str | None = None) -> None:
+    write_json(folder / SUMMARY_JSON, {"runs": rows, "halted": halted})
     write_table_csv(folder / SUMMARY_CSV, rows)

@@ -1,8 +1,9 @@
 """``rig``: one subcommand per module, each with ``add_subparser``; ``main`` returns the exit code.
 
 Exit codes: 0 success, 1 a run that failed or was aborted (or could not start: another
-master on the bus, a campaign folder in use, a full disk), 2 bad input or usage, 128 + N
-after stop signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP), once the drive is at rest.
+master on the bus, a campaign folder in use, a full disk), 2 bad input or usage, 3 a drift
+alarm (every run ok, the drive no longer its baseline: ``rig.app.drift``), 128 + N after stop
+signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP), once the drive is at rest.
 Errors print ``error: <one line>``; ``--debug`` shows the traceback instead.
 
 This module imports nothing heavy: the stop signals are taken over first, so a Ctrl-C while
@@ -26,7 +27,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from rig.cli import campaign, identify, report, sim, view
+    from rig.cli import campaign, history, identify, report, sim, view
 
     parser = _Parser(
         prog="rig",
@@ -36,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     campaign.add_subparser(sub)
+    history.add_subparser(sub)
     identify.add_subparser(sub)
     report.add_subparser(sub)
     sim.add_subparser(sub)

@@ -1,7 +1,8 @@
 """``rig campaign [CONFIG]`` and ``rig run [CONFIG] --line-speed V``: ramp runs over CAN.
 
 Exit codes: 0 every run ok, 1 a run failed or was aborted (or the campaign could not go
-on), 2 bad input (nothing sent), 128 + N after stop signal N, once the drive is at rest.
+on), 2 bad input (nothing sent), 3 every run ok but the drive has drifted from its baseline
+(the history's verdict), 128 + N after stop signal N, once the drive is at rest.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rig.errors import EXIT_OK, EXIT_RUN_FAILED, RigError
+from rig.errors import EXIT_DRIFT, EXIT_OK, EXIT_RUN_FAILED, RigError
 from rig.io import signals
 
 if TYPE_CHECKING:
@@ -51,6 +52,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", help="campaign folder name (default: the start time)")
     p.add_argument("--spawn", action="store_true", help="stream to a live Rerun viewer")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--history", metavar="URL",
+                   help="history database over the config's [history] url (default "
+                   "<out>/history.sqlite)")  # fmt: skip
+    p.add_argument("--no-history", action="store_true", help="do not append to the history")
     p.add_argument(
         "--auto-ramp",
         action="store_true",
@@ -120,6 +125,10 @@ def _bench(args: argparse.Namespace) -> BenchConfig:
         bench = dataclasses.replace(
             bench, campaign=dataclasses.replace(bench.campaign, auto_ramp=True)
         )
+    if args.no_history:
+        bench = dataclasses.replace(
+            bench, history=dataclasses.replace(bench.history, enabled=False)
+        )
     return bench
 
 
@@ -140,13 +149,17 @@ def run_campaign_command(args: argparse.Namespace) -> int:
                 ("--channel", args.channel),
                 ("--bitrate", args.bitrate),
                 ("--node-id", args.node_id),
+                ("--no-history", args.no_history),
             )
             if v
         ]
         if given:
             raise RigError(f"--resume continues the campaign as it was: drop {', '.join(given)}")
         result = resume_campaign(
-            args.resume, progress=None if args.quiet else sys.stderr, spawn=args.spawn
+            args.resume,
+            progress=None if args.quiet else sys.stderr,
+            spawn=args.spawn,
+            history_url=args.history,
         )
         return _report(result, load_snapshot(args.resume))
     speeds = tuple(args.line_speeds) if args.line_speeds else None
@@ -170,6 +183,7 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
         name=args.name,
         progress=None if args.quiet else sys.stderr,
         spawn=args.spawn,
+        history_url=args.history,
     )
     return _report(result, bench)
 
@@ -183,6 +197,7 @@ def _report(result: CampaignResult, bench: BenchConfig) -> int:
     if result.compensation is not None and result.rows:
         parts += ["", compensation_view(result.compensation)]
     show(sys.stdout, *parts, f"campaign folder: {result.folder}")
+    drifted = _history(result)
     for problem in result.problems:
         print(f"error: {problem}", file=sys.stderr)
     if result.stopped_by is not None:
@@ -195,4 +210,26 @@ def _report(result: CampaignResult, bench: BenchConfig) -> int:
     if result.halted is not None:
         print(f"error: the campaign stopped: {result.halted}", file=sys.stderr)
         return EXIT_RUN_FAILED
-    return EXIT_OK if result.all_ok else EXIT_RUN_FAILED
+    if not result.all_ok:
+        return EXIT_RUN_FAILED
+    return EXIT_DRIFT if drifted else EXIT_OK
+
+
+def _history(result: CampaignResult) -> bool:
+    """Say what became of the history entry and show the drift; True on a drift alarm."""
+    from rig.app.console import show
+
+    note = result.history
+    if note is None:
+        return False
+    if not note.stored:
+        print(f"warning: {note.message}", file=sys.stderr)
+        return False
+    print(note.message)
+    if note.drift is None:
+        print("history: the first campaign of this drive, its baseline")
+        return False
+    from rig.app.history_view import drift_view
+
+    show(sys.stdout, drift_view(note.drift, note.baseline_started, note.latest_started))
+    return note.drift.alarm

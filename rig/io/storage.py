@@ -195,8 +195,8 @@ def run_dir_name(index: int, line_speed_m_min: float) -> str:
 
 def versions() -> dict[str, str]:
     out = {}
-    for dist in ("ramprig", "numpy", "scipy", "control", "python-can", "cantools", "rerun-sdk",
-                 "matplotlib"):  # fmt: skip
+    for dist in ("ramprig", "numpy", "scipy", "control", "python-can", "cantools", "canopen",
+                 "rerun-sdk", "matplotlib", "sqlalchemy"):  # fmt: skip
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

@@ -1,0 +1,250 @@
+"""A campaign folder as a history entry, and appending it without endangering anything.
+
+Everything stored comes from the folder's own files (``campaign.json``, ``summary.json``,
+``compensation.json``, the runs' ``result.json``): the end of a campaign and a later
+``rig history sync`` store the same entry, so a campaign whose database was down is the
+same campaign when it is uploaded. Writing happens after the drive is at rest and every
+file is written; any failure is a warning and a ``history.pending`` file in the campaign
+folder, which the next campaign in the same place (or ``rig history sync``) uploads.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import hashlib
+import json
+import socket
+import tomllib
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rig.app.config import BenchConfig, HistoryConfig
+from rig.app.drift import DriftReport, drift, usable
+from rig.app.resume import CAMPAIGN_FILE, load_snapshot
+from rig.app.summary import SUMMARY_JSON
+from rig.errors import RigError, one_line
+from rig.io.history_db import HistoryDB, HistoryError, StoredCampaign, database_url, shown
+from rig.io.storage import atomic_write_text, versions
+
+HISTORY_FILE = "history.sqlite"
+PENDING_FILE = "history.pending"
+COMPENSATION_JSON = "compensation.json"
+
+
+def now_utc() -> str:
+    return dt.datetime.now(dt.UTC).isoformat(timespec="microseconds")
+
+
+def campaign_identity() -> dict[str, Any]:
+    """Written into campaign.json when a campaign starts: what makes it one entry."""
+    return {
+        "campaign_id": uuid.uuid4().hex,
+        "started_utc": now_utc(),
+        "host": socket.gethostname(),
+        "versions": versions(),
+    }
+
+
+def history_url(cfg: HistoryConfig, out: Path, given: str | None = None) -> str:
+    return database_url(given or cfg.url, out / HISTORY_FILE)
+
+
+def open_history(url: str, cfg: HistoryConfig | None = None) -> HistoryDB:
+    cfg = cfg or HistoryConfig()
+    return HistoryDB(url, connect_timeout_s=cfg.connect_timeout_s)
+
+
+def entry(folder: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The campaign row and its line-speed rows, from the folder's files."""
+    try:
+        doc = json.loads((folder / CAMPAIGN_FILE).read_text(encoding="utf-8"))
+        summary = json.loads((folder / SUMMARY_JSON).read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        missing = Path(exc.filename).name
+        raise RigError(f"{folder}: not a finished campaign (no {missing})") from None
+    except (OSError, ValueError) as exc:
+        raise RigError(f"{folder}: unreadable campaign files: {one_line(exc)}") from None
+    bench = load_snapshot(folder)
+    config = {k: doc.get(k) for k in ("bus", "plant", "campaign", "drive")}
+    config_hash = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
+    uid = (
+        doc.get("campaign_id")
+        or "folder-"
+        + hashlib.sha256((folder.resolve().name + config_hash).encode()).hexdigest()[:32]
+    )  # a campaign from before the history: the same folder, the same uid
+    rows = summary.get("runs") or []
+    drive_id, drive_name = drive_identity(folder, bench)
+    finished = dt.datetime.fromtimestamp((folder / SUMMARY_JSON).stat().st_mtime, dt.UTC)
+    halted = summary.get("halted") or ""
+    ok = bool(rows) and all(r.get("status") == "ok" for r in rows) and not halted
+    campaign = {
+        "uid": uid,
+        "drive_id": drive_id,
+        "drive_name": drive_name,
+        "bench": str(doc.get("source", "")),
+        "folder": str(folder.resolve()),
+        "host": str(doc.get("host", "")),
+        "started_utc": str(doc.get("started_utc") or finished.isoformat(timespec="microseconds")),
+        "finished_utc": finished.isoformat(timespec="microseconds"),
+        "config_hash": config_hash,
+        "status": "ok" if ok else ("halted" if halted else "partial"),
+        "halted": halted,
+        "versions": doc.get("versions") or {},
+    }
+    comp = _compensation_rows(folder)
+    speeds = []
+    for r in rows:
+        v = float(r["line_speed_m_min"])
+        c = comp.get(v, {})
+        a = [r.get(f"a{i}") for i in range(bench.campaign.ident.max_order + 1)]
+        speeds.append({
+            **{k: r.get(k) for k in ("status", "reason", "order", "gain", "gain_std", "t_eq_s",
+               "t_eq_std_s", "wn_rad_s", "wn_std_rad_s", "zeta", "zeta_std", "delay_s",
+               "delay_std_s", "fit_percent", "ramp_time_s", "saturated_samples",
+               "rate_limited")},
+            "line_speed_m_min": v,
+            "a": [x for x in a if x is not None] or None,
+            "usable": bool(c.get("usable", False)),
+            "advance_s": c.get("advance_s"),
+            "setpoint_factor": c.get("setpoint_factor"),
+            "residual_mm": c.get("residual_mm"),
+        })  # fmt: skip
+    return campaign, speeds
+
+
+def _compensation_rows(folder: Path) -> dict[float, dict[str, Any]]:
+    try:
+        doc = json.loads((folder / COMPENSATION_JSON).read_text(encoding="utf-8"))
+        return {float(r["line_speed_m_min"]): r for r in doc.get("speeds", [])}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
+def drive_identity(folder: Path, bench: BenchConfig) -> tuple[str, str]:
+    """(id, name): CANopen's identity object if a run read it, else the config's name."""
+    for result in sorted(folder.glob("*/result.json")):
+        try:
+            device = json.loads(result.read_text(encoding="utf-8")).get("device") or {}
+            objects = device.get("objects") or {}
+            vendor = objects["0x1018.1"]["value"]
+            product = objects["0x1018.2"]["value"]
+            serial = objects.get("0x1018.4", {}).get("value", 0)
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            continue
+        name = (objects.get("0x1008") or {}).get("value") or "CANopen drive"
+        return f"canopen:{int(vendor):04X}:{int(product):04X}:{int(serial)}", str(name)
+    name = bench.drive.name or _plant_name(bench) or bench.source.stem
+    return name, name
+
+
+def _plant_name(bench: BenchConfig) -> str | None:
+    if not bench.embedded:
+        return None
+    try:
+        return str(tomllib.loads(bench.plant_path.read_text(encoding="utf-8")).get("name") or "")
+    except (OSError, ValueError):
+        return None
+
+
+@dataclass(frozen=True)
+class HistoryNote:
+    """What the end of a campaign says about the history."""
+
+    url: str
+    stored: bool
+    message: str
+    drift: DriftReport | None = None
+    baseline_started: str = ""
+    latest_started: str = ""
+
+
+def store_folder(db: HistoryDB, folder: Path) -> tuple[str, str]:
+    """(what happened, drive id); the pending mark goes once it is stored."""
+    campaign, speeds = entry(folder)
+    what = db.store(campaign, speeds)
+    (folder / PENDING_FILE).unlink(missing_ok=True)
+    return what, campaign["drive_id"]
+
+
+def record_campaign(folder: Path, bench: BenchConfig, url: str) -> HistoryNote:
+    """Append a finished campaign and compare it with its drive's baseline; never raises
+    for the database's sake: the campaign is on disk whatever happens here."""
+    cfg = bench.history
+    try:
+        with open_history(url, cfg) as db:
+            _, drive_id = store_folder(db, folder)
+            uploaded = sync_pending(db, folder.parent, skip=folder)
+            campaign = db.campaigns(drive_id, uid=entry(folder)[0]["uid"])[0]
+            report = drift_against_baseline(db, campaign, cfg)
+            base = db.campaigns(uid=report.baseline_uid)[0] if report else None
+    except Exception as exc:  # a database that is down, or a bug here: a warning, not a loss
+        reason = one_line(exc)
+        if not isinstance(exc, RigError):
+            reason = f"{type(exc).__name__}: {reason}"
+        with contextlib.suppress(Exception):  # a full disk: the warning still says what to run
+            atomic_write_text(folder / PENDING_FILE, f"{now_utc()} {reason}\n")
+        return HistoryNote(
+            url, False, f"history not written ({reason}); `rig history sync {folder}` "
+            "uploads it later, as the next campaign here will try to",
+        )  # fmt: skip
+    more = f", and {uploaded} earlier campaign(s) that were pending" if uploaded else ""
+    return HistoryNote(url, True, f"history: stored in {shown(url)}{more}", report,
+                       base.started_utc if base else "", campaign.started_utc)  # fmt: skip
+
+
+def sync_pending(db: HistoryDB, out: Path, *, skip: Path | None = None) -> int:
+    """Upload the campaigns under ``out`` whose history write failed."""
+    done = 0
+    for mark in sorted(out.glob(f"*/{PENDING_FILE}")):
+        if skip is not None and mark.parent.resolve() == skip.resolve():
+            continue
+        try:
+            store_folder(db, mark.parent)
+            done += 1
+        except RigError:  # this one stays pending; `rig history sync` names it
+            continue
+    return done
+
+
+def campaign_folders(paths: list[Path]) -> list[Path]:
+    """Each path a campaign folder, or a folder of them (like logs/)."""
+    out = []
+    for path in paths:
+        if (path / CAMPAIGN_FILE).is_file():
+            out.append(path)
+        elif path.is_dir():
+            out += sorted(p.parent for p in path.glob(f"*/{CAMPAIGN_FILE}"))
+        else:
+            raise RigError(f"{path}: no such folder")
+    return out
+
+
+def baseline_of(
+    db: HistoryDB, drive_id: str, campaigns: list[StoredCampaign]
+) -> StoredCampaign | None:
+    """The marked one, else the drive's first campaign with a usable line speed (its
+    commissioning)."""
+    marked = db.baseline_uid(drive_id)
+    for c in campaigns:
+        if marked is not None and c.uid == marked:
+            return c
+    return next((c for c in campaigns if any(usable(s) is None for s in c.speeds)), None)
+
+
+def drift_against_baseline(
+    db: HistoryDB, latest: StoredCampaign, cfg: HistoryConfig
+) -> DriftReport | None:
+    """None when the latest is the baseline (or there is none yet)."""
+    campaigns = db.campaigns(latest.drive_id)
+    base = baseline_of(db, latest.drive_id, campaigns)
+    if base is None or base.uid == latest.uid:
+        return None
+    return drift(latest.drive_id, base.uid, base.speeds, latest.uid, latest.speeds,
+                 tolerance_mm=cfg.tolerance_mm,
+                 cut_after_sync_s=cfg.cut_after_sync_s)  # fmt: skip
+
+
+__all__ = ["HistoryError", "HistoryNote", "record_campaign"]

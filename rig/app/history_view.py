@@ -1,0 +1,113 @@
+"""The history as a person reads it: the drives, a drive's campaigns, a figure's trend per
+line speed, the drift verdict (rich tables, plain text when piped)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from rich.console import Group
+from rich.table import Table
+from rich.text import Text
+
+from rig.app.console import table
+from rig.app.drift import DriftReport
+from rig.io.history_db import StoredCampaign
+
+TREND_FIGURES = (
+    ("gain", "K", 1.0, 4),
+    ("t_eq_s", "T_eq ms", 1e3, 1),
+    ("wn_rad_s", "wn rad/s", 1.0, 2),
+    ("zeta", "zeta", 1.0, 3),
+    ("delay_s", "Td ms", 1e3, 1),
+)
+"""(row key, header, scale, decimals) of what ``--trend`` follows."""
+
+
+def when(utc: str) -> str:
+    """``2026-12-15 01:27`` from the stored ISO time (UTC)."""
+    return utc[:16].replace("T", " ")
+
+
+def drives_view(drives: Sequence[tuple[str, str, int, str]], where: str) -> Table:
+    t = table(("drive", "left"), ("name", "left"), "campaigns", ("latest (UTC)", "left"),
+              title=f"drives in {where}")  # fmt: skip
+    for drive_id, name, count, latest in drives:
+        t.add_row(drive_id, "" if name == drive_id else name, str(count), when(latest))
+    return t
+
+
+def campaigns_view(campaigns: Sequence[StoredCampaign], baseline_uid: str | None) -> Table:
+    drive = campaigns[0].drive_id if campaigns else ""
+    t = table(("started (UTC)", "left"), ("campaign", "left"), ("status", "left"),
+              ("line speeds m/min", "left"), ("folder", "left"),
+              title=f"campaigns of {drive}")  # fmt: skip
+    for c in campaigns:
+        speeds = ", ".join(
+            f"{s['line_speed_m_min']:g}" + ("" if s["status"] == "ok" else "!") for s in c.speeds
+        )
+        mark = " (baseline)" if c.uid == baseline_uid else ""
+        t.add_row(when(c.started_utc), c.uid[:12] + mark, c.status, speeds, c.folder)
+    return t
+
+
+def trend_view(campaigns: Sequence[StoredCampaign]) -> Group:
+    """Per line speed, one row per campaign: the figures with their 95 % intervals."""
+    speeds = sorted({s["line_speed_m_min"] for c in campaigns for s in c.speeds})
+    parts: list[object] = []
+    for v in speeds:
+        t = table(("started (UTC)", "left"), *(h for _, h, _, _ in TREND_FIGURES),
+                  ("note", "left"), title=f"{v:g} m/min")  # fmt: skip
+        for c in campaigns:
+            row = next((s for s in c.speeds if s["line_speed_m_min"] == v), None)
+            if row is None:
+                continue
+            cells = []
+            for key, _, scale, digits in TREND_FIGURES:
+                value, std = row.get(key), row.get(_std_key(key))
+                if value is None:
+                    cells.append("-")
+                    continue
+                text = f"{scale * value:.{digits}f}"
+                if std is not None:
+                    text += f" +-{1.96 * scale * std:.{digits}f}"
+                cells.append(text)
+            note = "" if row["status"] == "ok" else f"{row['status']}: {row['reason']}"
+            if row.get("rate_limited"):
+                note = "rate-limited"
+            t.add_row(when(c.started_utc), *cells, note)
+        parts += [t, Text("")]
+    parts.append(Text("+-: 95% intervals"))
+    return Group(*parts)
+
+
+def _std_key(key: str) -> str:
+    return {"t_eq_s": "t_eq_std_s", "delay_s": "delay_std_s", "wn_rad_s": "wn_std_rad_s"}.get(
+        key, f"{key}_std"
+    )
+
+
+def drift_view(report: DriftReport, baseline_started: str, latest_started: str) -> Group:
+    t = table("v_line m/min", "dT_eq ms", "dK", "cut error mm", "95% mm", ("verdict", "left"),
+              title=f"drift of {report.drive_id}: campaign of {when(latest_started)} against "
+              f"the baseline of {when(baseline_started)} (UTC)")  # fmt: skip
+    for s in report.speeds:
+        if not s.compared:
+            t.add_row(f"{s.line_speed_m_min:g}", "-", "-", "-", "-", f"not compared: {s.note}")
+            continue
+        assert s.cut_error_mm is not None and s.interval_mm is not None
+        assert s.d_t_eq_s is not None and s.d_gain is not None
+        verdict = Text("DRIFT", style="bold red") if s.alarm else Text("ok", style="green")
+        if s.note:
+            verdict.append(f" ({s.note})")
+        t.add_row(f"{s.line_speed_m_min:g}", f"{1e3 * s.d_t_eq_s:+.2f}", f"{s.d_gain:+.4f}",
+                  f"{s.cut_error_mm:+.2f}", f"{s.interval_mm:.2f}", verdict)  # fmt: skip
+    if report.alarm:
+        line = Text(
+            f"drift alarm: the cut-length error exceeds both its 95% interval and the "
+            f"tolerance of {report.tolerance_mm:g} mm; re-commission the drive "
+            "(rig campaign, then rig history --baseline)",
+            style="bold red",
+        )
+    else:
+        line = Text(f"no drift beyond the tolerance of {report.tolerance_mm:g} mm")
+    return Group(t, line)

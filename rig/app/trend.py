@@ -1,0 +1,128 @@
+"""``rig history --trend``: a drive's figures campaign by campaign, as a page and a Rerun
+recording.
+
+``trend-<drive>.html``: the figures against campaign time per line speed (95 % intervals,
+the baseline dashed), the drift of every campaign against the baseline, the campaigns.
+``trend-<drive>.rrd``: the same figures as scalars on the ``campaign`` timeline (each
+campaign's start time): ``trend/<figure>/<v> m_min``, and the drift's cut-length error
+under ``drift/<v> m_min``; scrub the timeline to walk through the campaigns.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Sequence
+from pathlib import Path
+
+from rig.app import plots
+from rig.app.drift import DriftReport, usable
+from rig.app.history_view import when
+from rig.app.htmlreport import escape, grid, page, svg_block
+from rig.io.history_db import StoredCampaign
+from rig.io.storage import atomic_write_bytes, atomic_write_text, safe_name
+
+
+def _time(c: StoredCampaign) -> dt.datetime:
+    return dt.datetime.fromisoformat(c.started_utc)
+
+
+def _points(campaigns: Sequence[StoredCampaign]) -> dict[float, list[tuple[dt.datetime, dict]]]:
+    out: dict[float, list[tuple[dt.datetime, dict]]] = {}
+    for c in campaigns:
+        for s in c.speeds:
+            if usable(s) is None:
+                out.setdefault(s["line_speed_m_min"], []).append((_time(c), s))
+    return out
+
+
+def write_trend(
+    folder: Path,
+    campaigns: Sequence[StoredCampaign],
+    baseline: StoredCampaign | None,
+    drifts: dict[str, DriftReport],
+) -> tuple[Path, Path]:
+    """The page and the recording for one drive; ``drifts`` by campaign uid."""
+    drive = campaigns[0].drive_id
+    stem = f"trend-{safe_name(drive)}"
+    html_path, rrd_path = folder / f"{stem}.html", folder / f"{stem}.rrd"
+    atomic_write_text(html_path, _page(drive, campaigns, baseline, drifts))
+    atomic_write_bytes(rrd_path, _recording(drive, campaigns, drifts))
+    return html_path, rrd_path
+
+
+def _page(
+    drive: str,
+    campaigns: Sequence[StoredCampaign],
+    baseline: StoredCampaign | None,
+    drifts: dict[str, DriftReport],
+) -> str:
+    with plots.quiet():
+        figure = svg_block(plots.trend_figure(_points(campaigns),
+                                              _time(baseline) if baseline else None))  # fmt: skip
+    speeds = sorted({s["line_speed_m_min"] for c in campaigns for s in c.speeds})
+    rows = []
+    for c in campaigns:
+        report = drifts.get(c.uid)
+        cells = [when(c.started_utc), c.uid[:12] + (" (baseline)" if c is baseline else "")]
+        by_speed = {s.line_speed_m_min: s for s in report.speeds} if report else {}
+        for v in speeds:
+            s = by_speed.get(v)
+            if s is None or not s.compared or s.cut_error_mm is None:
+                cells.append("-")
+            else:
+                flag = " DRIFT" if s.alarm else ""
+                cells.append(f"{s.cut_error_mm:+.2f} ± {s.interval_mm:.2f}{flag}")
+        rows.append(cells)
+    tolerance = next(iter(drifts.values())).tolerance_mm if drifts else None
+    body = [
+        f"<h1>Trend of {escape(drive)}</h1>",
+        f"<p>{len(campaigns)} campaigns, {escape(when(campaigns[0].started_utc))} to "
+        f"{escape(when(campaigns[-1].started_utc))} UTC; baseline: "
+        f"{escape(when(baseline.started_utc) if baseline else 'none')}</p>",
+        figure,
+        "<h2>Cut-length error against the baseline's compensation</h2>",
+        '<p class="note">carriage minus mark at the cut in mm, with its 95 % interval; DRIFT: '
+        "beyond both the interval and the tolerance"
+        + (f" ({tolerance:g} mm)" if tolerance is not None else "")
+        + "</p>",
+        grid(["started (UTC)", "campaign", *(f"{v:g} m/min" for v in speeds)], rows),
+        "<h2>Campaigns</h2>",
+        grid(
+            ["started (UTC)", "campaign", "status", "host", "folder"],
+            [[when(c.started_utc), c.uid, c.status, c.host, c.folder] for c in campaigns],
+        ),
+    ]
+    return page(f"ramprig trend {drive}", body)
+
+
+def _recording(
+    drive: str, campaigns: Sequence[StoredCampaign], drifts: dict[str, DriftReport]
+) -> bytes:
+    import rerun as rr
+
+    rec = rr.RecordingStream("ramprig_trend", recording_id=f"trend-{drive}")
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    stream = rec.binary_stream()
+    rec.set_sinks(stream)
+    try:
+        for c in campaigns:
+            rec.set_time("campaign", timestamp=_time(c))
+            for s in c.speeds:
+                if usable(s) is not None:
+                    continue
+                name = f"{s['line_speed_m_min']:g} m_min"
+                for key, _, scale, label in plots.PANELS:
+                    if s.get(key) is not None:
+                        rec.log(f"trend/{_entity(label)}/{name}", rr.Scalars(scale * s[key]))
+            report = drifts.get(c.uid)
+            for d in report.speeds if report else ():
+                if d.compared and d.cut_error_mm is not None:
+                    rec.log(f"drift/{d.line_speed_m_min:g} m_min", rr.Scalars(d.cut_error_mm))
+        return stream.read(flush=True, flush_timeout_sec=10.0) or b""
+    finally:
+        rec.disconnect()
+
+
+def _entity(label: str) -> str:
+    return label.replace(" ", "_").replace("/", "_per_")
