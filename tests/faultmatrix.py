@@ -647,7 +647,8 @@ def _wait_for(path: Path, proc: subprocess.Popen, timeout_s: float = 60.0) -> bo
 
 def _stderr_is_one_line_errors(stderr: str, why: list[str]) -> None:
     lines = [line for line in stderr.splitlines() if line.strip()]
-    if "Traceback" in stderr or not lines or not all(ln.startswith("error: ") for ln in lines):
+    one_line = ("error: ", "warning: ")  # a warning: the history could not be written either
+    if "Traceback" in stderr or not lines or not all(ln.startswith(one_line) for ln in lines):
         why.append(f"stderr is not one-line errors: {stderr.strip()[-300:]!r}")
 
 

@@ -1,4 +1,4 @@
-"""``rig history``: the campaigns of each drive, their trend, the drift from the baseline.
+"""rig history: the campaigns of each drive, their trend, the drift from the baseline.
 
     rig history                         the drives (and the campaigns, if there is one drive)
     rig history --drive ID              that drive's campaigns (ID: its id, or a unique part
@@ -42,7 +42,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "history",
         help="campaigns per drive, their trend and the drift from the baseline",
         description=__doc__.split("\n\n", 1)[0],
-        epilog="\n".join(__doc__.split("\n\n")[1:]),
+        epilog="\n\n".join(__doc__.split("\n\n")[1:]),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _where(p)
@@ -53,7 +53,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--baseline", metavar="CAMPAIGN",
                    help="mark this campaign (id prefix or folder) as the baseline")  # fmt: skip
     p.set_defaults(func=run, action=None)
-    actions = p.add_subparsers(dest="action")
+    actions = p.add_subparsers(dest="action", metavar="sync", help="store campaign folders")
     s = actions.add_parser(
         "sync",
         help="store campaign folders in the history (those a database that was down missed)",
