@@ -11,7 +11,9 @@ through ``rig.app.campaign.run_campaign`` and its history entry (one SQLite file
   +-``--band-k`` of 40 C (the tank's thermostat band). The rate is the share of campaigns
   with an alarm (goal <= 1 %).
 - **Detection**: two slow faults, in steps of one campaign each: the effective bulk modulus
-  falling (air entrained in the oil: x``--air-step`` per campaign) and the guides' friction
+  falling (air entrained in the oil: x``--air-step`` (0.8) per campaign, to 0.17 GPa after
+  8; below about 0.1 GPa the simulated drive no longer comes to rest and the rig's safety
+  aborts the run) and the guides' friction
   growing (viscous, Coulomb and static: +``--friction-step`` per campaign). A noise-free
   series of the same steps gives the true cut-length error; the change passes the tolerance
   at the first step whose true error exceeds it. Each fault runs ``--series`` times with
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import multiprocessing
 import sys
 import tempfile
 import time
@@ -114,7 +117,8 @@ def run(spec: Spec, work: Path) -> Verdict:
 def run_all(specs: list[Spec], work: Path, jobs: int) -> list[Verdict]:
     if jobs <= 1:
         return [run(s, work) for s in specs]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    spawn = multiprocessing.get_context("spawn")  # Rerun's SDK must not be forked
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=spawn) as pool:
         return list(pool.map(run, specs, [work] * len(specs)))
 
 
@@ -123,8 +127,8 @@ def main() -> int:
     parser.add_argument("--campaigns", type=int, default=200)
     parser.add_argument("--band-k", type=float, default=0.1, help="oil temperature +- K")
     parser.add_argument("--series", type=int, default=3, help="noisy series per fault")
-    parser.add_argument("--steps", type=int, default=10, help="campaigns per series")
-    parser.add_argument("--air-step", type=float, default=0.7,
+    parser.add_argument("--steps", type=int, default=8, help="campaigns per series")
+    parser.add_argument("--air-step", type=float, default=0.8,
                         help="bulk modulus factor per campaign")  # fmt: skip
     parser.add_argument("--friction-step", type=float, default=0.03,
                         help="friction growth per campaign")  # fmt: skip

@@ -192,6 +192,16 @@ def test_an_old_schema_is_upgraded_with_its_campaigns(tmp_path) -> None:
         assert db.campaigns()[0].baseline
 
 
+def test_a_resumed_campaign_replaces_its_entry(tmp_path) -> None:
+    """The same campaign id with more line speeds (after --resume): one entry, the new rows."""
+    campaign, speeds = synthetic_campaign("resumed", 3)
+    with HistoryDB(f"sqlite:///{tmp_path / 'h.sqlite'}") as db:
+        assert db.store(campaign, speeds[:1]) == "stored"
+        assert db.store(campaign | {"status": "ok"}, speeds) == "replaced"
+        (stored,) = db.campaigns()
+        assert [s["line_speed_m_min"] for s in stored.speeds] == [15.0, 30.0, 60.0]
+
+
 def test_a_database_that_is_down_costs_the_campaign_nothing(tmp_path, capsys) -> None:
     """Port 1 on loopback refuses at once: the campaign ends as it would, with a warning and
     a pending mark; rig history sync uploads it later, once."""

@@ -4,8 +4,8 @@ recording.
 ``trend-<drive>.html``: the figures against campaign time per line speed (95 % intervals,
 the baseline dashed), the drift of every campaign against the baseline, the campaigns.
 ``trend-<drive>.rrd``: the same figures as scalars on the ``campaign`` timeline (each
-campaign's start time): ``trend/<figure>/<v> m_min``, and the drift's cut-length error
-under ``drift/<v> m_min``; scrub the timeline to walk through the campaigns.
+campaign's start time): ``trend/<figure>/<v>_m_min``, and the drift's cut-length error
+under ``drift/<v>_m_min``; scrub the timeline to walk through the campaigns.
 """
 
 from __future__ import annotations
@@ -99,29 +99,46 @@ def _recording(
     drive: str, campaigns: Sequence[StoredCampaign], drifts: dict[str, DriftReport]
 ) -> bytes:
     import rerun as rr
+    import rerun.blueprint as rrb
 
     rec = rr.RecordingStream("ramprig_trend", recording_id=f"trend-{drive}")
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
     stream = rec.binary_stream()
     rec.set_sinks(stream)
+    views = [rrb.TimeSeriesView(origin=f"trend/{_entity(label)}", name=label)
+             for _, _, _, label in plots.PANELS]  # fmt: skip
+    views.append(rrb.TimeSeriesView(origin="drift", name="cut error against the baseline mm"))
+    layout = rrb.Blueprint(rrb.Grid(*views), rrb.TimePanel(state="expanded"))
+    speeds = sorted({s["line_speed_m_min"] for c in campaigns for s in c.speeds})
     try:
+        rec.send_blueprint(layout, make_active=True, make_default=True)
+        for i, v in enumerate(speeds):  # one colour per line speed in every panel
+            style = rr.SeriesLines(colors=[_PALETTE[i % len(_PALETTE)]], names=[f"{v:g} m/min"])
+            for _, _, _, label in plots.PANELS:
+                rec.log(f"trend/{_entity(label)}/{v:g}_m_min", style, static=True)
+            rec.log(f"drift/{v:g}_m_min", style, static=True)
         for c in campaigns:
             rec.set_time("campaign", timestamp=_time(c))
             for s in c.speeds:
                 if usable(s) is not None:
                     continue
-                name = f"{s['line_speed_m_min']:g} m_min"
+                name = f"{s['line_speed_m_min']:g}_m_min"
                 for key, _, scale, label in plots.PANELS:
                     if s.get(key) is not None:
                         rec.log(f"trend/{_entity(label)}/{name}", rr.Scalars(scale * s[key]))
             report = drifts.get(c.uid)
             for d in report.speeds if report else ():
                 if d.compared and d.cut_error_mm is not None:
-                    rec.log(f"drift/{d.line_speed_m_min:g} m_min", rr.Scalars(d.cut_error_mm))
+                    rec.log(f"drift/{d.line_speed_m_min:g}_m_min", rr.Scalars(d.cut_error_mm))
         return stream.read(flush=True, flush_timeout_sec=10.0) or b""
     finally:
         rec.disconnect()
+
+
+_PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+            (140, 86, 75)]  # fmt: skip
+"""matplotlib's first colours: the page's series and the recording's alike."""
 
 
 def _entity(label: str) -> str:

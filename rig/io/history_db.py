@@ -181,8 +181,9 @@ class HistoryDB:
                 except OSError as exc:
                     raise HistoryError(f"history file {db_file}: {exc.strerror}") from None
             args["timeout"] = busy_timeout_s
-        elif backend == "postgresql":
+        elif backend == "postgresql":  # a server that hangs is a failure, not a wait
             args["connect_timeout"] = max(1, round(connect_timeout_s))
+            args["options"] = f"-c statement_timeout={int(busy_timeout_s * 1000)}"
         try:
             self.engine = sa.create_engine(url, connect_args=args, pool_pre_ping=True)
         except ImportError as exc:
