@@ -12,9 +12,9 @@ from typing import Any
 
 import can
 import numpy as np
-from cantools.autosar.end_to_end import apply_profile2_crc
 
 from plant_sim.config import Faults
+from ramprig_configs.e2e import apply_profile2_crc
 
 
 class FaultInjector:
@@ -146,7 +146,7 @@ class FaultInjector:
             raw[self._contract.field("feedback", key).name] = value
         data = msg.encode(raw, scaling=False)
         data_id = self._contract.data_id("feedback")
-        return _copy(frame, bytes(apply_profile2_crc(data, data_id)))
+        return _copy(frame, (apply_profile2_crc(data, data_id)))
 
 
 def _copy(frame: can.Message, data: bytes) -> can.Message:

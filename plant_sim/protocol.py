@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
-from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
 from ramprig_configs.contract import Contract
+from ramprig_configs.e2e import apply_profile2_crc, check_profile2_crc
 
 MAX_COUNTER_DELTA = 3
 """A jump of more than this many counts means frames were lost or replayed: rejected."""
@@ -93,7 +93,7 @@ class Codec:
             values.update(CRC=0, AliveCounter=counter)
         payload = c.encode(role, values, strict=strict)
         if protected:
-            payload = bytes(apply_profile2_crc(payload, c.data_id(role)))
+            payload = apply_profile2_crc(payload, c.data_id(role))
         return can.Message(
             arbitration_id=self.frame_id(role),
             is_extended_id=False,

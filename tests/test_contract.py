@@ -10,6 +10,8 @@ import can
 import cantools
 import pytest
 from conftest import bench
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from plant_sim.protocol import Codec
 from ramprig_configs import path
@@ -115,3 +117,27 @@ def test_a_signal_the_users_dbc_lacks_is_named(tmp_path: Path) -> None:
     names = dataclasses.replace(OTHER_NAMES, fault="Tripped")
     with pytest.raises(ContractError, match=r"SpeedFb \(feedback\) has no signal 'Tripped'"):
         Contract.for_drive(OTHER_DBC, names)
+
+
+@settings(max_examples=300, deadline=None)
+@given(payload=st.binary(min_size=2, max_size=64), data_id=st.integers(0, 255))
+def test_the_table_crc_is_cantools_profile2_crc(payload: bytes, data_id: int) -> None:
+    """The frames' CRC byte as cantools (through crccheck) computes and checks it."""
+    from cantools.autosar import end_to_end as cantools_e2e
+
+    from ramprig_configs import e2e
+
+    assert e2e.profile2_crc(payload, data_id) == cantools_e2e.compute_profile2_crc(payload, data_id)
+    protected = e2e.apply_profile2_crc(payload, data_id)
+    assert protected == bytes(cantools_e2e.apply_profile2_crc(payload, data_id))
+    assert e2e.check_profile2_crc(protected, data_id)
+    assert cantools_e2e.check_profile2_crc(protected, data_id)
+    flipped = bytes((protected[0] ^ 0x01,)) + protected[1:]
+    assert not e2e.check_profile2_crc(flipped, data_id)
+
+
+def test_crc8_autosar_check_value() -> None:
+    """The catalogue's check value of CRC-8/AUTOSAR: "123456789" -> 0xDF."""
+    from ramprig_configs import e2e
+
+    assert e2e.crc8_autosar(b"123456789") == 0xDF

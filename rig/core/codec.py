@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from enum import Enum
 
 import can
-from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
 from ramprig_configs.contract import Contract
+from ramprig_configs.e2e import apply_profile2_crc, check_profile2_crc
 
 
 class Rejected(Enum):
@@ -114,7 +114,7 @@ class RigCodec:
             },
         )
         if self._command_protected:
-            data = bytes(apply_profile2_crc(data, self.contract.data_id("command")))
+            data = apply_profile2_crc(data, self.contract.data_id("command"))
         return can.Message(arbitration_id=self.command_id, data=data, is_extended_id=False)
 
     def sync(self) -> can.Message:
