@@ -20,6 +20,10 @@ wherever the response is linear. Run: ``.venv/bin/python bench/cut_length.py
 
 from __future__ import annotations
 
+# isort: off
+import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig runs)
+
+# isort: on
 import argparse
 import dataclasses
 import sys

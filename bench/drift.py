@@ -29,6 +29,10 @@ minutes on 2 cores; ``--campaigns 20 --series 1`` for a look).
 
 from __future__ import annotations
 
+# isort: off
+import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig runs)
+
+# isort: on
 import argparse
 import dataclasses
 import multiprocessing

@@ -13,6 +13,10 @@ Run: ``.venv/bin/python bench/faults.py``.
 
 from __future__ import annotations
 
+# isort: off
+import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig runs)
+
+# isort: on
 import sys
 import tempfile
 import time

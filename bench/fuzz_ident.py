@@ -12,6 +12,10 @@ Run: ``.venv/bin/python bench/fuzz_ident.py [--examples 100000] [--workers 2]``.
 
 from __future__ import annotations
 
+# isort: off
+import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig runs)
+
+# isort: on
 import argparse
 import collections
 import multiprocessing

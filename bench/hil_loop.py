@@ -18,6 +18,10 @@ Run: ``.venv/bin/python bench/hil_loop.py`` (``--repeat N`` lockstep runs, media
 
 from __future__ import annotations
 
+# isort: off
+import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig runs)
+
+# isort: on
 import argparse
 import dataclasses
 import statistics

@@ -24,6 +24,10 @@ Run: ``.venv/bin/python bench/ident_efficiency.py [--records N] [--quick] [--cas
 
 from __future__ import annotations
 
+# isort: off
+import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig runs)
+
+# isort: on
 import argparse
 import csv
 import time

@@ -20,6 +20,10 @@ Run: ``.venv/bin/python bench/ident_speed.py`` (``--repeat N`` for more timings)
 
 from __future__ import annotations
 
+# isort: off
+import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig runs)
+
+# isort: on
 import argparse
 import statistics
 import time

@@ -16,6 +16,10 @@ Run: ``.venv/bin/python bench/plant_speed.py``.
 
 from __future__ import annotations
 
+# isort: off
+import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig runs)
+
+# isort: on
 import argparse
 import dataclasses
 import itertools

@@ -13,6 +13,10 @@ Run: ``.venv/bin/python bench/realtime_load.py [--campaigns N] [--hogs K]``.
 
 from __future__ import annotations
 
+# isort: off
+import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig runs)
+
+# isort: on
 import argparse
 import dataclasses
 import multiprocessing

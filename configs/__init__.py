@@ -9,8 +9,18 @@ or a wheel has them too, and ``rig campaign`` works from any folder.
 
 from __future__ import annotations
 
+import os
 from importlib.resources import files
 from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+"""One BLAS thread unless the environment says otherwise (read when numpy loads, so this
+package is imported first: by ``rig``'s command line, by the benches). The rig's matrices are
+a few states wide: BLAS threads never pay for themselves there, and beside another busy
+process their hand-offs cost milliseconds a call (``bench/ident_speed.py`` on a loaded
+2-core machine: refined 62.6 ms with the default threads, 39.8 ms with one; moments 39 ms and
+5 ms)."""
 
 DRIVE_DBC = "drive.dbc"
 BENCH_TOML = "bench.toml"
