@@ -6,6 +6,7 @@ import contextlib
 import csv
 import errno
 import fcntl
+import functools
 import io
 import json
 import math
@@ -194,6 +195,14 @@ def run_dir_name(index: int, line_speed_m_min: float) -> str:
 
 
 def versions() -> dict[str, str]:
+    """The packages a result was made with (a copy: the caller may add to it)."""
+    return dict(_versions())
+
+
+@functools.cache
+def _versions() -> dict[str, str]:
+    """Read once a process: importlib.metadata parses each package's METADATA file (about
+    2 ms apiece), and a campaign asks for them at every run."""
     out = {}
     for dist in ("ramprig", "numpy", "scipy", "control", "python-can", "cantools", "canopen",
                  "rerun-sdk", "matplotlib", "sqlalchemy"):  # fmt: skip
