@@ -13,7 +13,8 @@ sides, its SDO configuration before the run included), side by side.
   p50 and p99 (python threads and the GIL set the floor here: DESIGN.md).
 
 Run: ``.venv/bin/python bench/hil_loop.py`` (``--repeat N`` lockstep runs, median;
-``--protocol dbc|canopen`` for one of them).
+``--protocol dbc|canopen`` for one of them; ``--baseline COMMIT`` also runs it on that
+commit's code and prints both, ``bench/baseline.py``).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import baseline
 import numpy as np
 
 from ramprig_configs.device import DriveConfig
@@ -48,6 +50,9 @@ def one_run(clock: str, out: Path, protocol: str) -> tuple[float, int, list[floa
         listen_s=0.0,
     )
     bench = dataclasses.replace(bench, campaign=campaign, drive=DriveConfig(protocol=protocol))
+    if hasattr(bench, "history"):  # the history is the campaign's end, not the loop
+        bench = dataclasses.replace(bench, history=dataclasses.replace(bench.history,
+                                                                       enabled=False))  # fmt: skip
     start = time.perf_counter()
     result = run_campaign(bench, out, progress=None)
     wall = time.perf_counter() - start
@@ -60,29 +65,42 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="lockstep runs (default 5)")
     parser.add_argument("--protocol", choices=("dbc", "canopen"), help="only this one")
+    baseline.add_options(parser)
     args = parser.parse_args()
     protocols = [args.protocol] if args.protocol else ["dbc", "canopen"]
     cycle_s = load_bench().campaign.cycle_s
-    print(
+    say = (lambda *a, **k: None) if args.json else print
+    say(
         f"one run at {LINE_SPEED_M_MIN:g} m/min, default drive, virtual bus, "
-        f"{cycle_s * 1e3:g} ms cycle; lockstep: median of {args.repeat} (target >= 20x)"
+        f"{cycle_s * 1e3:g} ms cycle; lockstep: median of {args.repeat} (target >= 100x)"
     )
-    print(f"{'protocol':<10}{'clock':<10}{'cycles':>7}{'cycles/s':>10}{'x real time':>13}"
-          f"{'status':>8}  realtime period deviation p50 / p99 / max")  # fmt: skip
+    say(f"{'protocol':<10}{'clock':<10}{'cycles':>7}{'cycles/s':>10}{'x real time':>13}"
+        f"{'status':>8}  realtime period deviation p50 / p99 / max")  # fmt: skip
+    figures = []
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         for protocol in protocols:
             lock = [one_run("lockstep", out, protocol) for _ in range(args.repeat)]
             wall = statistics.median(w for w, *_ in lock)
             cycles = lock[0][1]
-            print(f"{protocol:<10}{'lockstep':<10}{cycles:>7}{cycles / wall:>10.0f}"
-                  f"{cycles * cycle_s / wall:>13.1f}{lock[0][3]:>8}")  # fmt: skip
+            say(f"{protocol:<10}{'lockstep':<10}{cycles:>7}{cycles / wall:>10.0f}"
+                f"{cycles * cycle_s / wall:>13.1f}{lock[0][3]:>8}")  # fmt: skip
             wall_rt, cycles_rt, periods, status = one_run("realtime", out, protocol)
             dev_ms = np.abs(np.asarray(periods) - cycle_s) * 1e3
-            print(f"{protocol:<10}{'realtime':<10}{cycles_rt:>7}{cycles_rt / wall_rt:>10.0f}"
-                  f"{cycles_rt * cycle_s / wall_rt:>13.2f}{status:>8}  "
-                  f"{np.percentile(dev_ms, 50):.3f} / {np.percentile(dev_ms, 99):.3f} / "
-                  f"{np.max(dev_ms):.3f} ms over {dev_ms.size} periods")  # fmt: skip
+            p50, p99 = np.percentile(dev_ms, 50), np.percentile(dev_ms, 99)
+            say(f"{protocol:<10}{'realtime':<10}{cycles_rt:>7}{cycles_rt / wall_rt:>10.0f}"
+                f"{cycles_rt * cycle_s / wall_rt:>13.2f}{status:>8}  "
+                f"{p50:.3f} / {p99:.3f} / {np.max(dev_ms):.3f} ms over {dev_ms.size} "
+                "periods")  # fmt: skip
+            figures += [
+                baseline.Figure(
+                    f"{protocol} lockstep", cycles * cycle_s / wall, "x real time", True
+                ),
+                baseline.Figure(f"{protocol} realtime p50", float(p50), "ms deviation", False),
+                baseline.Figure(f"{protocol} realtime p99", float(p99), "ms deviation", False),
+            ]
+    argv = ["--repeat", str(args.repeat)] + (["--protocol", args.protocol] if args.protocol else [])
+    baseline.report(args, figures, argv)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,8 @@ zeta = 0.70 (the paper's design pair, eq. 41), sampled at 1 kHz (10,001 samples)
 Accuracy beside the times: on the noise-free record the worst relative coefficient error; on
 the noisy one the distance of each estimate from the naive fit's in the refined fit's
 standard errors (refined also fits the output offset, so the two need not coincide).
-Run: ``.venv/bin/python bench/ident_speed.py`` (``--repeat N`` for more timings).
+Run: ``.venv/bin/python bench/ident_speed.py`` (``--repeat N`` for more timings;
+``--baseline COMMIT`` also runs it on that commit's code and prints both).
 """
 
 from __future__ import annotations
@@ -25,10 +26,12 @@ import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig
 
 # isort: on
 import argparse
+import builtins
 import statistics
 import time
 from collections.abc import Callable
 
+import baseline
 import control
 import numpy as np
 from scipy import optimize, signal
@@ -94,7 +97,9 @@ def worst_relative_error(a: tuple[float, ...]) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=11, help="timings per method (default 11)")
+    baseline.add_options(parser)
     args = parser.parse_args()
+    print = (lambda *a, **k: None) if args.json else builtins.print
     t_s, u, y = make_record()
     noisy = y + 0.01 * np.random.default_rng(1).standard_normal(y.size)
     print(
@@ -105,7 +110,7 @@ def main() -> None:
     ref = np.asarray(naive_fit(t_s, u, noisy))
     print(f"{'method':<24}{'clean ms':>10}{'worst |da|/a':>14}{'1% noise ms':>13}"
           f"{'|a - naive| / std':>20}")  # fmt: skip
-    times = {}
+    times, figures = {}, []
     for name, fn in METHODS:
         repeat = 3 if fn is naive_fit else args.repeat
         clean = median_time_s(lambda fn=fn: fn(t_s, u, y), repeat)
@@ -116,13 +121,17 @@ def main() -> None:
         dist = float(np.max(np.abs(a_noisy[:3] - ref) / std)) if a_noisy.size == 3 else np.nan
         print(f"{name:<24}{clean * 1e3:>10.2f}{worst_relative_error(a_clean):>14.2e}"
               f"{noise * 1e3:>13.2f}{dist:>20.3f}")  # fmt: skip
+        figures += [baseline.Figure(f"{name}, clean", 1e3 * clean, "ms", False),
+                    baseline.Figure(f"{name}, 1% noise", 1e3 * noise, "ms", False)]  # fmt: skip
     speedup = times["least_squares + lsim"] / times["refined (default)"]
     print(
-        f"refined on the noisy record: {times['refined (default)'] * 1e3:.1f} ms (target <= 50), "
-        f"{speedup:.0f}x faster than least_squares + lsim (target >= 10x; the two differ by the "
+        f"refined on the noisy record: {times['refined (default)'] * 1e3:.1f} ms (target <= 25), "
+        f"{speedup:.0f}x faster than least_squares + lsim (target >= 25x; the two differ by the "
         "column above, in standard errors: refined also fits the output offset); "
-        f"moments {times['least_squares + lsim'] / times['moments (paper)']:.0f}x"
+        f"moments {times['least_squares + lsim'] / times['moments (paper)']:.0f}x "
+        f"({times['moments (paper)'] * 1e3:.1f} ms, target <= 2)"
     )
+    baseline.report(args, figures, ["--repeat", str(args.repeat)])
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@ ramp to -1 m/s over 0.7 s, hold, ramp back to rest. Timed, in one run:
 
 Convergence: the same run, noise off, at steps 5, 2.5, 1.25 and 0.625 ms; the largest change
 of the velocity from halving the step, relative to the peak setpoint (target < 0.1%).
-Run: ``.venv/bin/python bench/plant_speed.py``.
+Run: ``.venv/bin/python bench/plant_speed.py`` (``--baseline COMMIT`` also runs it on that
+commit's code and prints both).
 """
 
 from __future__ import annotations
@@ -21,12 +22,14 @@ import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig
 
 # isort: on
 import argparse
+import builtins
 import dataclasses
 import itertools
 import statistics
 import time
 from pathlib import Path
 
+import baseline
 import numpy as np
 
 from plant_sim import Plant, load_config
@@ -98,7 +101,9 @@ def converged(u: np.ndarray) -> list[tuple[float, float]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="timed runs (default 5)")
+    baseline.add_options(parser)
     args = parser.parse_args()
+    print = (lambda *a, **k: None) if args.json else builtins.print
     u = setpoints()
     plant = Plant.from_toml(TOML)
     step_ms = plant.config.integration.step_s * 1e3
@@ -112,16 +117,19 @@ def main() -> None:
         ("node, lockstep, sans-IO", [node_seconds(u) for _ in range(args.repeat)]),
     ]
     print(f"{'what':<30}{'ms per cycle':>14}{'x real time':>14}")
+    figures = []
     for name, times in rows:
         wall = statistics.median(times)
         print(f"{name:<30}{wall / u.size * 1e3:>14.4f}{DURATION_S / wall:>14.0f}")
-    print("target: physics at least 200x real time")
+        figures.append(baseline.Figure(name, DURATION_S / wall, "x real time", True))
+    print("target: physics at least 500x real time")
     print("convergence (noise off): halving the step changes the velocity by")
     for fine, change in converged(u):
         print(
             f"  {2 * fine * 1e3:g} -> {fine * 1e3:g} ms: {100 * change:.4f}% of the peak setpoint"
         )
     print("target: < 0.1% at the default step")
+    baseline.report(args, figures, ["--repeat", str(args.repeat)])
 
 
 if __name__ == "__main__":
