@@ -70,8 +70,10 @@ def figures_at(commit: str, argv: list[str]) -> tuple[str, list[Figure]]:
             BASELINES.mkdir(parents=True, exist_ok=True)
             _git("worktree", "add", "--detach", "--force", str(tree), sha)
         subprocess.run([sys.executable, "-m", "venv", str(tree / ".venv")], check=True)
-        subprocess.run([str(python), "-m", "pip", "install", "-q", "-e", str(tree)], check=True,
-                       stdout=subprocess.DEVNULL)  # fmt: skip
+        pip = subprocess.run([str(python), "-m", "pip", "install", "-q", "-e", str(tree)],
+                             capture_output=True, text=True)  # fmt: skip
+        if pip.returncode != 0:
+            raise SystemExit(f"installing the baseline failed:\n{pip.stderr[-3000:]}")
     script = Path(sys.argv[0]).resolve()
     done = subprocess.run([str(python), str(script), *argv, "--json"], cwd=tree,
                           capture_output=True, text=True)  # fmt: skip
