@@ -161,12 +161,12 @@ class HistoryNote:
     latest_started: str = ""
 
 
-def store_folder(db: HistoryDB, folder: Path) -> tuple[str, str]:
-    """(what happened, drive id); the pending mark goes once it is stored."""
+def store_folder(db: HistoryDB, folder: Path) -> tuple[str, dict[str, Any]]:
+    """(what happened, the campaign's row); the pending mark goes once it is stored."""
     campaign, speeds = entry(folder)
     what = db.store(campaign, speeds)
     (folder / PENDING_FILE).unlink(missing_ok=True)
-    return what, campaign["drive_id"]
+    return what, campaign
 
 
 def record_campaign(folder: Path, bench: BenchConfig, url: str) -> HistoryNote:
@@ -175,9 +175,9 @@ def record_campaign(folder: Path, bench: BenchConfig, url: str) -> HistoryNote:
     cfg = bench.history
     try:
         with open_history(url, cfg) as db:
-            _, drive_id = store_folder(db, folder)
+            _, row = store_folder(db, folder)
             uploaded = sync_pending(db, folder.parent, skip=folder)
-            campaign = db.campaigns(drive_id, uid=entry(folder)[0]["uid"])[0]
+            campaign = db.campaigns(row["drive_id"], uid=row["uid"])[0]
             report = drift_against_baseline(db, campaign, cfg)
             base = db.campaigns(uid=report.baseline_uid)[0] if report else None
     except Exception as exc:  # a database that is down, or a bug here: a warning, not a loss

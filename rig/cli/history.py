@@ -227,13 +227,13 @@ def run_sync(args: argparse.Namespace) -> int:
     with _open(args, create=True) as db:
         for folder in folders:
             try:
-                what, drive_id = store_folder(db, folder)
+                what, row = store_folder(db, folder)
             except HistoryError:
                 raise
             except RigError as exc:
                 print(f"skipped {folder}: {one_line(exc)}", file=sys.stderr)
                 failed += 1
                 continue
-            print(f"{what:9} {folder} ({drive_id})")
+            print(f"{what:9} {folder} ({row['drive_id']})")
         print(f"history: {db.shown}")
     return EXIT_RUN_FAILED if failed else EXIT_OK
