@@ -289,6 +289,39 @@ def test_two_rigs_writing_one_sqlite_file_lose_nothing(tmp_path) -> None:
     concurrent_writers(f"sqlite:///{tmp_path / 'shared.sqlite'}", writers=2, per_writer=40)
 
 
+def rig_campaigns_at_once(tmp_path: Path, rigs: int, history: str | None) -> list[str]:
+    """``rigs`` rig campaign processes started together (one 30 m/min run each, no report),
+    all into one history; their campaign ids, from their folders."""
+    config = tmp_path / "bench.toml"
+    text = (Path(__file__).parent.parent / "configs" / "bench.toml").read_text()
+    text = text.replace("report = true", "report = false")
+    text = text.replace('path = "plant/flying_saw.toml"', f'path = "{DEFAULT_PLANT}"')
+    config.write_text(text)
+    out = tmp_path / "logs"
+    rig = str(Path(sys.executable).parent / "rig")
+    extra = ["--history", history] if history else []
+    procs = [
+        subprocess.Popen([rig, "campaign", str(config), "--out", str(out), "--name", f"rig{i}",
+                          "--line-speeds", "30", "--quiet", *extra],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for i in range(rigs)
+    ]  # fmt: skip
+    for proc in procs:
+        stdout, stderr = proc.communicate(timeout=600)
+        assert proc.returncode == 0, stderr[-2000:]
+        assert "history: stored in" in stdout, stdout[-2000:]
+    return [json.loads((out / f"rig{i}" / "campaign.json").read_text())["campaign_id"]
+            for i in range(rigs)]  # fmt: skip
+
+
+def test_two_rig_campaigns_at_once_share_one_sqlite_history(tmp_path) -> None:
+    uids = rig_campaigns_at_once(tmp_path, 2, None)
+    with open_history(f"sqlite:///{tmp_path / 'logs' / 'history.sqlite'}") as db:
+        stored = db.campaigns()
+    assert sorted(c.uid for c in stored) == sorted(uids)
+    assert all(len(c.speeds) == 1 and c.speeds[0]["status"] == "ok" for c in stored)
+
+
 @pytest.fixture
 def postgres_url() -> str:
     if not POSTGRES_URL:
@@ -322,6 +355,16 @@ def test_four_rigs_writing_one_postgres_lose_nothing(postgres_url) -> None:
 
     _fresh_database(postgres_url)
     concurrent_writers(database_url(postgres_url, Path("unused")), writers=4, per_writer=30)
+
+
+@pytest.mark.postgres
+def test_four_rig_campaigns_at_once_on_postgres(postgres_url, tmp_path) -> None:
+    _fresh_database(postgres_url)
+    uids = rig_campaigns_at_once(tmp_path, 4, postgres_url)
+    with HistoryDB(postgres_url) as db:
+        stored = db.campaigns()
+    assert sorted(c.uid for c in stored) == sorted(uids)
+    assert all(len(c.speeds) == 1 and c.speeds[0]["status"] == "ok" for c in stored)
 
 
 @pytest.mark.postgres
