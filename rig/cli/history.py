@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 from rig.errors import EXIT_DRIFT, EXIT_OK, EXIT_RUN_FAILED, RigError
 
 if TYPE_CHECKING:
+    from rig.app.config import HistoryConfig
     from rig.io.history_db import HistoryDB, StoredCampaign
 
 
@@ -180,7 +181,7 @@ def _drift(db: HistoryDB, drive_ids: list[str]) -> int:
     return EXIT_DRIFT if alarm else EXIT_OK
 
 
-def _cfg_for(campaign: StoredCampaign):  # type: ignore[no-untyped-def]
+def _cfg_for(campaign: StoredCampaign) -> HistoryConfig:
     """The tolerance the campaign's own bench asked for (its snapshot), else the default."""
     from rig.app.config import HistoryConfig
     from rig.app.resume import load_snapshot
@@ -231,7 +232,7 @@ def run_sync(args: argparse.Namespace) -> int:
             except HistoryError:
                 raise
             except RigError as exc:
-                print(f"skipped {folder}: {one_line(exc)}", file=sys.stderr)
+                print(f"warning: skipped {folder}: {one_line(exc)}", file=sys.stderr)
                 failed += 1
                 continue
             print(f"{what:9} {folder} ({row['drive_id']})")
