@@ -229,6 +229,9 @@ def test_a_campaign_prints_the_drift_and_exits_3(history, tmp_path, capsys) -> N
     text = capsys.readouterr().out
     assert code == 3, text
     assert "drift alarm" in text
+    report = (out / "worn-again" / "report.html").read_text()
+    assert "History of this drive (4 campaigns)" in report and "Drift alarm" in report
+    assert report.count("DRIFT") >= 2  # the worn campaigns, against the baseline
 
 
 # -- many writers -------------------------------------------------------------------------

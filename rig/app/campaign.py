@@ -121,17 +121,8 @@ def run_campaign(
         folder = new_campaign_dir(out, name)
         with campaign_lock(folder):
             write_json(folder / CAMPAIGN_FILE, snapshot(bench) | campaign_identity())
-            result = _run_speeds(bench, folder, travel, hooks, buses, link, {},
-                                 resuming=False)  # fmt: skip
-    return _with_history(result, bench, history_url)
-
-
-def _with_history(result: CampaignResult, bench: BenchConfig, url: str | None) -> CampaignResult:
-    """After the drive is at rest and the files are written: never before, never instead."""
-    if bench.history.enabled and result.runs:
-        url = _url(bench.history, result.folder.parent, url)
-        result.history = record_campaign(result.folder, bench, url)
-    return result
+            return _run_speeds(bench, folder, travel, hooks, buses, link, {},
+                               resuming=False, history_url=history_url)  # fmt: skip
 
 
 def resume_campaign(
@@ -159,9 +150,8 @@ def resume_campaign(
         with signals.guarded(), open_buses(bench, link) as buses:
             if len(finished) < len(speeds):
                 _refuse_if_bus_has_a_master(buses[0], bench, link)
-            result = _run_speeds(bench, folder, travel, hooks, buses, link, finished,
-                                 resuming=True)  # fmt: skip
-    return _with_history(result, bench, history_url)
+            return _run_speeds(bench, folder, travel, hooks, buses, link, finished,
+                               resuming=True, history_url=history_url)  # fmt: skip
 
 
 def _check_profiles(bench: BenchConfig, link: DriveLink) -> float:
@@ -181,6 +171,7 @@ def _run_speeds(
     link: DriveLink,
     finished: dict[int, RunResult],
     resuming: bool,
+    history_url: str | None = None,
 ) -> CampaignResult:
     bus, local = buses
     speeds = bench.campaign.line_speeds_m_min
@@ -227,7 +218,7 @@ def _run_speeds(
     finally:
         show.close()
         result.compensation = _compensation(result, bench)
-        _write_campaign_files(result, recording, bench, resuming)
+        _write_campaign_files(result, recording, bench, resuming, history_url)
     return result
 
 
@@ -285,11 +276,16 @@ def _compensation(result: CampaignResult, bench: BenchConfig) -> Compensation:
 
 
 def _write_campaign_files(
-    result: CampaignResult, recording: CampaignRecording, bench: BenchConfig, resuming: bool
+    result: CampaignResult,
+    recording: CampaignRecording,
+    bench: BenchConfig,
+    resuming: bool,
+    history_url: str | None,
 ) -> None:
-    """The summary, the compensation, the recording and the report, each whole or not at
-    all; a resume that did not get as far as the runs (a damaged run, a busy bus) leaves the
-    old ones as they are."""
+    """The summary, the compensation, the recording, the history entry and the report, each
+    whole or not at all; a resume that did not get as far as the runs (a damaged run, a busy
+    bus) leaves the old ones as they are. The history comes after every run (the drive at
+    rest) and the files it is made of, before the report that shows it."""
     comp = result.compensation
     try:
         if not result.runs and resuming:
@@ -305,6 +301,9 @@ def _write_campaign_files(
                 write()
             except StorageError as exc:
                 result.problems.append(str(exc))
+        if bench.history.enabled and result.runs:
+            url = _url(bench.history, result.folder.parent, history_url)
+            result.history = record_campaign(result.folder, bench, url)
         if comp is not None and plots:
             _write_report(result, comp, bench)
     finally:
@@ -313,7 +312,7 @@ def _write_campaign_files(
 
 def _write_report(result: CampaignResult, comp: Compensation, bench: BenchConfig) -> None:
     view = CampaignView(result.folder, bench, result.runs, result.rows, comp, result.halted,
-                        list(result.problems))  # fmt: skip
+                        list(result.problems), result.history)  # fmt: skip
     try:
         write_report(view)
     except StorageError as exc:

@@ -159,6 +159,9 @@ class HistoryNote:
     drift: DriftReport | None = None
     baseline_started: str = ""
     latest_started: str = ""
+    campaigns: tuple[StoredCampaign, ...] = ()
+    """The drive's campaigns in the history, oldest first, this one included."""
+    baseline: StoredCampaign | None = None
 
 
 def store_folder(db: HistoryDB, folder: Path) -> tuple[str, dict[str, Any]]:
@@ -177,9 +180,10 @@ def record_campaign(folder: Path, bench: BenchConfig, url: str) -> HistoryNote:
         with open_history(url, cfg) as db:
             _, row = store_folder(db, folder)
             uploaded = sync_pending(db, folder.parent, skip=folder)
-            campaign = db.campaigns(row["drive_id"], uid=row["uid"])[0]
-            report = drift_against_baseline(db, campaign, cfg)
-            base = db.campaigns(uid=report.baseline_uid)[0] if report else None
+            campaigns = db.campaigns(row["drive_id"])
+            campaign = next(c for c in campaigns if c.uid == row["uid"])
+            base = baseline_of(db, row["drive_id"], campaigns)
+            report = drift_against_baseline(db, campaign, cfg, campaigns)
     except Exception as exc:  # a database that is down, or a bug here: a warning, not a loss
         reason = one_line(exc)
         if not isinstance(exc, RigError):
@@ -192,7 +196,8 @@ def record_campaign(folder: Path, bench: BenchConfig, url: str) -> HistoryNote:
         )  # fmt: skip
     more = f", and {uploaded} earlier campaign(s) that were pending" if uploaded else ""
     return HistoryNote(url, True, f"history: stored in {shown(url)}{more}", report,
-                       base.started_utc if base else "", campaign.started_utc)  # fmt: skip
+                       base.started_utc if base else "", campaign.started_utc,
+                       tuple(campaigns), base)  # fmt: skip
 
 
 def sync_pending(db: HistoryDB, out: Path, *, skip: Path | None = None) -> int:
@@ -235,10 +240,13 @@ def baseline_of(
 
 
 def drift_against_baseline(
-    db: HistoryDB, latest: StoredCampaign, cfg: HistoryConfig
+    db: HistoryDB,
+    latest: StoredCampaign,
+    cfg: HistoryConfig,
+    campaigns: list[StoredCampaign] | None = None,
 ) -> DriftReport | None:
     """None when the latest is the baseline (or there is none yet)."""
-    campaigns = db.campaigns(latest.drive_id)
+    campaigns = campaigns if campaigns is not None else db.campaigns(latest.drive_id)
     base = baseline_of(db, latest.drive_id, campaigns)
     if base is None or base.uid == latest.uid:
         return None

@@ -31,6 +31,8 @@ from rig.io.storage import atomic_write_text, versions
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from rig.app.history import HistoryNote
+
 REPORT_FILE = "report.html"
 
 
@@ -45,6 +47,8 @@ class CampaignView:
     compensation: Compensation
     halted: str | None = None
     problems: list[str] = field(default_factory=list)
+    history: HistoryNote | None = None
+    """The drive's history as the campaign's end found it (a section once it holds two)."""
 
 
 def load_view(folder: Path) -> CampaignView:
@@ -80,6 +84,7 @@ def render(view: CampaignView) -> str:
             svg_block(plots.cut_figure(view.compensation))
             if any(r.usable for r in view.compensation.rows)
             else "",
+            *_history(view),
             "<h2>Runs</h2>",
             *(_run(run) for run in view.runs),
             _config(view.bench),
@@ -131,11 +136,36 @@ def _drive(view: CampaignView) -> str:
     )
 
 
+def _history(view: CampaignView) -> list[str]:
+    note = view.history
+    if note is None or len(note.campaigns) < 2:
+        return []
+    from rig.app.trend import drifts_against, history_section  # it builds on this module
+
+    drifts = drifts_against(note.campaigns, note.baseline, lambda _: view.bench.history)
+    verdict = ""
+    if note.drift is not None:
+        verdict = (
+            '<ul class="warn"><li>Drift alarm: this campaign is off its baseline by more than '
+            "its interval and the tolerance; re-commission the drive.</li></ul>"
+            if note.drift.alarm
+            else '<p class="ok">No drift beyond the tolerance against the baseline.</p>'
+        )
+    return [
+        f"<h2>History of this drive ({len(note.campaigns)} campaigns)</h2>",
+        verdict,
+        *history_section(note.campaigns, note.baseline, drifts),
+    ]
+
+
 def _warnings(view: CampaignView) -> str:
     items = []
     if view.halted:
         items.append(f"The campaign stopped early: {view.halted}")
     items += view.problems
+    if view.history is not None and view.history.drift is not None and view.history.drift.alarm:
+        items.append("Drift alarm: the drive is off its baseline by more than the tolerance "
+                     "(History of this drive, below): re-commission it")  # fmt: skip
     for run in view.runs:
         at = f"{run.line_speed_m_min:g} m/min"
         if run.outcome.status != "ok":

@@ -11,11 +11,12 @@ under ``drift/<v>_m_min``; scrub the timeline to walk through the campaigns.
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from rig.app import plots
-from rig.app.drift import DriftReport, usable
+from rig.app.config import HistoryConfig
+from rig.app.drift import DriftReport, drift, usable
 from rig.app.history_view import when
 from rig.app.htmlreport import escape, grid, page, svg_block
 from rig.io.history_db import StoredCampaign
@@ -50,12 +51,31 @@ def write_trend(
     return html_path, rrd_path
 
 
-def _page(
-    drive: str,
+def drifts_against(
+    campaigns: Sequence[StoredCampaign],
+    baseline: StoredCampaign | None,
+    cfg_of: Callable[[StoredCampaign], HistoryConfig],
+) -> dict[str, DriftReport]:
+    """Every campaign but the baseline against it, by uid, with its own bench's tolerance."""
+    if baseline is None:
+        return {}
+    out = {}
+    for c in campaigns:
+        if c.uid != baseline.uid:
+            cfg = cfg_of(c)
+            out[c.uid] = drift(c.drive_id, baseline.uid, baseline.speeds, c.uid, c.speeds,
+                               tolerance_mm=cfg.tolerance_mm,
+                               cut_after_sync_s=cfg.cut_after_sync_s)  # fmt: skip
+    return out
+
+
+def history_section(
     campaigns: Sequence[StoredCampaign],
     baseline: StoredCampaign | None,
     drifts: dict[str, DriftReport],
-) -> str:
+) -> list[str]:
+    """The figures against campaign time and every campaign's cut-length error against the
+    baseline (HTML parts): the trend page's body, and report.html's history section."""
     with plots.quiet():
         figure = svg_block(plots.trend_figure(_points(campaigns),
                                               _time(baseline) if baseline else None))  # fmt: skip
@@ -63,7 +83,8 @@ def _page(
     rows = []
     for c in campaigns:
         report = drifts.get(c.uid)
-        cells = [when(c.started_utc), c.uid[:12] + (" (baseline)" if c is baseline else "")]
+        mark = " (baseline)" if baseline is not None and c.uid == baseline.uid else ""
+        cells = [when(c.started_utc), c.uid[:12] + mark]
         by_speed = {s.line_speed_m_min: s for s in report.speeds} if report else {}
         for v in speeds:
             s = by_speed.get(v)
@@ -74,18 +95,29 @@ def _page(
                 cells.append(f"{s.cut_error_mm:+.2f} ± {s.interval_mm:.2f}{flag}")
         rows.append(cells)
     tolerance = next(iter(drifts.values())).tolerance_mm if drifts else None
-    body = [
-        f"<h1>Trend of {escape(drive)}</h1>",
-        f"<p>{len(campaigns)} campaigns, {escape(when(campaigns[0].started_utc))} to "
-        f"{escape(when(campaigns[-1].started_utc))} UTC; baseline: "
-        f"{escape(when(baseline.started_utc) if baseline else 'none')}</p>",
+    return [
         figure,
-        "<h2>Cut-length error against the baseline's compensation</h2>",
+        "<h3>Cut-length error against the baseline's compensation</h3>",
         '<p class="note">carriage minus mark at the cut in mm, with its 95 % interval; DRIFT: '
         "beyond both the interval and the tolerance"
         + (f" ({tolerance:g} mm)" if tolerance is not None else "")
         + "</p>",
         grid(["started (UTC)", "campaign", *(f"{v:g} m/min" for v in speeds)], rows),
+    ]
+
+
+def _page(
+    drive: str,
+    campaigns: Sequence[StoredCampaign],
+    baseline: StoredCampaign | None,
+    drifts: dict[str, DriftReport],
+) -> str:
+    body = [
+        f"<h1>Trend of {escape(drive)}</h1>",
+        f"<p>{len(campaigns)} campaigns, {escape(when(campaigns[0].started_utc))} to "
+        f"{escape(when(campaigns[-1].started_utc))} UTC; baseline: "
+        f"{escape(when(baseline.started_utc) if baseline else 'none')}</p>",
+        *history_section(campaigns, baseline, drifts),
         "<h2>Campaigns</h2>",
         grid(
             ["started (UTC)", "campaign", "status", "host", "folder"],

@@ -194,21 +194,13 @@ def _cfg_for(campaign: StoredCampaign) -> HistoryConfig:
 
 def _trend(db: HistoryDB, args: argparse.Namespace, drive_id: str) -> int:
     from rig.app.console import show
-    from rig.app.drift import drift
     from rig.app.history import baseline_of
     from rig.app.history_view import trend_view
-    from rig.app.trend import write_trend
+    from rig.app.trend import drifts_against, write_trend
 
     campaigns = db.campaigns(drive_id)
     base = baseline_of(db, drive_id, campaigns)
-    drifts = {}
-    if base is not None:
-        for c in campaigns:
-            if c.uid != base.uid:
-                cfg = _cfg_for(c)
-                drifts[c.uid] = drift(drive_id, base.uid, base.speeds, c.uid, c.speeds,
-                                      tolerance_mm=cfg.tolerance_mm,
-                                      cut_after_sync_s=cfg.cut_after_sync_s)  # fmt: skip
+    drifts = drifts_against(campaigns, base, _cfg_for)
     show(sys.stdout, trend_view(campaigns))
     args.out.mkdir(parents=True, exist_ok=True)
     html, rrd = write_trend(args.out, campaigns, base, drifts)
