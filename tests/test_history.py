@@ -202,6 +202,18 @@ def test_a_resumed_campaign_replaces_its_entry(tmp_path) -> None:
         assert [s["line_speed_m_min"] for s in stored.speeds] == [15.0, 30.0, 60.0]
 
 
+def test_a_line_speed_twice_in_a_campaign_keeps_both_runs(tmp_path) -> None:
+    campaign, speeds = synthetic_campaign("twice", 1)
+    again = [speeds[1], speeds[1] | {"gain": 0.5}]  # 30 m/min, then 30 m/min again
+    with HistoryDB(f"sqlite:///{tmp_path / 'h.sqlite'}") as db:
+        assert db.store(campaign, again) == "stored"
+        (stored,) = db.campaigns()
+    assert [(s["run"], s["line_speed_m_min"], s["gain"]) for s in stored.speeds] == [
+        (1, 30.0, speeds[1]["gain"]),
+        (2, 30.0, 0.5),
+    ]
+
+
 def test_a_database_that_is_down_costs_the_campaign_nothing(tmp_path, capsys) -> None:
     """Port 1 on loopback refuses at once: the campaign ends as it would, with a warning and
     a pending mark; rig history sync uploads it later, once."""

@@ -105,6 +105,7 @@ def entry(folder: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
                "t_eq_std_s", "wn_rad_s", "wn_std_rad_s", "zeta", "zeta_std", "delay_s",
                "delay_std_s", "fit_percent", "ramp_time_s", "saturated_samples",
                "rate_limited")},
+            "run": int(r.get("run") or len(speeds) + 1),
             "line_speed_m_min": v,
             "a": [x for x in a if x is not None] or None,
             "usable": bool(c.get("usable", False)),

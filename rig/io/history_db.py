@@ -58,7 +58,8 @@ class StoredCampaign:
     halted: str
     versions: dict[str, str]
     speeds: tuple[dict[str, Any], ...]
-    """Rows as written: ``line_speed_m_min``, ``a`` and ``SPEED_FIELDS``."""
+    """Rows as written, in run order: ``run``, ``line_speed_m_min``, ``a`` and
+    ``SPEED_FIELDS``."""
     baseline: bool = False
     """Marked as the drive's baseline (``rig history --baseline``)."""
 
@@ -94,7 +95,8 @@ def _tables():  # type: ignore[no-untyped-def]
             sa.ForeignKey("campaigns.seq", ondelete="CASCADE"),
             primary_key=True,
         ),
-        sa.Column("line_speed_m_min", sa.Float, primary_key=True),
+        sa.Column("run", sa.Integer, primary_key=True),  # a speed may come twice in a campaign
+        sa.Column("line_speed_m_min", sa.Float, nullable=False),
         sa.Column("status", sa.String(20), nullable=False),
         sa.Column("reason", sa.Text, nullable=False),
         sa.Column("order", sa.Integer),
@@ -275,7 +277,7 @@ class HistoryDB:
         sa = self._sa
         values = {k: campaign[k] for k in CAMPAIGN_FIELDS}
         values["versions"] = json.dumps(values["versions"], sort_keys=True)
-        rows = [_speed_values(s) for s in speeds]
+        rows = [_speed_values(s, i) for i, s in enumerate(speeds, start=1)]
         for _attempt in range(3):
             try:
                 with self._begin() as conn:
@@ -365,14 +367,14 @@ class HistoryDB:
         out: dict[int, list[dict[str, Any]]] = {}
         if not seqs:
             return out
-        query = sa.select(s).where(s.c.campaign_seq.in_(seqs)).order_by(s.c.line_speed_m_min)
+        query = sa.select(s).where(s.c.campaign_seq.in_(seqs)).order_by(s.c.run)
         for row in conn.execute(query).mappings():
             out.setdefault(row["campaign_seq"], []).append(_read_speed(row))
         return out
 
 
-def _speed_values(row: Mapping[str, Any]) -> dict[str, Any]:
-    values = {"line_speed_m_min": float(row["line_speed_m_min"])}
+def _speed_values(row: Mapping[str, Any], run: int) -> dict[str, Any]:
+    values = {"run": int(row.get("run") or run), "line_speed_m_min": float(row["line_speed_m_min"])}
     for name in SPEED_FIELDS:
         value = row.get(name)
         values[name] = "" if value is None and name in ("status", "reason") else value
@@ -381,7 +383,7 @@ def _speed_values(row: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _read_speed(row: Mapping[str, Any]) -> dict[str, Any]:
-    out = {"line_speed_m_min": float(row["line_speed_m_min"])}
+    out = {"run": int(row["run"]), "line_speed_m_min": float(row["line_speed_m_min"])}
     for name in SPEED_FIELDS:
         value = row[name]
         if name in ("rate_limited", "usable") and value is not None:
