@@ -128,7 +128,7 @@ def test_the_alarm_needs_both_the_interval_and_the_tolerance() -> None:
     d = speed_drift(base, late, tolerance_mm=0.5)
     assert d.cut_error_mm == pytest.approx(-0.6) and d.alarm
     assert not speed_drift(base, late, tolerance_mm=0.7).alarm  # under the tolerance
-    vague = {k: v for k, v in late.items()} | {"t_eq_std_s": 4e-4}
+    vague = late | {"t_eq_std_s": 4e-4}
     d = speed_drift(base | {"t_eq_std_s": 4e-4}, vague, tolerance_mm=0.5)
     assert d.interval_mm == pytest.approx(1.96 * 1e3 * (2 * 4e-4**2) ** 0.5)
     assert not d.alarm  # inside the combined 95 % interval (1.1 mm)

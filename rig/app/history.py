@@ -17,21 +17,31 @@ import json
 import socket
 import tomllib
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rig.app.compensation import COMPENSATION_JSON
 from rig.app.config import BenchConfig, HistoryConfig
 from rig.app.drift import DriftReport, drift, usable
 from rig.app.resume import CAMPAIGN_FILE, load_snapshot
 from rig.app.summary import SUMMARY_JSON
 from rig.errors import RigError, one_line
-from rig.io.history_db import HistoryDB, HistoryError, StoredCampaign, database_url, shown
+from rig.io.history_db import (
+    SPEED_FIELDS,
+    HistoryDB,
+    HistoryError,
+    StoredCampaign,
+    database_url,
+    shown,
+)
 from rig.io.storage import atomic_write_text, versions
 
+FROM_COMPENSATION = ("usable", "advance_s", "setpoint_factor", "residual_mm")
+"""The line-speed fields compensation.json gives; the rest come from summary.json."""
 HISTORY_FILE = "history.sqlite"
 PENDING_FILE = "history.pending"
-COMPENSATION_JSON = "compensation.json"
 
 
 def now_utc() -> str:
@@ -101,17 +111,12 @@ def entry(folder: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         c = comp.get(v, {})
         a = [r.get(f"a{i}") for i in range(bench.campaign.ident.max_order + 1)]
         speeds.append({
-            **{k: r.get(k) for k in ("status", "reason", "order", "gain", "gain_std", "t_eq_s",
-               "t_eq_std_s", "wn_rad_s", "wn_std_rad_s", "zeta", "zeta_std", "delay_s",
-               "delay_std_s", "fit_percent", "ramp_time_s", "saturated_samples",
-               "rate_limited")},
+            **{k: r.get(k) for k in SPEED_FIELDS if k not in FROM_COMPENSATION},
+            **{k: c.get(k) for k in FROM_COMPENSATION},
+            "usable": bool(c.get("usable", False)),
             "run": int(r.get("run") or len(speeds) + 1),
             "line_speed_m_min": v,
             "a": [x for x in a if x is not None] or None,
-            "usable": bool(c.get("usable", False)),
-            "advance_s": c.get("advance_s"),
-            "setpoint_factor": c.get("setpoint_factor"),
-            "residual_mm": c.get("residual_mm"),
         })  # fmt: skip
     return campaign, speeds
 
@@ -154,15 +159,15 @@ def _plant_name(bench: BenchConfig) -> str | None:
 class HistoryNote:
     """What the end of a campaign says about the history."""
 
-    url: str
     stored: bool
     message: str
+    campaign: StoredCampaign | None = None
+    """This campaign as the history holds it."""
+    baseline: StoredCampaign | None = None
     drift: DriftReport | None = None
-    baseline_started: str = ""
-    latest_started: str = ""
+    """This campaign against the baseline; None when it is the baseline."""
     campaigns: tuple[StoredCampaign, ...] = ()
     """The drive's campaigns in the history, oldest first, this one included."""
-    baseline: StoredCampaign | None = None
 
 
 def store_folder(db: HistoryDB, folder: Path) -> tuple[str, dict[str, Any]]:
@@ -182,23 +187,27 @@ def record_campaign(folder: Path, bench: BenchConfig, url: str) -> HistoryNote:
             _, row = store_folder(db, folder)
             uploaded = sync_pending(db, folder.parent, skip=folder)
             campaigns = db.campaigns(row["drive_id"])
-            campaign = next(c for c in campaigns if c.uid == row["uid"])
-            base = baseline_of(db, row["drive_id"], campaigns)
-            report = drift_against_baseline(db, campaign, cfg, campaigns)
+        campaign = next(c for c in campaigns if c.uid == row["uid"])
+        base = baseline_of(campaigns)
+        report = against_baseline(campaign, base, cfg)
     except Exception as exc:  # a database that is down, or a bug here: a warning, not a loss
-        reason = one_line(exc)
-        if not isinstance(exc, RigError):
-            reason = f"{type(exc).__name__}: {reason}"
-        with contextlib.suppress(Exception):  # a full disk: the warning still says what to run
-            atomic_write_text(folder / PENDING_FILE, f"{now_utc()} {reason}\n")
-        return HistoryNote(
-            url, False, f"history not written ({reason}); `rig history sync {folder}` "
-            "uploads it later, as the next campaign here will try to",
-        )  # fmt: skip
+        return _not_written(folder, exc)
     more = f", and {uploaded} earlier campaign(s) that were pending" if uploaded else ""
-    return HistoryNote(url, True, f"history: stored in {shown(url)}{more}", report,
-                       base.started_utc if base else "", campaign.started_utc,
-                       tuple(campaigns), base)  # fmt: skip
+    return HistoryNote(True, f"history: stored in {shown(url)}{more}", campaign, base, report,
+                       tuple(campaigns))  # fmt: skip
+
+
+def _not_written(folder: Path, exc: Exception) -> HistoryNote:
+    """The warning, and the mark the next campaign here (or rig history sync) uploads by."""
+    reason = one_line(exc)
+    if not isinstance(exc, RigError):
+        reason = f"{type(exc).__name__}: {reason}"
+    with contextlib.suppress(Exception):  # a full disk: the warning still says what to run
+        atomic_write_text(folder / PENDING_FILE, f"{now_utc()} {reason}\n")
+    return HistoryNote(
+        False, f"history not written ({reason}); `rig history sync {folder}` uploads it "
+        "later, as the next campaign here will try to",
+    )  # fmt: skip
 
 
 def sync_pending(db: HistoryDB, out: Path, *, skip: Path | None = None) -> int:
@@ -228,30 +237,20 @@ def campaign_folders(paths: list[Path]) -> list[Path]:
     return out
 
 
-def baseline_of(
-    db: HistoryDB, drive_id: str, campaigns: list[StoredCampaign]
-) -> StoredCampaign | None:
-    """The marked one, else the drive's first campaign with a usable line speed (its
-    commissioning)."""
-    marked = db.baseline_uid(drive_id)
-    for c in campaigns:
-        if marked is not None and c.uid == marked:
-            return c
-    return next((c for c in campaigns if any(usable(s) is None for s in c.speeds)), None)
+def baseline_of(campaigns: Sequence[StoredCampaign]) -> StoredCampaign | None:
+    """The one marked with ``rig history --baseline``, else the drive's first campaign with a
+    usable line speed (its commissioning)."""
+    marked = next((c for c in campaigns if c.baseline), None)
+    return marked or next((c for c in campaigns if any(usable(s) is None for s in c.speeds)), None)
 
 
-def drift_against_baseline(
-    db: HistoryDB,
-    latest: StoredCampaign,
-    cfg: HistoryConfig,
-    campaigns: list[StoredCampaign] | None = None,
+def against_baseline(
+    campaign: StoredCampaign, baseline: StoredCampaign | None, cfg: HistoryConfig
 ) -> DriftReport | None:
-    """None when the latest is the baseline (or there is none yet)."""
-    campaigns = campaigns if campaigns is not None else db.campaigns(latest.drive_id)
-    base = baseline_of(db, latest.drive_id, campaigns)
-    if base is None or base.uid == latest.uid:
+    """None when the campaign is the baseline (or there is none yet)."""
+    if baseline is None or baseline.uid == campaign.uid:
         return None
-    return drift(latest.drive_id, base.uid, base.speeds, latest.uid, latest.speeds,
+    return drift(campaign.drive_id, baseline.uid, baseline.speeds, campaign.uid, campaign.speeds,
                  tolerance_mm=cfg.tolerance_mm,
                  cut_after_sync_s=cfg.cut_after_sync_s)  # fmt: skip
 

@@ -11,16 +11,11 @@ from rich.text import Text
 
 from rig.app.console import table
 from rig.app.drift import DriftReport
+from rig.app.figures import DAMPING, DEAD_TIME, GAIN, LAG, NATURAL_FREQUENCY
 from rig.io.history_db import StoredCampaign
 
-TREND_FIGURES = (
-    ("gain", "K", 1.0, 4),
-    ("t_eq_s", "T_eq ms", 1e3, 1),
-    ("wn_rad_s", "wn rad/s", 1.0, 2),
-    ("zeta", "zeta", 1.0, 3),
-    ("delay_s", "Td ms", 1e3, 1),
-)
-"""(row key, header, scale, decimals) of what ``--trend`` follows."""
+TREND_FIGURES = (GAIN, LAG, NATURAL_FREQUENCY, DAMPING, DEAD_TIME)
+"""What ``--trend`` prints per campaign: the two the cut length depends on first."""
 
 
 def when(utc: str) -> str:
@@ -55,15 +50,15 @@ def trend_view(campaigns: Sequence[StoredCampaign]) -> Group:
     speeds = sorted({s["line_speed_m_min"] for c in campaigns for s in c.speeds})
     parts: list[object] = []
     for v in speeds:
-        t = table(("started (UTC)", "left"), *(h for _, h, _, _ in TREND_FIGURES),
+        t = table(("started (UTC)", "left"), *(f.label for f in TREND_FIGURES),
                   ("note", "left"), title=f"{v:g} m/min")  # fmt: skip
         for c in campaigns:
             row = next((s for s in c.speeds if s["line_speed_m_min"] == v), None)
             if row is None:
                 continue
             cells = []
-            for key, _, scale, digits in TREND_FIGURES:
-                value, std = row.get(key), row.get(_std_key(key))
+            for key, std_key, scale, _, digits in TREND_FIGURES:
+                value, std = row.get(key), row.get(std_key)
                 if value is None:
                     cells.append("-")
                     continue
@@ -80,16 +75,11 @@ def trend_view(campaigns: Sequence[StoredCampaign]) -> Group:
     return Group(*parts)
 
 
-def _std_key(key: str) -> str:
-    return {"t_eq_s": "t_eq_std_s", "delay_s": "delay_std_s", "wn_rad_s": "wn_std_rad_s"}.get(
-        key, f"{key}_std"
-    )
-
-
-def drift_view(report: DriftReport, baseline_started: str, latest_started: str) -> Group:
-    t = table("v_line m/min", "dT_eq ms", "dK", "cut error mm", "95% mm", ("verdict", "left"),
-              title=f"drift of {report.drive_id}: campaign of {when(latest_started)} against "
-              f"the baseline of {when(baseline_started)} (UTC)")  # fmt: skip
+def drift_view(report: DriftReport, baseline: StoredCampaign, latest: StoredCampaign) -> Group:
+    # The heading on a line of its own: as the table's title it would wrap to the table's width.
+    heading = Text(f"drift of {report.drive_id}: campaign of {when(latest.started_utc)} against "
+                   f"the baseline of {when(baseline.started_utc)} (UTC)", style="bold")  # fmt: skip
+    t = table("v_line m/min", "dT_eq ms", "dK", "cut error mm", "95% mm", ("verdict", "left"))
     for s in report.speeds:
         if not s.compared:
             t.add_row(f"{s.line_speed_m_min:g}", "-", "-", "-", "-", f"not compared: {s.note}")
@@ -110,4 +100,4 @@ def drift_view(report: DriftReport, baseline_started: str, latest_started: str) 
         )
     else:
         line = Text(f"no drift beyond the tolerance of {report.tolerance_mm:g} mm")
-    return Group(t, line)
+    return Group(heading, t, line)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rig.app.compensation import Compensation
+from rig.app.figures import PANELS
 from rig.app.run import RunResult
 
 if TYPE_CHECKING:
@@ -49,21 +50,13 @@ def png(fig: Figure, dpi: int = 110) -> bytes:
 
 # -- figures --------------------------------------------------------------------------------
 
-PANELS = (
-    ("gain", "gain_std", 1.0, "K"),
-    ("wn_rad_s", "wn_std_rad_s", 1.0, "wn rad/s"),
-    ("zeta", "zeta_std", 1.0, "zeta"),
-    ("t_eq_s", "t_eq_std_s", 1e3, "T_eq ms"),
-)
-"""(row key, its standard error's key, scale, label) of the figures a schedule shows."""
-
 
 def schedule_figure(rows: list[dict[str, Any]]) -> Figure:
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(10, 5.2))
     axes = fig.subplots(2, 2, sharex=True)
-    for ax, (key, std, scale, label) in zip(axes.flat, PANELS, strict=True):
+    for ax, (key, std, scale, label, _) in zip(axes.flat, PANELS, strict=True):
         for limited, style in ((False, {"fmt": "o", "color": COLORS["measured"]}),
                                (True, {"fmt": "s", "color": SATURATED_COLOR,
                                        "mfc": "none"})):  # fmt: skip
@@ -157,7 +150,7 @@ def trend_figure(points: dict[float, list[tuple[Any, dict[str, Any]]]], baseline
 
     fig = Figure(figsize=(10, 5.2))
     axes = fig.subplots(2, 2, sharex=True)
-    for ax, (key, std, scale, label) in zip(axes.flat, PANELS, strict=True):
+    for ax, (key, std, scale, label, _) in zip(axes.flat, PANELS, strict=True):
         for v, series in sorted(points.items()):
             pts = [(t, r) for t, r in series if r.get(key) is not None]
             if not pts:

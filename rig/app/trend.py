@@ -16,7 +16,9 @@ from pathlib import Path
 
 from rig.app import plots
 from rig.app.config import HistoryConfig
-from rig.app.drift import DriftReport, drift, usable
+from rig.app.drift import DriftReport, usable
+from rig.app.figures import PANELS
+from rig.app.history import against_baseline
 from rig.app.history_view import when
 from rig.app.htmlreport import escape, grid, page, svg_block
 from rig.io.history_db import StoredCampaign
@@ -57,16 +59,8 @@ def drifts_against(
     cfg_of: Callable[[StoredCampaign], HistoryConfig],
 ) -> dict[str, DriftReport]:
     """Every campaign but the baseline against it, by uid, with its own bench's tolerance."""
-    if baseline is None:
-        return {}
-    out = {}
-    for c in campaigns:
-        if c.uid != baseline.uid:
-            cfg = cfg_of(c)
-            out[c.uid] = drift(c.drive_id, baseline.uid, baseline.speeds, c.uid, c.speeds,
-                               tolerance_mm=cfg.tolerance_mm,
-                               cut_after_sync_s=cfg.cut_after_sync_s)  # fmt: skip
-    return out
+    reports = {c.uid: against_baseline(c, baseline, cfg_of(c)) for c in campaigns}
+    return {uid: r for uid, r in reports.items() if r is not None}
 
 
 def history_section(
@@ -139,7 +133,7 @@ def _recording(
     stream = rec.binary_stream()
     rec.set_sinks(stream)
     views = [rrb.TimeSeriesView(origin=f"trend/{_entity(label)}", name=label)
-             for _, _, _, label in plots.PANELS]  # fmt: skip
+             for *_, label, _ in PANELS]  # fmt: skip
     views.append(rrb.TimeSeriesView(origin="drift", name="cut error against the baseline mm"))
     layout = rrb.Blueprint(rrb.Grid(*views), rrb.TimePanel(state="expanded"))
     speeds = sorted({s["line_speed_m_min"] for c in campaigns for s in c.speeds})
@@ -147,7 +141,7 @@ def _recording(
         rec.send_blueprint(layout, make_active=True, make_default=True)
         for i, v in enumerate(speeds):  # one colour per line speed in every panel
             style = rr.SeriesLines(colors=[_PALETTE[i % len(_PALETTE)]], names=[f"{v:g} m/min"])
-            for _, _, _, label in plots.PANELS:
+            for *_, label, _ in PANELS:
                 rec.log(f"trend/{_entity(label)}/{v:g}_m_min", style, static=True)
             rec.log(f"drift/{v:g}_m_min", style, static=True)
         for c in campaigns:
@@ -156,7 +150,7 @@ def _recording(
                 if usable(s) is not None:
                     continue
                 name = f"{s['line_speed_m_min']:g}_m_min"
-                for key, _, scale, label in plots.PANELS:
+                for key, _, scale, label, _ in PANELS:
                     if s.get(key) is not None:
                         rec.log(f"trend/{_entity(label)}/{name}", rr.Scalars(scale * s[key]))
             report = drifts.get(c.uid)

@@ -231,5 +231,6 @@ def _history(result: CampaignResult) -> bool:
         return False
     from rig.app.history_view import drift_view
 
-    show(sys.stdout, drift_view(note.drift, note.baseline_started, note.latest_started))
+    assert note.baseline is not None and note.campaign is not None
+    show(sys.stdout, drift_view(note.drift, note.baseline, note.campaign))
     return note.drift.alarm

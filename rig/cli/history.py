@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
 
         drive_id = chosen or drives[0][0]
         campaigns = db.campaigns(drive_id)
-        base = baseline_of(db, drive_id, campaigns)
+        base = baseline_of(campaigns)
         show(sys.stdout, campaigns_view(campaigns, base.uid if base else None))
         return EXIT_OK
 
@@ -162,7 +162,7 @@ def _mark(db: HistoryDB, args: argparse.Namespace) -> None:
 
 def _drift(db: HistoryDB, drive_ids: list[str]) -> int:
     from rig.app.console import show
-    from rig.app.history import baseline_of, drift_against_baseline
+    from rig.app.history import against_baseline, baseline_of
     from rig.app.history_view import drift_view
 
     alarm = False
@@ -170,13 +170,13 @@ def _drift(db: HistoryDB, drive_ids: list[str]) -> int:
     for drive_id in drive_ids:
         campaigns = db.campaigns(drive_id)
         latest = campaigns[-1]
-        base = baseline_of(db, drive_id, campaigns)
-        report = drift_against_baseline(db, latest, _cfg_for(latest))
+        base = baseline_of(campaigns)
+        report = against_baseline(latest, base, _cfg_for(latest))
         if report is None or base is None:
             parts.append(f"{drive_id}: its latest campaign is its baseline; nothing to compare")
             continue
         alarm |= report.alarm
-        parts += [drift_view(report, base.started_utc, latest.started_utc), ""]
+        parts += [drift_view(report, base, latest), ""]
     show(sys.stdout, *parts)
     return EXIT_DRIFT if alarm else EXIT_OK
 
@@ -199,7 +199,7 @@ def _trend(db: HistoryDB, args: argparse.Namespace, drive_id: str) -> int:
     from rig.app.trend import drifts_against, write_trend
 
     campaigns = db.campaigns(drive_id)
-    base = baseline_of(db, drive_id, campaigns)
+    base = baseline_of(campaigns)
     drifts = drifts_against(campaigns, base, _cfg_for)
     show(sys.stdout, trend_view(campaigns))
     args.out.mkdir(parents=True, exist_ok=True)

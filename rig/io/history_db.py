@@ -235,10 +235,8 @@ class HistoryDB:
             with self.engine.begin() as conn:
                 yield conn
         except sa.exc.IntegrityError:
-            raise
-        except (sa.exc.OperationalError, sa.exc.InterfaceError) as exc:
-            raise HistoryError(f"history {shown(self.url)}: {_reason(exc)}") from None
-        except sa.exc.DatabaseError as exc:
+            raise  # two writers of one campaign: ``store`` looks again
+        except sa.exc.DBAPIError as exc:  # the driver's errors: unreachable, refused, locked
             raise HistoryError(f"history {shown(self.url)}: {_reason(exc)}") from None
 
     def _upgrade(self) -> int:
@@ -352,14 +350,6 @@ class HistoryDB:
             )
             for r in found
         ]
-
-    def baseline_uid(self, drive_id: str) -> str | None:
-        sa = self._sa
-        b = self._baselines
-        with self._begin() as conn:
-            return conn.execute(
-                sa.select(b.c.campaign_uid).where(b.c.drive_id == drive_id)
-            ).scalar()
 
     def _speed_rows(self, conn: Any, seqs: list[int]) -> dict[int, list[dict[str, Any]]]:
         sa = self._sa
