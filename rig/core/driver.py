@@ -242,6 +242,8 @@ class Driver:
         """The cycle after the last measurement outside the rest band (or entering REST)."""
         self.reset_drive = reset_drive
         self._heartbeat_cycle = -1
+        self._feedback_cycle = -1
+        """The newest rig cycle in which a feedback frame arrived, valid or not."""
         """The cycle of the drive's newest heartbeat."""
 
     def use_codec(self, codec: RigCodec) -> None:
@@ -275,8 +277,13 @@ class Driver:
     def counters(self) -> FrameCounters:
         return self.recorder.counters
 
-    def has_feedback(self, cycle: int) -> bool:
-        return cycle in self.recorder.book.feedback
+    def answered(self, cycle: int) -> bool:
+        """Whether the drive has answered ``cycle``'s SYNC: its feedback booked, or, before
+        the drive has taken a command (a booting drive echoes none, so nothing is booked),
+        any feedback frame received in that cycle. A lockstep loop waits for this."""
+        if cycle in self.recorder.book.feedback:
+            return True
+        return self.recorder.arm_cycle is None and self._feedback_cycle == cycle
 
     def abort(self, reason: str) -> None:
         """Stop the run: ramp down, wait for rest, disable; the run ends aborted with the
@@ -334,7 +341,9 @@ class Driver:
         elif isinstance(event, Emergency):
             if event.error_code != 0 and self._armed:
                 self.abort(f"drive emergency 0x{event.error_code:04X} (detail {event.detail})")
-        elif isinstance(event, Feedback) and verdict is not None:
+        elif isinstance(event, Feedback):
+            self._feedback_cycle = self.cycle
+        if isinstance(event, Feedback) and verdict is not None:
             if verdict != "counter":  # fresh, whatever cycle it echoes
                 self._measured, self._measured_cycle = event.velocity_m_s, self.cycle
             if (

@@ -123,6 +123,8 @@ class Lockstep:
     ) -> None:
         self.bus, self.log, self.local = bus, log, local
         self.feedback_timeout_s = feedback_timeout_s
+        self.waits_timed_out = 0
+        """Cycles whose feedback did not come within ``feedback_timeout_s``."""
         self._epoch: float | None = None
 
     @property
@@ -144,11 +146,12 @@ class Lockstep:
             self.local.pump(sim_now)
         deadline = time.monotonic() + self.feedback_timeout_s
         for _ in range(MAX_FRAMES_PER_CYCLE):
-            # Wait only while this cycle's feedback is missing; then take what is queued.
-            waiting = self.local is None and not driver.has_feedback(cycle)
+            # Wait only while this cycle's answer is missing; then take what is queued.
+            waiting = self.local is None and not driver.answered(cycle)
             wait = max(deadline - time.monotonic(), 0.0) if waiting else 0.0
             frame = self.bus.recv(timeout=wait)
             if frame is None:
+                self.waits_timed_out += waiting
                 break
             frame.timestamp = bus_time + 0.5 * period
             self.log(frame)
