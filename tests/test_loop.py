@@ -3,15 +3,22 @@ bench's adapter), not pumped in the rig's thread."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
+import time
 
 import can
+import can.interfaces.virtual
+import numpy as np
+import pytest
+from can.broadcastmanager import ThreadBasedCyclicSendTask
 
 from plant_sim import LinearConfig, Plant
 from plant_sim.node import DriveNode
 from plant_sim.runner import serve
 from rig.core.codec import RigCodec
-from rig.core.driver import Driver, Profile
+from rig.core.driver import Driver, Phase, Profile
+from rig.io.kernel_sync import KernelSync
 from rig.io.loop import Lockstep
 from rig.io.settle import InlineCheck
 
@@ -51,3 +58,154 @@ def test_lockstep_does_not_wait_out_the_timeout_while_the_drive_boots() -> None:
     # A loaded machine may stall the drive's thread past the timeout now and then; the
     # boot alone gave 40.
     assert loop.waits_timed_out <= 3, loop.waits_timed_out
+
+
+class LoopbackPeriodicBus(can.interfaces.virtual.VirtualBus):
+    """A virtual bus whose ``send_periodic`` behaves as SocketCAN's broadcast manager does
+    for the loop: the task's frames come from another socket of the host, so this handle
+    receives them (with their send time) like every other node on the channel."""
+
+    def __init__(self, channel: str) -> None:
+        super().__init__(channel=channel)
+        self._peer = can.interfaces.virtual.VirtualBus(channel=channel)
+
+    def _send_periodic_internal(self, msgs, period, duration=None, autostart=True,
+                                modifier_callback=None):  # fmt: skip
+        return ThreadBasedCyclicSendTask(self._peer, threading.Lock(), msgs, period, duration)
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._peer.shutdown()
+
+
+CYCLE_S = 0.02  # threads stand in for the kernel and the drive: a slow cycle keeps them apart
+
+
+def _drive_node() -> DriveNode:
+    cfg = LinearConfig(a=A, seed=1)
+    node_cfg = dataclasses.replace(cfg.node, cycle_s=CYCLE_S, command_timeout_cycles=5)
+    return DriveNode(Plant.from_config(dataclasses.replace(cfg, node=node_cfg)))
+
+
+def _kernel_sync_run(channel: str, until=None, slow_in_hold_s: float = 0.0):
+    """One run with SYNC from a cyclic task and the drive in a thread: the driver, the
+    loop, the drive node and every frame the drive saw, when ``until(driver)`` or the end."""
+    node = _drive_node()
+    stop = threading.Event()
+    seen: list[can.Message] = []
+    with (
+        LoopbackPeriodicBus(channel) as rig_bus,
+        can.Bus(interface="virtual", channel=channel) as drive_bus,
+        can.Bus(interface="virtual", channel=channel) as listener,
+    ):
+        drive = threading.Thread(target=serve, args=(drive_bus, node), kwargs={"stop": stop})
+        drive.start()
+        try:
+            profile = Profile(setpoint_m_s=0.5, ramp_time_s=0.4, hold_before_s=0.2,
+                              min_record_s=0.5, cycle_s=CYCLE_S)  # fmt: skip
+            settled = InlineCheck(lambda record: bool(len(record) and record.t_s[-1] >= 1.0))
+            # Threads on a loaded machine stall now and then: a patient watchdog.
+            driver = Driver(profile, RigCodec(), settle=settled, watchdog_cycles=100)
+            logged: list[can.Message] = []
+            loop = KernelSync(rig_bus, logged.append, behind_limit_cycles=5)
+            for _ in range(2000):
+                if driver.done or (until is not None and until(driver)):
+                    break
+                loop.cycle(driver)
+                if driver.phase is Phase.HOLD:
+                    time.sleep(slow_in_hold_s)
+            state = (driver, loop, node, logged)
+            if until is not None:  # the rig hangs here: SYNC goes on, commands do not
+                time.sleep(20 * CYCLE_S)
+                state = (driver, loop, node, node.enabled, node.fault)
+            loop.close()
+            time.sleep(3 * CYCLE_S)
+            while listener.recv(timeout=0.0) is not None:
+                pass
+            time.sleep(5 * CYCLE_S)
+            while (frame := listener.recv(timeout=0.0)) is not None:
+                seen.append(frame)
+        finally:
+            stop.set()
+            drive.join(timeout=10)
+    return state, seen
+
+
+def test_kernel_sync_loop_follows_the_sync_it_did_not_send() -> None:
+    (driver, loop, node, logged), after_close = _kernel_sync_run("test_kernel_sync_run")
+    assert driver.outcome is not None and driver.outcome.status == "ok", driver.outcome
+    assert driver.counters.foreign_master == 0  # the task's SYNC is the rig's own
+    # Each cycle ended on one of the task's SYNCs, logged as sent; the drive ran a cycle
+    # per SYNC it received (the last may have come as the loop closed).
+    syncs = [f for f in logged if f.arbitration_id == 0x080]
+    assert syncs and not any(f.is_rx for f in syncs)
+    assert len(syncs) == len(loop.periods_s) + 1
+    assert 0 <= node.status.cycles - len(syncs) <= 1
+    assert np.median(loop.periods_s) == pytest.approx(CYCLE_S, rel=0.2)
+    assert not any(f.arbitration_id == 0x080 for f in after_close)  # closed: no more SYNC
+
+
+def test_a_hung_rig_behind_a_kernel_sync_leaves_the_drive_in_its_safe_state() -> None:
+    """The kernel goes on sending SYNC for a process that no longer cycles; the command is
+    never left to it, so the drive's command timeout disables it."""
+    moving = lambda d: d.phase is Phase.HOLD  # noqa: E731
+    (driver, _, _, enabled, fault), _ = _kernel_sync_run("test_kernel_sync_hang", moving)
+    # The rig stopped cycling with the carriage moving.
+    assert driver.phase is Phase.HOLD, (driver.phase, driver.abort_reason)
+    assert not enabled and fault
+
+
+def test_a_loop_that_cannot_keep_up_with_the_kernel_sync_stops_the_run_on_its_own_sync() -> None:
+    """Three periods a cycle in the hold: the SYNCs pile up; past the limit the run is
+    aborted and ramped down with SYNC from the loop, the drive disabled at rest."""
+    (driver, loop, node, _), _ = _kernel_sync_run("test_kernel_sync_slow", None, 3 * CYCLE_S)
+    assert loop.fallback is not None and "behind" in loop.fallback
+    assert driver.outcome is not None and driver.outcome.status == "aborted"
+    assert "behind" in (driver.abort_reason or "")
+    assert driver.phase is Phase.DONE and not driver.rest_problem
+    assert not node.enabled and abs(node.plant.velocity_m_s) < 0.005
+
+
+def test_lockstep_paces_a_silent_drive_by_the_period_not_the_timeout() -> None:
+    """The drive dies mid-hold: the watchdog waits out its cycles at the feedback timeout,
+    then the ramp-down and the disable go out a period apart (at the timeout's pace, a
+    lockstep ramp-down of a silent drive took 10 to 40 times longer than planned)."""
+    channel = "test_lockstep_silent_drive"
+    node = DriveNode(Plant.from_config(LinearConfig(a=A, seed=1)))
+    stop = threading.Event()
+    waits: list[float] = []
+    with (
+        can.Bus(interface="virtual", channel=channel) as rig_bus,
+        can.Bus(interface="virtual", channel=channel) as drive_bus,
+    ):
+        drive = threading.Thread(target=serve, args=(drive_bus, node), kwargs={"stop": stop})
+        drive.start()
+        profile = Profile(setpoint_m_s=0.5, ramp_time_s=0.35, hold_before_s=0.2,
+                          min_record_s=5.0)  # fmt: skip
+        driver = Driver(profile, RigCodec(), settle=InlineCheck(lambda r: False),
+                        watchdog_cycles=10)  # fmt: skip
+        loop = Lockstep(rig_bus, lambda frame: None, feedback_timeout_s=0.1)
+        try:
+            while driver.phase is not Phase.HOLD:
+                loop.cycle(driver)
+        finally:
+            stop.set()
+            drive.join(timeout=10)
+        recv = rig_bus.recv
+
+        def timed_recv(timeout=None):
+            waits.append(timeout)
+            return recv(timeout=timeout)
+
+        rig_bus.recv = timed_recv
+        silent_from = None
+        for _ in range(2000):
+            if driver.done:
+                break
+            if silent_from is None and driver.drive_silent:
+                silent_from = len(waits)
+            loop.cycle(driver)
+    assert driver.outcome is not None and "watchdog" in driver.outcome.reason
+    assert silent_from is not None and len(waits) > silent_from + 10  # a ramp-down followed
+    assert max(waits[:silent_from]) > 0.05  # the watchdog's cycles: the timeout
+    assert max(waits[silent_from:]) <= profile.cycle_s + 1e-9  # then: the period

@@ -74,6 +74,12 @@ class CampaignConfig:
     cycle_s: float = bounded(0.005, min=1e-3, max=0.1)
     watchdog_cycles: int = bounded(20, min=1, max=10000)
     """Cycles without valid feedback before the run is aborted."""
+    kernel_sync: bool = True
+    """Realtime on SocketCAN: SYNC from the kernel's cyclic sender (the broadcast manager),
+    so its period on the wire does not depend on Python's scheduling; false: from the loop."""
+    realtime_priority: int = bounded(10, min=0, max=99)
+    """Realtime: the loop's thread runs SCHED_FIFO at this priority where the OS allows it
+    (root or CAP_SYS_NICE; result.json says what it got); 0: the default scheduler."""
     feedback_timeout_s: float = bounded(0.05, min=1e-3, max=10.0)
     """Lockstep: how long to wait for one cycle's feedback before counting it lost."""
     boot_timeout_s: float = bounded(5.0, min=0.1, max=600.0)

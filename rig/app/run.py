@@ -38,6 +38,7 @@ from rig.errors import StorageError, one_line
 from rig.io import signals
 from rig.io.canopen_master import MasterError, configure
 from rig.io.framelog import FrameLog
+from rig.io.kernel_sync import KernelSync, kernel_sync_available
 from rig.io.loop import (
     DriverError,
     LocalDrive,
@@ -48,6 +49,7 @@ from rig.io.loop import (
     SendError,
     send_frames,
 )
+from rig.io.sched import realtime_scheduling
 from rig.io.settle import InlineCheck, ThreadedCheck, worker_switch_interval
 from rig.io.storage import Reserve
 
@@ -74,6 +76,8 @@ class RunResult:
     another master, a signal, files that cannot be written)."""
     errors: list[str] = field(default_factory=list)
     """Exceptions the safety net caught in the cycle loop."""
+    timing: dict[str, Any] = field(default_factory=dict)
+    """Realtime: who sent SYNC, the loop's scheduling class, commands late for their SYNC."""
     ramp_time_s: float | None = None
     """The ramp this run was commanded with."""
     auto_ramp: AutoRamp | None = None
@@ -172,11 +176,13 @@ def run_one(
             writer = frame_log(folder / f"frames{cfg.frames_suffix}")
         except OSError as exc:
             raise StorageError(f"cannot start the run in {folder}: {one_line(exc)}") from exc
-        driver, loop, errors, halt, device = _drive_run(bench, profile, codec, bus, local,
-                                                        writer, on_cycle, index)  # fmt: skip
+        driver, loop, errors, halt, device, timing = _drive_run(
+            bench, profile, codec, bus, local, writer, on_cycle, index
+        )
         run = _conclude(driver, loop, writer, errors, halt, cfg, index, line_speed_m_min, folder)
         run.ramp_time_s = profile.ramp_time_s
         run.device = device
+        run.timing = timing
     finally:
         reserve.release()
     write_run_files(run, bench, profile, driver)
@@ -192,7 +198,7 @@ def _drive_run(
     writer: FrameLog,
     on_cycle: Callable[[Driver], None] | None,
     index: int,
-) -> tuple[Driver, Loop, list[str], str | None, dict[str, Any] | None]:
+) -> tuple[Driver, Loop, list[str], str | None, dict[str, Any] | None, dict[str, Any]]:
     """The run on the bus, inside the net; the frame log is closed whatever happens. A
     CANopen drive is configured first (``rig.io.canopen_master``), its frames logged and
     recorded like the run's; a refusal stops the campaign before any set-point."""
@@ -217,11 +223,14 @@ def _drive_run(
         timestamped=cfg.clock == "free",
         reset_drive=cfg.reset_drive and not canopen,  # the CANopen master resets it itself
     )
-    loop: Loop = (
-        Realtime(bus, writer, local=local)
-        if realtime
-        else Lockstep(bus, writer, local=local, feedback_timeout_s=cfg.feedback_timeout_s)
-    )
+    kernel = cfg.clock == "realtime" and local is None and cfg.kernel_sync
+    loop: Loop
+    if kernel and kernel_sync_available(bus):
+        loop = KernelSync(bus, writer, behind_limit_cycles=cfg.watchdog_cycles)
+    elif realtime:
+        loop = Realtime(bus, writer, local=local)
+    else:
+        loop = Lockstep(bus, writer, local=local, feedback_timeout_s=cfg.feedback_timeout_s)
 
     def cycle_hook(d: Driver) -> None:
         if writer.error is not None:
@@ -233,8 +242,19 @@ def _drive_run(
     halt: str | None = None
     device: dict[str, Any] | None = None
     switch = worker_switch_interval() if realtime else contextlib.nullcontext()
+    timing: dict[str, Any] = {"clock": cfg.clock}
+    scheduling = (
+        realtime_scheduling(cfg.realtime_priority) if realtime else contextlib.nullcontext()
+    )
     try:
-        with signals.guarded(), switch:
+        with signals.guarded(), switch, scheduling as scheduled:
+            if realtime:
+                timing["scheduling"] = scheduled
+                timing["sync"] = (
+                    "the kernel's cyclic sender (SocketCAN broadcast manager)"
+                    if isinstance(loop, KernelSync)
+                    else "the rig's loop"
+                )
             if local is not None:
                 local.start(run=index)
             if isinstance(codec, CanopenCodec):
@@ -255,9 +275,13 @@ def _drive_run(
         if not driver.done:
             driver.halt(f"the run could not start: {errors[-1]}")
     finally:
+        loop.close()
         check.close()
         writer.stop()
-    return driver, loop, errors, halt, device
+    if isinstance(loop, KernelSync):
+        timing["late_commands"] = loop.late_commands
+        timing["fallback"] = loop.fallback
+    return driver, loop, errors, halt, device, timing
 
 
 def _conclude(
@@ -287,6 +311,8 @@ def _conclude(
         "log_written": writer.written,
         "log_error": writer.error,
     }
+    if isinstance(loop, Lockstep):  # a drive that keeps the rig waiting shows here
+        counters["feedback_waits_timed_out"] = loop.waits_timed_out
     stopped_by = signals.requested()
     if stopped_by is not None:
         halt = f"stopped by {signals.name(stopped_by)}"
@@ -343,7 +369,9 @@ def drive(
 
 def emergency_stop(bus: can.BusABC, codec: Codec, driver: Driver, log: Log, loop: Loop) -> None:
     """Ramp the setpoint down and disable with the codec alone, at the configured
-    deceleration, one command and SYNC a cycle (the driver's own state is not trusted)."""
+    deceleration, one command and SYNC a cycle (the driver's own state is not trusted).
+    Nothing else sends SYNC meanwhile (a kernel's cyclic SYNC is stopped first)."""
+    loop.close()
     p = driver.profile
     step = p.deceleration_m_s2 * p.cycle_s
     setpoint = driver.setpoint_m_s

@@ -109,6 +109,8 @@ def result_document(
     }
     if run.device is not None:
         doc["device"] = run.device
+    if run.timing:
+        doc["timing"] = run.timing
     if run.periods_s:
         dev = np.abs(np.asarray(run.periods_s) - profile.cycle_s)
         doc["cycle_period_deviation_s"] = {

@@ -277,6 +277,15 @@ class Driver:
     def counters(self) -> FrameCounters:
         return self.recorder.counters
 
+    @property
+    def drive_silent(self) -> bool:
+        """Armed, and no valid feedback for longer than the watchdog allows: a loop need
+        not wait for an answer that is not coming (only the cycle's own period)."""
+        armed_at = self.recorder.arm_cycle
+        if armed_at is None or not self._armed:
+            return False
+        return self.cycle - max(self.recorder.book.last_valid, armed_at) > self.watchdog_cycles
+
     def answered(self, cycle: int) -> bool:
         """Whether the drive has answered ``cycle``'s SYNC: its feedback booked, or, before
         the drive has taken a command (a booting drive echoes none, so nothing is booked),

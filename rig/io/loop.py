@@ -72,6 +72,20 @@ class LocalDrive:
             self.bus.send(out)
 
 
+class Loop(Protocol):
+    """What owns the bus and the clock for one run: ``cycle`` until the driver is done,
+    ``after_error`` when a cycle raised, ``close`` at the end, whatever happened."""
+
+    local: LocalDrive | None
+    periods_s: list[float]
+
+    def cycle(self, driver: Driver) -> None: ...
+
+    def after_error(self, driver: Driver) -> None: ...
+
+    def close(self) -> None: ...
+
+
 class SendError(Exception):
     """The bus refused a frame: nothing more can be commanded."""
 
@@ -100,7 +114,7 @@ def send_frames(
             callback(frame)
 
 
-def _tick(driver: Driver) -> list[can.Message]:
+def tick(driver: Driver) -> list[can.Message]:
     try:
         return driver.tick()
     except Exception as exc:
@@ -132,7 +146,7 @@ class Lockstep:
         return []
 
     def cycle(self, driver: Driver) -> None:
-        frames = _tick(driver)
+        frames = tick(driver)
         period = driver.profile.cycle_s
         if self._epoch is None:
             self._epoch = time.time() - driver.cycle * period
@@ -144,7 +158,10 @@ class Lockstep:
         sim_now = cycle * period
         if self.local is not None:
             self.local.pump(sim_now)
-        deadline = time.monotonic() + self.feedback_timeout_s
+        # A silent drive (the watchdog has fired) gets the cycle's period, not the timeout:
+        # the ramp-down and the disable go out at the rate they were planned for.
+        timeout = period if driver.drive_silent else self.feedback_timeout_s
+        deadline = time.monotonic() + timeout
         for _ in range(MAX_FRAMES_PER_CYCLE):
             # Wait only while this cycle's answer is missing; then take what is queued.
             waiting = self.local is None and not driver.answered(cycle)
@@ -161,6 +178,9 @@ class Lockstep:
         """A cycle that raised: a drive on the bus keeps its own time, so do not race it."""
         if self.local is None:
             time.sleep(driver.profile.cycle_s)
+
+    def close(self) -> None:
+        """Nothing is sent on the loop's behalf between cycles."""
 
 
 @dataclass
@@ -183,7 +203,7 @@ class Realtime:
         if self._last_tick is not None:
             self.periods_s.append(now - self._last_tick)
         self._last_tick = now
-        frames = _tick(driver)
+        frames = tick(driver)
         send_frames(self.bus, frames, self.log, driver.sent)
         if driver.done:
             return
@@ -204,5 +224,5 @@ class Realtime:
     def after_error(self, driver: Driver) -> None:
         """The next tick keeps the period whatever the failed cycle did."""
 
-
-Loop = Lockstep | Realtime
+    def close(self) -> None:
+        """Nothing is sent on the loop's behalf between cycles."""

@@ -1,0 +1,39 @@
+"""The realtime loop's scheduling class: SCHED_FIFO while it runs, where the OS allows it.
+
+A process in the default class shares the CPU with whatever else runs: two CPU-bound
+neighbours delay a wake-up by whole scheduler slices (milliseconds). A SCHED_FIFO thread
+preempts them as soon as its frame or its timer is due. Linux's real-time throttling keeps
+a runaway FIFO thread from taking the machine (5 % of each second stays for the rest).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+
+
+@contextlib.contextmanager
+def realtime_scheduling(priority: int) -> Iterator[str]:
+    """The calling thread (not the settling check's, started before) at SCHED_FIFO
+    ``priority`` until the block ends; yields what it got, in words."""
+    if priority <= 0:
+        yield "default scheduler (realtime_priority = 0)"
+        return
+    if not hasattr(os, "sched_setscheduler"):
+        yield "default scheduler (this OS has no SCHED_FIFO)"
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        yield (
+            f"default scheduler: SCHED_FIFO not permitted ({exc.strerror}; it needs root, "
+            "CAP_SYS_NICE or an rtprio limit)"
+        )
+        return
+    try:
+        yield f"SCHED_FIFO priority {priority}"
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
