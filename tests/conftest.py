@@ -65,3 +65,11 @@ def linear_plant(tmp_path: Path, a: tuple[float, ...], extra: str = "") -> Path:
     path = tmp_path / "plant.toml"
     path.write_text(f'kind = "linear"\na = {list(a)}\n{extra}')
     return path
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The tests marked postgres share one database (each starts by emptying it): with
+    pytest-xdist (the README's ``-n auto --dist loadgroup``) they run on one worker."""
+    for item in items:
+        if item.get_closest_marker("postgres"):
+            item.add_marker(pytest.mark.xdist_group("postgres"))
