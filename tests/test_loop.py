@@ -3,9 +3,11 @@ bench's adapter), not pumped in the rig's thread."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import threading
 import time
+from collections.abc import Iterator
 
 import can
 import can.interfaces.virtual
@@ -26,6 +28,24 @@ A = (1.0, 0.2, 0.01)  # K = 1, wn = 10 rad/s, zeta = 1
 FEEDBACK_TIMEOUT_S = 0.5
 
 
+@contextlib.contextmanager
+def served(node: DriveNode, bus: can.BusABC) -> Iterator[None]:
+    """The drive on the far side of the bus: ``plant_sim``'s own loop, in a thread."""
+    stop = threading.Event()
+    drive = threading.Thread(target=serve, args=(bus, node), kwargs={"stop": stop})
+    drive.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        drive.join(timeout=10)
+
+
+def settled_after(seconds: float) -> InlineCheck:
+    """A stand-in for the identification: settled once the record is this long."""
+    return InlineCheck(lambda record: bool(len(record) and record.t_s[-1] >= seconds))
+
+
 def test_lockstep_does_not_wait_out_the_timeout_while_the_drive_boots() -> None:
     """A booting drive answers SYNC before it takes a command, so its feedback echoes no
     cycle of the rig's: the loop must still take it as the cycle's answer. Waiting for an
@@ -34,26 +54,19 @@ def test_lockstep_does_not_wait_out_the_timeout_while_the_drive_boots() -> None:
     channel = "test_lockstep_remote_drive"
     node = DriveNode(Plant.from_config(LinearConfig(a=A, seed=1)))
     assert node.config.boot_time_s / 0.005 >= 40
-    stop = threading.Event()
     with (
         can.Bus(interface="virtual", channel=channel) as rig_bus,
         can.Bus(interface="virtual", channel=channel) as drive_bus,
+        served(node, drive_bus),
     ):
-        drive = threading.Thread(target=serve, args=(drive_bus, node), kwargs={"stop": stop})
-        drive.start()
-        try:
-            profile = Profile(setpoint_m_s=0.5, ramp_time_s=0.35, hold_before_s=0.2,
-                              min_record_s=0.5)  # fmt: skip
-            settled = InlineCheck(lambda record: bool(len(record) and record.t_s[-1] >= 1.0))
-            driver = Driver(profile, RigCodec(), settle=settled)
-            loop = Lockstep(rig_bus, lambda frame: None, feedback_timeout_s=FEEDBACK_TIMEOUT_S)
-            for _ in range(5000):
-                if driver.done:
-                    break
-                loop.cycle(driver)
-        finally:
-            stop.set()
-            drive.join(timeout=10)
+        profile = Profile(setpoint_m_s=0.5, ramp_time_s=0.35, hold_before_s=0.2,
+                          min_record_s=0.5)  # fmt: skip
+        driver = Driver(profile, RigCodec(), settle=settled_after(1.0))
+        loop = Lockstep(rig_bus, lambda frame: None, feedback_timeout_s=FEEDBACK_TIMEOUT_S)
+        for _ in range(5000):
+            if driver.done:
+                break
+            loop.cycle(driver)
     assert driver.outcome is not None and driver.outcome.status == "ok", driver.outcome
     # A loaded machine may stall the drive's thread past the timeout now and then; the
     # boot alone gave 40.
@@ -91,43 +104,36 @@ def _kernel_sync_run(channel: str, until=None, slow_in_hold_s: float = 0.0):
     """One run with SYNC from a cyclic task and the drive in a thread: the driver, the
     loop, the drive node and every frame the drive saw, when ``until(driver)`` or the end."""
     node = _drive_node()
-    stop = threading.Event()
     seen: list[can.Message] = []
     with (
         LoopbackPeriodicBus(channel) as rig_bus,
         can.Bus(interface="virtual", channel=channel) as drive_bus,
         can.Bus(interface="virtual", channel=channel) as listener,
+        served(node, drive_bus),
     ):
-        drive = threading.Thread(target=serve, args=(drive_bus, node), kwargs={"stop": stop})
-        drive.start()
-        try:
-            profile = Profile(setpoint_m_s=0.5, ramp_time_s=0.4, hold_before_s=0.2,
-                              min_record_s=0.5, cycle_s=CYCLE_S)  # fmt: skip
-            settled = InlineCheck(lambda record: bool(len(record) and record.t_s[-1] >= 1.0))
-            # Threads on a loaded machine stall now and then: a patient watchdog.
-            driver = Driver(profile, RigCodec(), settle=settled, watchdog_cycles=100)
-            logged: list[can.Message] = []
-            loop = KernelSync(rig_bus, logged.append, behind_limit_cycles=5)
-            for _ in range(2000):
-                if driver.done or (until is not None and until(driver)):
-                    break
-                loop.cycle(driver)
-                if driver.phase is Phase.HOLD:
-                    time.sleep(slow_in_hold_s)
-            state = (driver, loop, node, logged)
-            if until is not None:  # the rig hangs here: SYNC goes on, commands do not
-                time.sleep(20 * CYCLE_S)
-                state = (driver, loop, node, node.enabled, node.fault)
-            loop.close()
-            time.sleep(3 * CYCLE_S)
-            while listener.recv(timeout=0.0) is not None:
-                pass
-            time.sleep(5 * CYCLE_S)
-            while (frame := listener.recv(timeout=0.0)) is not None:
-                seen.append(frame)
-        finally:
-            stop.set()
-            drive.join(timeout=10)
+        profile = Profile(setpoint_m_s=0.5, ramp_time_s=0.4, hold_before_s=0.2,
+                          min_record_s=0.5, cycle_s=CYCLE_S)  # fmt: skip
+        # Threads on a loaded machine stall now and then: a patient watchdog.
+        driver = Driver(profile, RigCodec(), settle=settled_after(1.0), watchdog_cycles=100)
+        logged: list[can.Message] = []
+        loop = KernelSync(rig_bus, logged.append, behind_limit_cycles=5)
+        for _ in range(2000):
+            if driver.done or (until is not None and until(driver)):
+                break
+            loop.cycle(driver)
+            if driver.phase is Phase.HOLD:
+                time.sleep(slow_in_hold_s)
+        state = (driver, loop, node, logged)
+        if until is not None:  # the rig hangs here: SYNC goes on, commands do not
+            time.sleep(20 * CYCLE_S)
+            state = (driver, loop, node, node.enabled, node.fault)
+        loop.close()
+        time.sleep(3 * CYCLE_S)
+        while listener.recv(timeout=0.0) is not None:
+            pass
+        time.sleep(5 * CYCLE_S)
+        while (frame := listener.recv(timeout=0.0)) is not None:
+            seen.append(frame)
     return state, seen
 
 
@@ -172,25 +178,19 @@ def test_lockstep_paces_a_silent_drive_by_the_period_not_the_timeout() -> None:
     lockstep ramp-down of a silent drive took 10 to 40 times longer than planned)."""
     channel = "test_lockstep_silent_drive"
     node = DriveNode(Plant.from_config(LinearConfig(a=A, seed=1)))
-    stop = threading.Event()
     waits: list[float] = []
     with (
         can.Bus(interface="virtual", channel=channel) as rig_bus,
         can.Bus(interface="virtual", channel=channel) as drive_bus,
     ):
-        drive = threading.Thread(target=serve, args=(drive_bus, node), kwargs={"stop": stop})
-        drive.start()
         profile = Profile(setpoint_m_s=0.5, ramp_time_s=0.35, hold_before_s=0.2,
                           min_record_s=5.0)  # fmt: skip
         driver = Driver(profile, RigCodec(), settle=InlineCheck(lambda r: False),
                         watchdog_cycles=10)  # fmt: skip
         loop = Lockstep(rig_bus, lambda frame: None, feedback_timeout_s=0.1)
-        try:
+        with served(node, drive_bus):  # the drive's thread ends here: it dies mid-hold
             while driver.phase is not Phase.HOLD:
                 loop.cycle(driver)
-        finally:
-            stop.set()
-            drive.join(timeout=10)
         recv = rig_bus.recv
 
         def timed_recv(timeout=None):
