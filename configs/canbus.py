@@ -4,7 +4,8 @@ What is given (command-line flags over the config's ``[bus]``) is passed to pyth
 which fills the rest from ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` and its
 config files, in that order (``can.util.load_config``). ``resolved`` says what that gives,
 so the rig knows a virtual bus however it was chosen; ``open_bus`` turns python-can's
-assorted exceptions into one sentence naming what to change.
+assorted exceptions into one sentence naming what to change; its virtual bus is
+``ramprig_configs.virtualbus``'s (the same channels, no deep copy a frame).
 """
 
 from __future__ import annotations
@@ -83,6 +84,12 @@ def open_bus(kwargs: Mapping[str, Any], options: Mapping[str, Any] | None = None
     if interface is not None and options:
         check_options(str(interface), options)
     try:
+        if interface == "virtual":  # python-can's, without its per-frame deep copy
+            from ramprig_configs.virtualbus import VirtualBus
+
+            channel = config.pop("channel", None)
+            config.pop("interface")
+            return VirtualBus(**config) if channel is None else VirtualBus(channel, **config)
         return can.Bus(**kwargs)
     except TypeError as exc:
         if "channel" in str(exc) and config.get("channel") is None:

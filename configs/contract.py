@@ -155,6 +155,10 @@ class Contract:
             r: bool(self._data_ids[r]) and {"CRC", "AliveCounter"} <= set(self._signals[r])
             for r in self._messages
         }
+        from ramprig_configs.layout import Layout  # cantools', as the db is
+
+        self._layouts = {r: Layout.of(m) for r, m in self._messages.items()}
+        """Each message's layout compiled once (None: cantools encodes it)."""
         self._initial = {
             r: {sig.name: sig.initial if sig.initial is not None else 0 for sig in m.signals}
             for r, m in self._messages.items()
@@ -201,6 +205,9 @@ class Contract:
         names = self._signals[role]
         data = dict(self._initial[role])
         data.update({names[k]: v for k, v in values.items() if k in names})
+        layout = self._layouts[role]
+        if layout is not None and (payload := layout.encode(data, strict)) is not None:
+            return payload
         return bytes(msg.encode(data, strict=strict))
 
     def decode(self, role: str, data: bytes, scaling: bool = True) -> dict[str, Any]:
@@ -208,7 +215,11 @@ class Contract:
         msg = self._messages[role]
         if not msg.signals:
             return {}
-        raw = msg.decode(data, decode_choices=False, scaling=scaling)
+        layout = self._layouts[role]
+        if layout is not None:
+            raw = layout.decode(data, scaling)
+        else:
+            raw = msg.decode(data, decode_choices=False, scaling=scaling)
         return {key: raw[name] for key, name in self._signals[role].items()}
 
     def message(self, role: str) -> Any:

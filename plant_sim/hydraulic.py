@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -99,6 +100,7 @@ class HydraulicPlant(Plant):
             fx.volume_variation,
             cyl.initial_position_m,
         )
+        self._derivatives = derivatives(self._k)
         self._input_scale = 1.0 / valve.full_scale_setpoint_m_s
         self._spool_limit = 1.0 if fx.spool_limit else math.inf
         p0 = cyl.preload_pressure_pa
@@ -118,52 +120,7 @@ class HydraulicPlant(Plant):
     # -- the equations ------------------------------------------------------------------
 
     def _rhs(self, s: list[float] | tuple[float, ...], i: float) -> tuple[float, ...]:
-        (
-            wv2, dv, inv_ts, slew, stroke, qmax, area, vhose, half, beta, bleed, ext, p0,
-            pmake, prelief, kvalve, inv_m, b, fc, fs_extra, inv_vs, inv_eps, kstop, cstop,
-            vary, x_frozen,
-        ) = self._k  # fmt: skip
-        xv, dxv, sw, x, v, p1, p2 = s
-        ddxv = wv2 * (i - xv) - dv * dxv
-        rate = (xv - sw) * inv_ts
-        if rate > slew:
-            rate = slew
-        elif rate < -slew:
-            rate = -slew
-        if (sw >= stroke and rate > 0) or (sw <= -stroke and rate < 0):
-            rate = 0.0
-        q = sw * qmax
-        xs = x if vary else x_frozen
-        v1 = vhose + area * (half + xs)
-        v2 = vhose + area * (half - xs)
-        if v1 < vhose:
-            v1 = vhose
-        if v2 < vhose:
-            v2 = vhose
-        qb = bleed * (p1 - p2)
-        q1 = ext * (p1 - p0)
-        q2 = ext * (p2 - p0)
-        if p1 > prelief:
-            q1 += kvalve * (p1 - prelief)
-        elif p1 < pmake:
-            q1 -= kvalve * (pmake - p1)
-        if p2 > prelief:
-            q2 += kvalve * (p2 - prelief)
-        elif p2 < pmake:
-            q2 -= kvalve * (pmake - p2)
-        av = area * v
-        dp1 = beta / v1 * (q - av - qb - q1)
-        dp2 = beta / v2 * (-q + av + qb - q2)
-        force = area * (p1 - p2) - b * v
-        if fc or fs_extra:
-            r = v * inv_vs
-            force -= math.tanh(v * inv_eps) * (fc + fs_extra * math.exp(-r * r))
-        if kstop:
-            if x > half:
-                force -= kstop * (x - half) + cstop * v
-            elif x < -half:
-                force -= kstop * (x + half) + cstop * v
-        return (dxv, ddxv, rate, v, force * inv_m, dp1, dp2)
+        return self._derivatives(*s, i)
 
     def advance(
         self, setpoint_start_m_s: float, setpoint_end_m_s: float, duration_s: float
@@ -173,27 +130,29 @@ class HydraulicPlant(Plant):
         n = max(1, math.ceil(duration_s / self.config.integration.step_s - 1e-9))
         h = duration_s / n
         scale = self._input_scale
-        i_start = setpoint_start_m_s * scale
-        di = (setpoint_end_m_s - setpoint_start_m_s) * scale / n
+        # Python floats: a numpy scalar set-point would make every operation below (and the
+        # state it leaves) numpy's, three times slower.
+        start, end = float(setpoint_start_m_s), float(setpoint_end_m_s)
+        i_start = start * scale
+        di = (end - start) * scale / n
         limit = self._spool_limit
         slew, stroke, half, prelief = self._k[3], self._k[4], self._k[8], self._k[14]
         inv_ts = self._k[2]
         sat = self.saturation
         sat.spool = sat.slew = sat.stroke = sat.relief = sat.end_stop = False
         s = self.state
-        rhs = self._rhs
+        rhs = self._derivatives
         tacho = self._tacho
         t = self.time_s
         hh = 0.5 * h
         for k in range(n):
             i0 = i_start + k * di
             a0, a1, a2, a3, a4, a5, a6 = s
-            d0, d1, d2, d3, d4, d5, d6 = rhs(s, i0)
-            pred = (
+            d0, d1, d2, d3, d4, d5, d6 = rhs(a0, a1, a2, a3, a4, a5, a6, i0)
+            e0, e1, e2, e3, e4, e5, e6 = rhs(
                 a0 + h * d0, a1 + h * d1, a2 + h * d2, a3 + h * d3,
-                a4 + h * d4, a5 + h * d5, a6 + h * d6,
+                a4 + h * d4, a5 + h * d5, a6 + h * d6, i0 + di,
             )  # fmt: skip
-            e0, e1, e2, e3, e4, e5, e6 = rhs(pred, i0 + di)
             s = [
                 a0 + hh * (d0 + e0), a1 + hh * (d1 + e1), a2 + hh * (d2 + e2),
                 a3 + hh * (d3 + e3), a4 + hh * (d4 + e4), a5 + hh * (d5 + e5),
@@ -369,3 +328,65 @@ def _drop_roundoff(tf: control.TransferFunction) -> control.TransferFunction:
     size = np.abs(num) * w ** np.arange(num.size - 1, -1, -1)
     num[size < 1e-9 * np.max(size)] = 0.0
     return control.tf(np.trim_zeros(num, "f"), den)
+
+
+Derivatives = Callable[[float, float, float, float, float, float, float, float], tuple[float, ...]]
+
+
+def derivatives(k: tuple[float, ...]) -> Derivatives:
+    """The state's derivatives as a function of the seven states and the valve current,
+    with the run's constants ``k`` bound once (closure cells, not a tuple unpacked at each
+    of the four calls a cycle)."""
+    (
+        wv2, dv, inv_ts, slew, stroke, qmax, area, vhose, half, beta, bleed, ext, p0,
+        pmake, prelief, kvalve, inv_m, b, fc, fs_extra, inv_vs, inv_eps, kstop, cstop,
+        vary, x_frozen,
+    ) = k  # fmt: skip
+    friction = bool(fc or fs_extra)
+    tanh, exp = math.tanh, math.exp
+
+    def f(
+        xv: float, dxv: float, sw: float, x: float, v: float, p1: float, p2: float, i: float
+    ) -> tuple[float, ...]:
+        ddxv = wv2 * (i - xv) - dv * dxv
+        rate = (xv - sw) * inv_ts
+        if rate > slew:
+            rate = slew
+        elif rate < -slew:
+            rate = -slew
+        if (sw >= stroke and rate > 0) or (sw <= -stroke and rate < 0):
+            rate = 0.0
+        q = sw * qmax
+        xs = x if vary else x_frozen
+        v1 = vhose + area * (half + xs)
+        v2 = vhose + area * (half - xs)
+        if v1 < vhose:
+            v1 = vhose
+        if v2 < vhose:
+            v2 = vhose
+        qb = bleed * (p1 - p2)
+        q1 = ext * (p1 - p0)
+        q2 = ext * (p2 - p0)
+        if p1 > prelief:
+            q1 += kvalve * (p1 - prelief)
+        elif p1 < pmake:
+            q1 -= kvalve * (pmake - p1)
+        if p2 > prelief:
+            q2 += kvalve * (p2 - prelief)
+        elif p2 < pmake:
+            q2 -= kvalve * (pmake - p2)
+        av = area * v
+        dp1 = beta / v1 * (q - av - qb - q1)
+        dp2 = beta / v2 * (-q + av + qb - q2)
+        force = area * (p1 - p2) - b * v
+        if friction:
+            r = v * inv_vs
+            force -= tanh(v * inv_eps) * (fc + fs_extra * exp(-r * r))
+        if kstop:
+            if x > half:
+                force -= kstop * (x - half) + cstop * v
+            elif x < -half:
+                force -= kstop * (x + half) + cstop * v
+        return (dxv, ddxv, rate, v, force * inv_m, dp1, dp2)
+
+    return f

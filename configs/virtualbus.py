@@ -1,0 +1,61 @@
+"""python-can's virtual bus without its per-receiver ``deepcopy`` and locked queue.
+
+python-can's ``VirtualBus.send`` deep-copies each frame once per receiver (``copy.deepcopy``
+walks the message's slots and its data) and hands it over through a ``queue.Queue`` (a lock
+and two conditions a frame): a fifth of the lockstep loop, where the rig and its simulated
+drive share one thread. This bus gives every receiver its own ``Message`` built directly
+(the payload copied, as the deep copy does) through a ``queue.SimpleQueue``. It joins
+python-can's own channels, so a stock ``can.Bus(interface="virtual")`` on the same channel
+(a test's spy, a second master) sees the same frames, and they see its.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from typing import Any
+
+import can
+from can.interfaces import virtual
+
+
+class VirtualBus(virtual.VirtualBus):
+    """Delivery as python-can's (every other handle on the channel, in order, own frames
+    only with ``receive_own_messages``), without the per-frame deep copy."""
+
+    def __init__(self, channel: Any = "channel-0", rx_queue_size: int = 0, **kwargs: Any) -> None:
+        super().__init__(channel=channel, rx_queue_size=rx_queue_size, **kwargs)
+        if rx_queue_size == 0:  # unbounded: a SimpleQueue takes a frame without a lock
+            fast: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+            with virtual.channels_lock:
+                self.channel[self.channel.index(self.queue)] = fast
+                self.queue = fast  # type: ignore[assignment]
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        own = self.queue
+        all_sent = True
+        for bus_queue in self.channel:
+            if bus_queue is own and not self.receive_own_messages:
+                continue
+            copy = can.Message(
+                timestamp=timestamp,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                channel=self.channel_id,
+                dlc=msg.dlc,
+                data=bytearray(msg.data),
+                is_fd=msg.is_fd,
+                is_rx=bus_queue is not own,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+            )
+            try:
+                bus_queue.put(copy, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
