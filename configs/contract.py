@@ -11,6 +11,7 @@ message names.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -157,6 +158,7 @@ class Contract:
         }
         from ramprig_configs.layout import Layout  # cantools', as the db is
 
+        self._fields: dict[tuple[str, str], Field] = {}
         self._layouts = {r: Layout.of(m) for r, m in self._messages.items()}
         """Each message's layout compiled once (None: cantools encodes it)."""
         self._initial = {
@@ -172,15 +174,12 @@ class Contract:
         signals: Mapping[str, Mapping[str, str]] | None = None,
     ) -> Contract:
         """The bundled ``drive.dbc``, or a DBC file of one's own."""
-        import cantools  # when a contract is loaded, not when its names are read
-
         source = dbc if dbc is not None else path(DRIVE_DBC)
         try:
-            db = cantools.database.load_file(str(source))
-        except (OSError, ValueError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+            stat = Path(source).stat()
+        except OSError as exc:
             raise ContractError(f"{source}: cannot load the DBC: {exc}") from None
-        except Exception as exc:  # cantools' parser errors: a file that is not a DBC
-            raise ContractError(f"{source}: not a DBC: {type(exc).__name__}: {exc}") from None
+        db = _parse(str(source), stat.st_mtime_ns, stat.st_size)
         return cls(db, Path(source), names, signals)
 
     @classmethod
@@ -235,9 +234,14 @@ class Contract:
 
     def field(self, role: str, signal: str) -> Field:
         """Signal ``signal`` (ramprig's name) of ``role``'s message as the DBC defines it."""
-        s = self._messages[role].get_signal_by_name(self._signals[role][signal])
-        return Field(s.name, float(s.scale), float(s.offset), float(s.minimum),
-                     float(s.maximum), int(s.length))  # fmt: skip
+        known = self._fields.get((role, signal))
+        if known is None:
+            s = self._messages[role].get_signal_by_name(self._signals[role][signal])
+            known = self._fields[role, signal] = Field(
+                s.name, float(s.scale), float(s.offset), float(s.minimum), float(s.maximum),
+                int(s.length),
+            )  # fmt: skip
+        return known
 
     def value(self, role: str, signal: str, choice: str, standard: int | None = None) -> int:
         """The number the DBC's value table gives ``choice`` (``VAL_``); a DBC without a
@@ -259,3 +263,18 @@ class Contract:
     def _attribute(msg: Any, name: str) -> int:
         attr = msg.dbc.attributes.get(name) if msg.dbc is not None else None
         return int(attr.value) if attr is not None else 0
+
+
+@functools.lru_cache(maxsize=8)
+def _parse(source: str, mtime_ns: int, size: int) -> Any:
+    """A DBC file parsed once while it is unchanged (its time and size in the key): each
+    campaign loads its contract, and cantools' parser takes milliseconds a file. Nothing
+    changes a loaded database, so contracts may share one."""
+    import cantools  # when a contract is loaded, not when its names are read
+
+    try:
+        return cantools.database.load_file(source)
+    except (OSError, ValueError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+        raise ContractError(f"{source}: cannot load the DBC: {exc}") from None
+    except Exception as exc:  # cantools' parser errors: a file that is not a DBC
+        raise ContractError(f"{source}: not a DBC: {type(exc).__name__}: {exc}") from None

@@ -18,7 +18,7 @@ from typing import Any
 from cantools.database.errors import DecodeError, EncodeError
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class _Signal:
     name: str
     start: int
@@ -28,7 +28,9 @@ class _Signal:
     low: int
     high: int
     """The raw range its bits hold."""
-    conversion: Any
+    to_raw: Any
+    """cantools' own scaled-to-raw (its rounding)."""
+    to_scaled: Any
     minimum: float | None
     maximum: float | None
     tolerance: float
@@ -57,12 +59,13 @@ class Layout:
 
     def encode(self, values: Mapping[str, Any], strict: bool = True) -> bytes | None:
         """The payload; None for a value that is not a number (a choice's name: cantools')."""
-        raws = []
+        word = 0
+        overflow = None  # raised after every range check, as cantools checks them first
         for s in self._signals:
             value = values[s.name]
             if not isinstance(value, (int, float)):
                 return None
-            raw = s.conversion.numeric_scaled_to_raw(value)
+            raw = s.to_raw(value)
             if strict and not (s.choices and raw in s.choices):
                 if s.minimum is not None and value < s.minimum - s.tolerance:
                     raise EncodeError(
@@ -74,13 +77,13 @@ class Layout:
                         f'Expected signal "{s.name}" value smaller than or equal to '
                         f'{s.maximum} in message "{self.name}", but got {value}.'
                     )
-            raws.append(raw)
-        word = 0
-        for s, raw in zip(self._signals, raws, strict=True):
-            if not s.low <= raw <= s.high:
+            if s.low <= raw <= s.high:
+                word |= (raw & s.mask) << s.start
+            elif overflow is None:
                 kind = "Signed" if s.sign_bit else "Unsigned"
-                raise OverflowError(f"{kind} integer value {raw} out of range.")
-            word |= (raw & s.mask) << s.start
+                overflow = OverflowError(f"{kind} integer value {raw} out of range.")
+        if overflow is not None:
+            raise overflow
         return word.to_bytes(self.length, "little")
 
     def decode(self, data: bytes, scaling: bool = True) -> dict[str, Any]:
@@ -92,7 +95,7 @@ class Layout:
             raw = (word >> s.start) & s.mask
             if raw & s.sign_bit:
                 raw -= s.mask + 1
-            out[s.name] = s.conversion.raw_to_scaled(raw, False) if scaling else raw
+            out[s.name] = s.to_scaled(raw, False) if scaling else raw
         return out
 
 
@@ -107,7 +110,8 @@ def _compile(signal: Any) -> _Signal:
         sign_bit=1 << (bits - 1) if signed else 0,
         low=-(1 << (bits - 1)) if signed else 0,
         high=(1 << (bits - 1)) - 1 if signed else mask,
-        conversion=signal.conversion,
+        to_raw=signal.conversion.numeric_scaled_to_raw,
+        to_scaled=signal.conversion.raw_to_scaled,
         minimum=signal.minimum,
         maximum=signal.maximum,
         tolerance=abs(signal.conversion.scale) * 1e-6,

@@ -8,6 +8,7 @@ the key, the value and the allowed range in one line. Unknown keys are errors: a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import types
@@ -55,12 +56,19 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: cannot read: {(exc.strerror or str(exc)).lower()}") from None
 
 
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    """A config class's field types, resolved once: ``get_type_hints`` evaluates every
+    annotation's string each call (milliseconds a campaign's config, for nothing new)."""
+    return typing.get_type_hints(cls)
+
+
 def from_table(cls: type[T], table: Mapping[str, Any], where: str = "") -> T:
     """Build dataclass ``cls`` from ``table``; nested dataclass fields take sub-tables."""
     if not isinstance(table, Mapping):
         raise ConfigError(f"{where or 'config'}: expected a table, got {_kind(table)}")
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     unknown = sorted(set(table) - set(fields))
     if unknown:
         allowed = ", ".join(sorted(fields))

@@ -6,8 +6,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-from scipy.linalg import expm, schur
-from scipy.signal import lfilter
+from scipy.linalg import blas, expm, schur
 
 if TYPE_CHECKING:
     import control
@@ -140,6 +139,20 @@ def delayed_samples(u: np.ndarray, h: float, delay_s: float, hold: Hold) -> np.n
     return _shift(u, int(d) + (1 if tau > 1e-12 * h else 0))
 
 
+def first_order(pole: complex, drive: np.ndarray, start: complex) -> np.ndarray:
+    """x_0 = start, x_(k+1) = pole x_k + drive_k: the forward substitution of a lower
+    bidiagonal system (BLAS ``ztbsv``), as ``lfilter([0, 1], [1, -pole], drive,
+    zi=[start])`` computes it, without importing ``scipy.signal``: most of a second of every
+    rig process's start-up, tens of seconds in an emulated VM."""
+    band = np.empty((2, drive.size), dtype=complex)
+    band[0] = 1.0
+    band[1] = -pole
+    rhs = np.empty(drive.size, dtype=complex)
+    rhs[0] = start
+    rhs[1:] = drive[:-1]
+    return blas.ztbsv(1, band, rhs, lower=1)
+
+
 def _discrete(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """expm of the augmented matrix [[A h, B h, 0], [0, 0, 1], [0, 0, 0]]: Phi and the
     responses to a held and to a unit-ramp input over the interval."""
@@ -164,8 +177,8 @@ def simulate_states(
     tau: z_(k+1) = Phi z_k + e^(A (h - tau)) G1(tau) u_(k-d-1) + G1(h - tau) u_(k-d), exact;
     the first-order hold's delayed input is interpolated on the grid.
     In the complex Schur basis of Phi the recursion is triangular: n first-order
-    ``lfilter`` runs, each well conditioned, where one polynomial filter of order 4 with
-    poles clustered near z = 1 (fast sampling, repeated poles) would lose most of its
+    recursions (``first_order``), each well conditioned, where one polynomial filter of
+    order 4 with poles clustered near z = 1 (fast sampling, repeated poles) would lose most of its
     digits. The derivatives s^i y are what the refinement's sensitivities need.
     """
     if hold not in HOLDS:
@@ -208,7 +221,7 @@ def simulate_states(
             drive = drive + bx[i] * v
         for j in range(i + 1, n):
             drive = drive + T[i, j] * xi[j]
-        xi[i] = lfilter([0.0, 1.0], [1.0, -T[i, i]], drive, zi=[x0[i]])[0]
+        xi[i] = first_order(T[i, i], drive, x0[i])
     out = np.empty((k, u.size))
     for r in range(k):
         z = q_out[r] * u_out

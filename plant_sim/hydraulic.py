@@ -32,7 +32,6 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import optimize
 
 from plant_sim.config import HydraulicConfig, Integration
 from plant_sim.plant import Plant
@@ -197,6 +196,8 @@ class HydraulicPlant(Plant):
 
         qmax, area = self._k[5], self._k[6]
         guess = [velocity_m_s, velocity_m_s * area / qmax, s0[5], s0[6]]
+        from scipy import optimize  # for linearize only: a third of the drive's start-up
+
         sol = optimize.root(residual, guess, method="hybr")
         if not sol.success:
             raise ValueError(f"no steady state at {velocity_m_s} m/s: {sol.message}")

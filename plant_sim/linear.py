@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.linalg import expm
 
 from plant_sim.config import LinearConfig
 from plant_sim.plant import Plant
@@ -50,6 +49,8 @@ class LinearPlant(Plant):
             F[:n, :n] = self._A * h
             F[:n, n] = self._B * h
             F[n, n + 1] = 1.0
+            from scipy.linalg import expm  # only this plant's: not the drive process's start
+
             M = expm(F)
             step = (M[:n, :n], M[:n, n], M[:n, n + 1])
             if len(self._steps) < 64:

@@ -56,18 +56,22 @@ class Codec:
     node_id: int = 1
     contract: Contract = field(default_factory=Contract.load)
     _by_id: dict[int, str] = field(init=False, repr=False)
+    _ids: dict[str, int] = field(init=False, repr=False)
     _counters: dict[str, int] = field(init=False, repr=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         if not 1 <= self.node_id <= 127:
             raise ValueError(f"node id must be 1..127 (CANopen), got {self.node_id}")
-        self._by_id = {self.frame_id(role): role for role in self.contract.names}
+        self._ids = {
+            role: self.contract.frame_id(role, self.node_id) for role in self.contract.names
+        }
+        self._by_id = {fid: role for role, fid in self._ids.items()}
 
     def message(self, role: str) -> Any:
         return self.contract.message(role)
 
     def frame_id(self, role: str) -> int:
-        return self.contract.frame_id(role, self.node_id)
+        return self._ids[role]
 
     def cycle_time_s(self, role: str) -> float | None:
         return self.contract.cycle_time_s(role)

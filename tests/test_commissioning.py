@@ -237,7 +237,8 @@ def test_the_web_viewer_is_bound_to_loopback() -> None:
 
 def test_report_false_skips_the_plots_and_rig_report_makes_them_later(tmp_path: Path) -> None:
     """Unattended re-identification: no report.html and no schedule plot (matplotlib is not
-    even imported), the rest as always; ``rig report`` draws it from the folder later."""
+    even imported, nor scipy.signal or scipy.optimize: each process's start-up, long in an
+    emulated VM), the rest as always; ``rig report`` draws it from the folder later."""
     import subprocess
     import sys
 
@@ -246,11 +247,12 @@ def test_report_false_skips_the_plots_and_rig_report_makes_them_later(tmp_path: 
         "from conftest import bench; from rig.app.campaign import run_campaign; "
         f"r = run_campaign(bench(line_speeds_m_min=(30.0,), report=False), Path({str(tmp_path)!r}),"
         " name='c', progress=None); "
-        "print('matplotlib' in sys.modules, r.runs[0].outcome.status)"
+        "print([m for m in ('matplotlib', 'scipy.signal', 'scipy.optimize') if m in sys.modules],"
+        " r.runs[0].outcome.status)"
     )
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                           cwd=Path(__file__).parents[1], timeout=300, check=True)  # fmt: skip
-    assert done.stdout.split() == ["False", "ok"]
+    assert done.stdout.split() == ["[]", "ok"]
     folder = tmp_path / "c"
     assert (folder / "summary.json").exists() and (folder / "campaign.rrd").exists()
     assert not (folder / "report.html").exists()

@@ -56,3 +56,18 @@ def test_invalid_coefficients_are_refused(a: tuple) -> None:
 def test_simulate_needs_equal_steps() -> None:
     with pytest.raises(ValueError, match="equally spaced"):
         AllPoleModel((1.0, 1.0)).simulate(np.array([0.0, 0.1, 0.3]), np.ones(3))
+
+
+@pytest.mark.parametrize("pole", [0.999 + 0.001j, 0.73, -0.5 + 0.5j, 0.2j])
+def test_first_order_recursion_is_scipy_lfilter(pole: complex) -> None:
+    from scipy.signal import lfilter
+
+    from ident.model import first_order
+
+    rng = np.random.default_rng(7)
+    drive = rng.standard_normal(5001) + 1j * rng.standard_normal(5001)
+    start = 0.4 - 0.2j
+    expected = lfilter([0.0, 1.0], [1.0, -pole], drive, zi=[start])[0]
+    got = first_order(pole, drive, start)
+    assert got[0] == start
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.max(np.abs(expected)))

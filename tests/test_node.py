@@ -332,3 +332,22 @@ def test_free_mode_runs_on_its_own_clock() -> None:
     for k in range(1, 103):
         frames += [rig.decode(f) for f in node.poll(100.0 + k * 0.001)]
     assert len(feedback(frames)) == 21  # cycles at 0, 5, ..., 100 ms
+
+
+def test_the_drive_process_starts_without_scipy() -> None:
+    """What ``python -m plant_sim`` imports to serve the default drive: scipy only for a
+    small-signal model (linearize), not for running; each import is seconds of a drive
+    process's start in an emulated VM."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys, can; from plant_sim import Plant; from plant_sim.cli import main; "
+        "from plant_sim.node import DriveNode; from ramprig_configs import path; "
+        "node = DriveNode(Plant.from_toml(path('plant/flying_saw.toml'))); node.start(); "
+        "[node.poll(k * 0.005) for k in range(100)]; "
+        "print(sorted(m for m in sys.modules if m == 'scipy' or m.startswith('scipy.')))"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          cwd=Path(__file__).parents[1], timeout=120, check=True)  # fmt: skip
+    assert done.stdout.strip() == "[]"

@@ -22,11 +22,14 @@ BLF_CONTAINER_BYTES = 2048
 
 class FrameLog:
     def __init__(self, path: Path) -> None:
-        options: dict[str, Any] = {}
-        if path.suffix.lower() == ".blf":
-            options["max_container_size"] = BLF_CONTAINER_BYTES
         self.path = path
-        self.writer = can.Logger(str(path), **options)
+        self.writer: Any
+        if path.suffix.lower() == ".blf":
+            # Directly: ``can.Logger`` reads the installed packages' entry points for writer
+            # plugins at every log it opens (milliseconds a run).
+            self.writer = can.BLFWriter(str(path), max_container_size=BLF_CONTAINER_BYTES)
+        else:
+            self.writer = can.Logger(str(path))
         self.error: str | None = None
         self.written = 0
 
