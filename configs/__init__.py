@@ -22,6 +22,10 @@ process their hand-offs cost milliseconds a call (``bench/ident_speed.py`` on a 
 2-core machine: refined 62.6 ms with the default threads, 39.8 ms with one; moments 39 ms and
 5 ms)."""
 
+from ramprig_configs.heap import keep_freed_memory  # noqa: E402  (after the BLAS threads)
+
+keep_freed_memory()
+
 DRIVE_DBC = "drive.dbc"
 BENCH_TOML = "bench.toml"
 DEFAULT_PLANT = "plant/flying_saw.toml"

@@ -20,7 +20,7 @@ import numpy as np
 from ident import moments as mom
 from ident.errors import IdentError, ModelError, RecordError
 from ident.ladder import build_rungs, choose, noise_floor, refine_ladder
-from ident.model import AllPoleModel, simulate_states
+from ident.model import AllPoleModel, simulate_with_end_state
 from ident.preprocess import Prepared, deficit_moments, prepare
 from ident.record import Record
 from ident.results import Facts, IdentResult, Rung, Uncertainty
@@ -76,13 +76,13 @@ def identify(record: Record, settings: Settings | None = None) -> IdentResult:
     m, p = deficit_moments(prep.ts, prep.ys, prep.xs, prep.weights, prep.inp, prep.x_final,
                            prep.y_final, count, prep.hold)  # fmt: skip
     a_all = mom.coefficients(m, p, prep.x_final, prep.y_final, count)
-    rungs = build_rungs(a_all, prep, settings.max_order)
+    rungs, responses = build_rungs(a_all, prep, settings.max_order)
     noise = noise_floor(prep.noise_rms, prep.n_pre, prep.ys)
     chosen = _choose_moment_order(rungs, settings, noise, warnings)
     model = AllPoleModel(chosen.a)
-    y_model = model.simulate(prep.t_model, prep.u_model, prep.hold)[prep.first :]
-    remainder = _check_settled(prep, rungs, chosen, model, y_model, m, p, settings, noise,
-                               warnings)  # fmt: skip
+    y_model, end_state = responses[chosen.order]
+    remainder = _check_settled(prep, rungs, chosen, model, y_model, end_state, m, p, settings,
+                               noise, warnings)  # fmt: skip
     facts = _facts(record, prep, remainder)
     assert chosen.fit is not None
     result = IdentResult(
@@ -123,6 +123,7 @@ def _check_settled(
     chosen: Rung,
     model: AllPoleModel,
     y_model: np.ndarray,
+    end_state: np.ndarray,
     m: np.ndarray,
     p: np.ndarray,
     settings: Settings,
@@ -137,9 +138,9 @@ def _check_settled(
         ruled = choose(rungs, None, settings.order_threshold, [], noise)
         if ruled.order != chosen.order:
             judge = AllPoleModel(ruled.a)
-            y_judge = judge.simulate(prep.t_model, prep.u_model, prep.hold)[prep.first :]
+            y, end_state = simulate_with_end_state(judge.a, prep.h, prep.u_model, prep.hold)
+            y_judge = y[prep.first :]
     tail_ts = slice(prep.tail.start - prep.j0, None)
-    end_state = simulate_states(judge.a, prep.h, prep.u_model, hold=prep.hold)[:, -1]
     noise_std = tail_noise(prep.y, prep.t, prep.tail, prep.noise_rms)
     remainder, by_noise, a_uncut = tail_remainder(judge, m, p, prep.x_final, prep.y_final,
                                                   prep.ts, y_judge, end_state, tail_ts,

@@ -11,7 +11,7 @@ import numpy as np
 from ident import refine as ref
 from ident.errors import ModelError
 from ident.fit import Fit, fit_metrics
-from ident.model import AllPoleModel
+from ident.model import AllPoleModel, simulate_with_end_state
 from ident.order import NO_NOISE, NoiseFloor, choose_order, significance
 from ident.preprocess import Prepared
 from ident.results import Rung, Uncertainty
@@ -108,17 +108,16 @@ def refine_ladder(
     if not best.converged:
         warnings.append("the output-error refinement stopped before converging")
     offset = float(best.offset if best.offset is not None else prep.y_offset)
-    first = prep.first
     ys = y[prep.j0 :] - offset
     model = AllPoleModel(best.a)
-    y_model = model.simulate(prep.t_model, u_model, hold, best.delay_s)[first:]
+    y_model = _response(best, model, prep)
     ladder = []
     for rung in rungs:
         r = results.get(rung.order)
         if r is None:
             ladder.append(rung)
             continue
-        y_r = AllPoleModel(r.a).simulate(prep.t_model, u_model, hold)[first:]
+        y_r = _response(r, AllPoleModel(r.a), prep)
         aic, bic = r.criteria()
         r_fit = fit_metrics(y[prep.j0 :] - (r.offset or 0.0), y_r)
         ladder.append(replace(rung, refined_a=r.a, refined_fit=r_fit, aic=aic, bic=bic))
@@ -129,6 +128,13 @@ def refine_ladder(
         )
     return Refinement(tuple(ladder), model, best.delay_s, fit_metrics(ys, y_model), y_model,
                       _uncertainty(best), offset)  # fmt: skip
+
+
+def _response(r: ref.Refined, model: AllPoleModel, prep: Prepared) -> np.ndarray:
+    """The fit's response from sample j0 on, offset removed: its own last simulation."""
+    if r.response is None:
+        return model.simulate(prep.t_model, prep.u_model, prep.hold, r.delay_s)[prep.first :]
+    return r.response[prep.first :] - (r.offset or 0.0)
 
 
 FAR_FROM_NOISE = 1.5
@@ -194,24 +200,36 @@ def _pad(a: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:
     return (*a, a[-1] * h)
 
 
-def build_rungs(a_all: np.ndarray, prep: Prepared, max_order: int) -> list[Rung]:
-    """Orders 1..max_order + 1 (one beyond, for the rule to judge the top order)."""
-    return [_rung(a_all, n, prep) for n in range(1, max_order + 2)]
+def build_rungs(
+    a_all: np.ndarray, prep: Prepared, max_order: int
+) -> tuple[list[Rung], dict[int, np.ndarray]]:
+    """Orders 1..max_order + 1 (one beyond, for the rule to judge the top order), and each
+    stable rung's response from sample j0 on and its state at the record's end (the chosen
+    one's are the moment fit's, and what its truncation check extrapolates from)."""
+    rungs, responses = [], {}
+    for n in range(1, max_order + 2):
+        rung, simulated = _rung(a_all, n, prep)
+        rungs.append(rung)
+        if simulated is not None:
+            responses[n] = simulated
+    return rungs, responses
 
 
-def _rung(a_all: np.ndarray, n: int, prep: Prepared) -> Rung:
+def _rung(
+    a_all: np.ndarray, n: int, prep: Prepared
+) -> tuple[Rung, tuple[np.ndarray, np.ndarray] | None]:
     a = tuple(float(v) for v in a_all[: n + 1])
     r = significance(a_all, n) if n + 1 < a_all.size and a[n] != 0 else None
     try:
         model = AllPoleModel(a)
     except ModelError:
-        return Rung(n, a, r, False, None)
+        return Rung(n, a, r, False, None), None
     stable = all(v > 0 for v in a) and model.is_stable()
-    fit = None
-    if stable:
-        y_model = model.simulate(prep.t_model, prep.u_model, prep.hold)[prep.first :]
-        fit = fit_metrics(prep.ys, y_model)
-    return Rung(n, a, r, stable, fit)
+    if not stable:
+        return Rung(n, a, r, stable, None), None
+    y, end_state = simulate_with_end_state(model.a, prep.h, prep.u_model, prep.hold)
+    y_model = y[prep.first :]
+    return Rung(n, a, r, stable, fit_metrics(prep.ys, y_model)), (y_model, end_state)
 
 
 def noise_floor(noise_rms: float | None, n_pre: int, ys: np.ndarray) -> NoiseFloor:

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import numpy as np
 from scipy.linalg import blas, expm, schur
@@ -140,17 +141,36 @@ def delayed_samples(u: np.ndarray, h: float, delay_s: float, hold: Hold) -> np.n
 
 
 def first_order(pole: complex, drive: np.ndarray, start: complex) -> np.ndarray:
-    """x_0 = start, x_(k+1) = pole x_k + drive_k: the forward substitution of a lower
-    bidiagonal system (BLAS ``ztbsv``), as ``lfilter([0, 1], [1, -pole], drive,
+    """x_0 = start, x_(k+1) = pole x_k + drive_k, as ``lfilter([0, 1], [1, -pole], drive,
     zi=[start])`` computes it, without importing ``scipy.signal``: most of a second of every
     rig process's start-up, tens of seconds in an emulated VM."""
-    band = np.empty((2, drive.size), dtype=complex)
-    band[0] = 1.0
+    x = np.empty(drive.size, dtype=complex)
+    x[0] = start
+    x[1:] = drive[:-1]
+    return _solve_in_place(pole, x)
+
+
+def _solve_in_place(pole: complex, x: np.ndarray) -> np.ndarray:
+    """x_(k+1) += pole x_k, k = 0, 1, ...: the forward substitution of a unit lower
+    bidiagonal system (BLAS ``ztbsv``), over ``x`` itself (a contiguous complex row). The
+    band's storage is kept per thread and length (its diagonal is never read)."""
+    n = x.size
+    bands = _bands.__dict__
+    band = bands.get(n)
+    if band is None:
+        if len(bands) >= 8:  # records of many lengths: keep the storage bounded
+            bands.clear()
+        band = bands[n] = np.zeros((2, n), dtype=complex)
     band[1] = -pole
-    rhs = np.empty(drive.size, dtype=complex)
-    rhs[0] = start
-    rhs[1:] = drive[:-1]
-    return blas.ztbsv(1, band, rhs, lower=1)
+    solved = blas.ztbsv(1, band, x, lower=1, diag=1, overwrite_x=1)
+    if solved is not x and not np.shares_memory(solved, x):  # f2py made a copy after all
+        x[:] = solved
+    return x
+
+
+_bands = threading.local()
+"""Per thread: length -> the (2, length) band ``first_order`` fills (the identification can
+run in a settling check's thread beside the loop's)."""
 
 
 def _discrete(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -178,13 +198,43 @@ def simulate_states(
     the first-order hold's delayed input is interpolated on the grid.
     In the complex Schur basis of Phi the recursion is triangular: n first-order
     recursions (``first_order``), each well conditioned, where one polynomial filter of
-    order 4 with poles clustered near z = 1 (fast sampling, repeated poles) would lose most of its
-    digits. The derivatives s^i y are what the refinement's sensitivities need.
+    order 4 with poles clustered near z = 1 (fast sampling, repeated poles) would lose most
+    of its digits. The derivatives s^i y are what the refinement's sensitivities need.
     """
+    return _rows(_modes(a, h, u, hold, delay_s), len(a) - 1 if states is None else states)
+
+
+def simulate_with_end_state(
+    a: tuple[float, ...] | np.ndarray, h: float, u: np.ndarray, hold: Hold = "foh"
+) -> tuple[np.ndarray, np.ndarray]:
+    """y from rest, and every companion state at the last sample (what the truncation check
+    extrapolates the tail from), from one simulation."""
+    modes = _modes(a, h, u, hold, 0.0)
+    xi, U, q_out, u_out = modes
+    end = np.empty(len(a) - 1)
+    for r in range(end.size):
+        z = q_out[r] * u_out[-1]
+        for j in range(end.size):
+            z = z + (U[r, j] * xi[j, -1]).real
+        end[r] = z
+    return _rows(modes, 1)[0], end
+
+
+class _Modes(NamedTuple):
+    xi: np.ndarray
+    """The Schur-basis states, one row each."""
+    U: np.ndarray
+    q_out: np.ndarray
+    u_out: np.ndarray
+    """z_k = q_out u_out_k + Re(U xi_k): the companion states."""
+
+
+def _modes(
+    a: tuple[float, ...] | np.ndarray, h: float, u: np.ndarray, hold: Hold, delay_s: float
+) -> _Modes:
     if hold not in HOLDS:
         raise ValueError(f"hold must be one of {', '.join(HOLDS)}, got {hold!r}")
     n = len(a) - 1
-    k = n if states is None else states
     an = a[-1]
     F = np.zeros((n + 2, n + 2))
     F[: n - 1, 1:n] = np.eye(n - 1)
@@ -214,15 +264,25 @@ def simulate_states(
     x0 = Uh @ x_start
     xi = np.empty((n, u.size), dtype=complex)
     # Elementwise sums, not `@`: a threaded BLAS call on these long rows costs ms of thread
-    # wake-up on a 2-core machine for microseconds of arithmetic.
+    # wake-up on a 2-core machine for microseconds of arithmetic. Each row's drive is built
+    # where its solution goes, shifted by a sample (x_(k+1) takes drive_k), and solved there.
     for i in range(n - 1, -1, -1):
-        drive = bxs[0][0][i] * bxs[0][1]
+        row = xi[i]
+        row[0] = x0[i]
+        body = row[1:]
+        np.multiply(bxs[0][1][:-1], bxs[0][0][i], out=body)
         for bx, v in bxs[1:]:
-            drive = drive + bx[i] * v
+            body += bx[i] * v[:-1]
         for j in range(i + 1, n):
-            drive = drive + T[i, j] * xi[j]
-        xi[i] = first_order(T[i, i], drive, x0[i])
-    out = np.empty((k, u.size))
+            body += T[i, j] * xi[j, :-1]
+        _solve_in_place(T[i, i], row)
+    return _Modes(xi, U, q_out, u_out)
+
+
+def _rows(modes: _Modes, k: int) -> np.ndarray:
+    xi, U, q_out, u_out = modes
+    n = xi.shape[0]
+    out = np.empty((k, u_out.size))
     for r in range(k):
         z = q_out[r] * u_out
         for j in range(n):

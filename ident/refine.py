@@ -18,7 +18,7 @@ the residual; ``crlb`` is the same Fisher information for a given model and nois
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -60,6 +60,11 @@ class Refined:
     """Below this the RSS is round-off (a noise-free record): orders that reach it tie."""
     offset: float | None = None
     """The fitted output offset, when it was a parameter (last in the covariance)."""
+    response: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """y(theta) at the estimate over the whole model grid, offset included: the fit's own
+    last simulation, so the ladder need not simulate it again."""
+    rate: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """y' at the estimate, the same way."""
 
     def criteria(self) -> tuple[float, float]:
         """(AIC, BIC) for Gaussian errors: N ln(RSS/N) + 2p and + p ln N."""
@@ -75,32 +80,34 @@ def response_and_jacobian(
     delay_s: float | None,
     offset: float | None = None,
     hold: Hold = "foh",
-) -> tuple[np.ndarray, np.ndarray]:
-    """y(theta) and dy/dtheta: one column per a_i, then Td if ``delay_s`` is not None, then
-    the output offset if ``offset`` is not None."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """y(theta), dy/dtheta and y': one column per a_i, then Td if ``delay_s`` is not None,
+    then the output offset if ``offset`` is not None; y' (free from the model's own
+    simulation) is what a dead time's column would be, kept for ``delay_would_help``."""
     td = delay_s or 0.0
     n = a.size - 1
     own = simulate_states(tuple(a), h, u, states=min(2, n), hold=hold, delay_s=td)
     y = own[0]
     sq = simulate_states(tuple(np.convolve(a, a)), h, u, states=n + 1, hold=hold, delay_s=td)
     cols = [-sq[i] for i in range(n + 1)]
+    dy = own[1] if n >= 2 else (delayed_samples(u, h, td, hold) - a[0] * y) / a[1]
     if delay_s is not None:
-        dy = own[1] if n >= 2 else (delayed_samples(u, h, td, hold) - a[0] * y) / a[1]
         cols.append(-dy)
     if offset is not None:
         y = y + offset
         cols.append(np.ones_like(y))
-    return y, np.column_stack(cols)
+    return y, np.column_stack(cols), dy
 
 
 def _gram(J: np.ndarray, e: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """J^T J and J^T e by elementwise sums: BLAS's thread pool costs more than it saves here."""
     p = J.shape[1]
+    cols = np.ascontiguousarray(J.T)  # the columns as rows: the products read them in order
     G = np.empty((p, p))
     for i in range(p):
         for j in range(i, p):
-            G[i, j] = G[j, i] = float(np.sum(J[:, i] * J[:, j]))
-    g = None if e is None else np.array([float(np.sum(J[:, i] * e)) for i in range(p)])
+            G[i, j] = G[j, i] = float(np.sum(cols[i] * cols[j]))
+    g = None if e is None else np.array([float(np.sum(cols[i] * e)) for i in range(p)])
     return G, g
 
 
@@ -140,7 +147,7 @@ def refine(
         )
     )
     n_a = a.size
-    yhat, J = response_and_jacobian(a, h, u, td, c, hold)
+    yhat, J, rate = response_and_jacobian(a, h, u, td, c, hold)
     e = y - yhat[j0:]
     cost = float(np.sum(e * e))
     floor = float(np.sum(y * y)) * ROUND_OFF**2
@@ -169,7 +176,7 @@ def refine(
             c_new = None if c is None else c + lam * step[-1]
             if _admissible(a_new, td_new):
                 try:
-                    y_new, J_new = response_and_jacobian(a_new, h, u, td_new, c_new, hold)
+                    y_new, J_new, rate_new = response_and_jacobian(a_new, h, u, td_new, c_new, hold)
                 except (FloatingPointError, np.linalg.LinAlgError):
                     lam *= 0.5  # a step into numerically wild territory: shorter
                     continue
@@ -185,6 +192,7 @@ def refine(
             break  # no step lowers the cost: at the minimum to working precision
         change = float(np.max(np.abs(lam * step) / scale))
         a, td, c, J, e, improvement = a_new, td_new, c_new, J_new, e_new, cost - cost_new
+        yhat, rate = y_new, rate_new
         cost = cost_new
         if change < REL_TOL or improvement <= COST_TOL * cost:
             converged = True
@@ -197,7 +205,7 @@ def refine(
     floor = float(np.sum((y - (c or 0.0)) ** 2)) * ROUND_OFF**2
     return Refined(tuple(float(v) for v in a), float(td or 0.0), cost, cov, it,
                    converged or it < MAX_ITERATIONS, n_samples, floor,
-                   None if c is None else float(c))  # fmt: skip
+                   None if c is None else float(c), yhat, rate)  # fmt: skip
 
 
 def delay_would_help(
@@ -206,9 +214,12 @@ def delay_would_help(
     """Whether the cost falls as a dead time grows from 0 at the no-delay ``fit``: the
     one-sided derivative 2 sum(e y'), e = y - y(a). If not, Td = 0 is the constrained optimum
     (locally), and the delay fit is not worth its cost."""
-    yhat, J = response_and_jacobian(np.asarray(fit.a), h, u, 0.0, fit.offset, hold)
+    if fit.response is not None and fit.rate is not None and not fit.has_delay:
+        yhat, rate = fit.response, fit.rate  # the fit's own last simulation: the same numbers
+    else:
+        yhat, _, rate = response_and_jacobian(np.asarray(fit.a), h, u, 0.0, fit.offset, hold)
     e = y - yhat[j0:]
-    return float(np.sum(e * J[j0:, len(fit.a)])) > 0.0
+    return float(np.sum(e * -rate[j0:])) > 0.0
 
 
 def crlb(
@@ -227,7 +238,7 @@ def crlb(
     h = float(t[1] - t[0])
     a = np.asarray(model.a)
     u = np.asarray(u, dtype=float)
-    _, J = response_and_jacobian(a, h, u, delay_s, 0.0 if offset else None, hold)
+    _, J, _ = response_and_jacobian(a, h, u, delay_s, 0.0 if offset else None, hold)
     G, _ = _gram(J)
     return noise_std**2 * np.linalg.inv(G)
 

@@ -197,6 +197,33 @@ def test_a_canopen_run_reidentifies_offline_as_it_did_online(campaigns, capsys) 
     assert json.loads(capsys.readouterr().out)["a"] == list(run.ident.model.a)
 
 
+def test_a_logger_that_wrote_two_senders_frames_out_of_order_reads_in_bus_order(
+    campaigns, tmp_path: Path
+) -> None:
+    """A candump log where the rig's next RPDO was written before the TPDO answering the
+    last (another socket's view on a multi-CPU machine), with their kernel timestamps in
+    bus order: the same record and model as the run's own log. PDOs carry no cycle: file
+    order alone would count a TPDO for the wrong command."""
+    run = campaigns["canopen"].runs[0]
+    with can.LogReader(str(run.folder / "frames.blf")) as reader:
+        frames = list(reader)
+    rpdo, tpdo = 0x201, 0x181
+    swapped = 0
+    for i in range(len(frames) - 1):
+        a, b = frames[i], frames[i + 1]
+        if a.arbitration_id == tpdo and b.arbitration_id == rpdo and i % 7 == 0:
+            frames[i], frames[i + 1] = b, a  # file order swapped; timestamps as they were
+            swapped += 1
+    assert swapped > 20
+    log = tmp_path / "candump.log"
+    with can.CanutilsLogWriter(str(log), channel="vcan0") as writer:
+        for frame in frames:
+            writer.on_message_received(frame)
+    result, rec, _ = identify_path(log, bench().campaign, drive=CANOPEN)
+    assert list(rec.record.y) == list(run.record.y)
+    assert result.model.a == run.ident.model.a
+
+
 def test_lockstep_canopen_is_deterministic(campaigns, tmp_path: Path) -> None:
     again = run_campaign(bench(drive=CANOPEN, line_speeds_m_min=(15.0,)), tmp_path, progress=None)
     assert again.runs[0].ident.model.a == campaigns["canopen"].runs[0].ident.model.a

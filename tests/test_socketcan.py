@@ -351,19 +351,14 @@ def test_canopen_campaign_matches_the_virtual_bus_and_candump_reads_it(
     (log,) = tmp_path.glob("candump-*.log")
     result, rec, _ = identify_path(log, CampaignConfig(), drive=CANOPEN)
     assert rec.commands > 100
-    # A PDO carries no cycle number: each TPDO counts for the last command before it, in
-    # the order a socket got them. On a guest with two CPUs the kernel hands the frames of
-    # two senders to two sockets in orders that can differ by a frame (our reading: the
-    # rig's next RPDO can reach candump's socket before the TPDO it answered), and
-    # candump's record holds a sample one cycle off (1 to 3 of 370 in two of three VM runs;
-    # the DBC's frames echo their cycle and match bit for bit). So: the same record but
-    # for a few samples, and the model within 1e-3.
-    assert len(rec.record) == len(over_vcan.record)
+    # A PDO carries no cycle number: each TPDO counts for the last command before it. On a
+    # guest with two CPUs candump's socket can get the rig's next RPDO before the TPDO it
+    # answered (the kernel hands a frame to one socket after another): 1 to 3 of 370
+    # samples one cycle off, read in file order. The kernel's timestamps keep the bus's
+    # order, and the offline reader replays by them: the same record, the same model.
     shifted = np.nonzero(np.asarray(rec.record.y) != np.asarray(over_vcan.record.y))[0]
-    if shifted.size:
-        print(f"\ncandump's record differs from the run's at samples {shifted.tolist()}")
-    assert shifted.size <= 0.02 * len(rec.record)
-    np.testing.assert_allclose(result.model.a, over_vcan.ident.model.a, rtol=1e-3)
+    assert len(rec.record) == len(over_vcan.record) and not shifted.size, shifted.tolist()
+    assert result.model.a == over_vcan.ident.model.a
 
 
 def test_cansend_sdo_upload_of_the_vendor_id(canopen_plant: PlantProcess) -> None:

@@ -199,22 +199,30 @@ def read_frames(
     # python-can's parsers meet damaged files with assorted exception types (struct.error,
     # BLFParseError, ValueError, ...): at the start it means "not readable", later "ends
     # damaged" (what came before stands). Text logs skip and count a bad line instead.
+    read: list[can.Message] = []
     try:
         frames = source.frames()
         while True:
             try:
-                frame = next(frames)
+                read.append(next(frames))
             except StopIteration:
                 break
             except Exception as exc:
                 damaged = one_line(exc)
                 break
-            if codec.is_master_frame(frame):
-                recorder.sent(frame)  # in a log of our run these are ours
-            else:
-                recorder.received(frame)
     finally:
         source.close()
+    # In the bus's order, by timestamp (a stable sort: a log already in order is unchanged).
+    # A logger on a socket of its own (candump) can write two senders' frames out of order:
+    # on a multi-CPU machine the kernel hands each frame to the sockets one after another,
+    # and the rig's next command can reach the logger's socket before the drive's answer
+    # to the last; the kernel's timestamps, taken as the frame entered the bus, do not swap.
+    read.sort(key=lambda frame: frame.timestamp)
+    for frame in read:
+        if codec.is_master_frame(frame):
+            recorder.sent(frame)  # in a log of our run these are ours
+        else:
+            recorder.received(frame)
     book = recorder.book
     record = recorder.record()
     if not len(record):
