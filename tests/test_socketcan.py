@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -53,12 +54,13 @@ pytestmark = pytest.mark.socketcan
 
 
 @pytest.fixture(scope="module", autouse=True)
-def vcan() -> None:
-    if Path(f"/sys/class/net/{CHANNEL}").exists():
-        return
-    if os.environ.get("RAMPRIG_REQUIRE_VCAN") == "1":
-        pytest.fail(f"{CHANNEL} is missing inside the VM: the socketcan tests did not run")
-    pytest.skip(f"no {CHANNEL} on this machine: {HOW}")
+def vcan() -> Iterator[None]:
+    if not Path(f"/sys/class/net/{CHANNEL}").exists():
+        if os.environ.get("RAMPRIG_REQUIRE_VCAN") == "1":
+            pytest.fail(f"{CHANNEL} is missing inside the VM: the socketcan tests did not run")
+        pytest.skip(f"no {CHANNEL} on this machine: {HOW}")
+    yield
+    DBC_PLANT.stop()
 
 
 def _rig(*args: str) -> list[str]:
@@ -102,11 +104,41 @@ class PlantProcess:
                 self.kill()
 
 
+class SharedPlant:
+    """One DBC drive process for the DBC tests, as a bench drive stays powered between
+    campaigns (the rig resets it by NMT at each run): starting one costs some 15 s in the
+    emulated VM. ``fresh`` gives one as at power-on, for a test compared with the virtual
+    bus's reference (each reset moves a drive to its next run's seed)."""
+
+    def __init__(self) -> None:
+        self.process: PlantProcess | None = None
+        self.used = False
+
+    def get(self, fresh: bool = False) -> PlantProcess:
+        p = self.process
+        if p is None or p.proc.poll() is not None or (fresh and self.used):
+            self.stop()
+            p = self.process = PlantProcess()
+        self.used = True
+        return p
+
+    def stop(self) -> None:
+        if self.process is not None:
+            self.process.stop()
+        self.process, self.used = None, False
+
+
+DBC_PLANT = SharedPlant()
+
+
 @pytest.fixture
-def plant():
-    p = PlantProcess()
-    yield p
-    p.stop()
+def plant() -> PlantProcess:
+    return DBC_PLANT.get()
+
+
+@pytest.fixture
+def fresh_plant() -> PlantProcess:
+    return DBC_PLANT.get(fresh=True)
 
 
 def socketcan_bench(**campaign) -> BenchConfig:
@@ -177,7 +209,9 @@ def _same_models(over_vcan: list[dict], ref: list[dict]) -> None:
         assert a["delay_s"] == pytest.approx(b["delay_s"], abs=1e-6)
 
 
-def test_lockstep_campaign_matches_the_virtual_bus(plant: PlantProcess, tmp_path: Path) -> None:
+def test_lockstep_campaign_matches_the_virtual_bus(
+    fresh_plant: PlantProcess, tmp_path: Path
+) -> None:
     runs = run_campaign(
         socketcan_bench(line_speeds_m_min=(30.0, 90.0)), tmp_path, progress=None
     ).runs
@@ -234,42 +268,6 @@ def test_foreign_frames_from_cansend_are_counted_and_ignored(
     assert run.counters["rejected"].get("dlc", 0) > 0
 
 
-def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
-    plant = PlantProcess()
-    bench_toml = tmp_path / "bench.toml"
-    bench_toml.write_text(
-        f'[bus]\ninterface = "socketcan"\nchannel = "{CHANNEL}"\n'
-        "[campaign]\nline_speeds_m_min = [30.0]\nmin_record_s = 5.0\nfeedback_timeout_s = 0.2\n"
-        "travel_m = 4.7\nreport = false\n"
-    )
-    rig = subprocess.Popen(
-        _rig("campaign", str(bench_toml), "--out", str(tmp_path), "--name", "c", "--quiet"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    frames = tmp_path / "c" / "01_30mpm" / "frames.blf"
-    # Killed while the carriage moves: as soon as the bus carries an enabled set-point of at
-    # least 0.1 m/s (decoded with cantools from the DBC, as any observer would).
-    command = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc")).get_message_by_name(
-        "RigCommand"
-    )
-    deadline = time.monotonic() + 300
-    with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
-        while time.monotonic() < deadline:
-            frame = bus.recv(timeout=1.0)
-            if frame is None or frame.arbitration_id != command.frame_id or len(frame.data) != 8:
-                continue
-            s = command.decode(bytes(frame.data))
-            if s["Enable"] and s["VelocitySetpoint"] >= 0.1:
-                break
-    plant.kill()
-    assert rig.wait(timeout=300) == 1  # the run was aborted
-    doc = json.loads((tmp_path / "c" / "01_30mpm" / "result.json").read_text())
-    assert doc["status"] == "aborted" and doc["reason"].startswith("watchdog"), doc["reason"]
-    with can.LogReader(str(frames)) as reader:
-        assert sum(1 for _ in reader) == doc["frames"]["log_written"]
-
-
 def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) -> None:
     """SYNC from the kernel's cyclic sender, the loop following it. The run must finish;
     its timing is printed, not asserted (an emulated VM's timing says little): the SYNC
@@ -307,14 +305,58 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
     assert wire_s.size > 100  # the SYNCs were on the wire, and candump saw them
 
 
+def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
+    start = time.monotonic()
+    plant = DBC_PLANT.get()  # the DBC tests' drive: this one kills it
+    booted = time.monotonic()
+    bench_toml = tmp_path / "bench.toml"
+    bench_toml.write_text(
+        f'[bus]\ninterface = "socketcan"\nchannel = "{CHANNEL}"\n'
+        "[campaign]\nline_speeds_m_min = [30.0]\nmin_record_s = 5.0\nfeedback_timeout_s = 0.2\n"
+        "travel_m = 4.7\nreport = false\n"
+    )
+    rig = subprocess.Popen(
+        _rig("campaign", str(bench_toml), "--out", str(tmp_path), "--name", "c", "--quiet"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    frames = tmp_path / "c" / "01_30mpm" / "frames.blf"
+    # Killed while the carriage moves: as soon as the bus carries an enabled set-point of at
+    # least 0.1 m/s (decoded with cantools from the DBC, as any observer would).
+    command = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc")).get_message_by_name(
+        "RigCommand"
+    )
+    deadline = time.monotonic() + 300
+    with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
+        while time.monotonic() < deadline:
+            frame = bus.recv(timeout=1.0)
+            if frame is None or frame.arbitration_id != command.frame_id or len(frame.data) != 8:
+                continue
+            s = command.decode(bytes(frame.data))
+            if s["Enable"] and s["VelocitySetpoint"] >= 0.1:
+                break
+    moving = time.monotonic()
+    plant.kill()
+    assert rig.wait(timeout=300) == 1  # the run was aborted
+    print(
+        f"\nkill test: drive process up {booted - start:.1f} s, rig started and moving "
+        f"{moving - booted:.1f} s, rig aborted and exited {time.monotonic() - moving:.1f} s"
+    )
+    doc = json.loads((tmp_path / "c" / "01_30mpm" / "result.json").read_text())
+    assert doc["status"] == "aborted" and doc["reason"].startswith("watchdog"), doc["reason"]
+    with can.LogReader(str(frames)) as reader:
+        assert sum(1 for _ in reader) == doc["frames"]["log_written"]
+
+
 EDS = ROOT / "configs" / "drive.eds"
 CANOPEN = DriveConfig(protocol="canopen", sdo_timeout_s=5.0)  # an emulated VM is slow
 
 
 @pytest.fixture(scope="module")
 def canopen_plant():
-    """One CANopen plant process for the CANopen tests (the last in this file, so no DBC
-    plant shares vcan0 with it): starting one costs minutes in an emulated VM."""
+    """One CANopen plant process for the CANopen tests (the last in this file; the DBC
+    tests' drive is stopped first, so no other node 1 shares vcan0 with it)."""
+    DBC_PLANT.stop()  # one drive of node 1 on vcan0 at a time
     p = PlantProcess("--eds", str(EDS))
     yield p
     p.stop()
