@@ -63,10 +63,6 @@ def vcan() -> Iterator[None]:
     DBC_PLANT.stop()
 
 
-def _rig(*args: str) -> list[str]:
-    return [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())", *args]
-
-
 class PlantProcess:
     """``python -m plant_sim`` on vcan0 in its own process, as a drive on a bench."""
 
@@ -306,19 +302,17 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
 
 
 def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
-    start = time.monotonic()
+    """The drive process killed while the carriage moves: ``rig campaign`` (here, in this
+    process: a second interpreter costs most of a minute in the emulated VM) aborts the
+    run through its watchdog, exits 1 and keeps the frame log whole."""
+    from rig.cli import main
+
     plant = DBC_PLANT.get()  # the DBC tests' drive: this one kills it
-    booted = time.monotonic()
     bench_toml = tmp_path / "bench.toml"
     bench_toml.write_text(
         f'[bus]\ninterface = "socketcan"\nchannel = "{CHANNEL}"\n'
         "[campaign]\nline_speeds_m_min = [30.0]\nmin_record_s = 5.0\nfeedback_timeout_s = 0.2\n"
         "travel_m = 4.7\nreport = false\n"
-    )
-    rig = subprocess.Popen(
-        _rig("campaign", str(bench_toml), "--out", str(tmp_path), "--name", "c", "--quiet"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
     )
     frames = tmp_path / "c" / "01_30mpm" / "frames.blf"
     # Killed while the carriage moves: as soon as the bus carries an enabled set-point of at
@@ -326,22 +320,32 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
     command = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc")).get_message_by_name(
         "RigCommand"
     )
-    deadline = time.monotonic() + 300
-    with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
-        while time.monotonic() < deadline:
-            frame = bus.recv(timeout=1.0)
-            if frame is None or frame.arbitration_id != command.frame_id or len(frame.data) != 8:
-                continue
-            s = command.decode(bytes(frame.data))
-            if s["Enable"] and s["VelocitySetpoint"] >= 0.1:
-                break
-    moving = time.monotonic()
-    plant.kill()
-    assert rig.wait(timeout=300) == 1  # the run was aborted
-    print(
-        f"\nkill test: drive process up {booted - start:.1f} s, rig started and moving "
-        f"{moving - booted:.1f} s, rig aborted and exited {time.monotonic() - moving:.1f} s"
-    )
+    killed, done = threading.Event(), threading.Event()
+
+    def kill_when_moving() -> None:
+        with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
+            while not done.is_set():
+                frame = bus.recv(timeout=0.5)
+                if frame is None or frame.arbitration_id != command.frame_id:
+                    continue
+                s = command.decode(bytes(frame.data))
+                if s["Enable"] and s["VelocitySetpoint"] >= 0.1:
+                    plant.kill()
+                    killed.set()
+                    return
+
+    watcher = threading.Thread(target=kill_when_moving)
+    watcher.start()
+    start = time.monotonic()
+    try:
+        code = main(["campaign", str(bench_toml), "--out", str(tmp_path), "--name", "c",
+                     "--quiet"])  # fmt: skip
+    finally:
+        done.set()
+        watcher.join(timeout=10)
+    print(f"\nkill test: the campaign ended after {time.monotonic() - start:.1f} s")
+    assert killed.is_set(), "the carriage never moved: the drive was not killed"
+    assert code == 1  # the run was aborted
     doc = json.loads((tmp_path / "c" / "01_30mpm" / "result.json").read_text())
     assert doc["status"] == "aborted" and doc["reason"].startswith("watchdog"), doc["reason"]
     with can.LogReader(str(frames)) as reader:
