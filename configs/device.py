@@ -13,7 +13,9 @@ state reached in bits 0-2 and sets bit 3 while no fault is pending.
 
 from __future__ import annotations
 
+import functools
 import math
+import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -121,14 +123,13 @@ class Device:
                    heartbeat_ms)  # fmt: skip
 
     def od(self, node_id: int) -> canopen.ObjectDictionary:
-        import canopen
-
+        """The EDS's object dictionary, a fresh one each call (the rig's node and the
+        simulated drive's must not share one), parsed once while the file is unchanged."""
         try:
-            return canopen.import_od(str(self.eds), node_id)
-        except (OSError, ValueError, KeyError) as exc:
+            stat = Path(self.eds).stat()
+        except OSError as exc:
             raise DeviceError(f"{self.eds}: cannot load the EDS: {exc}") from None
-        except Exception as exc:  # configparser's errors: a file that is not an EDS
-            raise DeviceError(f"{self.eds}: not an EDS: {type(exc).__name__}: {exc}") from None
+        return pickle.loads(_parsed_od(str(self.eds), stat.st_mtime_ns, stat.st_size, node_id))
 
     def parameters(self, od: canopen.ObjectDictionary) -> list[tuple[int, int, str]]:
         """(index, subindex, name) of what the rig reads into each run's result: the
@@ -165,6 +166,27 @@ def type_limits(od: Any) -> tuple[int, int]:
     if od.data_type in (0x2, 0x3, 0x4):  # INTEGER8/16/32
         return -(1 << (bits - 1)), (1 << (bits - 1)) - 1
     return 0, (1 << bits) - 1
+
+
+@functools.lru_cache(maxsize=16)
+def _parsed_od(eds: str, mtime_ns: int, size: int, node_id: int) -> bytes:
+    """An EDS parsed (canopen's ``import_od``: 4 ms, three times a CANopen run) and pickled:
+    unpickling a copy takes a twentieth of that."""
+    import canopen
+
+    try:
+        return pickle.dumps(canopen.import_od(eds, node_id))
+    except (OSError, ValueError, KeyError) as exc:
+        raise DeviceError(f"{eds}: cannot load the EDS: {exc}") from None
+    except Exception as exc:  # configparser's errors: a file that is not an EDS
+        raise DeviceError(f"{eds}: not an EDS: {type(exc).__name__}: {exc}") from None
+
+
+def read_raw(var: Any) -> Any:
+    """A PDO variable's value, as canopen's ``Variable.raw`` gives it, without the log
+    line that property formats at every read whether anyone logs or not (a tenth of a
+    CANopen cycle)."""
+    return var.od.decode_raw(var.data)
 
 
 def to_counts(value: float, scale: float, od: Any) -> int:

@@ -41,6 +41,7 @@ from ramprig_configs.device import (
     NMT_STOP,
     STATUS_READY,
     Device,
+    read_raw,
     to_counts,
 )
 
@@ -221,8 +222,8 @@ class CanopenDriveNode(DriveNode):
         if self.nmt is not NmtState.OPERATIONAL:
             return
         objects = self.device.objects
-        control = int(pdo[objects.control_word].raw)
-        setpoint = int(pdo[objects.setpoint].raw) * objects.setpoint_m_s
+        control = int(read_raw(pdo[objects.control_word]))
+        setpoint = int(read_raw(pdo[objects.setpoint])) * objects.setpoint_m_s
         self._received = ((control & CONTROL_ACTIVE) == CONTROL_ACTIVE, setpoint)
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:

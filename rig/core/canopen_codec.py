@@ -31,6 +31,7 @@ from ramprig_configs.device import (
     STATUS_READY,
     Device,
     DeviceError,
+    read_raw,
     to_counts,
 )
 from rig.core.codec import Emergency, Event, Feedback, Heartbeat, Rejected
@@ -146,8 +147,8 @@ class CanopenCodec:
         objects = self.device.objects
         pdo = self._tpdo
         pdo.data = bytearray(data)
-        status = int(pdo[objects.status_word].raw)
-        velocity = int(pdo[objects.actual_velocity].raw) * objects.actual_velocity_m_s
+        status = int(read_raw(pdo[objects.status_word]))
+        velocity = int(read_raw(pdo[objects.actual_velocity])) * objects.actual_velocity_m_s
         bit = objects.saturated_bit
         return Feedback(
             cycle=0,
@@ -171,8 +172,8 @@ class CanopenCodec:
         saved = pdo.data
         pdo.data = bytearray(data)
         try:
-            control = int(pdo[objects.control_word].raw)
-            setpoint = int(pdo[objects.setpoint].raw) * self._setpoint_scale
+            control = int(read_raw(pdo[objects.control_word]))
+            setpoint = int(read_raw(pdo[objects.setpoint])) * self._setpoint_scale
         finally:
             pdo.data = saved
         return 0, setpoint, (control & CONTROL_ACTIVE) == CONTROL_ACTIVE
