@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import numpy as np
-from scipy.linalg import blas, expm, schur
+from scipy.linalg import blas, expm, lapack
 
 if TYPE_CHECKING:
     import control
@@ -173,6 +173,22 @@ _bands = threading.local()
 run in a settling check's thread beside the loop's)."""
 
 
+def _complex_schur(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``scipy.linalg.schur(phi, output="complex")``, the same LAPACK call (``zgees``) and
+    the same numbers, without the wrapper's checks and workspace query: a quarter of the
+    time on these few-state matrices, at every simulation."""
+    if not np.isfinite(phi).all():
+        raise ValueError("array must not contain infs or NaNs")
+    T, _, _, U, _, info = lapack.zgees(_no_sort, phi.astype(complex))
+    if info != 0:
+        raise np.linalg.LinAlgError("Schur form not found. Possibly ill-conditioned.")
+    return T, U
+
+
+def _no_sort(_: complex) -> None:
+    return None
+
+
 def _discrete(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """expm of the augmented matrix [[A h, B h, 0], [0, 0, 1], [0, 0, 0]]: Phi and the
     responses to a held and to a unit-ramp input over the interval."""
@@ -258,7 +274,7 @@ def _modes(
             _, g_tau, _ = _discrete(F * tau, n)
             taps = [(phi_rest @ g_tau, _shift(u, d + 1)), (g_rest, _shift(u, d))]
         x_start, q_out, u_out = np.zeros(n), np.zeros(n), u
-    T, U = schur(phi, output="complex")
+    T, U = _complex_schur(phi)
     Uh = U.conj().T
     bxs = [(Uh @ b, v) for b, v in taps]
     x0 = Uh @ x_start
