@@ -202,11 +202,12 @@ def _pad(a: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:
 
 def build_rungs(
     a_all: np.ndarray, prep: Prepared, max_order: int
-) -> tuple[list[Rung], dict[int, np.ndarray]]:
+) -> tuple[list[Rung], dict[int, tuple[np.ndarray, np.ndarray]]]:
     """Orders 1..max_order + 1 (one beyond, for the rule to judge the top order), and each
     stable rung's response from sample j0 on and its state at the record's end (the chosen
     one's are the moment fit's, and what its truncation check extrapolates from)."""
-    rungs, responses = [], {}
+    rungs: list[Rung] = []
+    responses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for n in range(1, max_order + 2):
         rung, simulated = _rung(a_all, n, prep)
         rungs.append(rung)
