@@ -8,7 +8,10 @@ not the loop) and no 0.2 s listen for another master before the first command
 DBC (the baseline) and as a CANopen device (configs/drive.eds: the canopen package on both
 sides, its SDO configuration before the run included), side by side.
 
-- lockstep: cycles per wall second and the real-time factor (target: at least 20x);
+- lockstep: cycles per wall second and the real-time factor (target: at least 100x), and
+  where one run's wall time goes: the cycle loop (frames, drive, physics, log, the settling
+  checks), the run's conclusion (its identification and files), the campaign around them
+  (config, bus, recording, summary files);
 - realtime: the same run on the wall clock; the deviation of the cycle period from 5 ms,
   p50 and p99 (python threads and the GIL set the floor here: DESIGN.md).
 
@@ -24,7 +27,9 @@ import ramprig_configs  # noqa: F401  (before numpy: one BLAS thread, as the rig
 
 # isort: on
 import argparse
+import contextlib
 import dataclasses
+import functools
 import statistics
 import tempfile
 import time
@@ -34,6 +39,7 @@ import baseline
 import numpy as np
 
 from ramprig_configs.device import DriveConfig
+from rig.app import run as run_module
 from rig.app.campaign import run_campaign
 from rig.app.config import load_bench
 
@@ -61,6 +67,43 @@ def one_run(clock: str, out: Path, protocol: str) -> tuple[float, int, list[floa
     return wall, cycles, run.periods_s, run.outcome.status
 
 
+@contextlib.contextmanager
+def timed_phases(spent: dict[str, float]):
+    """The wall time inside the run's cycle loop and its conclusion, added to ``spent``."""
+    originals = {name: getattr(run_module, name) for name in ("drive", "_conclude")}
+
+    def timer(name: str, fn):
+        @functools.wraps(fn)
+        def wrapped(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name] = spent.get(name, 0.0) + time.perf_counter() - start
+
+        return wrapped
+
+    for name, fn in originals.items():
+        setattr(run_module, name, timer(name, fn))
+    try:
+        yield
+    finally:
+        for name, fn in originals.items():
+            setattr(run_module, name, fn)
+
+
+def split(out: Path, protocol: str, cycle_s: float) -> str:
+    """One more lockstep run, its wall time split into the loop, the conclusion, the rest."""
+    spent: dict[str, float] = {}
+    with timed_phases(spent):
+        wall, cycles, _, _ = one_run("lockstep", out, protocol)
+    loop, conclude = spent["drive"], spent["_conclude"]
+    return (f"{'':<10}split of one run ({wall * 1e3:.0f} ms): cycle loop {loop * 1e3:.0f} ms "
+            f"({loop / cycles * 1e6:.0f} us a cycle, {cycles * cycle_s / loop:.0f}x real time "
+            f"alone), the run's conclusion {conclude * 1e3:.0f} ms, the campaign around them "
+            f"{(wall - loop - conclude) * 1e3:.0f} ms")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="lockstep runs (default 5)")
@@ -85,6 +128,7 @@ def main() -> None:
             cycles = lock[0][1]
             say(f"{protocol:<10}{'lockstep':<10}{cycles:>7}{cycles / wall:>10.0f}"
                 f"{cycles * cycle_s / wall:>13.1f}{lock[0][3]:>8}")  # fmt: skip
+            say(split(out, protocol, cycle_s))
             wall_rt, cycles_rt, periods, status = one_run("realtime", out, protocol)
             dev_ms = np.abs(np.asarray(periods) - cycle_s) * 1e3
             p50, p99 = np.percentile(dev_ms, 50), np.percentile(dev_ms, 99)
