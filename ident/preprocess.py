@@ -9,7 +9,6 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from scipy.ndimage import median_filter
 
 from ident import moments as mom
 from ident.errors import NotSettledError, OutputError, RecordError
@@ -187,7 +186,7 @@ def _repair_outliers(y: np.ndarray) -> tuple[np.ndarray, int]:
     corner or quantisation steps stay well inside."""
     if y.size < 7:
         return y, 0
-    med = median_filter(y, size=5, mode="nearest")
+    med = running_median5(y)
     r = y - med
     sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
     span = float(np.max(y) - np.min(y))
@@ -197,6 +196,19 @@ def _repair_outliers(y: np.ndarray) -> tuple[np.ndarray, int]:
     out = y.copy()
     out[bad] = med[bad]
     return out, int(np.count_nonzero(bad))
+
+
+def running_median5(y: np.ndarray) -> np.ndarray:
+    """The median of each sample and its two neighbours either side, the ends repeated:
+    ``scipy.ndimage.median_filter(y, size=5, mode="nearest")``, value for value, by a
+    selection network of nine elementwise min/max (a sixth of its time; no arithmetic, so
+    no rounding). Of a, b, c, d the smallest and the largest cannot be the median of the
+    five; the median is the median of the two middle ones and e."""
+    p = np.concatenate((y[:1], y[:1], y, y[-1:], y[-1:]))
+    a, b, c, d, e = p[:-4], p[1:-3], p[2:-2], p[3:-1], p[4:]
+    lo = np.maximum(np.minimum(a, b), np.minimum(c, d))
+    hi = np.minimum(np.maximum(a, b), np.maximum(c, d))
+    return np.maximum(np.minimum(lo, hi), np.minimum(np.maximum(lo, hi), e))
 
 
 def _remove_drift(t: np.ndarray, y: np.ndarray, pre: np.ndarray) -> tuple[np.ndarray, float]:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import control_response, ramp
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import ident
 from ident.errors import InputError, NotSettledError, OutputError, RecordError
@@ -158,3 +160,15 @@ def test_bad_arguments() -> None:
         ident.identify(rec, ident.Settings(order=5, max_order=4))
     with pytest.raises(TypeError):
         ident.identify(rec, ident.Settings(order=2.0))  # type: ignore[arg-type]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3) | st.sampled_from([0.0, 1.0, -2.5]), min_size=1, max_size=60))
+def test_the_running_median_is_scipys_median_filter(values: list[float]) -> None:
+    """Value for value, ties and the repeated ends included."""
+    from scipy.ndimage import median_filter
+
+    from ident.preprocess import running_median5
+
+    y = np.asarray(values)
+    assert np.array_equal(running_median5(y), median_filter(y, size=5, mode="nearest"))
