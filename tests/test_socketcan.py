@@ -293,9 +293,14 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
         f"run {doc['status']}"
     )
     # The kernel's SYNC does not wait for a slow guest: under emulation the loop is often
-    # late and the run may end "failed" for missing samples; it must end safely, never
-    # aborted, the drive at rest.
-    assert run.outcome.status in ("ok", "failed"), run.outcome.reason
+    # late and the run may end "failed" for missing samples, and the drive process can fall
+    # behind it too (its heartbeat, on its cycle count, comes late: the rig aborts for the
+    # silent drive, as it must). Either way it must end safely, the drive at rest; an abort
+    # for anything else fails.
+    drive_fell_behind = run.outcome.status == "aborted" and run.outcome.reason.startswith(
+        ("heartbeat lost", "watchdog")
+    )
+    assert run.outcome.status in ("ok", "failed") or drive_fell_behind, run.outcome.reason
     assert doc["motion"]["rest_confirmed"]
     assert "kernel" in timing["sync"]
     assert wire_s.size > 100  # the SYNCs were on the wire, and candump saw them
