@@ -11,13 +11,13 @@ message names.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ramprig_configs import DRIVE_DBC, path
+from ramprig_configs.filecache import while_unchanged
 from ramprig_configs.tomlconfig import ConfigError
 
 ROLES = {
@@ -176,10 +176,9 @@ class Contract:
         """The bundled ``drive.dbc``, or a DBC file of one's own."""
         source = dbc if dbc is not None else path(DRIVE_DBC)
         try:
-            stat = Path(source).stat()
+            db = _parse(str(source))
         except OSError as exc:
             raise ContractError(f"{source}: cannot load the DBC: {exc}") from None
-        db = _parse(str(source), stat.st_mtime_ns, stat.st_size)
         return cls(db, Path(source), names, signals)
 
     @classmethod
@@ -265,11 +264,10 @@ class Contract:
         return int(attr.value) if attr is not None else 0
 
 
-@functools.lru_cache(maxsize=8)
-def _parse(source: str, mtime_ns: int, size: int) -> Any:
-    """A DBC file parsed once while it is unchanged (its time and size in the key): each
-    campaign loads its contract, and cantools' parser takes milliseconds a file. Nothing
-    changes a loaded database, so contracts may share one."""
+@while_unchanged
+def _parse(source: str) -> Any:
+    """The DBC as cantools reads it. Nothing changes a loaded database, so contracts share
+    one while the file is unchanged."""
     import cantools  # when a contract is loaded, not when its names are read
 
     try:

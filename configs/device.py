@@ -13,7 +13,6 @@ state reached in bits 0-2 and sets bit 3 while no fault is pending.
 
 from __future__ import annotations
 
-import functools
 import math
 import pickle
 from dataclasses import dataclass, field
@@ -22,6 +21,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from ramprig_configs import path as bundled
 from ramprig_configs.contract import Contract, DbcNames
+from ramprig_configs.filecache import while_unchanged
 from ramprig_configs.tomlconfig import ConfigError, bounded
 
 if TYPE_CHECKING:  # canopen (and python-can under it) load when a device does, not before
@@ -126,10 +126,9 @@ class Device:
         """The EDS's object dictionary, a fresh one each call (the rig's node and the
         simulated drive's must not share one), parsed once while the file is unchanged."""
         try:
-            stat = Path(self.eds).stat()
+            return pickle.loads(_parsed_od(str(self.eds), node_id))
         except OSError as exc:
             raise DeviceError(f"{self.eds}: cannot load the EDS: {exc}") from None
-        return pickle.loads(_parsed_od(str(self.eds), stat.st_mtime_ns, stat.st_size, node_id))
 
     def parameters(self, od: canopen.ObjectDictionary) -> list[tuple[int, int, str]]:
         """(index, subindex, name) of what the rig reads into each run's result: the
@@ -168,10 +167,10 @@ def type_limits(od: Any) -> tuple[int, int]:
     return 0, (1 << bits) - 1
 
 
-@functools.lru_cache(maxsize=16)
-def _parsed_od(eds: str, mtime_ns: int, size: int, node_id: int) -> bytes:
+@while_unchanged
+def _parsed_od(eds: str, node_id: int) -> bytes:
     """An EDS parsed (canopen's ``import_od``: 4 ms, three times a CANopen run) and pickled:
-    unpickling a copy takes a twentieth of that."""
+    each caller unpickles a dictionary of its own in a twentieth of that."""
     import canopen
 
     try:

@@ -110,14 +110,14 @@ def refine_ladder(
     offset = float(best.offset if best.offset is not None else prep.y_offset)
     ys = y[prep.j0 :] - offset
     model = AllPoleModel(best.a)
-    y_model = _response(best, model, prep)
+    y_model = _response(best, prep)
     ladder = []
     for rung in rungs:
         r = results.get(rung.order)
         if r is None:
             ladder.append(rung)
             continue
-        y_r = _response(r, AllPoleModel(r.a), prep)
+        y_r = _response(r, prep)
         aic, bic = r.criteria()
         r_fit = fit_metrics(y[prep.j0 :] - (r.offset or 0.0), y_r)
         ladder.append(replace(rung, refined_a=r.a, refined_fit=r_fit, aic=aic, bic=bic))
@@ -130,10 +130,8 @@ def refine_ladder(
                       _uncertainty(best), offset)  # fmt: skip
 
 
-def _response(r: ref.Refined, model: AllPoleModel, prep: Prepared) -> np.ndarray:
+def _response(r: ref.Refined, prep: Prepared) -> np.ndarray:
     """The fit's response from sample j0 on, offset removed: its own last simulation."""
-    if r.response is None:
-        return model.simulate(prep.t_model, prep.u_model, prep.hold, r.delay_s)[prep.first :]
     return r.response[prep.first :] - (r.offset or 0.0)
 
 

@@ -140,20 +140,13 @@ def delayed_samples(u: np.ndarray, h: float, delay_s: float, hold: Hold) -> np.n
     return _shift(u, int(d) + (1 if tau > 1e-12 * h else 0))
 
 
-def first_order(pole: complex, drive: np.ndarray, start: complex) -> np.ndarray:
-    """x_0 = start, x_(k+1) = pole x_k + drive_k, as ``lfilter([0, 1], [1, -pole], drive,
-    zi=[start])`` computes it, without importing ``scipy.signal``: most of a second of every
-    rig process's start-up, tens of seconds in an emulated VM."""
-    x = np.empty(drive.size, dtype=complex)
-    x[0] = start
-    x[1:] = drive[:-1]
-    return _solve_in_place(pole, x)
-
-
 def _solve_in_place(pole: complex, x: np.ndarray) -> np.ndarray:
     """x_(k+1) += pole x_k, k = 0, 1, ...: the forward substitution of a unit lower
-    bidiagonal system (BLAS ``ztbsv``), over ``x`` itself (a contiguous complex row). The
-    band's storage is kept per thread and length (its diagonal is never read)."""
+    bidiagonal system (BLAS ``ztbsv``), over ``x`` itself (a contiguous complex row): what
+    ``lfilter([0, 1], [1, -pole], drive, zi=[x_0])`` gives for x_(k+1) = drive_k, without
+    importing ``scipy.signal`` (most of a second of every rig process's start-up, tens of
+    seconds in an emulated VM). The band's storage is kept per thread and length (its
+    diagonal is never read)."""
     n = x.size
     bands = _bands.__dict__
     band = bands.get(n)
@@ -169,8 +162,8 @@ def _solve_in_place(pole: complex, x: np.ndarray) -> np.ndarray:
 
 
 _bands = threading.local()
-"""Per thread: length -> the (2, length) band ``first_order`` fills (the identification can
-run in a settling check's thread beside the loop's)."""
+"""Per thread: length -> the (2, length) band ``_solve_in_place`` fills (the identification
+can run in a settling check's thread beside the loop's)."""
 
 
 def _complex_schur(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -213,7 +206,7 @@ def simulate_states(
     tau: z_(k+1) = Phi z_k + e^(A (h - tau)) G1(tau) u_(k-d-1) + G1(h - tau) u_(k-d), exact;
     the first-order hold's delayed input is interpolated on the grid.
     In the complex Schur basis of Phi the recursion is triangular: n first-order
-    recursions (``first_order``), each well conditioned, where one polynomial filter of
+    recursions (``_solve_in_place``), each well conditioned, where one polynomial filter of
     order 4 with poles clustered near z = 1 (fast sampling, repeated poles) would lose most
     of its digits. The derivatives s^i y are what the refinement's sensitivities need.
     """
@@ -227,13 +220,8 @@ def simulate_with_end_state(
     extrapolates the tail from), from one simulation."""
     modes = _modes(a, h, u, hold, 0.0)
     xi, U, q_out, u_out = modes
-    end = np.empty(len(a) - 1)
-    for r in range(end.size):
-        z = q_out[r] * u_out[-1]
-        for j in range(end.size):
-            z = z + (U[r, j] * xi[j, -1]).real
-        end[r] = z
-    return _rows(modes, 1)[0], end
+    last = _Modes(xi[:, -1:], U, q_out, u_out[-1:])
+    return _rows(modes, 1)[0], _rows(last, len(a) - 1)[:, 0]
 
 
 class _Modes(NamedTuple):

@@ -47,6 +47,11 @@ class Refined:
     iterations: int
     converged: bool
     samples: int
+    response: np.ndarray = field(repr=False, compare=False)
+    """y(theta) at the estimate over the whole model grid, offset included: the fit's own
+    last simulation, so the ladder need not simulate it again."""
+    rate: np.ndarray = field(repr=False, compare=False)
+    """y' at the estimate, the same way (what a dead time's sensitivity would be)."""
 
     @property
     def parameters(self) -> int:
@@ -60,11 +65,6 @@ class Refined:
     """Below this the RSS is round-off (a noise-free record): orders that reach it tie."""
     offset: float | None = None
     """The fitted output offset, when it was a parameter (last in the covariance)."""
-    response: np.ndarray | None = field(default=None, repr=False, compare=False)
-    """y(theta) at the estimate over the whole model grid, offset included: the fit's own
-    last simulation, so the ladder need not simulate it again."""
-    rate: np.ndarray | None = field(default=None, repr=False, compare=False)
-    """y' at the estimate, the same way."""
 
     def criteria(self) -> tuple[float, float]:
         """(AIC, BIC) for Gaussian errors: N ln(RSS/N) + 2p and + p ln N."""
@@ -204,8 +204,8 @@ def refine(
     cov = sigma2 * np.linalg.inv(G)
     floor = float(np.sum((y - (c or 0.0)) ** 2)) * ROUND_OFF**2
     return Refined(tuple(float(v) for v in a), float(td or 0.0), cost, cov, it,
-                   converged or it < MAX_ITERATIONS, n_samples, floor,
-                   None if c is None else float(c), yhat, rate)  # fmt: skip
+                   converged or it < MAX_ITERATIONS, n_samples, yhat, rate, floor,
+                   None if c is None else float(c))  # fmt: skip
 
 
 def delay_would_help(
@@ -214,10 +214,10 @@ def delay_would_help(
     """Whether the cost falls as a dead time grows from 0 at the no-delay ``fit``: the
     one-sided derivative 2 sum(e y'), e = y - y(a). If not, Td = 0 is the constrained optimum
     (locally), and the delay fit is not worth its cost."""
-    if fit.response is not None and fit.rate is not None and not fit.has_delay:
-        yhat, rate = fit.response, fit.rate  # the fit's own last simulation: the same numbers
-    else:
+    if fit.has_delay:  # its own response is at its dead time: the one at Td = 0, then
         yhat, _, rate = response_and_jacobian(np.asarray(fit.a), h, u, 0.0, fit.offset, hold)
+    else:
+        yhat, rate = fit.response, fit.rate
     e = y - yhat[j0:]
     return float(np.sum(e * -rate[j0:])) > 0.0
 

@@ -130,7 +130,7 @@ class HydraulicPlant(Plant):
         h = duration_s / n
         scale = self._input_scale
         # Python floats: a numpy scalar set-point would make every operation below (and the
-        # state it leaves) numpy's, three times slower.
+        # state it leaves) numpy's, at half the speed.
         start, end = float(setpoint_start_m_s), float(setpoint_end_m_s)
         i_start = start * scale
         di = (end - start) * scale / n

@@ -62,12 +62,13 @@ def test_simulate_needs_equal_steps() -> None:
 def test_first_order_recursion_is_scipy_lfilter(pole: complex) -> None:
     from scipy.signal import lfilter
 
-    from ident.model import first_order
+    from ident.model import _solve_in_place
 
     rng = np.random.default_rng(7)
     drive = rng.standard_normal(5001) + 1j * rng.standard_normal(5001)
     start = 0.4 - 0.2j
     expected = lfilter([0.0, 1.0], [1.0, -pole], drive, zi=[start])[0]
-    got = first_order(pole, drive, start)
-    assert got[0] == start
+    x = np.concatenate(([start], drive[:-1]))  # x_0, then x_(k+1) takes drive_k
+    got = _solve_in_place(pole, x)
+    assert got is x and got[0] == start
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.max(np.abs(expected)))

@@ -242,9 +242,9 @@ class Driver:
         """The cycle after the last measurement outside the rest band (or entering REST)."""
         self.reset_drive = reset_drive
         self._heartbeat_cycle = -1
+        """The cycle of the drive's newest heartbeat."""
         self._feedback_cycle = -1
         """The newest rig cycle in which a feedback frame arrived, valid or not."""
-        """The cycle of the drive's newest heartbeat."""
 
     def use_codec(self, codec: RigCodec) -> None:
         """The codec a CANopen configuration produced (the PDO maps the drive reported),
@@ -281,10 +281,12 @@ class Driver:
     def drive_silent(self) -> bool:
         """Armed, and no valid feedback for longer than the watchdog allows: a loop need
         not wait for an answer that is not coming (only the cycle's own period)."""
-        armed_at = self.recorder.arm_cycle
-        if armed_at is None or not self._armed:
-            return False
-        return self.cycle - max(self.recorder.book.last_valid, armed_at) > self.watchdog_cycles
+        return self._armed and self._cycles_without_feedback() > self.watchdog_cycles
+
+    def _cycles_without_feedback(self) -> int:
+        """Cycles since the last valid feedback, counted from arming (0 before it)."""
+        armed_at = self.recorder.arm_cycle if self.recorder.arm_cycle is not None else self.cycle
+        return self.cycle - max(self.recorder.book.last_valid, armed_at)
 
     def answered(self, cycle: int) -> bool:
         """Whether the drive has answered ``cycle``'s SYNC: its feedback booked, or, before
@@ -429,8 +431,7 @@ class Driver:
         p = self.profile
         watching = self._armed and self.phase is not Phase.DISABLE
         armed_at = self.recorder.arm_cycle if self.recorder.arm_cycle is not None else self.cycle
-        last = max(self.recorder.book.last_valid, armed_at)  # counted from arming
-        if watching and self.cycle - last > self.watchdog_cycles:
+        if watching and self._cycles_without_feedback() > self.watchdog_cycles:
             self.abort(
                 f"watchdog: no valid feedback for {self.watchdog_cycles} cycles "
                 f"({self.watchdog_cycles * p.cycle_s:g} s)"
