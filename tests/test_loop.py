@@ -13,7 +13,6 @@ import can
 import can.interfaces.virtual
 import numpy as np
 import pytest
-from can.broadcastmanager import ThreadBasedCyclicSendTask
 
 from plant_sim import LinearConfig, Plant
 from plant_sim.node import DriveNode
@@ -73,6 +72,29 @@ def test_lockstep_does_not_wait_out_the_timeout_while_the_drive_boots() -> None:
     assert loop.waits_timed_out <= 3, loop.waits_timed_out
 
 
+class TimerTask:
+    """A stand-in for the kernel's cyclic task: a frame at least a period after the last.
+    python-can's thread task catches up after a stall with a burst of frames a moment
+    apart, which a kernel timer (microseconds of jitter) never sends, and the loop rightly
+    takes a SYNC half a period after its own for another master's."""
+
+    def __init__(self, bus: can.BusABC, frame: can.Message, period_s: float) -> None:
+        self._bus, self._frame, self._period_s = bus, frame, period_s
+        self._stopped = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        due = time.perf_counter()
+        while not self._stopped.wait(max(due - time.perf_counter(), 0.0)):
+            self._bus.send(self._frame)
+            due = time.perf_counter() + self._period_s
+
+    def stop(self) -> None:
+        self._stopped.set()
+        self._thread.join()
+
+
 class LoopbackPeriodicBus(can.interfaces.virtual.VirtualBus):
     """A virtual bus whose ``send_periodic`` behaves as SocketCAN's broadcast manager does
     for the loop: the task's frames come from another socket of the host, so this handle
@@ -81,12 +103,17 @@ class LoopbackPeriodicBus(can.interfaces.virtual.VirtualBus):
     def __init__(self, channel: str) -> None:
         super().__init__(channel=channel)
         self._peer = can.interfaces.virtual.VirtualBus(channel=channel)
+        self.tasks: list[TimerTask] = []
 
-    def _send_periodic_internal(self, msgs, period, duration=None, autostart=True,
-                                modifier_callback=None):  # fmt: skip
-        return ThreadBasedCyclicSendTask(self._peer, threading.Lock(), msgs, period, duration)
+    def send_periodic(self, msgs, period, duration=None, store_task=True, autostart=True,
+                      modifier_callback=None):  # fmt: skip
+        task = TimerTask(self._peer, msgs, period)
+        self.tasks.append(task)
+        return task
 
     def shutdown(self) -> None:
+        for task in self.tasks:
+            task.stop()
         super().shutdown()
         self._peer.shutdown()
 
@@ -100,9 +127,10 @@ def _drive_node() -> DriveNode:
     return DriveNode(Plant.from_config(dataclasses.replace(cfg, node=node_cfg)))
 
 
-def _kernel_sync_run(channel: str, until=None, slow_in_hold_s: float = 0.0):
+def _kernel_sync_run(channel: str, until=None, in_hold=None, sync_lost_periods: float = 50):
     """One run with SYNC from a cyclic task and the drive in a thread: the driver, the
-    loop, the drive node and every frame the drive saw, when ``until(driver)`` or the end."""
+    loop, the drive node and every frame the drive saw, when ``until(driver)`` or the end.
+    ``in_hold(rig_bus)`` runs after each cycle of the hold."""
     node = _drive_node()
     seen: list[can.Message] = []
     with (
@@ -113,16 +141,18 @@ def _kernel_sync_run(channel: str, until=None, slow_in_hold_s: float = 0.0):
     ):
         profile = Profile(setpoint_m_s=0.5, ramp_time_s=0.4, hold_before_s=0.2,
                           min_record_s=0.5, cycle_s=CYCLE_S)  # fmt: skip
-        # Threads on a loaded machine stall now and then: a patient watchdog.
+        # Threads on a loaded machine stall now and then, the one standing in for the
+        # kernel's timer too: a patient watchdog and a patient wait for SYNC.
         driver = Driver(profile, RigCodec(), settle=settled_after(1.0), watchdog_cycles=100)
         logged: list[can.Message] = []
-        loop = KernelSync(rig_bus, logged.append, behind_limit_cycles=5)
+        loop = KernelSync(rig_bus, logged.append, behind_limit_cycles=5,
+                          sync_lost_periods=sync_lost_periods)  # fmt: skip
         for _ in range(2000):
             if driver.done or (until is not None and until(driver)):
                 break
             loop.cycle(driver)
-            if driver.phase is Phase.HOLD:
-                time.sleep(slow_in_hold_s)
+            if driver.phase is Phase.HOLD and in_hold is not None:
+                in_hold(rig_bus)
         state = (driver, loop, node, logged)
         if until is not None:  # the rig hangs here: SYNC goes on, commands do not
             time.sleep(20 * CYCLE_S)
@@ -164,12 +194,28 @@ def test_a_hung_rig_behind_a_kernel_sync_leaves_the_drive_in_its_safe_state() ->
 def test_a_loop_that_cannot_keep_up_with_the_kernel_sync_stops_the_run_on_its_own_sync() -> None:
     """Three periods a cycle in the hold: the SYNCs pile up; past the limit the run is
     aborted and ramped down with SYNC from the loop, the drive disabled at rest."""
-    (driver, loop, node, _), _ = _kernel_sync_run("test_kernel_sync_slow", None, 3 * CYCLE_S)
+    slow = lambda bus: time.sleep(3 * CYCLE_S)  # noqa: E731
+    (driver, loop, node, _), _ = _kernel_sync_run("test_kernel_sync_slow", None, slow)
     assert loop.fallback is not None and "behind" in loop.fallback
     assert driver.outcome is not None and driver.outcome.status == "aborted"
     assert "behind" in (driver.abort_reason or "")
     assert driver.phase is Phase.DONE and not driver.rest_problem
     assert not node.enabled and abs(node.plant.velocity_m_s) < 0.005
+
+
+def test_a_kernel_sync_that_stops_coming_back_ends_the_run_on_the_loops_own_sync() -> None:
+    """The kernel's task vanishes mid-hold: after the configured periods without it the
+    run is aborted and ramped down with SYNC from the loop, so the drive is disabled at rest
+    under the rig's control rather than by its own SYNC timeout."""
+    lose = lambda bus: [task.stop() for task in bus.tasks]  # noqa: E731
+    (driver, loop, node, logged), _ = _kernel_sync_run("test_kernel_sync_lost", None, lose, 3)
+    assert loop.fallback is not None and "no SYNC back" in loop.fallback, loop.fallback
+    assert driver.outcome is not None and driver.outcome.status == "aborted"
+    assert "no SYNC back" in (driver.abort_reason or "")
+    assert driver.phase is Phase.DONE and not driver.rest_problem
+    assert not node.enabled and abs(node.plant.velocity_m_s) < 0.005
+    assert node.status.timeouts == 0  # brought to rest by the rig, not by its timeout
+    assert sum(f.arbitration_id == 0x080 for f in logged) > len(loop.periods_s) + 1
 
 
 def test_lockstep_paces_a_silent_drive_by_the_period_not_the_timeout() -> None:

@@ -13,6 +13,10 @@ commands the drive's command timeout takes it to its safe state; without the pro
 socket closes, the kernel drops the task, and the drive's SYNC timeout does the same. A
 command sent after the SYNC it was meant for is counted (``late_commands``): the drive
 applied the previous one once more, and its cycle echo says so.
+
+When the kernel's SYNC cannot be followed (the loop falls too far behind it, or it stops
+coming back), the task is stopped and the run aborted with SYNC from the loop: the ramp-down
+and the disable are the rig's, and the drive's rest is confirmed.
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ from rig.errors import one_line
 from rig.io.loop import MAX_FRAMES_PER_CYCLE, Log, SendError, send_frames, tick
 
 SYNC_LOST_PERIODS = 3
-"""No SYNC back from the kernel for this many periods: the task is gone."""
+"""No SYNC back from the kernel for this many periods: the task is gone (the kernel's
+timer does not stall, so a few periods tell a dead task from a late one)."""
 
 
 def kernel_sync_available(bus: can.BusABC) -> bool:
@@ -47,12 +52,14 @@ class KernelSync:
         log: Log,
         *,
         behind_limit_cycles: int = 20,
+        sync_lost_periods: float = SYNC_LOST_PERIODS,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.bus, self.log, self.clock = bus, log, clock
         self.behind_limit_cycles = behind_limit_cycles
         """SYNCs on the wire that the loop has not caught up with: beyond this it cannot
         keep up, and the rest of the run takes its SYNC from the loop."""
+        self.sync_lost_periods = sync_lost_periods
         self.local = None
         self.periods_s: list[float] = []
         """Periods between SYNCs on the wire, from their kernel timestamps, in s."""
@@ -82,13 +89,16 @@ class KernelSync:
             self._start(next(f for f in frames if f.arbitration_id == sync_id),
                         driver.profile.cycle_s)  # fmt: skip
         self._wait(driver)
-        if len(self._backlog) > self.behind_limit_cycles:
-            self.close()
-            self.fallback = (
-                f"the loop fell {len(self._backlog)} SYNCs behind the kernel's; SYNC from "
-                "the loop from then on"
-            )
-            driver.abort(f"realtime: {self.fallback}")
+        if self.fallback is None and len(self._backlog) > self.behind_limit_cycles:
+            self._fall_back(driver, f"the loop fell {len(self._backlog)} SYNCs behind the kernel's")
+
+    def _fall_back(self, driver: Driver, why: str) -> None:
+        """The kernel's SYNC cannot be followed: stop it, and abort the run with SYNC from
+        the loop, so the ramp-down and the disable reach the drive and its rest is seen
+        (raising instead would leave the carriage to the drive's own timeouts)."""
+        self.close()
+        self.fallback = f"{why}; SYNC from the loop from then on"
+        driver.abort(f"realtime: {self.fallback}")
 
     def _start(self, sync: can.Message, period_s: float) -> None:
         self._sync = sync
@@ -115,17 +125,19 @@ class KernelSync:
         synced = bool(self._backlog)
         if synced:  # behind: it was on the wire before this cycle's command
             self._on_sync(self._backlog.popleft(), driver)
-        deadline = self.clock() + (0.5 if synced else SYNC_LOST_PERIODS) * period
+        deadline = self.clock() + (0.5 if synced else self.sync_lost_periods) * period
         for _ in range(MAX_FRAMES_PER_CYCLE):
             answered = synced and (driver.answered(cycle) or bool(self._backlog))
             wait = 0.0 if answered else max(deadline - self.clock(), 0.0)
             frame = self.bus.recv(timeout=wait)
             if frame is None:
-                if synced:
-                    return
-                raise SendError(
-                    f"no SYNC from the kernel's cyclic task for {SYNC_LOST_PERIODS} periods"
-                )
+                if not synced:
+                    self._fall_back(
+                        driver,
+                        f"no SYNC back from the kernel's cyclic task for "
+                        f"{self.sync_lost_periods:g} periods",
+                    )
+                return
             if self._is_our_sync(frame, period):
                 if synced:
                     self._backlog.append(frame)  # the next cycle's, come early
