@@ -295,12 +295,13 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
     # The kernel's SYNC does not wait for a slow guest: under emulation the loop is often
     # late and the run may end "failed" for missing samples, and the drive process can fall
     # behind it too (its heartbeat, on its cycle count, comes late: the rig aborts for the
-    # silent drive, as it must). Either way it must end safely, the drive at rest; an abort
+    # silent drive, as it must), or the loop may give up following the kernel's SYNC and
+    # end the run on its own. Either way it must end safely, the drive at rest; an abort
     # for anything else fails.
-    drive_fell_behind = run.outcome.status == "aborted" and run.outcome.reason.startswith(
-        ("heartbeat lost", "watchdog")
+    fell_behind = run.outcome.status == "aborted" and run.outcome.reason.startswith(
+        ("heartbeat lost", "watchdog", "realtime:")
     )
-    assert run.outcome.status in ("ok", "failed") or drive_fell_behind, run.outcome.reason
+    assert run.outcome.status in ("ok", "failed") or fell_behind, run.outcome.reason
     assert doc["motion"]["rest_confirmed"]
     assert "kernel" in timing["sync"]
     assert wire_s.size > 100  # the SYNCs were on the wire, and candump saw them
