@@ -14,6 +14,7 @@ import numpy as np
 
 from ident.errors import InputError
 from ident.record import Ramp
+from ident.stats import fit_line
 
 MOVE_FRACTION = 0.02
 """Share of the input's total change that counts as 'moved' (start) or 'arrived' (end)."""
@@ -141,7 +142,7 @@ def _fit_ramp(
     t = t_s[start_idx : end + 1]
     inner = (level > 0.05) & (level < 0.95)
     if np.count_nonzero(inner) >= 2:
-        slope, intercept = np.polyfit(t[inner], level[inner], 1)
+        slope, intercept, _, _ = fit_line(t[inner], level[inner])
         if slope <= 0:
             return None
         return Ramp(1.0 / slope, final, float(-intercept / slope), initial)

@@ -16,6 +16,7 @@ from ident.inputs import InputFacts, InputKind, analyse_input, from_ramp
 from ident.model import Hold
 from ident.record import Record
 from ident.settings import Settings
+from ident.stats import fit_line, median
 
 DEFAULT_TAIL_FRACTION = 0.1
 """Default tail window: this share of the record after the ramp ends."""
@@ -188,7 +189,7 @@ def _repair_outliers(y: np.ndarray) -> tuple[np.ndarray, int]:
         return y, 0
     med = running_median5(y)
     r = y - med
-    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    sigma = 1.4826 * median(np.abs(r - median(r)))
     span = float(np.max(y) - np.min(y))
     bad = np.abs(r) > max(OUTLIER_SIGMAS * sigma, 0.02 * span)
     if not np.any(bad):
@@ -218,12 +219,10 @@ def _remove_drift(t: np.ndarray, y: np.ndarray, pre: np.ndarray) -> tuple[np.nda
     n = int(np.count_nonzero(pre))
     if n < MIN_DRIFT_SAMPLES:
         return y, 0.0
-    tp, yp = t[pre], y[pre]
-    slope, intercept = np.polyfit(tp, yp, 1)
-    resid = yp - (slope * tp + intercept)
+    tp = t[pre]
+    slope, _, resid, spread = fit_line(tp, y[pre])
     sigma = float(np.std(resid, ddof=2))
-    spread = float(np.sqrt(np.sum((tp - tp.mean()) ** 2)))
-    if sigma == 0 or spread == 0:
+    if sigma == 0:
         return y, 0.0
     t_stat = abs(slope) * spread / sigma
     if t_stat < DRIFT_T or abs(slope) * (t[-1] - t[0]) < 3 * sigma:

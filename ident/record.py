@@ -8,6 +8,7 @@ from typing import Literal
 import numpy as np
 
 from ident.errors import RecordError
+from ident.stats import median
 
 MIN_SAMPLES = 8
 """Fewest samples a record may hold: Simpson needs a few intervals, offsets and tail need more."""
@@ -53,9 +54,12 @@ class Ramp:
         t = np.asarray(t_s, dtype=float) - self.start_s
         if self.ramp_time_s == 0:
             frac = (t >= 0).astype(float)
-        else:
-            frac = np.clip(t / self.ramp_time_s, 0.0, 1.0)
-        return self.initial + (self.final - self.initial) * frac
+        else:  # np.clip's values, in place: clip costs three times as much on a record
+            frac = np.divide(t, self.ramp_time_s, out=t)
+            np.minimum(np.maximum(frac, 0.0, out=frac), 1.0, out=frac)
+        frac *= self.final - self.initial
+        frac += self.initial
+        return frac
 
 
 @dataclass(frozen=True)
@@ -94,15 +98,14 @@ class Record:
         if n < MIN_SAMPLES:
             raise RecordError(f"record has {n} samples; at least {MIN_SAMPLES} are needed")
         for name, a in arrays.items():
-            bad = np.flatnonzero(~np.isfinite(a))
-            if bad.size:
+            worst = float(np.max(np.abs(a)))  # NaN or inf if any sample is
+            if not np.isfinite(worst):
+                bad = np.flatnonzero(~np.isfinite(a))
                 raise RecordError(
                     f"{name} has {bad.size} non-finite value(s) (NaN or inf), "
                     f"first at sample {bad[0]}; remove or repair them"
                 )
-        for name, a in arrays.items():
             limit = MAX_TIME_S if name == "t_s" else MAX_MAGNITUDE
-            worst = float(np.max(np.abs(a)))
             if worst > limit:
                 raise RecordError(
                     f"{name} reaches {worst:.3g}, beyond +-{limit:.0e}: not a measurement in "
@@ -121,7 +124,7 @@ class Record:
                 f"time must increase strictly; t[{i + 1}] = {t[i + 1]:g} s "
                 f"follows t[{i}] = {t[i]:g} s"
             )
-        h = float(np.median(steps))
+        h = median(steps)
         if h < MIN_STEP_S:
             raise RecordError(
                 f"the sample interval is {h:.3g} s, below {MIN_STEP_S:.0e} s: not a time axis "

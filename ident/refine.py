@@ -213,7 +213,11 @@ def delay_would_help(
 ) -> bool:
     """Whether the cost falls as a dead time grows from 0 at the no-delay ``fit``: the
     one-sided derivative 2 sum(e y'), e = y - y(a). If not, Td = 0 is the constrained optimum
-    (locally), and the delay fit is not worth its cost."""
+    (locally), and the delay fit is not worth its cost. A fit at the round-off floor (a
+    noise-free record) leaves nothing for a dead time to explain: the derivative's sign is
+    round-off, and BIC, which ties such fits, could not keep the extra parameter anyway."""
+    if fit.rss <= fit.rss_floor:
+        return False
     if fit.has_delay:  # its own response is at its dead time: the one at Td = 0, then
         yhat, _, rate = response_and_jacobian(np.asarray(fit.a), h, u, 0.0, fit.offset, hold)
     else:

@@ -11,6 +11,7 @@ from ident.errors import NotSettledError
 from ident.inputs import InputFacts, InputKind
 from ident.model import AllPoleModel, Hold
 from ident.preprocess import deficit_moments
+from ident.stats import fit_line
 
 EXTRAPOLATE_LIMIT = 0.1
 """The refined method accepts a tail that changes the moment coefficients by up to this."""
@@ -83,8 +84,7 @@ def tail_noise(y: np.ndarray, t: np.ndarray, tail: slice, noise_rms: float | Non
     tt, yt = t[tail], y[tail]
     if yt.size < 3:
         return 0.0
-    resid = yt - np.polyval(np.polyfit(tt, yt, 1), tt)
-    return float(np.std(resid, ddof=2))
+    return float(np.std(fit_line(tt, yt).residuals, ddof=2))
 
 
 def required_length(
