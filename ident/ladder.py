@@ -18,6 +18,13 @@ from ident.results import Rung, Uncertainty
 
 DELAY_BIC_MARGIN = 10.0
 """A dead time is kept only when it lowers BIC by this much (strong evidence)."""
+DELAY_SCREEN = 0.25
+"""The dead time is fitted only when the score test at Td = 0 predicts at least this share
+of the likelihood ratio the margin needs (margin + ln N: 4.8 at N = 10,000). The score and
+likelihood-ratio statistics agree asymptotically; without a dead time the score exceeds 4.8
+with 1.4 % probability (one-sided chi-square), where the sign test before it ran a delay fit
+(a sixth of the refinement's time) on half of all records (tests/test_refine.py: 0 and 21
+of 40)."""
 
 
 @dataclass(frozen=True)
@@ -94,12 +101,9 @@ def refine_ladder(
         else:
             n = min(results, key=lambda k: results[k].criteria()[1])
         best = results[n]
-        if ref.delay_would_help(best, h, u_model, y, prep.lead, hold):
-            with_delay = fit(best.a, delay=True, delay_start_s=h)
-            if with_delay.delay_s > 0 and (
-                with_delay.criteria()[1] < best.criteria()[1] - DELAY_BIC_MARGIN
-            ):
-                best = with_delay
+        needed = DELAY_SCREEN * (DELAY_BIC_MARGIN + np.log(best.samples))
+        if ref.delay_likelihood_ratio(best, h, u_model, y, prep.lead, hold) >= needed:
+            best = _with_delay(best, fit, h, warnings)
     except (FloatingPointError, np.linalg.LinAlgError, ValueError, ModelError) as exc:
         warnings.append(
             f"the output-error refinement failed ({exc}); the moment estimate is reported"
@@ -128,6 +132,20 @@ def refine_ladder(
         )
     return Refinement(tuple(ladder), model, best.delay_s, fit_metrics(ys, y_model), y_model,
                       _uncertainty(best), offset)  # fmt: skip
+
+
+def _with_delay(best: ref.Refined, fit: Any, h: float, warnings: list[str]) -> ref.Refined:
+    """The fit with a dead time, when it lowers BIC by the margin; else ``best``. A delay
+    fit that fails numerically leaves the refined fit without a dead time (it used to
+    discard the whole refinement for the moment estimate)."""
+    try:
+        with_delay = fit(best.a, delay=True, delay_start_s=h)
+    except (FloatingPointError, np.linalg.LinAlgError) as exc:
+        warnings.append(f"the dead-time fit failed ({exc}); the fit without one is reported")
+        return best
+    if with_delay.delay_s > 0 and with_delay.criteria()[1] < best.criteria()[1] - DELAY_BIC_MARGIN:
+        return with_delay
+    return best
 
 
 def _response(r: ref.Refined, prep: Prepared) -> np.ndarray:

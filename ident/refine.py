@@ -52,6 +52,8 @@ class Refined:
     last simulation, so the ladder need not simulate it again."""
     rate: np.ndarray = field(repr=False, compare=False)
     """y' at the estimate, the same way (what a dead time's sensitivity would be)."""
+    jacobian: np.ndarray = field(repr=False, compare=False)
+    """dy/dtheta at the estimate on the fitted samples, one column per parameter."""
 
     @property
     def parameters(self) -> int:
@@ -83,7 +85,7 @@ def response_and_jacobian(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """y(theta), dy/dtheta and y': one column per a_i, then Td if ``delay_s`` is not None,
     then the output offset if ``offset`` is not None; y' (free from the model's own
-    simulation) is what a dead time's column would be, kept for ``delay_would_help``."""
+    simulation) is what a dead time's column would be, kept for ``delay_likelihood_ratio``."""
     td = delay_s or 0.0
     n = a.size - 1
     own = simulate_states(tuple(a), h, u, states=min(2, n), hold=hold, delay_s=td)
@@ -204,26 +206,43 @@ def refine(
     cov = sigma2 * np.linalg.inv(G)
     floor = float(np.sum((y - (c or 0.0)) ** 2)) * ROUND_OFF**2
     return Refined(tuple(float(v) for v in a), float(td or 0.0), cost, cov, it,
-                   converged or it < MAX_ITERATIONS, n_samples, yhat, rate, floor,
+                   converged or it < MAX_ITERATIONS, n_samples, yhat, rate, J[j0:], floor,
                    None if c is None else float(c))  # fmt: skip
 
 
-def delay_would_help(
+def delay_likelihood_ratio(
     fit: Refined, h: float, u: np.ndarray, y: np.ndarray, j0: int, hold: Hold = "foh"
-) -> bool:
-    """Whether the cost falls as a dead time grows from 0 at the no-delay ``fit``: the
-    one-sided derivative 2 sum(e y'), e = y - y(a). If not, Td = 0 is the constrained optimum
-    (locally), and the delay fit is not worth its cost. A fit at the round-off floor (a
-    noise-free record) leaves nothing for a dead time to explain: the derivative's sign is
-    round-off, and BIC, which ties such fits, could not keep the extra parameter anyway."""
+) -> float:
+    """What a dead time would gain at the no-delay ``fit``, before fitting it: the
+    likelihood-ratio statistic N ln(RSS / RSS_delay) that one Gauss-Newton step with the
+    dead time's column (-y') added predicts (the score test). 0 when the cost does not fall
+    as Td grows from 0 (Td = 0 is then the constrained optimum, locally), or when the fit is
+    at the round-off floor (a noise-free record: nothing is left for a dead time to explain,
+    and the derivative's sign there is round-off)."""
     if fit.rss <= fit.rss_floor:
-        return False
+        return 0.0
     if fit.has_delay:  # its own response is at its dead time: the one at Td = 0, then
-        yhat, _, rate = response_and_jacobian(np.asarray(fit.a), h, u, 0.0, fit.offset, hold)
+        yhat, J, rate = response_and_jacobian(np.asarray(fit.a), h, u, None, fit.offset, hold)
+        J = J[j0:]
     else:
-        yhat, rate = fit.response, fit.rate
+        yhat, J, rate = fit.response, fit.jacobian, fit.rate
     e = y - yhat[j0:]
-    return float(np.sum(e * -rate[j0:])) > 0.0
+    column = -rate[j0:]
+    if float(np.sum(e * column)) <= 0.0:
+        return 0.0
+    rss = float(np.sum(e * e))
+    gain = _step_reduction(np.column_stack((J, column)), e) - _step_reduction(J, e)
+    return float(-e.size * np.log1p(-min(max(gain, 0.0) / rss, 1.0 - 1e-16)))
+
+
+def _step_reduction(J: np.ndarray, e: np.ndarray) -> float:
+    """The cost reduction g^T G^-1 g a full Gauss-Newton step predicts, with the columns
+    scaled to unit length (as ``refine`` solves its steps)."""
+    G, g = _gram(J, e)
+    assert g is not None
+    d = np.sqrt(np.diag(G))
+    d[d == 0] = 1.0
+    return float((g / d) @ np.linalg.solve(G / np.outer(d, d) + 1e-12 * np.eye(d.size), g / d))
 
 
 def crlb(

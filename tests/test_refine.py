@@ -80,6 +80,67 @@ def test_dead_time_is_found_and_reported() -> None:
     assert ident.identify(ident.Record(t, u, control_response(A2, t, u))).delay_s == 0.0
 
 
+def _delay_fits(monkeypatch: pytest.MonkeyPatch) -> list[float]:
+    """The dead times of every delay fit the ladder runs, as they are run."""
+    from ident import ladder
+
+    fitted: list[float] = []
+    refine = ladder.ref.refine
+
+    def counted(*args, **kwargs):
+        r = refine(*args, **kwargs)
+        if kwargs.get("delay"):
+            fitted.append(r.delay_s)
+        return r
+
+    monkeypatch.setattr(ladder.ref, "refine", counted)
+    return fitted
+
+
+def test_the_delay_fit_runs_only_where_the_score_test_sees_a_dead_time(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Without a dead time the cost falls as Td grows on about half of all records (the
+    noise's sign); the score test's prediction rules most of those out, and where it lets a
+    fit run that fit keeps no delay. With one, every record is fitted and the delay found."""
+    fitted = _delay_fits(monkeypatch)
+    t, u, y0, sigma, records = noisy_records(A2, 40, 0.01, seed=21)
+    delays = [ident.identify(ident.Record(t, u, y), ident.Settings(order=2)).delay_s
+              for y in records]  # fmt: skip
+    assert len(fitted) <= 6, len(fitted)  # the sign alone: some 20 of 40
+    assert not any(delays)
+    fitted.clear()
+    y_late = np.interp(t - 0.08, t, y0, left=0.0)
+    rng = np.random.default_rng(22)
+    for _ in range(5):
+        y = y_late + sigma * rng.standard_normal(t.size)
+        r = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
+        assert r.delay_s == pytest.approx(0.08, abs=3 * r.uncertainty.delay_std_s + 0.002)
+    assert len(fitted) == 5
+
+
+def test_a_delay_fit_that_fails_leaves_the_refined_fit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A dead-time fit that overflows is one candidate less, not a failed refinement."""
+    from ident import ladder
+
+    refine = ladder.ref.refine
+
+    def overflowing(*args, **kwargs):
+        if kwargs.get("delay"):
+            raise FloatingPointError("overflow encountered in multiply")
+        return refine(*args, **kwargs)
+
+    monkeypatch.setattr(ladder.ref, "refine", overflowing)
+    t = np.arange(0.0, 12.0, DT)
+    u = ramp(t, 0.5, 1.0, start_s=1.0)
+    y = np.interp(t - 0.08, t, control_response(A2, t, u), left=0.0)
+    y = y + 0.002 * np.random.default_rng(5).standard_normal(t.size)
+    r = ident.identify(ident.Record(t, u, y), ident.Settings(order=2))
+    assert r.delay_s == 0.0 and r.ladder[1].refined_a is not None
+    assert any("dead-time fit failed" in w for w in r.warnings)
+    assert not any("refinement failed" in w for w in r.warnings)
+
+
 def test_offset_and_initial_velocity() -> None:
     """A drive already moving at 0.3 before the ramp, with a sensor offset: both are offsets."""
     t = np.arange(0.0, 12.0, DT)
