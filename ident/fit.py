@@ -24,6 +24,7 @@ def _norm(x: np.ndarray) -> float:
 def fit_metrics(y: np.ndarray, y_model: np.ndarray) -> Fit:
     err = y - y_model
     spread = _norm(y - np.mean(y))
-    norm_err = _norm(err)
+    squares = float(np.sum(err * err))  # the error's norm and its RMS from one sum
+    norm_err = float(np.sqrt(squares))
     percent = 100.0 * (1.0 - norm_err / spread) if spread > 0 else -np.inf
-    return Fit(percent, float(np.sqrt(np.mean(err**2))), float(np.max(np.abs(err))))
+    return Fit(percent, float(np.sqrt(squares / err.size)), float(np.max(np.abs(err))))
