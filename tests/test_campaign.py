@@ -207,6 +207,12 @@ def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path, drive: Drive
     assert signal.getsignal(signal.SIGINT) is before  # put back
 
 
+PATIENT_WATCHDOG_CYCLES = 100
+"""On the wall clock the drive is a thread beside pytest's other workers; on a loaded
+machine it stalls now and then past the default 20 cycles (0.1 s), and the watchdog rightly
+aborts. These tests are about the clocks; the watchdog's own tests use a short one."""
+
+
 @PROTOCOLS
 def test_realtime_clock_on_the_virtual_bus(tmp_path: Path, drive: DriveConfig) -> None:
     cfg = bench(
@@ -217,6 +223,7 @@ def test_realtime_clock_on_the_virtual_bus(tmp_path: Path, drive: DriveConfig) -
         hold_before_s=0.2,
         min_record_s=0.5,
         ident={"tail_tolerance": 1e-2},
+        watchdog_cycles=PATIENT_WATCHDOG_CYCLES,
     )
     run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
     assert run.outcome.status == "ok", run.outcome.reason
@@ -237,6 +244,7 @@ def test_free_running_drive_recorded_by_timestamps(tmp_path: Path, drive: DriveC
         clock="free",
         hold_before_s=0.2,
         ident={"tail_tolerance": 1e-2},
+        watchdog_cycles=PATIENT_WATCHDOG_CYCLES,
     )
     run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
     assert run.outcome.status == "ok", run.outcome.reason
