@@ -31,6 +31,20 @@ class VirtualBus(virtual.VirtualBus):
                 self.channel[self.channel.index(self.queue)] = fast
                 self.queue = fast  # type: ignore[assignment]
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """python-can's ``recv``; without filters (every frame matches) straight from the
+        queue, without the generic loop's clock reads and per-frame log call: the lockstep
+        takes five frames a cycle this way, and polls for more."""
+        if self._filters is not None:
+            return super().recv(timeout)
+        self._check_if_open()
+        try:
+            if timeout is not None and timeout <= 0:
+                return self.queue.get_nowait()
+            return self.queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
