@@ -235,8 +235,11 @@ def test_lockstep_paces_a_silent_drive_by_the_period_not_the_timeout() -> None:
                         watchdog_cycles=10)  # fmt: skip
         loop = Lockstep(rig_bus, lambda frame: None, feedback_timeout_s=0.1)
         with served(node, drive_bus):  # the drive's thread ends here: it dies mid-hold
-            while driver.phase is not Phase.HOLD:
+            for _ in range(5000):
+                if driver.phase is Phase.HOLD or driver.done:
+                    break
                 loop.cycle(driver)
+        assert driver.phase is Phase.HOLD, driver.abort_reason
         recv = rig_bus.recv
 
         def timed_recv(timeout=None):
