@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import itertools
 import json
 import os
@@ -215,6 +216,10 @@ aborts. These tests are about the clocks; the watchdog's own tests use a short o
 
 @PROTOCOLS
 def test_realtime_clock_on_the_virtual_bus(tmp_path: Path, drive: DriveConfig) -> None:
+    """A realtime run: on time, identified, and run with the heap that was there before it
+    frozen out of the collector's way (a full collection of a few runs' objects is a stall
+    of several periods), unfrozen after it."""
+    frozen: list[int] = []
     cfg = bench(
         linear_plant(tmp_path, (1.0, 0.05)),
         drive=drive,
@@ -225,11 +230,23 @@ def test_realtime_clock_on_the_virtual_bus(tmp_path: Path, drive: DriveConfig) -
         ident={"tail_tolerance": 1e-2},
         watchdog_cycles=PATIENT_WATCHDOG_CYCLES,
     )
-    run = run_campaign(cfg, tmp_path / "out", progress=None).runs[0]
+    on_cycle = lambda d: frozen.append(gc.get_freeze_count())  # noqa: E731
+    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=on_cycle).runs[0]
     assert run.outcome.status == "ok", run.outcome.reason
+    assert min(frozen) > 10_000 and gc.get_freeze_count() == 0
     doc = json.loads((run.folder / "result.json").read_text())
     assert doc["cycle_period_deviation_s"]["p50"] < 0.005  # measured and reported
     assert run.ident.model.a[1] == pytest.approx(0.05, rel=0.1)
+
+
+def test_a_lockstep_run_leaves_the_collector_alone(tmp_path: Path) -> None:
+    """No stall to avoid off the wall clock, and a full collection before each run would
+    cost a lockstep campaign a good part of its time."""
+    frozen: list[int] = []
+    cfg = bench(linear_plant(tmp_path, (1.0, 0.05)), line_speeds_m_min=(30.0,))
+    on_cycle = lambda d: frozen.append(gc.get_freeze_count())  # noqa: E731
+    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=on_cycle).runs[0]
+    assert run.outcome.status == "ok" and frozen and max(frozen) == 0
 
 
 @PROTOCOLS

@@ -49,7 +49,7 @@ from rig.io.loop import (
     SendError,
     send_frames,
 )
-from rig.io.sched import realtime_scheduling
+from rig.io.sched import frozen_heap, realtime_scheduling
 from rig.io.settle import InlineCheck, ThreadedCheck, worker_switch_interval
 from rig.io.storage import Reserve
 
@@ -246,8 +246,9 @@ def _drive_run(
     scheduling = (
         realtime_scheduling(cfg.realtime_priority) if realtime else contextlib.nullcontext()
     )
+    heap = frozen_heap() if realtime else contextlib.nullcontext()
     try:
-        with signals.guarded(), switch, scheduling as scheduled:
+        with signals.guarded(), switch, heap, scheduling as scheduled:
             if realtime:
                 timing["scheduling"] = scheduled
                 timing["sync"] = (

@@ -9,6 +9,7 @@ a runaway FIFO thread from taking the machine (5 % of each second stays for the 
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 from collections.abc import Iterator
 
@@ -37,3 +38,21 @@ def realtime_scheduling(priority: int) -> Iterator[str]:
     finally:
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, policy, param)
+
+
+@contextlib.contextmanager
+def frozen_heap() -> Iterator[None]:
+    """The objects alive before the run out of the collector's way until the block ends.
+
+    A full collection scans every tracked object: after a few runs in one process (a
+    campaign's line speeds; a bench's CANopen dictionaries, recordings, records) that is
+    some 140,000 and 15-45 ms, taken wherever the allocation count makes it due: in a
+    realtime run, a stall of several periods. Collected once before the run (outside its
+    timing), then frozen, the run's collections scan only what the run made; unfrozen after
+    it, so what the run leaves behind is collected as before."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
