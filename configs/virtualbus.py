@@ -1,19 +1,23 @@
-"""python-can's virtual bus without its per-receiver ``deepcopy`` and locked queue.
+"""python-can's virtual bus without its per-receiver ``deepcopy``.
 
 python-can's ``VirtualBus.send`` deep-copies each frame once per receiver (``copy.deepcopy``
-walks the message's slots and its data) and hands it over through a ``queue.Queue`` (a lock
-and two conditions a frame): a fifth of the lockstep loop, where the rig and its simulated
-drive share one thread. This bus gives every receiver its own ``Message`` built directly
-(the payload copied, as the deep copy does) through a ``queue.SimpleQueue``. It joins
-python-can's own channels, so a stock ``can.Bus(interface="virtual")`` on the same channel
-(a test's spy, a second master) sees the same frames, and they see its.
+walks the message's slots and its data): a good part of the lockstep loop, where the rig and
+its simulated drive share one thread. This bus gives every receiver its own ``Message``
+built directly (the payload copied, as the deep copy does). It joins python-can's own
+channels, so a stock ``can.Bus(interface="virtual")`` on the same channel (a test's spy, a
+second master) sees the same frames, and they see its.
+
+The receive queues stay python-can's ``queue.Queue``. A ``queue.SimpleQueue`` takes a frame
+without a lock, but on CPython 3.11 its ``get(timeout=...)``, interrupted by signals while
+it waits, can block for ever (a receive under a stream of signals never returned): a
+realtime loop waiting for feedback when SIGTERM came hung with the carriage enabled
+mid-ramp.
 """
 
 from __future__ import annotations
 
 import queue
 import time
-from typing import Any
 
 import can
 from can.interfaces import virtual
@@ -22,14 +26,6 @@ from can.interfaces import virtual
 class VirtualBus(virtual.VirtualBus):
     """Delivery as python-can's (every other handle on the channel, in order, own frames
     only with ``receive_own_messages``), without the per-frame deep copy."""
-
-    def __init__(self, channel: Any = "channel-0", rx_queue_size: int = 0, **kwargs: Any) -> None:
-        super().__init__(channel=channel, rx_queue_size=rx_queue_size, **kwargs)
-        if rx_queue_size == 0:  # unbounded: a SimpleQueue takes a frame without a lock
-            fast: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
-            with virtual.channels_lock:
-                self.channel[self.channel.index(self.queue)] = fast
-                self.queue = fast  # type: ignore[assignment]
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """python-can's ``recv``; without filters (every frame matches) straight from the

@@ -159,9 +159,7 @@ def refine(
         Js = J[j0:] * scale
         G, g = _gram(Js, e)
         assert g is not None
-        d = np.sqrt(np.diag(G))
-        d[d == 0] = 1.0
-        step = np.linalg.solve(G / np.outer(d, d) + 1e-12 * np.eye(d.size), g / d) / d * scale
+        step = _gauss_newton_step(G, g) * scale
         # The Gauss-Newton model predicts a cost reduction of g.delta / 2: below the
         # tolerance there is nothing left to gain but round-off.
         if 0.5 * float(g @ (step / scale)) <= COST_TOL * cost or cost <= floor:
@@ -236,13 +234,18 @@ def delay_likelihood_ratio(
 
 
 def _step_reduction(J: np.ndarray, e: np.ndarray) -> float:
-    """The cost reduction g^T G^-1 g a full Gauss-Newton step predicts, with the columns
-    scaled to unit length (as ``refine`` solves its steps)."""
+    """The cost reduction g^T G^-1 g that a full Gauss-Newton step predicts."""
     G, g = _gram(J, e)
     assert g is not None
+    return float(g @ _gauss_newton_step(G, g))
+
+
+def _gauss_newton_step(G: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """G^-1 g, solved with the columns scaled to unit length (G's diagonal to 1) and a
+    touch of damping, so parameters of very different sizes solve alike."""
     d = np.sqrt(np.diag(G))
     d[d == 0] = 1.0
-    return float((g / d) @ np.linalg.solve(G / np.outer(d, d) + 1e-12 * np.eye(d.size), g / d))
+    return np.linalg.solve(G / np.outer(d, d) + 1e-12 * np.eye(d.size), g / d) / d
 
 
 def crlb(

@@ -7,6 +7,7 @@ import itertools
 import json
 import os
 import signal
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -208,6 +209,18 @@ def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path, drive: Drive
     assert signal.getsignal(signal.SIGINT) is before  # put back
 
 
+def _freeze_counts(counts: list[int]) -> Callable[[Driver], None]:
+    """An on_cycle hook that notes how many objects are frozen, every 100th cycle (the
+    count walks the frozen list: 0.6 ms for 140,000 objects, too much for every cycle of a
+    realtime run)."""
+
+    def note(driver: Driver) -> None:
+        if driver.cycle % 100 == 0:
+            counts.append(gc.get_freeze_count())
+
+    return note
+
+
 PATIENT_WATCHDOG_CYCLES = 100
 """On the wall clock the drive is a thread beside pytest's other workers; on a loaded
 machine it stalls now and then past the default 20 cycles (0.1 s), and the watchdog rightly
@@ -230,10 +243,11 @@ def test_realtime_clock_on_the_virtual_bus(tmp_path: Path, drive: DriveConfig) -
         ident={"tail_tolerance": 1e-2},
         watchdog_cycles=PATIENT_WATCHDOG_CYCLES,
     )
-    on_cycle = lambda d: frozen.append(gc.get_freeze_count())  # noqa: E731
-    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=on_cycle).runs[0]
+    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=_freeze_counts(frozen)).runs[
+        0
+    ]
     assert run.outcome.status == "ok", run.outcome.reason
-    assert min(frozen) > 10_000 and gc.get_freeze_count() == 0
+    assert frozen and min(frozen) > 10_000 and gc.get_freeze_count() == 0
     doc = json.loads((run.folder / "result.json").read_text())
     assert doc["cycle_period_deviation_s"]["p50"] < 0.005  # measured and reported
     assert run.ident.model.a[1] == pytest.approx(0.05, rel=0.1)
@@ -244,8 +258,9 @@ def test_a_lockstep_run_leaves_the_collector_alone(tmp_path: Path) -> None:
     cost a lockstep campaign a good part of its time."""
     frozen: list[int] = []
     cfg = bench(linear_plant(tmp_path, (1.0, 0.05)), line_speeds_m_min=(30.0,))
-    on_cycle = lambda d: frozen.append(gc.get_freeze_count())  # noqa: E731
-    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=on_cycle).runs[0]
+    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=_freeze_counts(frozen)).runs[
+        0
+    ]
     assert run.outcome.status == "ok" and frozen and max(frozen) == 0
 
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import subprocess
+import sys
 
 import can
 import can.interfaces.virtual
@@ -90,3 +92,37 @@ def test_filters_waits_and_a_closed_bus_behave_as_python_cans() -> None:
         assert ours.recv(timeout=5.0).arbitration_id == 0x080
     with pytest.raises(can.CanOperationError):
         ours.recv(timeout=0.0)
+
+
+SIGNALLED_WAITS = """
+import signal, threading, time, os
+from ramprig_configs.virtualbus import VirtualBus
+signal.signal(signal.SIGUSR1, lambda signum, frame: None)
+bus = VirtualBus(channel="signalled")
+stop = time.monotonic() + 1.0
+def signals():
+    while time.monotonic() < stop:
+        os.kill(os.getpid(), signal.SIGUSR1)
+        time.sleep(0.001)
+sender = threading.Thread(target=signals)
+sender.start()
+waits = 0
+while time.monotonic() < stop + 0.2:
+    assert bus.recv(timeout=0.005) is None
+    waits += 1
+sender.join()
+bus.shutdown()
+print(waits)
+"""
+
+
+def test_a_wait_for_a_frame_ends_on_time_under_signals() -> None:
+    """A realtime loop waits in ``recv`` with a timeout, and SIGTERM or Ctrl-C may come at
+    any moment of that wait: the wait must still end. (With a ``queue.SimpleQueue`` behind
+    it, CPython 3.11's ``get(timeout=...)`` under this stream of signals never returned, and
+    a signalled realtime campaign hung with the carriage enabled.) In a child process, so a
+    hang fails the test instead of hanging the suite."""
+    done = subprocess.run([sys.executable, "-c", SIGNALLED_WAITS], capture_output=True,
+                          text=True, timeout=30)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert int(done.stdout) > 50  # 1.2 s of 5 ms waits, every one of them returned
