@@ -63,6 +63,7 @@ MID_RAMP_S = 0.8
 REST_BAND_M_S = 0.005
 REST_CYCLES = 50
 PROCESS_TIMEOUT_S = 180.0
+SIGNAL_AGAIN_S = 0.002
 
 
 @dataclass(frozen=True)
@@ -672,23 +673,40 @@ def _start_campaign(folder: Path, channel: str, extra: str = "") -> tuple[subpro
     return proc, out
 
 
-def run_signal(folder: Path, sig: signal.Signals) -> Row:
+def run_signal(folder: Path, sig: signal.Signals, every_s: float | None = None) -> Row:
     """SIGTERM or SIGHUP mid-ramp of a realtime campaign: the rig brings the drive to rest,
-    writes the run, and exits 128 + N; the frame log shows the rest and the disable."""
-    proc, out = _start_campaign(folder, f"signal_{sig.name}")
+    writes the run, and exits 128 + N; the frame log shows the rest and the disable.
+    ``every_s``: the signal again at that interval until the rig exits (an impatient
+    operator, a supervisor's retries): each one lands in some wait of the stop's ramp-down,
+    its files or its exit, and none may hang it or change how it ends."""
+    proc, out = _start_campaign(folder, f"signal_{sig.name}_{every_s}")
     why: list[str] = []
     run = out / "c" / "01_30mpm"
+    repeating = threading.Event()
     if _wait_for(run / "frames.blf", proc):
         time.sleep(0.9)  # boot 0.2 s, arm, hold 0.5 s: into the ramp
         proc.send_signal(sig)
+        if every_s is not None:
+            threading.Thread(target=_signal_until_exit, args=(proc, sig, every_s, repeating),
+                             daemon=True).start()  # fmt: skip
     try:
         _, stderr = proc.communicate(timeout=PROCESS_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         proc.kill()
         _, stderr = proc.communicate()
         why.append("did not end in time")
-    if proc.returncode != 128 + sig:
+    if every_s is not None and not repeating.is_set():
+        why.append("the repeated signals never started")
+    # A repeated signal that comes once the CLI has put the default handler back, as the
+    # interpreter exits with everything written, ends the process by the signal itself:
+    # the shell's $? is 128 + N either way.
+    exits = (128 + sig,) if every_s is None else (128 + sig, -sig)
+    if proc.returncode not in exits:
         why.append(f"exit {proc.returncode}, expected {128 + sig}")
+    try:
+        json.loads((out / "c" / "summary.json").read_text())
+    except (OSError, ValueError) as exc:
+        why.append(f"summary.json: {exc}")
     _stderr_is_one_line_errors(stderr, why)
     doc = _result(run, why)
     if doc and f"stopped by {sig.name}" not in doc.get("reason", ""):
@@ -703,10 +721,20 @@ def run_signal(folder: Path, sig: signal.Signals) -> Row:
         why.append(f"last command {seen.last_command}")
     if not seen.rested():
         why.append(f"not at rest before the disable: {_speeds(seen)}")
-    return _process_row(f"{sig.name} mid-ramp", f"exit {proc.returncode}",
+    again = "" if every_s is None else f", again every {1e3 * every_s:g} ms"
+    return _process_row(f"{sig.name} mid-ramp{again}", f"exit {proc.returncode}",
                         "rest seen, disabled" if seen.rested() else "rest NOT seen",
                         len(frames), doc.get("status", "-") if doc else "-",
                         doc.get("reason", "") if doc else "", why)  # fmt: skip
+
+
+def _signal_until_exit(proc: subprocess.Popen, sig: signal.Signals, every_s: float,
+                       started: threading.Event) -> None:  # fmt: skip
+    started.set()
+    with contextlib.suppress(ProcessLookupError):
+        while proc.poll() is None:
+            proc.send_signal(sig)
+            time.sleep(every_s)
 
 
 def _result(run: Path, why: list[str]) -> dict[str, Any] | None:
@@ -982,7 +1010,11 @@ def run_sigkill(folder: Path) -> Row:
 
 
 def run_process_rows(out: Path) -> list[Row]:
-    rows = [run_signal(out / "sigterm", signal.SIGTERM), run_signal(out / "sighup", signal.SIGHUP)]
+    rows = [
+        run_signal(out / "sigterm", signal.SIGTERM),
+        run_signal(out / "sighup", signal.SIGHUP),
+        run_signal(out / "sigterm_again", signal.SIGTERM, every_s=SIGNAL_AGAIN_S),
+    ]
     rows.append(run_second_rig(out / "second_rig"))
     rows += [run_disk_full(out / f"disk_{s}", s) for s in DISK_SIZES_KIB]
     rows.append(run_failed_resume(out / "failed_resume"))

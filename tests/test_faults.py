@@ -14,6 +14,7 @@ import pytest
 from faultmatrix import (
     CASES,
     DISK_SIZES_KIB,
+    SIGNAL_AGAIN_S,
     FaultCase,
     run_case,
     run_disk_full,
@@ -45,6 +46,14 @@ def test_fault_matrix(case: FaultCase, tmp_path: Path) -> None:
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=lambda s: s.name)
 def test_stop_signals_bring_the_drive_to_rest(sig: signal.Signals, tmp_path: Path) -> None:
     row = run_signal(tmp_path, sig)
+    assert row.held, row.why
+
+
+def test_a_stream_of_stop_signals_still_brings_the_drive_to_rest(tmp_path: Path) -> None:
+    """SIGTERM mid-ramp, then again every 2 ms until the rig exits: every wait of the stop
+    is interrupted, and none may hang (a receive queue that did hung the rig with the
+    carriage enabled)."""
+    row = run_signal(tmp_path, signal.SIGTERM, every_s=SIGNAL_AGAIN_S)
     assert row.held, row.why
 
 
