@@ -290,7 +290,7 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
         f"{np.percentile(wire_dev_ms, 50):.3f} ms, p99 {np.percentile(wire_dev_ms, 99):.3f} ms"
         f"\n  the loop's (kernel timestamps): deviation p50 {1e3 * dev['p50']:.3f} ms, p99 "
         f"{1e3 * dev['p99']:.3f} ms; commands late for their SYNC {timing['late_commands']}; "
-        f"run {doc['status']}"
+        f"run {doc['status']}" + (f" ({run.outcome.reason})" if run.outcome.reason else "")
     )
     # The kernel's SYNC does not wait for a slow guest: under emulation the loop is often
     # late and the run may end "failed" for missing samples, and the drive process can fall
@@ -302,7 +302,8 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
         ("heartbeat lost", "watchdog", "realtime:")
     )
     assert run.outcome.status in ("ok", "failed") or fell_behind, run.outcome.reason
-    assert doc["motion"]["rest_confirmed"]
+    # At rest: confirmed, or never commanded to move (a run that ended in the drive's boot).
+    assert doc["motion"]["rest_confirmed"] or doc["motion"]["commanded_m"] == 0.0, doc["motion"]
     assert "kernel" in timing["sync"]
     assert wire_s.size > 100  # the SYNCs were on the wire, and candump saw them
 

@@ -226,7 +226,9 @@ def _drive_run(
     kernel = cfg.clock == "realtime" and local is None and cfg.kernel_sync
     loop: Loop
     if kernel and kernel_sync_available(bus):
-        loop = KernelSync(bus, writer, behind_limit_cycles=cfg.watchdog_cycles)
+        # The watchdog's budget of silent cycles, for the kernel's SYNC as for feedback.
+        loop = KernelSync(bus, writer, behind_limit_cycles=cfg.watchdog_cycles,
+                          sync_lost_periods=cfg.watchdog_cycles)  # fmt: skip
     elif realtime:
         loop = Realtime(bus, writer, local=local)
     else:

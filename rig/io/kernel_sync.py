@@ -34,7 +34,8 @@ from rig.io.loop import MAX_FRAMES_PER_CYCLE, Log, SendError, send_frames, tick
 
 SYNC_LOST_PERIODS = 3
 """No SYNC back from the kernel for this many periods: the task is gone (the kernel's
-timer does not stall, so a few periods tell a dead task from a late one)."""
+timer does not stall, so a few periods tell a dead task from a late one). The rig gives it
+the watchdog's budget instead: a loaded or emulated machine stalls the process itself."""
 
 
 def kernel_sync_available(bus: can.BusABC) -> bool:
