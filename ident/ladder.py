@@ -102,7 +102,7 @@ def refine_ladder(
             n = min(results, key=lambda k: results[k].criteria()[1])
         best = results[n]
         needed = DELAY_SCREEN * (DELAY_BIC_MARGIN + np.log(best.samples))
-        if ref.delay_likelihood_ratio(best, h, u_model, y, prep.lead, hold) >= needed:
+        if ref.delay_likelihood_ratio(best, y, prep.lead) >= needed:
             best = _with_delay(best, fit, h, warnings)
     except (FloatingPointError, np.linalg.LinAlgError, ValueError, ModelError) as exc:
         warnings.append(

@@ -208,36 +208,30 @@ def refine(
                    None if c is None else float(c))  # fmt: skip
 
 
-def delay_likelihood_ratio(
-    fit: Refined, h: float, u: np.ndarray, y: np.ndarray, j0: int, hold: Hold = "foh"
-) -> float:
+def delay_likelihood_ratio(fit: Refined, y: np.ndarray, j0: int) -> float:
     """What a dead time would gain at the no-delay ``fit``, before fitting it: the
     likelihood-ratio statistic N ln(RSS / RSS_delay) that one Gauss-Newton step with the
     dead time's column (-y') added predicts (the score test). 0 when the cost does not fall
     as Td grows from 0 (Td = 0 is then the constrained optimum, locally), or when the fit is
     at the round-off floor (a noise-free record: nothing is left for a dead time to explain,
-    and the derivative's sign there is round-off)."""
+    and the derivative's sign there is round-off). ``y`` and ``j0`` as ``refine`` took them."""
+    if fit.has_delay:
+        raise ValueError("the score test is taken at a fit without a dead time")
     if fit.rss <= fit.rss_floor:
         return 0.0
-    if fit.has_delay:  # its own response is at its dead time: the one at Td = 0, then
-        yhat, J, rate = response_and_jacobian(np.asarray(fit.a), h, u, None, fit.offset, hold)
-        J = J[j0:]
-    else:
-        yhat, J, rate = fit.response, fit.jacobian, fit.rate
-    e = y - yhat[j0:]
-    column = -rate[j0:]
+    e = y - fit.response[j0:]
+    column = -fit.rate[j0:]
     if float(np.sum(e * column)) <= 0.0:
         return 0.0
-    rss = float(np.sum(e * e))
-    gain = _step_reduction(np.column_stack((J, column)), e) - _step_reduction(J, e)
-    return float(-e.size * np.log1p(-min(max(gain, 0.0) / rss, 1.0 - 1e-16)))
-
-
-def _step_reduction(J: np.ndarray, e: np.ndarray) -> float:
-    """The cost reduction g^T G^-1 g that a full Gauss-Newton step predicts."""
-    G, g = _gram(J, e)
+    # The Gram matrix with the column added holds the fit's own as its leading block.
+    G, g = _gram(np.column_stack((fit.jacobian, column)), e)
     assert g is not None
-    return float(g @ _gauss_newton_step(G, g))
+    p = fit.jacobian.shape[1]
+    with_delay = float(g @ _gauss_newton_step(G, g))
+    without = float(g[:p] @ _gauss_newton_step(G[:p, :p], g[:p]))
+    rss = float(np.sum(e * e))
+    gain = min(max(with_delay - without, 0.0) / rss, 1.0 - 1e-16)
+    return float(-e.size * np.log1p(-gain))
 
 
 def _gauss_newton_step(G: np.ndarray, g: np.ndarray) -> np.ndarray:

@@ -243,9 +243,8 @@ def test_realtime_clock_on_the_virtual_bus(tmp_path: Path, drive: DriveConfig) -
         ident={"tail_tolerance": 1e-2},
         watchdog_cycles=PATIENT_WATCHDOG_CYCLES,
     )
-    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=_freeze_counts(frozen)).runs[
-        0
-    ]
+    hook = _freeze_counts(frozen)
+    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=hook).runs[0]
     assert run.outcome.status == "ok", run.outcome.reason
     assert frozen and min(frozen) > 10_000 and gc.get_freeze_count() == 0
     doc = json.loads((run.folder / "result.json").read_text())
@@ -258,9 +257,8 @@ def test_a_lockstep_run_leaves_the_collector_alone(tmp_path: Path) -> None:
     cost a lockstep campaign a good part of its time."""
     frozen: list[int] = []
     cfg = bench(linear_plant(tmp_path, (1.0, 0.05)), line_speeds_m_min=(30.0,))
-    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=_freeze_counts(frozen)).runs[
-        0
-    ]
+    hook = _freeze_counts(frozen)
+    run = run_campaign(cfg, tmp_path / "out", progress=None, on_cycle=hook).runs[0]
     assert run.outcome.status == "ok" and frozen and max(frozen) == 0
 
 

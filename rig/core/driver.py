@@ -285,8 +285,12 @@ class Driver:
 
     def _cycles_without_feedback(self) -> int:
         """Cycles since the last valid feedback, counted from arming (0 before it)."""
+        return self._cycles_since(self.recorder.book.last_valid)
+
+    def _cycles_since(self, last: int) -> int:
+        """Cycles since ``last``, counted from arming at the earliest (0 before it)."""
         armed_at = self.recorder.arm_cycle if self.recorder.arm_cycle is not None else self.cycle
-        return self.cycle - max(self.recorder.book.last_valid, armed_at)
+        return self.cycle - max(last, armed_at)
 
     def answered(self, cycle: int) -> bool:
         """Whether the drive has answered ``cycle``'s SYNC: its feedback booked, or, before
@@ -430,7 +434,6 @@ class Driver:
         that came in since the last cycle."""
         p = self.profile
         watching = self._armed and self.phase is not Phase.DISABLE
-        armed_at = self.recorder.arm_cycle if self.recorder.arm_cycle is not None else self.cycle
         if watching and self._cycles_without_feedback() > self.watchdog_cycles:
             self.abort(
                 f"watchdog: no valid feedback for {self.watchdog_cycles} cycles "
@@ -439,7 +442,7 @@ class Driver:
         period = self.codec.heartbeat_period_s
         if watching and period:
             silent = math.ceil(HEARTBEAT_TIMEOUT_PERIODS * period / p.cycle_s)
-            if self.cycle - max(self._heartbeat_cycle, armed_at) > silent:
+            if self._cycles_since(self._heartbeat_cycle) > silent:
                 self.abort(
                     f"heartbeat lost: none from node {self.codec.node_id} for "
                     f"{silent * p.cycle_s:g} s ({HEARTBEAT_TIMEOUT_PERIODS} periods)"

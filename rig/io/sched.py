@@ -4,6 +4,8 @@ A process in the default class shares the CPU with whatever else runs: two CPU-b
 neighbours delay a wake-up by whole scheduler slices (milliseconds). A SCHED_FIFO thread
 preempts them as soon as its frame or its timer is due. Linux's real-time throttling keeps
 a runaway FIFO thread from taking the machine (5 % of each second stays for the rest).
+The other thing that stops the loop for periods at a time is Python's garbage collector:
+``frozen_heap`` keeps the objects from before the run out of its way.
 """
 
 from __future__ import annotations
