@@ -159,8 +159,12 @@ class Contract:
         from ramprig_configs.layout import Layout  # cantools', as the db is
 
         self._fields: dict[tuple[str, str], Field] = {}
-        self._layouts = {r: Layout.of(m) for r, m in self._messages.items()}
-        """Each message's layout compiled once (None: cantools encodes it)."""
+        self._layouts = {
+            r: Layout.of(m, {dbc: key for key, dbc in self._signals[r].items()})
+            for r, m in self._messages.items()
+        }
+        """Each message's layout compiled once, by ramprig's signal names (None: cantools
+        encodes it)."""
         self._initial = {
             r: {sig.name: sig.initial if sig.initial is not None else 0 for sig in m.signals}
             for r, m in self._messages.items()
@@ -197,27 +201,26 @@ class Contract:
     def encode(self, role: str, values: Mapping[str, Any], strict: bool = True) -> bytes:
         """A payload from values by ramprig's signal names; what the message lacks is left
         out, what only the drive's DBC has is sent as its initial value (or 0)."""
+        layout = self._layouts[role]
+        if layout is not None and (payload := layout.encode(values, strict)) is not None:
+            return payload
         msg = self._messages[role]
         if not msg.signals:
             return b""
         names = self._signals[role]
         data = dict(self._initial[role])
         data.update({names[k]: v for k, v in values.items() if k in names})
-        layout = self._layouts[role]
-        if layout is not None and (payload := layout.encode(data, strict)) is not None:
-            return payload
         return bytes(msg.encode(data, strict=strict))
 
     def decode(self, role: str, data: bytes, scaling: bool = True) -> dict[str, Any]:
         """A payload's values by ramprig's signal names (the ones the message has)."""
+        layout = self._layouts[role]
+        if layout is not None:
+            return layout.decode(data, scaling)
         msg = self._messages[role]
         if not msg.signals:
             return {}
-        layout = self._layouts[role]
-        if layout is not None:
-            raw = layout.decode(data, scaling)
-        else:
-            raw = msg.decode(data, decode_choices=False, scaling=scaling)
+        raw = msg.decode(data, decode_choices=False, scaling=scaling)
         return {key: raw[name] for key, name in self._signals[role].items()}
 
     def message(self, role: str) -> Any:

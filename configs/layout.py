@@ -15,12 +15,21 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from cantools.database.conversion import (
+    IdentityConversion,
+    LinearConversion,
+    LinearIntegerConversion,
+)
 from cantools.database.errors import DecodeError, EncodeError
 
 
 @dataclass(frozen=True, slots=True)
 class _Signal:
     name: str
+    key: str | None
+    """The caller's name for it (None: encoded at ``default``, not decoded)."""
+    default: Any
+    """What it is sent as when the values leave it out."""
     start: int
     mask: int
     sign_bit: int
@@ -31,6 +40,14 @@ class _Signal:
     to_raw: Any
     """cantools' own scaled-to-raw (its rounding)."""
     to_scaled: Any
+    scale: Any
+    offset: Any
+    rounds: bool
+    """cantools' scaled-to-raw is ``round((value - offset) / scale)`` (its plain linear
+    and identity conversions): done inline, a call less a signal."""
+    linear: bool
+    """cantools' raw-to-scaled is ``raw * scale + offset`` (every conversion without a
+    value table): done inline."""
     minimum: float | None
     maximum: float | None
     tolerance: float
@@ -40,32 +57,49 @@ class _Signal:
 
 class Layout:
     """Encode and decode one message's payload as cantools' ``Message.encode``
-    (``padding=False``) and ``decode`` (``decode_choices=False``) would."""
+    (``padding=False``) and ``decode`` (``decode_choices=False``) would.
 
-    def __init__(self, message: Any) -> None:
+    ``keys`` (the DBC's signal name -> the caller's) renames signals on both ways, so a
+    caller with names of its own (``Contract``: ramprig's) builds no dict to translate
+    them a frame; a signal it does not name is sent at its ``defaults`` value (else the
+    DBC's initial value, else 0) and left out of what ``decode`` gives."""
+
+    def __init__(
+        self,
+        message: Any,
+        keys: Mapping[str, str] | None = None,
+        defaults: Mapping[str, Any] | None = None,
+    ) -> None:
         self.name = message.name
         self.length = message.length
-        self._signals = tuple(_compile(s) for s in message.signals)
+        named = {s.name: s.name for s in message.signals} if keys is None else keys
+        self._signals = tuple(_compile(s, named.get(s.name), defaults) for s in message.signals)
+        self._decoded = tuple(s for s in self._signals if s.key is not None)
 
     @classmethod
-    def of(cls, message: Any) -> Layout | None:
+    def of(
+        cls,
+        message: Any,
+        keys: Mapping[str, str] | None = None,
+        defaults: Mapping[str, Any] | None = None,
+    ) -> Layout | None:
         """A layout, or None where cantools must do it (what this one does not handle)."""
         if message.is_container or message.is_multiplexed() or not message.signals:
             return None
         for s in message.signals:
             if s.byte_order != "little_endian" or s.conversion.is_float:
                 return None
-        return cls(message)
+        return cls(message, keys, defaults)
 
     def encode(self, values: Mapping[str, Any], strict: bool = True) -> bytes | None:
         """The payload; None for a value that is not a number (a choice's name: cantools')."""
         word = 0
         overflow = None  # raised after every range check, as cantools checks them first
         for s in self._signals:
-            value = values[s.name]
+            value = s.default if s.key is None else values.get(s.key, s.default)
             if not isinstance(value, (int, float)):
                 return None
-            raw = s.to_raw(value)
+            raw = round((value - s.offset) / s.scale) if s.rounds else s.to_raw(value)
             if strict and not (s.choices and raw in s.choices):
                 if s.minimum is not None and value < s.minimum - s.tolerance:
                     raise EncodeError(
@@ -91,27 +125,41 @@ class Layout:
             raise DecodeError(f"Wrong data size: {len(data)} instead of {self.length} bytes")
         word = int.from_bytes(data, "little")
         out: dict[str, Any] = {}
-        for s in self._signals:
+        for s in self._decoded:
             raw = (word >> s.start) & s.mask
             if raw & s.sign_bit:
                 raw -= s.mask + 1
-            out[s.name] = s.to_scaled(raw, False) if scaling else raw
+            if scaling:
+                raw = raw * s.scale + s.offset if s.linear else s.to_scaled(raw, False)
+            out[s.key] = raw  # type: ignore[index]
         return out
 
 
-def _compile(signal: Any) -> _Signal:
+_ROUNDING = (LinearConversion, IdentityConversion)
+_LINEAR = (LinearConversion, IdentityConversion, LinearIntegerConversion)
+
+
+def _compile(signal: Any, key: str | None, defaults: Mapping[str, Any] | None) -> _Signal:
     bits = signal.length
     mask = (1 << bits) - 1
     signed = signal.is_signed
+    initial = signal.initial if signal.initial is not None else 0
+    conversion = signal.conversion
     return _Signal(
         name=signal.name,
+        key=key,
+        default=(defaults or {}).get(signal.name, initial),
         start=signal.start,
         mask=mask,
         sign_bit=1 << (bits - 1) if signed else 0,
         low=-(1 << (bits - 1)) if signed else 0,
         high=(1 << (bits - 1)) - 1 if signed else mask,
-        to_raw=signal.conversion.numeric_scaled_to_raw,
-        to_scaled=signal.conversion.raw_to_scaled,
+        to_raw=conversion.numeric_scaled_to_raw,
+        to_scaled=conversion.raw_to_scaled,
+        scale=conversion.scale,
+        offset=conversion.offset,
+        rounds=type(conversion) in _ROUNDING,
+        linear=type(conversion) in _LINEAR,
         minimum=signal.minimum,
         maximum=signal.maximum,
         tolerance=abs(signal.conversion.scale) * 1e-6,

@@ -58,14 +58,21 @@ class Codec:
     _by_id: dict[int, str] = field(init=False, repr=False)
     _ids: dict[str, int] = field(init=False, repr=False)
     _counters: dict[str, int] = field(init=False, repr=False, default_factory=dict)
+    _e2e: dict[str, tuple[int, int] | None] = field(init=False, repr=False)
+    """role -> (alive counter modulo, data id) of a protected message, else None."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.node_id <= 127:
             raise ValueError(f"node id must be 1..127 (CANopen), got {self.node_id}")
-        self._ids = {
-            role: self.contract.frame_id(role, self.node_id) for role in self.contract.names
-        }
+        c = self.contract
+        self._ids = {role: c.frame_id(role, self.node_id) for role in c.names}
         self._by_id = {fid: role for role, fid in self._ids.items()}
+        self._e2e = {
+            role: (c.field(role, "AliveCounter").modulo, c.data_id(role))
+            if c.protected(role)
+            else None
+            for role in c.names
+        }
 
     def message(self, role: str) -> Any:
         return self.contract.message(role)
@@ -87,19 +94,17 @@ class Codec:
     ) -> can.Message:
         """A frame; for E2E messages the alive counter and CRC are filled in here.
         ``strict=False`` skips cantools' range checks for values the caller has clamped."""
-        c = self.contract
-        protected = c.protected(role)
-        values = dict(signals)
-        if protected:
-            modulo = c.field(role, "AliveCounter").modulo
+        e2e = self._e2e[role]
+        if e2e is None:
+            payload = self.contract.encode(role, signals, strict=strict)
+        else:
+            modulo, data_id = e2e
             counter = (self._counters.get(role, -1) + 1) % modulo
             self._counters[role] = counter
-            values.update(CRC=0, AliveCounter=counter)
-        payload = c.encode(role, values, strict=strict)
-        if protected:
-            payload = apply_profile2_crc(payload, c.data_id(role))
+            values = signals | {"CRC": 0, "AliveCounter": counter}
+            payload = apply_profile2_crc(self.contract.encode(role, values, strict), data_id)
         return can.Message(
-            arbitration_id=self.frame_id(role),
+            arbitration_id=self._ids[role],
             is_extended_id=False,
             data=payload,
             timestamp=timestamp,
@@ -117,8 +122,8 @@ class Codec:
             raise FrameError(
                 "dlc", f"{msg.name}: {frame.dlc} data bytes, the DBC says {msg.length}"
             )
-        if self.contract.protected(role) and not check_profile2_crc(
-            bytes(frame.data), self.contract.data_id(role)
-        ):
+        data = bytes(frame.data)
+        e2e = self._e2e[role]
+        if e2e is not None and not check_profile2_crc(data, e2e[1]):
             raise FrameError("crc", f"{msg.name}: CRC mismatch")
-        return role, self.contract.decode(role, bytes(frame.data))
+        return role, self.contract.decode(role, data)

@@ -90,3 +90,26 @@ def test_a_big_endian_signal_stays_with_cantools(tmp_path: Path) -> None:
     assert payload == bytes(msg.encode(values))
     assert payload[2:4] == (-5000).to_bytes(2, "big", signed=True)
     assert contract.decode("command", payload)["VelocitySetpoint"] == pytest.approx(-0.5)
+
+
+@settings(max_examples=100, deadline=None)
+@given(message_values(), st.data())
+def test_a_layout_with_keys_takes_and_gives_the_callers_names(
+    case: tuple[Any, dict[str, float], bool], data: st.DataObject
+) -> None:
+    """Renamed signals as cantools encodes them by the DBC's names; a signal the caller
+    does not name goes out at its initial value (or 0) and is not decoded; other keys are
+    ignored."""
+    msg, values, _ = case
+    named = data.draw(st.sets(st.sampled_from([s.name for s in msg.signals])))
+    keys = {name: f"ours.{name}" for name in named}
+    layout = Layout.of(msg, keys)
+    assert layout is not None
+    given_values = {keys[n]: v for n, v in values.items() if n in keys} | {"unrelated": 1.0}
+    defaults = {s.name: s.initial if s.initial is not None else 0 for s in msg.signals}
+    by_dbc = defaults | {n: v for n, v in values.items() if n in keys}
+    ours, theirs = outcome(lambda: layout.encode(given_values)), outcome(lambda: msg.encode(by_dbc))
+    assert ours == theirs
+    if ours[0] == "payload":
+        decoded = msg.decode(ours[1], decode_choices=False)
+        assert layout.decode(ours[1]) == {keys[n]: v for n, v in decoded.items() if n in keys}

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import itertools
+import random
 import subprocess
 import sys
+import threading
+import time
 
 import can
 import can.interfaces.virtual
@@ -92,6 +95,38 @@ def test_filters_waits_and_a_closed_bus_behave_as_python_cans() -> None:
         assert ours.recv(timeout=5.0).arbitration_id == 0x080
     with pytest.raises(can.CanOperationError):
         ours.recv(timeout=0.0)
+
+
+@pytest.mark.parametrize("stock_sender", [False, True], ids=["ours", "stock"])
+def test_a_frame_from_another_thread_wakes_the_waiting_receiver(stock_sender: bool) -> None:
+    """The inbox signals a receiver only when one waits: a frame sent just before, while or
+    after it starts to wait must wake it. Frame by frame, each sent only once the last was
+    received, from a thread that pauses at random: a lost wake-up leaves the receiver waiting
+    with the frame in its inbox, and the exchange stalls (the ack's 20 s is that stall's
+    bound, not a speed; a frame takes microseconds)."""
+    channel = f"test_virtualbus_{next(_channels)}"
+    count = 2000
+    sender = can.Bus(interface="virtual", channel=channel) if stock_sender else VirtualBus(channel)
+    with sender, VirtualBus(channel=channel) as ours:
+        got: list[can.Message | None] = []
+        ack = threading.Semaphore(0)
+
+        def receive_all() -> None:
+            for _ in range(count):
+                got.append(ours.recv(timeout=120.0))
+                ack.release()
+
+        receiver = threading.Thread(target=receive_all, daemon=True)
+        receiver.start()
+        rng = random.Random(7)
+        for i in range(count):
+            if rng.random() < 0.5:
+                time.sleep(rng.choice((0.0, 0.00005, 0.0005)))
+            sender.send(can.Message(arbitration_id=0x181, data=i.to_bytes(2, "little"),
+                                    is_extended_id=False))  # fmt: skip
+            assert ack.acquire(timeout=20.0), f"frame {i} sent, the waiting receiver not woken"
+        receiver.join()
+        assert [int.from_bytes(f.data, "little") for f in got if f] == list(range(count))
 
 
 SIGNALLED_WAITS = """

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 import can
 
@@ -27,8 +28,10 @@ class Rejected(Enum):
     COUNTER = "counter"
 
 
-@dataclass(frozen=True)
-class Feedback:
+class Feedback(NamedTuple):
+    """A named tuple: immutable, and made in a third of a frozen dataclass's time (one a
+    cycle)."""
+
     cycle: int
     velocity_m_s: float
     setpoint_echo_m_s: float
@@ -85,6 +88,14 @@ class RigCodec:
         self.nmt_boot_up = c.value("heartbeat", "NmtState", "BootUp", 0)
         self.nmt_operational = c.value("heartbeat", "NmtState", "Operational", 5)
         self._command_counter = 0
+        self._own_ids = frozenset((self.command_id, self.sync_id, self.nmt_id))
+        self._events = {
+            self.feedback_id: self._feedback,
+            self.heartbeat_id: self._heartbeat,
+            self.emergency_id: self._emergency,
+        }
+        self._command_data_id = c.data_id("command")
+        self._feedback_data_id = c.data_id("feedback")
 
     @property
     def heartbeat_period_s(self) -> float | None:
@@ -114,7 +125,7 @@ class RigCodec:
             },
         )
         if self._command_protected:
-            data = apply_profile2_crc(data, self.contract.data_id("command"))
+            data = apply_profile2_crc(data, self._command_data_id)
         return can.Message(arbitration_id=self.command_id, data=data, is_extended_id=False)
 
     def sync(self) -> can.Message:
@@ -127,11 +138,7 @@ class RigCodec:
 
     def is_master_frame(self, frame: can.Message) -> bool:
         """SYNC, NMT or this node's command: frames only a bus master sends."""
-        return not frame.is_extended_id and frame.arbitration_id in (
-            self.sync_id,
-            self.nmt_id,
-            self.command_id,
-        )
+        return not frame.is_extended_id and frame.arbitration_id in self._own_ids
 
     def is_reset(self, frame: can.Message) -> bool:
         """One of our NMT resets, read back from a log."""
@@ -150,13 +157,9 @@ class RigCodec:
         if frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame:
             return Rejected.FOREIGN
         fid = frame.arbitration_id
-        if fid in (self.command_id, self.sync_id, self.nmt_id):
+        if fid in self._own_ids:
             return None
-        msg = {
-            self.feedback_id: self._feedback,
-            self.heartbeat_id: self._heartbeat,
-            self.emergency_id: self._emergency,
-        }.get(fid)
+        msg = self._events.get(fid)
         if msg is None:
             return Rejected.FOREIGN
         data = bytes(frame.data)
@@ -168,7 +171,7 @@ class RigCodec:
         if msg is self._emergency:
             s = c.decode("emergency", data)
             return Emergency(int(s["ErrorCode"]), int(s.get("FaultDetail", 0)))
-        if self._feedback_protected and not check_profile2_crc(data, c.data_id("feedback")):
+        if self._feedback_protected and not check_profile2_crc(data, self._feedback_data_id):
             return Rejected.CRC
         s = c.decode("feedback", data)
         counter = s.get("AliveCounter") if self._feedback_protected else None
@@ -190,9 +193,7 @@ class RigCodec:
         data = bytes(frame.data)
         if len(data) != self._command.length:
             return None
-        if self._command_protected and not check_profile2_crc(
-            data, self.contract.data_id("command")
-        ):
+        if self._command_protected and not check_profile2_crc(data, self._command_data_id):
             return None
         s = self.contract.decode("command", data)
         return int(s.get("Cycle", 0)), float(s["VelocitySetpoint"]), bool(s["Enable"])
