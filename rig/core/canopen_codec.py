@@ -11,6 +11,12 @@ command is the next cycle's in the order sent, and a synchronous TPDO answers th
 SYNC (``*_cycle_modulo = 1``: the recorder's book matches in order); no alive counter or CRC
 (``counter=None``); no set-point echo. Frames that are part of the protocol but not the
 drive's events (SDO, NMT, SYNC, our RPDO) decode to None.
+
+The four objects the loop reads and writes every cycle are compiled from the maps once
+(``PdoField``: a shift and a mask on the payload as one integer), where the library's PDO
+variable slices, unpacks and logs at every access: a tenth of a CANopen cycle. An object
+the compiled form does not cover (not an integer, not byte-aligned, mapped shorter than its
+type) leaves all four to the library's variables.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from typing import Any
 
 import can
 import canopen
+from canopen.objectdictionary.datatypes import INTEGER_TYPES, SIGNED_TYPES
 from canopen.pdo import PdoMap
 
 from ramprig_configs.device import (
@@ -38,6 +45,33 @@ from rig.core.codec import Emergency, Event, Feedback, Heartbeat, Rejected
 
 NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
 """CiA 301 NMT states in the heartbeat."""
+
+
+class PdoField:
+    """One mapped integer object as bits of its PDO's payload (little-endian, as CiA 301
+    packs PDOs): the value canopen's ``read_raw`` of the variable gives, and the payload its
+    ``raw`` setter leaves, without the variable's slicing, struct and log line."""
+
+    def __init__(self, var: Any) -> None:
+        self.shift = var.offset
+        self.mask = (1 << var.length) - 1
+        self.sign_bit = 1 << (var.length - 1) if var.od.data_type in SIGNED_TYPES else 0
+
+    @classmethod
+    def of(cls, var: Any) -> PdoField | None:
+        """None where the library must do it: not an integer object, not on byte
+        boundaries, or mapped with fewer bits than its type has."""
+        od = var.od
+        if od.data_type not in INTEGER_TYPES or var.offset % 8 or var.length != len(od):
+            return None
+        return cls(var)
+
+    def read(self, word: int) -> int:
+        raw = (word >> self.shift) & self.mask
+        return raw - (self.mask + 1) if raw & self.sign_bit else raw
+
+    def write(self, word: int, value: int) -> int:
+        return (word & ~(self.mask << self.shift)) | ((value & self.mask) << self.shift)
 
 
 class CanopenCodec:
@@ -70,8 +104,23 @@ class CanopenCodec:
         self.emergency_id = 0x80 + node_id
         self.sdo_request_id = 0x600 + node_id
         self.sdo_response_id = 0x580 + node_id
+        self._master_ids = frozenset(
+            (self.sync_id, self.nmt_id, self.command_id, self.sdo_request_id)
+        )
+        self._not_events = self._master_ids | {self.sdo_response_id}
         self._setpoint_scale = objects.setpoint_m_s
         self._setpoint_var = self._rpdo[objects.setpoint]
+        fields = {
+            "control": PdoField.of(self._rpdo[objects.control_word]),
+            "setpoint": PdoField.of(self._setpoint_var),
+            "status": PdoField.of(self._tpdo[objects.status_word]),
+            "velocity": PdoField.of(self._tpdo[objects.actual_velocity]),
+        }
+        self._fields = fields if None not in fields.values() else None
+        """Compiled, when all four can be; else the library's variables do it all."""
+        self._rpdo_bytes = len(self._rpdo.data)
+        self._command_word = int.from_bytes(self._rpdo.data, "little")
+        """The RPDO's payload as the rig last built it (objects it does not set stay)."""
 
     @property
     def heartbeat_period_s(self) -> float:
@@ -94,12 +143,19 @@ class CanopenCodec:
     # -- sending ------------------------------------------------------------------------
 
     def command(self, setpoint_m_s: float, enable: bool, cycle: int) -> can.Message:
-        objects = self.device.objects
-        pdo = self._rpdo
-        pdo[objects.control_word].raw = CONTROL_ACTIVE if enable else CONTROL_DISABLE
-        var = self._setpoint_var
-        var.raw = to_counts(setpoint_m_s, self._setpoint_scale, var.od)
-        return can.Message(arbitration_id=pdo.cob_id, data=bytes(pdo.data), is_extended_id=False)
+        control = CONTROL_ACTIVE if enable else CONTROL_DISABLE
+        counts = to_counts(setpoint_m_s, self._setpoint_scale, self._setpoint_var.od)
+        fields = self._fields
+        if fields is None:
+            objects = self.device.objects
+            self._rpdo[objects.control_word].raw = control
+            self._setpoint_var.raw = counts
+            data = bytes(self._rpdo.data)
+        else:
+            word = fields["control"].write(self._command_word, control)
+            self._command_word = word = fields["setpoint"].write(word, counts)
+            data = word.to_bytes(self._rpdo_bytes, "little")
+        return can.Message(arbitration_id=self.command_id, data=data, is_extended_id=False)
 
     def sync(self) -> can.Message:
         return can.Message(arbitration_id=self.sync_id, data=b"", is_extended_id=False)
@@ -109,12 +165,7 @@ class CanopenCodec:
 
     def is_master_frame(self, frame: can.Message) -> bool:
         """SYNC, NMT, our RPDO or an SDO request to our drive: frames only a master sends."""
-        return not frame.is_extended_id and frame.arbitration_id in (
-            self.sync_id,
-            self.nmt_id,
-            self.command_id,
-            self.sdo_request_id,
-        )
+        return not frame.is_extended_id and frame.arbitration_id in self._master_ids
 
     def is_reset(self, frame: can.Message) -> bool:
         if frame.arbitration_id != self.nmt_id or frame.is_extended_id or len(frame.data) != 2:
@@ -128,8 +179,7 @@ class CanopenCodec:
             return Rejected.FOREIGN
         fid = frame.arbitration_id
         data = bytes(frame.data)
-        if fid in (self.command_id, self.sync_id, self.nmt_id, self.sdo_request_id,
-                   self.sdo_response_id):  # fmt: skip
+        if fid in self._not_events:
             return None
         if fid == self.heartbeat_id:
             if len(data) != 1:
@@ -145,10 +195,16 @@ class CanopenCodec:
         if len(data) != self._tpdo_bytes:
             return Rejected.DLC
         objects = self.device.objects
-        pdo = self._tpdo
-        pdo.data = bytearray(data)
-        status = int(read_raw(pdo[objects.status_word]))
-        velocity = int(read_raw(pdo[objects.actual_velocity])) * objects.actual_velocity_m_s
+        fields = self._fields
+        if fields is None:
+            pdo = self._tpdo
+            pdo.data = bytearray(data)
+            status = int(read_raw(pdo[objects.status_word]))
+            counts = int(read_raw(pdo[objects.actual_velocity]))
+        else:
+            word = int.from_bytes(data, "little")
+            status, counts = fields["status"].read(word), fields["velocity"].read(word)
+        velocity = counts * objects.actual_velocity_m_s
         bit = objects.saturated_bit
         return Feedback(
             cycle=0,
@@ -165,18 +221,23 @@ class CanopenCodec:
         if frame.arbitration_id != self.command_id or frame.is_extended_id:
             return None
         data = bytes(frame.data)
-        if len(data) != len(self._rpdo.data):
+        if len(data) != self._rpdo_bytes:
             return None
-        objects = self.device.objects
-        pdo = self._rpdo
-        saved = pdo.data
-        pdo.data = bytearray(data)
-        try:
-            control = int(read_raw(pdo[objects.control_word]))
-            setpoint = int(read_raw(pdo[objects.setpoint])) * self._setpoint_scale
-        finally:
-            pdo.data = saved
-        return 0, setpoint, (control & CONTROL_ACTIVE) == CONTROL_ACTIVE
+        fields = self._fields
+        if fields is None:
+            objects = self.device.objects
+            pdo = self._rpdo
+            saved = pdo.data
+            pdo.data = bytearray(data)
+            try:
+                control = int(read_raw(pdo[objects.control_word]))
+                counts = int(read_raw(pdo[objects.setpoint]))
+            finally:
+                pdo.data = saved
+        else:
+            word = int.from_bytes(data, "little")
+            control, counts = fields["control"].read(word), fields["setpoint"].read(word)
+        return 0, counts * self._setpoint_scale, (control & CONTROL_ACTIVE) == CONTROL_ACTIVE
 
 
 def nmt_frame(command: int, node_id: int) -> can.Message:
