@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -179,8 +180,9 @@ class Faults:
     """An uncompensated valve null offset: while enabled the drive adds this to every
     setpoint, so it creeps at a zero setpoint and only Enable low stops it."""
 
-    @property
+    @functools.cached_property
     def any(self) -> bool:
+        """Any fault configured (asked for every frame the drive sends; fixed once made)."""
         return any(
             (
                 self.drop_probability,
