@@ -76,13 +76,14 @@ def refine_ladder(
             start = rung.a if rung.stable else _pad(previous, h)
             if start is None:
                 continue
-            try:
-                results[rung.order] = fit(start)
-            except (FloatingPointError, np.linalg.LinAlgError):
-                continue  # over-parameterised for these data: this order is out
+            if fixed is not None and rung.order == order:
+                results[order] = fixed  # its fit from this same start, done above
+            else:
+                try:
+                    results[rung.order] = fit(start)
+                except (FloatingPointError, np.linalg.LinAlgError):
+                    continue  # over-parameterised for these data: this order is out
             _nested_restart(results, rung.order, fit, h)
-            if fixed is not None and rung.order == order and fixed.rss < results[order].rss:
-                results[order] = fixed
             previous = results[rung.order].a
             if order is not None and rung.order >= order:
                 break  # the orders above a fixed one are not needed

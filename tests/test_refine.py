@@ -212,6 +212,30 @@ def test_a_bad_moment_start_does_not_trap_the_refinement(order: int | None) -> N
     assert result.fit.rmse <= first.fit.rmse
 
 
+def test_a_fixed_order_fit_that_looks_trapped_is_not_fitted_again(monkeypatch) -> None:
+    """The fixed order's fit from its moment start is far from the noise here, so the ladder
+    from order 1 runs: it reuses that fit for its own rung instead of repeating it (the
+    same start, the same numbers), and still finds the nested start's minimum."""
+    from ident import refine
+
+    t, u, y = _fast_system_step_record(288)
+    rec = ident.Record(t, u, y, intersample="zoh")
+    moment_start = ident.identify(rec, ident.Settings(method="moments", order=2)).model.a
+    starts: list[tuple[float, ...]] = []
+    real = refine.refine
+
+    def spy(start, *args, **kwargs):
+        starts.append(tuple(start))
+        return real(start, *args, **kwargs)
+
+    monkeypatch.setattr(refine, "refine", spy)
+    result = ident.identify(rec, ident.Settings(order=2))
+    from_moments = [s for s in starts if len(s) == 3 and np.allclose(s, moment_start, rtol=1e-12)]
+    assert len(from_moments) == 1
+    assert any(len(s) == 2 for s in starts)  # the ladder ran from order 1
+    np.testing.assert_allclose(result.model.a, (30.0, 11.0, 1.0), rtol=0.1)
+
+
 def test_failed_refinement_falls_back_to_the_moments(monkeypatch) -> None:
     from ident import refine
 
