@@ -11,6 +11,7 @@ with a big-endian, float or multiplexed signal has no layout and stays with cant
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -42,9 +43,10 @@ class _Signal:
     to_scaled: Any
     scale: Any
     offset: Any
-    rounds: bool
-    """cantools' scaled-to-raw is ``round((value - offset) / scale)`` (its plain linear
-    and identity conversions): done inline, a call less a signal."""
+    rounding: str
+    """How cantools' scaled-to-raw rounds, done inline (a call less a signal):
+    ``round(value)`` (its identity conversion), ``round((value - offset) / scale)`` (its
+    plain linear one), or by calling it (``to_raw``)."""
     linear: bool
     """cantools' raw-to-scaled is ``raw * scale + offset`` (every conversion without a
     value table): done inline."""
@@ -74,7 +76,20 @@ class Layout:
         self.length = message.length
         named = {s.name: s.name for s in message.signals} if keys is None else keys
         self._signals = tuple(_compile(s, named.get(s.name), defaults) for s in message.signals)
-        self._decoded = tuple(s for s in self._signals if s.key is not None)
+        # What each loop reads of a signal, unpacked from one tuple a signal: attribute
+        # reads were most of a frame's time.
+        self._encoding = tuple(
+            (s.key, s.default, s.rounding, s.scale, s.offset,
+             -math.inf if s.minimum is None else s.minimum - s.tolerance,
+             math.inf if s.maximum is None else s.maximum + s.tolerance,
+             s.low, s.high, s.mask, s.start, s)
+            for s in self._signals
+        )  # fmt: skip
+        self._decoding = tuple(
+            (s.key, s.start, s.mask, s.sign_bit, s.linear, s.scale, s.offset, s.to_scaled)
+            for s in self._signals
+            if s.key is not None
+        )
 
     @classmethod
     def of(
@@ -95,24 +110,22 @@ class Layout:
         """The payload; None for a value that is not a number (a choice's name: cantools')."""
         word = 0
         overflow = None  # raised after every range check, as cantools checks them first
-        for s in self._signals:
-            value = s.default if s.key is None else values.get(s.key, s.default)
+        for key, default, rounding, scale, offset, lo, hi, raw_lo, raw_hi, mask, start, s in (
+            self._encoding
+        ):  # fmt: skip
+            value = default if key is None else values.get(key, default)
             if not isinstance(value, (int, float)):
                 return None
-            raw = round((value - s.offset) / s.scale) if s.rounds else s.to_raw(value)
-            if strict and not (s.choices and raw in s.choices):
-                if s.minimum is not None and value < s.minimum - s.tolerance:
-                    raise EncodeError(
-                        f'Expected signal "{s.name}" value greater than or equal to '
-                        f'{s.minimum} in message "{self.name}", but got {value}.'
-                    )
-                if s.maximum is not None and value > s.maximum + s.tolerance:
-                    raise EncodeError(
-                        f'Expected signal "{s.name}" value smaller than or equal to '
-                        f'{s.maximum} in message "{self.name}", but got {value}.'
-                    )
-            if s.low <= raw <= s.high:
-                word |= (raw & s.mask) << s.start
+            if rounding is _IDENTITY:
+                raw = round(value)
+            elif rounding is _LINEAR_ROUND:
+                raw = round((value - offset) / scale)
+            else:
+                raw = s.to_raw(value)
+            if strict and (value < lo or value > hi) and not (s.choices and raw in s.choices):
+                raise self._out_of_range(s, value)
+            if raw_lo <= raw <= raw_hi:
+                word |= (raw & mask) << start
             elif overflow is None:
                 kind = "Signed" if s.sign_bit else "Unsigned"
                 overflow = OverflowError(f"{kind} integer value {raw} out of range.")
@@ -120,22 +133,35 @@ class Layout:
             raise overflow
         return word.to_bytes(self.length, "little")
 
+    def _out_of_range(self, s: _Signal, value: float) -> EncodeError:
+        """cantools' words for a value outside the signal's range (the minimum first)."""
+        if s.minimum is not None and value < s.minimum - s.tolerance:
+            return EncodeError(
+                f'Expected signal "{s.name}" value greater than or equal to '
+                f'{s.minimum} in message "{self.name}", but got {value}.'
+            )
+        return EncodeError(
+            f'Expected signal "{s.name}" value smaller than or equal to '
+            f'{s.maximum} in message "{self.name}", but got {value}.'
+        )
+
     def decode(self, data: bytes, scaling: bool = True) -> dict[str, Any]:
         if len(data) != self.length:
             raise DecodeError(f"Wrong data size: {len(data)} instead of {self.length} bytes")
         word = int.from_bytes(data, "little")
         out: dict[str, Any] = {}
-        for s in self._decoded:
-            raw = (word >> s.start) & s.mask
-            if raw & s.sign_bit:
-                raw -= s.mask + 1
+        for key, start, mask, sign_bit, linear, scale, offset, to_scaled in self._decoding:
+            raw = (word >> start) & mask
+            if raw & sign_bit:
+                raw -= mask + 1
             if scaling:
-                raw = raw * s.scale + s.offset if s.linear else s.to_scaled(raw, False)
-            out[s.key] = raw  # type: ignore[index]
+                raw = raw * scale + offset if linear else to_scaled(raw, False)
+            out[key] = raw
         return out
 
 
-_ROUNDING = (LinearConversion, IdentityConversion)
+_IDENTITY, _LINEAR_ROUND, _CALL = "identity", "linear", "call"
+_ROUNDING = {IdentityConversion: _IDENTITY, LinearConversion: _LINEAR_ROUND}
 _LINEAR = (LinearConversion, IdentityConversion, LinearIntegerConversion)
 
 
@@ -158,7 +184,7 @@ def _compile(signal: Any, key: str | None, defaults: Mapping[str, Any] | None) -
         to_scaled=conversion.raw_to_scaled,
         scale=conversion.scale,
         offset=conversion.offset,
-        rounds=type(conversion) in _ROUNDING,
+        rounding=_ROUNDING.get(type(conversion), _CALL),
         linear=type(conversion) in _LINEAR,
         minimum=signal.minimum,
         maximum=signal.maximum,

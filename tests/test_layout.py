@@ -113,3 +113,17 @@ def test_a_layout_with_keys_takes_and_gives_the_callers_names(
     if ours[0] == "payload":
         decoded = msg.decode(ours[1], decode_choices=False)
         assert layout.decode(ours[1]) == {keys[n]: v for n, v in decoded.items() if n in keys}
+
+
+def test_a_64_bit_identity_signal_is_encoded_to_the_bit() -> None:
+    """An integer beyond a float's 53 bits goes out as cantools sends it (no division)."""
+    from cantools.database import Message, Signal
+
+    big = Signal("Big", start=0, length=64, is_signed=False)
+    msg = Message(frame_id=0x123, name="Wide", length=8, signals=[big])
+    layout = Layout.of(msg)
+    assert layout is not None
+    value = 2**60 + 1
+    payload = layout.encode({"Big": value})
+    assert payload == bytes(msg.encode({"Big": value}))
+    assert layout.decode(payload) == {"Big": value} == msg.decode(payload)
