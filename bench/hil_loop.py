@@ -8,7 +8,8 @@ not the loop) and no 0.2 s listen for another master before the first command
 DBC (the baseline) and as a CANopen device (configs/drive.eds: the canopen package on both
 sides, its SDO configuration before the run included), side by side.
 
-- lockstep: cycles per wall second and the real-time factor (target: at least 100x), and
+- lockstep: cycles per wall second and the real-time factor (target: at least 100x; the
+  median of the runs, and the best run, the one the host's other load disturbed least), and
   where one run's wall time goes: the cycle loop (frames, drive, physics, log, the settling
   checks), the run's conclusion (its identification and files), the campaign around them
   (config, bus, recording, summary files);
@@ -125,9 +126,11 @@ def main() -> None:
         for protocol in protocols:
             lock = [one_run("lockstep", out, protocol) for _ in range(args.repeat)]
             wall = statistics.median(w for w, *_ in lock)
+            best = min(w for w, *_ in lock)
             cycles = lock[0][1]
             say(f"{protocol:<10}{'lockstep':<10}{cycles:>7}{cycles / wall:>10.0f}"
-                f"{cycles * cycle_s / wall:>13.1f}{lock[0][3]:>8}")  # fmt: skip
+                f"{cycles * cycle_s / wall:>13.1f}{lock[0][3]:>8}  best of "
+                f"{args.repeat}: {cycles * cycle_s / best:.1f}x")  # fmt: skip
             say(split(out, protocol, cycle_s))
             wall_rt, cycles_rt, periods, status = one_run("realtime", out, protocol)
             dev_ms = np.abs(np.asarray(periods) - cycle_s) * 1e3
@@ -139,6 +142,9 @@ def main() -> None:
             figures += [
                 baseline.Figure(
                     f"{protocol} lockstep", cycles * cycle_s / wall, "x real time", True
+                ),
+                baseline.Figure(
+                    f"{protocol} lockstep best", cycles * cycle_s / best, "x real time", True
                 ),
                 baseline.Figure(f"{protocol} realtime p50", float(p50), "ms deviation", False),
                 baseline.Figure(f"{protocol} realtime p99", float(p99), "ms deviation", False),
