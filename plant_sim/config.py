@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from ramprig_configs.filecache import while_unchanged
 from ramprig_configs.tomlconfig import ConfigError, bounded, from_table, read_toml
 
 
@@ -244,8 +246,18 @@ PlantConfig = HydraulicConfig | LinearConfig
 
 
 def load_config(path: str | Path) -> PlantConfig:
-    table = read_toml(path)
-    return config_from_table(table, where=str(path))
+    """The plant file's config, parsed once while the file is unchanged (a campaign asks
+    for it three times: the travel budget, the feedback delay, the drive itself); a config
+    is frozen, so all share one."""
+    try:
+        return _parsed(os.path.abspath(path), str(path))
+    except OSError:  # not there, or not readable: read_toml says which, in a line
+        return config_from_table(read_toml(path), where=str(path))
+
+
+@while_unchanged
+def _parsed(path: str, where: str) -> PlantConfig:
+    return config_from_table(read_toml(path), where=where)
 
 
 def config_from_table(table: dict, where: str = "plant") -> PlantConfig:

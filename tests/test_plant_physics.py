@@ -239,6 +239,20 @@ def test_bad_config_names_the_key(tmp_path: Path, text: str, message: str) -> No
     assert "\n" not in str(info.value)
 
 
+def test_a_plant_file_is_parsed_once_until_it_changes(tmp_path: Path) -> None:
+    """The campaign asks for the plant's config three times: one parse, shared (a config is
+    frozen); an edited file is read afresh; a file that goes away is one line again."""
+    path = tmp_path / "plant.toml"
+    path.write_text("kind = 'linear'\na = [1.0, 0.5]\n")
+    first = load_config(path)
+    assert load_config(path) is first
+    path.write_text("kind = 'linear'\na = [1.0, 0.25, 0.01]\n")
+    assert load_config(path).a == (1.0, 0.25, 0.01)
+    path.unlink()
+    with pytest.raises(ConfigError, match=r"plant\.toml: no such file"):
+        load_config(path)
+
+
 def test_volumes_and_position_stay_physical_at_the_end_stop() -> None:
     cfg = default_config(cylinder=Cylinder(initial_position_m=2.4), sensor=Sensor())
     plant = Plant.from_config(cfg)

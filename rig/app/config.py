@@ -7,6 +7,7 @@ their limits are errors that name the key (``ramprig_configs.tomlconfig`` does t
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib.util
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -225,10 +226,12 @@ class BenchConfig:
         path = Path(self.plant.path)
         return path if path.is_absolute() else self.source.parent / path
 
-    @property
+    @functools.cached_property
     def embedded(self) -> bool:
         """A virtual bus, however chosen (flag, config, CAN_INTERFACE, python-can's config
-        file): python-can's is in-process only, so the plant runs in here."""
+        file): python-can's is in-process only, so the plant runs in here. Decided once a
+        config (python-can reads its config files to say), so a campaign is one or the
+        other throughout."""
         return resolved(self.bus.bus_kwargs()).get("interface") == "virtual"
 
 
