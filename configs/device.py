@@ -188,6 +188,38 @@ def read_raw(var: Any) -> Any:
     return var.od.decode_raw(var.data)
 
 
+class PdoField:
+    """One mapped integer object as bits of its PDO's payload (little-endian, as CiA 301
+    packs PDOs): the value canopen's ``read_raw`` of the variable gives, and the payload its
+    ``raw`` setter leaves, without the variable's slicing, struct and log line. Compiled
+    once from a map, for the objects both sides read and write every cycle."""
+
+    def __init__(self, var: Any) -> None:
+        from canopen.objectdictionary.datatypes import SIGNED_TYPES
+
+        self.shift = var.offset
+        self.mask = (1 << var.length) - 1
+        self.sign_bit = 1 << (var.length - 1) if var.od.data_type in SIGNED_TYPES else 0
+
+    @classmethod
+    def of(cls, var: Any) -> PdoField | None:
+        """None where the library must do it: not an integer object, not on byte
+        boundaries, or mapped with fewer bits than its type has."""
+        from canopen.objectdictionary.datatypes import INTEGER_TYPES
+
+        od = var.od
+        if od.data_type not in INTEGER_TYPES or var.offset % 8 or var.length != len(od):
+            return None
+        return cls(var)
+
+    def read(self, word: int) -> int:
+        raw = (word >> self.shift) & self.mask
+        return raw - (self.mask + 1) if raw & self.sign_bit else raw
+
+    def write(self, word: int, value: int) -> int:
+        return (word & ~(self.mask << self.shift)) | ((value & self.mask) << self.shift)
+
+
 def to_counts(value: float, scale: float, od: Any) -> int:
     """``value`` in counts of ``scale``, held inside the object's type (NaN: 0)."""
     counts = round(value / scale) if math.isfinite(value) else 0

@@ -41,6 +41,7 @@ from ramprig_configs.device import (
     NMT_STOP,
     STATUS_READY,
     Device,
+    PdoField,
     read_raw,
     to_counts,
 )
@@ -127,6 +128,7 @@ class CanopenDriveNode(DriveNode):
         self._rpdo = self._map_with(self.local.rpdo, objects.setpoint, objects.control_word)
         self._tpdo = self._map_with(self.local.tpdo, objects.actual_velocity, objects.status_word)
         self._rpdo.add_callback(self._on_rpdo)
+        self._compile_tpdo()
         self._received: tuple[bool, float] | None = None
         self._listens = {0, self.local.sdo.rx_cobid, self._rpdo.cob_id}
 
@@ -163,6 +165,18 @@ class CanopenDriveNode(DriveNode):
             del self.local.data_store[index]
         for pdo in (self._rpdo, self._tpdo):
             pdo.read(from_od=False)
+        self._compile_tpdo()
+
+    def _compile_tpdo(self) -> None:
+        """The TPDO's two live objects compiled from its map as it stands (``PdoField``;
+        None: the library's variables pack them), after every read of the map."""
+        objects = self.device.objects
+        status, velocity = self._tpdo[objects.status_word], self._tpdo[objects.actual_velocity]
+        fields = (PdoField.of(status), PdoField.of(velocity))
+        self._tpdo_fields = None if None in fields else fields
+        self._tpdo_word = int.from_bytes(self._tpdo.data, "little")
+        self._tpdo_bytes = len(self._tpdo.data)
+        self._velocity_od = velocity.od
 
     def _set_nmt(self, state: NmtState) -> None:
         """The drive's NMT state, and the library's (whose heartbeat carries it)."""
@@ -211,6 +225,7 @@ class CanopenDriveNode(DriveNode):
         elif command == NMT_START and self.nmt is not NmtState.BOOT_UP:
             for pdo in (self._rpdo, self._tpdo):  # as the master may have mapped them
                 pdo.read(from_od=False)
+            self._compile_tpdo()
             self._set_nmt(NmtState.OPERATIONAL)
         elif command == NMT_STOP:
             self._set_nmt(NmtState.STOPPED)
@@ -281,10 +296,18 @@ class CanopenDriveNode(DriveNode):
             return None
         objects = self.device.objects
         pdo = self._tpdo
-        pdo[objects.status_word].raw = self._status_word()
-        var = pdo[objects.actual_velocity]
-        var.raw = to_counts(self.plant.measure(), objects.actual_velocity_m_s, var.od)
-        return can.Message(arbitration_id=pdo.cob_id, data=bytes(pdo.data), is_extended_id=False)
+        status = self._status_word()
+        counts = to_counts(self.plant.measure(), objects.actual_velocity_m_s, self._velocity_od)
+        fields = self._tpdo_fields
+        if fields is None:
+            pdo[objects.status_word].raw = status
+            pdo[objects.actual_velocity].raw = counts
+            data = bytes(pdo.data)
+        else:
+            word = fields[0].write(self._tpdo_word, status)
+            self._tpdo_word = word = fields[1].write(word, counts)
+            data = word.to_bytes(self._tpdo_bytes, "little")
+        return can.Message(arbitration_id=pdo.cob_id, data=data, is_extended_id=False)
 
     def _status_word(self) -> int:
         word = CONTROL_ACTIVE if self.enabled else 0x0001

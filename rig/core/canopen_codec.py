@@ -27,7 +27,6 @@ from typing import Any
 
 import can
 import canopen
-from canopen.objectdictionary.datatypes import INTEGER_TYPES, SIGNED_TYPES
 from canopen.pdo import PdoMap
 
 from ramprig_configs.device import (
@@ -38,6 +37,7 @@ from ramprig_configs.device import (
     STATUS_READY,
     Device,
     DeviceError,
+    PdoField,
     read_raw,
     to_counts,
 )
@@ -45,33 +45,6 @@ from rig.core.codec import Emergency, Event, Feedback, Heartbeat, Rejected
 
 NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
 """CiA 301 NMT states in the heartbeat."""
-
-
-class PdoField:
-    """One mapped integer object as bits of its PDO's payload (little-endian, as CiA 301
-    packs PDOs): the value canopen's ``read_raw`` of the variable gives, and the payload its
-    ``raw`` setter leaves, without the variable's slicing, struct and log line."""
-
-    def __init__(self, var: Any) -> None:
-        self.shift = var.offset
-        self.mask = (1 << var.length) - 1
-        self.sign_bit = 1 << (var.length - 1) if var.od.data_type in SIGNED_TYPES else 0
-
-    @classmethod
-    def of(cls, var: Any) -> PdoField | None:
-        """None where the library must do it: not an integer object, not on byte
-        boundaries, or mapped with fewer bits than its type has."""
-        od = var.od
-        if od.data_type not in INTEGER_TYPES or var.offset % 8 or var.length != len(od):
-            return None
-        return cls(var)
-
-    def read(self, word: int) -> int:
-        raw = (word >> self.shift) & self.mask
-        return raw - (self.mask + 1) if raw & self.sign_bit else raw
-
-    def write(self, word: int, value: int) -> int:
-        return (word & ~(self.mask << self.shift)) | ((value & self.mask) << self.shift)
 
 
 class CanopenCodec:

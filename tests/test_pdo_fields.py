@@ -1,5 +1,6 @@
-"""The rig's compiled PDO fields against the canopen package's own PDO variables: the same
-command payloads, the same values read from any payload, on both bundled EDS files."""
+"""The compiled PDO fields against the canopen package's own PDO variables, on both bundled
+EDS files: the rig's command payloads and what it reads from any payload, and the simulated
+drive's feedback payloads."""
 
 from __future__ import annotations
 
@@ -10,6 +11,10 @@ import can
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from plant_sim import Plant
+from plant_sim.canopen_node import CanopenDriveNode
+from plant_sim.node import NmtState
+from ramprig_configs import path
 from ramprig_configs.device import DeviceObjects, DriveConfig, device_for
 from rig.core.canopen_codec import CanopenCodec, PdoField
 
@@ -85,3 +90,36 @@ def test_an_object_off_byte_boundaries_or_mapped_short_stays_with_the_library() 
     assert PdoField.of(var) is None
     var.length, var.offset = 16, 4
     assert PdoField.of(var) is None
+
+
+def nodes(name: str) -> tuple[CanopenDriveNode, CanopenDriveNode]:
+    """The drive with its compiled TPDO, and one that packs it with the library's variables."""
+    device = device_for(DRIVES[name], ROOT / "configs")
+    made = [CanopenDriveNode(Plant.from_toml(path("plant/flying_saw.toml")), device)
+            for _ in range(2)]  # fmt: skip
+    assert made[0]._tpdo_fields is not None
+    made[1]._tpdo_fields = None
+    return made[0], made[1]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.sampled_from(sorted(DRIVES)),
+    st.lists(st.tuples(st.floats(-50.0, 50.0) | st.just(math.nan), st.booleans(), st.booleans()),
+             min_size=1, max_size=6),
+)  # fmt: skip
+def test_the_drives_feedback_is_the_librarys_payload(
+    name: str, states: list[tuple[float, bool, bool]]
+) -> None:
+    """Velocities beyond the object's range (clamped) and NaN (0), enabled or not, faulted
+    or not, in sequence."""
+    compiled, library = nodes(name)
+    for velocity, enabled, fault in states:
+        for node in (compiled, library):
+            node.nmt = NmtState.OPERATIONAL
+            node.enabled, node.fault = enabled, fault
+            node.plant.measure = lambda v=velocity: v  # type: ignore[method-assign]
+        ours, theirs = compiled._feedback(0.0), library._feedback(0.0)
+        assert ours is not None and theirs is not None
+        assert bytes(ours.data) == bytes(theirs.data)
+        assert ours.arbitration_id == theirs.arbitration_id
