@@ -128,7 +128,7 @@ class CanopenDriveNode(DriveNode):
         self._rpdo = self._map_with(self.local.rpdo, objects.setpoint, objects.control_word)
         self._tpdo = self._map_with(self.local.tpdo, objects.actual_velocity, objects.status_word)
         self._rpdo.add_callback(self._on_rpdo)
-        self._compile_tpdo()
+        self._compile_pdos()
         self._received: tuple[bool, float] | None = None
         self._listens = {0, self.local.sdo.rx_cobid, self._rpdo.cob_id}
 
@@ -165,15 +165,19 @@ class CanopenDriveNode(DriveNode):
             del self.local.data_store[index]
         for pdo in (self._rpdo, self._tpdo):
             pdo.read(from_od=False)
-        self._compile_tpdo()
+        self._compile_pdos()
 
-    def _compile_tpdo(self) -> None:
-        """The TPDO's two live objects compiled from its map as it stands (``PdoField``;
-        None: the library's variables pack them), after every read of the map."""
+    def _compile_pdos(self) -> None:
+        """The four live objects compiled from the maps as they stand (``PdoField``; None:
+        the library's variables pack and unpack them), after every read of the maps. The
+        library still receives the RPDO (the network calls ``_on_rpdo`` with its data)."""
         objects = self.device.objects
         status, velocity = self._tpdo[objects.status_word], self._tpdo[objects.actual_velocity]
         fields = (PdoField.of(status), PdoField.of(velocity))
         self._tpdo_fields = None if None in fields else fields
+        command = (PdoField.of(self._rpdo[objects.control_word]),
+                   PdoField.of(self._rpdo[objects.setpoint]))  # fmt: skip
+        self._rpdo_fields = None if None in command else command
         self._tpdo_word = int.from_bytes(self._tpdo.data, "little")
         self._tpdo_bytes = len(self._tpdo.data)
         self._velocity_od = velocity.od
@@ -225,7 +229,7 @@ class CanopenDriveNode(DriveNode):
         elif command == NMT_START and self.nmt is not NmtState.BOOT_UP:
             for pdo in (self._rpdo, self._tpdo):  # as the master may have mapped them
                 pdo.read(from_od=False)
-            self._compile_tpdo()
+            self._compile_pdos()
             self._set_nmt(NmtState.OPERATIONAL)
         elif command == NMT_STOP:
             self._set_nmt(NmtState.STOPPED)
@@ -237,8 +241,14 @@ class CanopenDriveNode(DriveNode):
         if self.nmt is not NmtState.OPERATIONAL:
             return
         objects = self.device.objects
-        control = int(read_raw(pdo[objects.control_word]))
-        setpoint = int(read_raw(pdo[objects.setpoint])) * objects.setpoint_m_s
+        fields = self._rpdo_fields
+        if fields is None:
+            control = int(read_raw(pdo[objects.control_word]))
+            counts = int(read_raw(pdo[objects.setpoint]))
+        else:
+            word = int.from_bytes(pdo.data, "little")
+            control, counts = fields[0].read(word), fields[1].read(word)
+        setpoint = counts * objects.setpoint_m_s
         self._received = ((control & CONTROL_ACTIVE) == CONTROL_ACTIVE, setpoint)
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:

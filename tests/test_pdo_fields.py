@@ -97,8 +97,8 @@ def nodes(name: str) -> tuple[CanopenDriveNode, CanopenDriveNode]:
     device = device_for(DRIVES[name], ROOT / "configs")
     made = [CanopenDriveNode(Plant.from_toml(path("plant/flying_saw.toml")), device)
             for _ in range(2)]  # fmt: skip
-    assert made[0]._tpdo_fields is not None
-    made[1]._tpdo_fields = None
+    assert made[0]._tpdo_fields is not None and made[0]._rpdo_fields is not None
+    made[1]._tpdo_fields = made[1]._rpdo_fields = None
     return made[0], made[1]
 
 
@@ -123,3 +123,22 @@ def test_the_drives_feedback_is_the_librarys_payload(
         assert ours is not None and theirs is not None
         assert bytes(ours.data) == bytes(theirs.data)
         assert ours.arbitration_id == theirs.arbitration_id
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.sampled_from(sorted(DRIVES)), st.data())
+def test_the_drive_reads_any_command_payload_as_the_library_does(
+    name: str, data: st.DataObject
+) -> None:
+    """Through the library's own RPDO reception (the network hands the map to the node)."""
+    compiled, library = nodes(name)
+    length = len(compiled._rpdo.data)
+    for _ in range(3):
+        payload = data.draw(st.binary(min_size=length, max_size=length))
+        frame = can.Message(arbitration_id=compiled._rpdo.cob_id, data=payload,
+                            is_extended_id=False)  # fmt: skip
+        for node in (compiled, library):
+            node.nmt = NmtState.OPERATIONAL
+            node._on_command(frame, 0.0)
+        assert compiled._received is not None
+        assert compiled._received == library._received
