@@ -174,9 +174,10 @@ def _models(bench: BenchConfig, out: Path) -> list[dict]:
 
 
 def _run_doc(r: RunResult) -> dict:
+    counted = {k: v for k, v in r.counters.items() if v and not isinstance(v, str)}
     return {"status": r.outcome.status, "a": list(r.ident.model.a) if r.ident else None,
             "delay_s": r.ident.delay_s if r.ident else None,
-            "u": r.record.u.tolist(), "y": r.record.y.tolist()}  # fmt: skip
+            "u": r.record.u.tolist(), "y": r.record.y.tolist(), "counters": counted}  # fmt: skip
 
 
 def write_references(path: str) -> None:
@@ -197,7 +198,10 @@ def _same_models(over_vcan: list[dict], ref: list[dict]) -> None:
     for a, b in zip(over_vcan, ref, strict=True):
         assert a["status"] == b["status"] == "ok", (a["status"], b["status"])
         assert a["u"] == b["u"]  # the rig's commands, bit for bit
-        np.testing.assert_allclose(a["y"], b["y"], rtol=0, atol=1.01e-6)
+        # Which of the run's counters were not zero (waits timed out, late, duplicate or
+        # rejected feedback), over vcan and on the virtual bus: what a mismatch is made of.
+        why = f"counters over vcan {a.get('counters')}, on the virtual bus {b.get('counters')}"
+        np.testing.assert_allclose(a["y"], b["y"], rtol=0, atol=1.01e-6, err_msg=why)
         assert len(a["a"]) == len(b["a"])  # the same order
         # The fits' round-off against the largest coefficient (an order-4 fit's a_4 is a
         # millionth of a_0 and carries the CPU's last bits relatively larger).
