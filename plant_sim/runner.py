@@ -40,6 +40,11 @@ def serve(
             break
         frame = bus.recv(timeout=min(period, IDLE_POLL_S))
         now = clock()
+        if frame is None:
+            # Time passes for the node only once what came meanwhile is in: a drive process
+            # the host did not run for half a second would otherwise take its own pause for
+            # a SYNC lost on the bus, and run a cycle on its own clock (a VM's stalls did).
+            frame = bus.recv(timeout=0.0)
         out = node.on_frame(frame, now) if frame is not None else node.poll(now)
         _send_all(bus, node, out)
         if on_status is not None and now >= next_status:

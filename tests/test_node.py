@@ -314,6 +314,40 @@ def test_over_the_virtual_bus() -> None:
     assert velocities[-1] == pytest.approx(0.5, abs=2e-4)  # settled at K = 1
 
 
+class StallingBus:
+    """A bus whose drive process the host stops for a second while it waits: the wait ends
+    empty, but a SYNC arrived in the meantime."""
+
+    def __init__(self, clock: list[float], script: list[can.Message | None]) -> None:
+        self.clock, self.script = clock, script
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if timeout and self.script and self.script[0] is None:
+            self.script.pop(0)
+            self.clock[0] += 1.0  # the stall, inside the wait
+            return None
+        self.clock[0] += 0.001
+        return self.script.pop(0) if self.script else None
+
+    def send(self, frame: can.Message) -> None:
+        pass
+
+
+def test_a_drive_process_that_was_not_running_is_not_a_lost_sync() -> None:
+    """SYNC, then a wait that ends empty after a one-second stall of the drive's own process,
+    with the next SYNC already there: the drive takes it, and does not run on its own
+    clock as if the bus had fallen silent (sync_timeout_s 0.5 s): the plant has stepped once a
+    SYNC, no more."""
+    node = make_node(Node(boot_time_s=0.0))
+    rig = Rig()
+    clock = [0.0]
+    bus = StallingBus(clock, [rig.sync(), None, rig.sync(), rig.sync()])
+    serve(bus, node, clock=lambda: clock[0], duration_s=1.1)  # type: ignore[arg-type]
+    assert node.status.cycles == 3
+    assert node.plant.time_s == pytest.approx(3 * CYCLE_S)
+    assert node.status.timeouts == 0
+
+
 def test_a_plant_config_with_faults_from_toml(tmp_path: Path) -> None:
     path = tmp_path / "p.toml"
     path.write_text(
