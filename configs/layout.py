@@ -63,19 +63,14 @@ class Layout:
 
     ``keys`` (the DBC's signal name -> the caller's) renames signals on both ways, so a
     caller with names of its own (``Contract``: ramprig's) builds no dict to translate
-    them a frame; a signal it does not name is sent at its ``defaults`` value (else the
-    DBC's initial value, else 0) and left out of what ``decode`` gives."""
+    them a frame; a signal it does not name is sent at the DBC's initial value (else 0) and
+    left out of what ``decode`` gives."""
 
-    def __init__(
-        self,
-        message: Any,
-        keys: Mapping[str, str] | None = None,
-        defaults: Mapping[str, Any] | None = None,
-    ) -> None:
+    def __init__(self, message: Any, keys: Mapping[str, str] | None = None) -> None:
         self.name = message.name
         self.length = message.length
         named = {s.name: s.name for s in message.signals} if keys is None else keys
-        self._signals = tuple(_compile(s, named.get(s.name), defaults) for s in message.signals)
+        self._signals = tuple(_compile(s, named.get(s.name)) for s in message.signals)
         # What each loop reads of a signal, unpacked from one tuple a signal: attribute
         # reads were most of a frame's time.
         self._encoding = tuple(
@@ -92,19 +87,14 @@ class Layout:
         )
 
     @classmethod
-    def of(
-        cls,
-        message: Any,
-        keys: Mapping[str, str] | None = None,
-        defaults: Mapping[str, Any] | None = None,
-    ) -> Layout | None:
+    def of(cls, message: Any, keys: Mapping[str, str] | None = None) -> Layout | None:
         """A layout, or None where cantools must do it (what this one does not handle)."""
         if message.is_container or message.is_multiplexed() or not message.signals:
             return None
         for s in message.signals:
             if s.byte_order != "little_endian" or s.conversion.is_float:
                 return None
-        return cls(message, keys, defaults)
+        return cls(message, keys)
 
     def encode(self, values: Mapping[str, Any], strict: bool = True) -> bytes | None:
         """The payload; None for a value that is not a number (a choice's name: cantools')."""
@@ -165,16 +155,15 @@ _ROUNDING = {IdentityConversion: _IDENTITY, LinearConversion: _LINEAR_ROUND}
 _LINEAR = (LinearConversion, IdentityConversion, LinearIntegerConversion)
 
 
-def _compile(signal: Any, key: str | None, defaults: Mapping[str, Any] | None) -> _Signal:
+def _compile(signal: Any, key: str | None) -> _Signal:
     bits = signal.length
     mask = (1 << bits) - 1
     signed = signal.is_signed
-    initial = signal.initial if signal.initial is not None else 0
     conversion = signal.conversion
     return _Signal(
         name=signal.name,
         key=key,
-        default=(defaults or {}).get(signal.name, initial),
+        default=signal.initial if signal.initial is not None else 0,
         start=signal.start,
         mask=mask,
         sign_bit=1 << (bits - 1) if signed else 0,

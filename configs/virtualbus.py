@@ -32,9 +32,9 @@ from can.interfaces import virtual
 
 class Inbox:
     """A handle's receive queue, with the part of ``queue.Queue``'s interface that
-    python-can's own virtual buses use on it (``put``, ``get``, ``get_nowait``), so a stock
-    handle on the channel delivers here as to its own kind. Unbounded, as python-can's is
-    by default."""
+    python-can's own virtual buses use on it (``put``, and ``get`` for a filtered receive),
+    so a stock handle on the channel delivers here as to its own kind. Unbounded, as
+    python-can's is by default."""
 
     def __init__(self) -> None:
         self._frames: deque[can.Message] = deque()
@@ -68,15 +68,6 @@ class Inbox:
         if timeout is not None and timeout <= 0:
             return None
         return self._wait(timeout)
-
-    def get_nowait(self) -> can.Message:
-        return self.get(block=False)
-
-    def qsize(self) -> int:
-        return len(self._frames)
-
-    def empty(self) -> bool:
-        return not self._frames
 
     def _wait(self, timeout: float | None) -> can.Message | None:
         deadline = None if timeout is None else time.monotonic() + timeout
