@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import sys
 import threading
 import time
 
@@ -233,3 +234,29 @@ def test_guarded_signals_become_requests_and_the_handlers_come_back() -> None:
         assert signals.requested() == signal.SIGTERM
     assert signal.getsignal(signal.SIGTERM) is before
     assert signals.exit_code(signal.SIGTERM) == 143
+
+
+def test_a_stop_signal_inside_a_finalizer_is_kept_not_raised() -> None:
+    """A signal raised as ``Interrupted`` inside a ``__del__`` (a bus the collector closes)
+    would only be printed, a traceback on the CLI's stderr: it is recorded instead. Anywhere
+    else outside a guarded block it still raises."""
+    outcomes: list[str] = []
+
+    class Finalized:
+        def __del__(self) -> None:
+            try:
+                self.close()
+            except signals.Interrupted:
+                outcomes.append("raised")
+            else:
+                outcomes.append("kept")
+
+        def close(self) -> None:  # the handler runs wherever the signal lands: deeper down
+            signals._handler(signal.SIGTERM, sys._getframe())
+
+    with signals.installed():
+        Finalized()  # collected at once
+        assert outcomes == ["kept"]
+        assert signals.requested() == signal.SIGTERM
+        with pytest.raises(signals.Interrupted):
+            signals._handler(signal.SIGTERM, sys._getframe())

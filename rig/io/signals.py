@@ -41,8 +41,20 @@ _state = _State()
 def _handler(signum: int, frame: FrameType | None) -> None:
     if _state.signum is None:
         _state.signum = signum
-    if not _state.guarded:
+    if not _state.guarded and not _in_finalizer(frame):
         raise Interrupted(signum)
+
+
+def _in_finalizer(frame: FrameType | None) -> bool:
+    """Whether the signal came while a ``__del__`` ran (a bus closed by the collector, at
+    any moment): an exception there stops nothing, Python only prints it as "Exception
+    ignored" with its traceback, on the CLI's stderr. The request is kept
+    (``requested()``) and the next signal, or the caller, acts on it."""
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _main_thread() -> bool:
