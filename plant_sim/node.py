@@ -165,14 +165,17 @@ class DriveNode:
     def on_frame(self, frame: can.Message, now_s: float) -> list[can.Message]:
         if not self._started:
             raise RuntimeError("call start() before feeding frames")
-        out: list[can.Message] = []
+        answer: list[can.Message] = []
         if frame.arbitration_id == self._sync_id and not frame.is_extended_id:
             if self.config.mode == "sync":
                 self._last_sync_s = now_s
-                out += self._cycle()
+                answer = self._cycle()
         else:
             self._on_command(frame, now_s)
-        return self._faults.filter(out + self._due(now_s), self._clock(now_s))
+        # The SYNC's feedback goes out last: a master that takes it as the cycle's answer
+        # has then heard all else the drive said at that SYNC (its heartbeat, an EMCY),
+        # however the frames are spread in time on a real bus.
+        return self._faults.filter(self._due(now_s) + answer, self._clock(now_s))
 
     def _on_command(self, frame: can.Message, now_s: float) -> None:
         try:

@@ -314,6 +314,25 @@ def test_over_the_virtual_bus() -> None:
     assert velocities[-1] == pytest.approx(0.5, abs=2e-4)  # settled at K = 1
 
 
+def test_the_feedback_is_the_last_frame_the_drive_sends_at_a_sync() -> None:
+    """A lockstep master takes the feedback as the SYNC's answer and then what has arrived:
+    a heartbeat due at the same SYNC, sent after the feedback, could come a moment late on
+    a real bus and fall into the next cycle (over vcan the rig then armed a cycle later than
+    on the virtual bus, and the record was shifted by a sample). So it goes out first."""
+    node = make_node(Node(boot_time_s=0.0))
+    rig = Rig()
+    node.start()
+    together = 0
+    for k in range(200):
+        node.on_frame(rig.command(0.0, enable=False), k * CYCLE_S)
+        names = [rig.decode(f)[0] for f in node.on_frame(rig.sync(), k * CYCLE_S)]
+        rig.cycle += 1
+        if "DriveFeedback" in names:
+            assert names[-1] == "DriveFeedback", names
+            together += len(names) > 1
+    assert together >= 5  # a heartbeat every 20 cycles: some fell on a SYNC
+
+
 class StallingBus:
     """A bus whose drive process the host stops for a second while it waits: the wait ends
     empty, but a SYNC arrived in the meantime."""
