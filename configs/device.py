@@ -220,6 +220,13 @@ class PdoField:
         return (word & ~(self.mask << self.shift)) | ((value & self.mask) << self.shift)
 
 
+def compiled_fields(*variables: Any) -> tuple[PdoField, ...] | None:
+    """Each of a PDO's ``variables`` as a ``PdoField``, in order; None when any one cannot
+    be (the library's variables then do them all)."""
+    fields = tuple(PdoField.of(var) for var in variables)
+    return None if None in fields else fields  # type: ignore[return-value]
+
+
 def to_counts(value: float, scale: float, od: Any) -> int:
     """``value`` in counts of ``scale``, held inside the object's type (NaN: 0)."""
     counts = round(value / scale) if math.isfinite(value) else 0

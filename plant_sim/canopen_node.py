@@ -41,7 +41,7 @@ from ramprig_configs.device import (
     NMT_STOP,
     STATUS_READY,
     Device,
-    PdoField,
+    compiled_fields,
     read_raw,
     to_counts,
 )
@@ -172,12 +172,11 @@ class CanopenDriveNode(DriveNode):
         the library's variables pack and unpack them), after every read of the maps. The
         library still receives the RPDO (the network calls ``_on_rpdo`` with its data)."""
         objects = self.device.objects
-        status, velocity = self._tpdo[objects.status_word], self._tpdo[objects.actual_velocity]
-        fields = (PdoField.of(status), PdoField.of(velocity))
-        self._tpdo_fields = None if None in fields else fields
-        command = (PdoField.of(self._rpdo[objects.control_word]),
-                   PdoField.of(self._rpdo[objects.setpoint]))  # fmt: skip
-        self._rpdo_fields = None if None in command else command
+        velocity = self._tpdo[objects.actual_velocity]
+        self._tpdo_fields = compiled_fields(self._tpdo[objects.status_word], velocity)
+        self._rpdo_fields = compiled_fields(
+            self._rpdo[objects.control_word], self._rpdo[objects.setpoint]
+        )
         self._tpdo_word = int.from_bytes(self._tpdo.data, "little")
         self._tpdo_bytes = len(self._tpdo.data)
         self._velocity_od = velocity.od

@@ -15,8 +15,8 @@ from plant_sim import Plant
 from plant_sim.canopen_node import CanopenDriveNode
 from plant_sim.node import NmtState
 from ramprig_configs import path
-from ramprig_configs.device import DeviceObjects, DriveConfig, device_for
-from rig.core.canopen_codec import CanopenCodec, PdoField
+from ramprig_configs.device import DeviceObjects, DriveConfig, PdoField, compiled_fields, device_for
+from rig.core.canopen_codec import CanopenCodec
 
 ROOT = Path(__file__).parent.parent
 DRIVES = {
@@ -33,8 +33,8 @@ def codecs(name: str) -> tuple[CanopenCodec, CanopenCodec]:
     """The compiled codec, and one that leaves every access to the library's variables."""
     device = device_for(DRIVES[name], ROOT / "configs")
     compiled, library = CanopenCodec(device), CanopenCodec(device)
-    assert compiled._fields is not None
-    library._fields = None
+    assert compiled._rpdo_fields is not None and compiled._tpdo_fields is not None
+    library._rpdo_fields = library._tpdo_fields = None
     return compiled, library
 
 
@@ -90,6 +90,9 @@ def test_an_object_off_byte_boundaries_or_mapped_short_stays_with_the_library() 
     assert PdoField.of(var) is None
     var.length, var.offset = 16, 4
     assert PdoField.of(var) is None
+    velocity = compiled._tpdo[compiled.device.objects.actual_velocity]
+    assert compiled_fields(velocity) is not None
+    assert compiled_fields(var, velocity) is None  # one that cannot be: the PDO stays whole
 
 
 def nodes(name: str) -> tuple[CanopenDriveNode, CanopenDriveNode]:

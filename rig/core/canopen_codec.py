@@ -16,7 +16,7 @@ The four objects the loop reads and writes every cycle are compiled from the map
 (``PdoField``: a shift and a mask on the payload as one integer), where the library's PDO
 variable slices, unpacks and logs at every access: a tenth of a CANopen cycle. An object
 the compiled form does not cover (not an integer, not byte-aligned, mapped shorter than its
-type) leaves all four to the library's variables.
+type) leaves its PDO's two to the library's variables.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from ramprig_configs.device import (
     STATUS_READY,
     Device,
     DeviceError,
-    PdoField,
+    compiled_fields,
     read_raw,
     to_counts,
 )
@@ -83,14 +83,12 @@ class CanopenCodec:
         self._not_events = self._master_ids | {self.sdo_response_id}
         self._setpoint_scale = objects.setpoint_m_s
         self._setpoint_var = self._rpdo[objects.setpoint]
-        fields = {
-            "control": PdoField.of(self._rpdo[objects.control_word]),
-            "setpoint": PdoField.of(self._setpoint_var),
-            "status": PdoField.of(self._tpdo[objects.status_word]),
-            "velocity": PdoField.of(self._tpdo[objects.actual_velocity]),
-        }
-        self._fields = fields if None not in fields.values() else None
-        """Compiled, when all four can be; else the library's variables do it all."""
+        self._rpdo_fields = compiled_fields(self._rpdo[objects.control_word], self._setpoint_var)
+        """The command's control word and set-point (None: the library's variables)."""
+        self._tpdo_fields = compiled_fields(
+            self._tpdo[objects.status_word], self._tpdo[objects.actual_velocity]
+        )
+        """The feedback's status word and velocity (None: the library's variables)."""
         self._rpdo_bytes = len(self._rpdo.data)
         self._command_word = int.from_bytes(self._rpdo.data, "little")
         """The RPDO's payload as the rig last built it (objects it does not set stay)."""
@@ -118,15 +116,15 @@ class CanopenCodec:
     def command(self, setpoint_m_s: float, enable: bool, cycle: int) -> can.Message:
         control = CONTROL_ACTIVE if enable else CONTROL_DISABLE
         counts = to_counts(setpoint_m_s, self._setpoint_scale, self._setpoint_var.od)
-        fields = self._fields
+        fields = self._rpdo_fields
         if fields is None:
             objects = self.device.objects
             self._rpdo[objects.control_word].raw = control
             self._setpoint_var.raw = counts
             data = bytes(self._rpdo.data)
         else:
-            word = fields["control"].write(self._command_word, control)
-            self._command_word = word = fields["setpoint"].write(word, counts)
+            word = fields[0].write(self._command_word, control)
+            self._command_word = word = fields[1].write(word, counts)
             data = word.to_bytes(self._rpdo_bytes, "little")
         return can.Message(arbitration_id=self.command_id, data=data, is_extended_id=False)
 
@@ -168,7 +166,7 @@ class CanopenCodec:
         if len(data) != self._tpdo_bytes:
             return Rejected.DLC
         objects = self.device.objects
-        fields = self._fields
+        fields = self._tpdo_fields
         if fields is None:
             pdo = self._tpdo
             pdo.data = bytearray(data)
@@ -176,7 +174,7 @@ class CanopenCodec:
             counts = int(read_raw(pdo[objects.actual_velocity]))
         else:
             word = int.from_bytes(data, "little")
-            status, counts = fields["status"].read(word), fields["velocity"].read(word)
+            status, counts = fields[0].read(word), fields[1].read(word)
         velocity = counts * objects.actual_velocity_m_s
         bit = objects.saturated_bit
         return Feedback(
@@ -196,7 +194,7 @@ class CanopenCodec:
         data = bytes(frame.data)
         if len(data) != self._rpdo_bytes:
             return None
-        fields = self._fields
+        fields = self._rpdo_fields
         if fields is None:
             objects = self.device.objects
             pdo = self._rpdo
@@ -209,7 +207,7 @@ class CanopenCodec:
                 pdo.data = saved
         else:
             word = int.from_bytes(data, "little")
-            control, counts = fields["control"].read(word), fields["setpoint"].read(word)
+            control, counts = fields[0].read(word), fields[1].read(word)
         return 0, counts * self._setpoint_scale, (control & CONTROL_ACTIVE) == CONTROL_ACTIVE
 
 
