@@ -205,7 +205,7 @@ def simulate_states(
     hold keeps G1 alone. A delay Td = d h + tau splits each interval of a held input at
     tau: z_(k+1) = Phi z_k + e^(A (h - tau)) G1(tau) u_(k-d-1) + G1(h - tau) u_(k-d), exact;
     the first-order hold's delayed input is interpolated on the grid.
-    In the complex Schur basis of Phi the recursion is triangular: n first-order
+    In the complex Schur basis of Phi, balanced, the recursion is triangular: n first-order
     recursions (``_solve_in_place``), each well conditioned, where one polynomial filter of
     order 4 with poles clustered near z = 1 (fast sampling, repeated poles) would lose most
     of its digits. The derivatives s^i y are what the refinement's sensitivities need.
@@ -262,8 +262,15 @@ def _modes(
             _, g_tau, _ = _discrete(F * tau, n)
             taps = [(phi_rest @ g_tau, _shift(u, d + 1)), (g_rest, _shift(u, d))]
         x_start, q_out, u_out = np.zeros(n), np.zeros(n), u
-    T, U = _complex_schur(phi)
-    Uh = U.conj().T
+    # Balanced first: the companion states differ in scale by powers of the bandwidth, and
+    # the Schur form's backward error, small against the largest entry, would otherwise
+    # shift the repeated poles of A(s)^2 far enough to cost the response digits (1e-7 of
+    # it for an order-3 model's sensitivities, against 1e-13 balanced). The scaling is by
+    # powers of 2, exact.
+    balanced, _, _, scale, _ = lapack.dgebal(phi, scale=1, permute=0)
+    T, U = _complex_schur(balanced)
+    Uh = U.conj().T / scale  # companion state -> Schur state
+    U = U * scale[:, None]  # and back
     bxs = [(Uh @ b, v) for b, v in taps]
     x0 = Uh @ x_start
     xi = np.empty((n, u.size), dtype=complex)
