@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, NamedTuple
 
@@ -210,7 +211,36 @@ def simulate_states(
     order 4 with poles clustered near z = 1 (fast sampling, repeated poles) would lose most
     of its digits. The derivatives s^i y are what the refinement's sensitivities need.
     """
-    return _rows(_modes(a, h, u, hold, delay_s), len(a) - 1 if states is None else states)
+    n = len(a) - 1
+    return _rows(_modes(a, h, u, hold, delay_s), range(n if states is None else states))
+
+
+def simulate_sensitivities(
+    a: tuple[float, ...] | np.ndarray,
+    h: float,
+    u: np.ndarray,
+    states: int,
+    hold: Hold = "foh",
+    delay_s: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The first ``states`` companion states of 1/A(s) (as ``simulate_states``) and
+    s^i / A(s)^2 u for i = 0..n (what the refinement's sensitivities dy/da_i are, negated),
+    from one simulation.
+
+    1/A(s)^2 is 1/A(s) run twice, the second driven by the first's y: one exact
+    discretisation of that cascade, whose Phi is [[Phi_A, 0], [Gamma, Phi_A]], in the Schur
+    basis of Phi_A for both halves. That is 2n recursions where 1/A(s) and then A(s)^2 on
+    its own took 3n, and the repeated poles of A(s)^2 are never a Schur form's problem. The
+    last, s^n / A^2 u, is (y - a_0 x - ... - a_(n-1) s^(n-1) x) / a_n with x = u / A^2.
+    """
+    n = len(a) - 1
+    modes = _modes(a, h, u, hold, delay_s, cascade=True)
+    rows = _rows(modes, [*range(states), *range(n, 2 * n)])
+    own, second = rows[:states], rows[states:]
+    y = own[0] if states else _rows(modes, [0])[0]
+    highest = y - sum(a[i] * second[i] for i in range(n))
+    highest /= a[n]
+    return own, np.vstack((second, highest))
 
 
 def simulate_with_end_state(
@@ -219,33 +249,51 @@ def simulate_with_end_state(
     """y from rest, and every companion state at the last sample (what the truncation check
     extrapolates the tail from), from one simulation."""
     modes = _modes(a, h, u, hold, 0.0)
-    xi, U, q_out, u_out = modes
-    last = _Modes(xi[:, -1:], U, q_out, u_out[-1:])
-    return _rows(modes, 1)[0], _rows(last, len(a) - 1)[:, 0]
+    xi, V, q_out, u_out = modes
+    last = _Modes(xi[:, -1:], V, q_out, u_out[-1:])
+    return _rows(modes, [0])[0], _rows(last, range(len(a) - 1))[:, 0]
 
 
 class _Modes(NamedTuple):
     xi: np.ndarray
-    """The Schur-basis states, one row each."""
-    U: np.ndarray
+    """The Schur-basis states, one row each: n, or 2n for the cascade (block by block)."""
+    V: np.ndarray
+    """Back to the companion basis, for each block of n: z = q_out u_out + Re(V xi)."""
     q_out: np.ndarray
     u_out: np.ndarray
-    """z_k = q_out u_out_k + Re(U xi_k): the companion states."""
+
+
+def _companion_f(a: tuple[float, ...] | np.ndarray, h: float, cascade: bool) -> np.ndarray:
+    """F of ``simulate_states`` for 1/A(s), or for the cascade 1/A(s) 1/A(s) (its second
+    companion block driven by the first's y)."""
+    n = len(a) - 1
+    m = 2 * n if cascade else n
+    row = -np.asarray(a[:-1], dtype=float) / a[-1]
+    F = np.zeros((m + 2, m + 2))
+    for start in range(0, m, n):
+        F[start : start + n - 1, start + 1 : start + n] = np.eye(n - 1)
+        F[start + n - 1, start : start + n] = row
+    F[n - 1, m] = 1.0 / a[-1]
+    if cascade:
+        F[m - 1, 0] = 1.0 / a[-1]  # the second block's input is the first's y
+    F[m, m + 1] = 1.0 / h  # the ramp state rises by 1 over one step
+    return F
 
 
 def _modes(
-    a: tuple[float, ...] | np.ndarray, h: float, u: np.ndarray, hold: Hold, delay_s: float
+    a: tuple[float, ...] | np.ndarray,
+    h: float,
+    u: np.ndarray,
+    hold: Hold,
+    delay_s: float,
+    cascade: bool = False,
 ) -> _Modes:
     if hold not in HOLDS:
         raise ValueError(f"hold must be one of {', '.join(HOLDS)}, got {hold!r}")
     n = len(a) - 1
-    an = a[-1]
-    F = np.zeros((n + 2, n + 2))
-    F[: n - 1, 1:n] = np.eye(n - 1)
-    F[n - 1, :n] = -np.asarray(a[:-1]) / an
-    F[n - 1, n] = 1.0 / an
-    F[n, n + 1] = 1.0 / h  # the ramp state rises by 1 over one step
-    phi, g1, q = _discrete(F * h, n)
+    F = _companion_f(a, h, cascade)
+    m = F.shape[0] - 2
+    phi, g1, q = _discrete(F * h, m)
     taps: list[tuple[np.ndarray, np.ndarray]]
     if hold == "foh":
         ud = delayed(u, h, delay_s)
@@ -258,45 +306,64 @@ def _modes(
         if tau <= 1e-12 * h:
             taps = [(g1, _shift(u, d))]
         else:
-            phi_rest, g_rest, _ = _discrete(F * (h - tau), n)
-            _, g_tau, _ = _discrete(F * tau, n)
+            phi_rest, g_rest, _ = _discrete(F * (h - tau), m)
+            _, g_tau, _ = _discrete(F * tau, m)
             taps = [(phi_rest @ g_tau, _shift(u, d + 1)), (g_rest, _shift(u, d))]
-        x_start, q_out, u_out = np.zeros(n), np.zeros(n), u
+        x_start, q_out, u_out = np.zeros(m), np.zeros(m), u
     # Balanced first: the companion states differ in scale by powers of the bandwidth, and
     # the Schur form's backward error, small against the largest entry, would otherwise
-    # shift the repeated poles of A(s)^2 far enough to cost the response digits (1e-7 of
-    # it for an order-3 model's sensitivities, against 1e-13 balanced). The scaling is by
+    # shift clustered poles far enough to cost the response digits. The scaling is by
     # powers of 2, exact.
-    balanced, _, _, scale, _ = lapack.dgebal(phi, scale=1, permute=0)
+    balanced, _, _, scale, _ = lapack.dgebal(phi[:n, :n], scale=1, permute=0)
     T, U = _complex_schur(balanced)
-    Uh = U.conj().T / scale  # companion state -> Schur state
-    U = U * scale[:, None]  # and back
-    bxs = [(Uh @ b, v) for b, v in taps]
-    x0 = Uh @ x_start
-    xi = np.empty((n, u.size), dtype=complex)
+    W = U.conj().T / scale  # companion state -> Schur state, per block
+    V = U * scale[:, None]  # and back
+
+    def to_schur(x: np.ndarray) -> np.ndarray:
+        return (W @ x.reshape(-1, n).T).T.reshape(-1)
+
+    bxs = [(to_schur(b), v) for b, v in taps]
+    x0 = to_schur(x_start)
+    # The cascade's second block is driven by the first's states through Gamma, full in
+    # the Schur basis; within a block T is upper triangular.
+    gamma = W @ phi[n:, :n] @ V if cascade else None
+    xi = np.empty((m, u.size), dtype=complex)
     # Elementwise sums, not `@`: a threaded BLAS call on these long rows costs ms of thread
     # wake-up on a 2-core machine for microseconds of arithmetic. Each row's drive is built
     # where its solution goes, shifted by a sample (x_(k+1) takes drive_k), and solved there.
-    for i in range(n - 1, -1, -1):
-        row = xi[i]
-        row[0] = x0[i]
-        body = row[1:]
-        np.multiply(bxs[0][1][:-1], bxs[0][0][i], out=body)
-        for bx, v in bxs[1:]:
-            body += bx[i] * v[:-1]
-        for j in range(i + 1, n):
-            body += T[i, j] * xi[j, :-1]
-        _solve_in_place(T[i, i], row)
-    return _Modes(xi, U, q_out, u_out)
+    for block in range(0, m, n):
+        for i in range(n - 1, -1, -1):
+            row = xi[block + i]
+            row[0] = x0[block + i]
+            body = row[1:]
+            np.multiply(bxs[0][1][:-1], bxs[0][0][block + i], out=body)
+            for bx, v in bxs[1:]:
+                body += bx[block + i] * v[:-1]
+            for j in range(i + 1, n):
+                _add_scaled(body, T[i, j], xi[block + j, :-1])
+            if block:
+                for j in range(n):
+                    _add_scaled(body, gamma[i, j], xi[j, :-1])
+            _solve_in_place(T[i, i], row)
+    return _Modes(xi, V, q_out, u_out)
 
 
-def _rows(modes: _Modes, k: int) -> np.ndarray:
-    xi, U, q_out, u_out = modes
-    n = xi.shape[0]
-    out = np.empty((k, u_out.size))
-    for r in range(k):
-        z = q_out[r] * u_out
+def _add_scaled(y: np.ndarray, factor: complex, x: np.ndarray) -> None:
+    """y += factor x in place (BLAS ``zaxpy``: no temporary row)."""
+    out = blas.zaxpy(x, y, a=factor)
+    if out is not y and not np.shares_memory(out, y):  # f2py made a copy after all
+        y[:] = out
+
+
+def _rows(modes: _Modes, states: Sequence[int]) -> np.ndarray:
+    """The companion states ``states`` (block by block, n a block) from the modes."""
+    xi, V, q_out, u_out = modes
+    n = V.shape[0]
+    out = np.empty((len(states), u_out.size))
+    for o, state in enumerate(states):
+        block, r = divmod(state, n)
+        z = q_out[state] * u_out
         for j in range(n):
-            z = z + (U[r, j] * xi[j]).real
-        out[r] = z
+            z = z + (V[r, j] * xi[block * n + j]).real
+        out[o] = z
     return out

@@ -7,13 +7,14 @@ Cramer-Rao bound asymptotically. Gauss-Newton, started from the moment estimate:
 
     y(theta)        response of 1/A(s) to the input delayed by Td (exact for the
                     record's inter-sample behaviour, ``ident.model.simulate_states``)
-    dy/da_i         = -s^i / A(s)^2 u  : the states of one simulation of 1/A(s)^2
+    dy/da_i         = -s^i / A(s)^2 u  : 1/A(s) run twice, in the same simulation
     dy/dTd          = -y'              : a state of the model's own simulation
 
-so one iteration costs two linear simulations, whatever the order. A step that would leave
-A(s) non-Hurwitz (or make a coefficient non-positive) is halved until it does not; a step that
-does not lower the cost is halved too. The covariance is sigma^2 (J^T J)^-1 with sigma^2 from
-the residual; ``crlb`` is the same Fisher information for a given model and noise level.
+so one iteration costs one linear simulation of 2n states, whatever the order. A step that
+would leave A(s) non-Hurwitz (or make a coefficient non-positive) is halved until it does not;
+a step that does not lower the cost is halved too. The covariance is sigma^2 (J^T J)^-1 with
+sigma^2 from the residual; ``crlb`` is the same Fisher information for a given model and noise
+level.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ident.model import AllPoleModel, Hold, delayed_samples, simulate_states
+from ident.model import AllPoleModel, Hold, delayed_samples, simulate_sensitivities
 
 MAX_ITERATIONS = 40
 MAX_HALVINGS = 30
@@ -88,9 +89,8 @@ def response_and_jacobian(
     simulation) is what a dead time's column would be, kept for ``delay_likelihood_ratio``."""
     td = delay_s or 0.0
     n = a.size - 1
-    own = simulate_states(tuple(a), h, u, states=min(2, n), hold=hold, delay_s=td)
+    own, sq = simulate_sensitivities(a, h, u, states=min(2, n), hold=hold, delay_s=td)
     y = own[0]
-    sq = simulate_states(tuple(np.convolve(a, a)), h, u, states=n + 1, hold=hold, delay_s=td)
     cols = [-sq[i] for i in range(n + 1)]
     dy = own[1] if n >= 2 else (delayed_samples(u, h, td, hold) - a[0] * y) / a[1]
     if delay_s is not None:

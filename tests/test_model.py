@@ -74,19 +74,26 @@ def test_first_order_recursion_is_scipy_lfilter(pole: complex) -> None:
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.max(np.abs(expected)))
 
 
-def test_sensitivities_of_an_order_3_model_match_python_control() -> None:
-    """The refinement's sensitivities s^i / A(s)^2 u for an order-3 drive (a valve lag at
-    60 rad/s on the paper's design pair): A(s)^2 has every pole twice and its companion
-    states span ten decades, where an unbalanced Schur form lost 4 digits (2.5e-9 of the
-    response); python-control's direct recursion is good to about 1e-13."""
-    from ident.model import simulate_states
+@pytest.mark.parametrize("path", ["cascade", "squared"])
+def test_sensitivities_of_an_order_3_model_match_python_control(path: str) -> None:
+    """The refinement's sensitivities s^i / A(s)^2 u, i = 0..3, for an order-3 drive (a
+    valve lag at 60 rad/s on the paper's design pair): as the refinement takes them (1/A(s)
+    run twice in one simulation) and as A(s)^2's own companion states. A(s)^2 has every
+    pole twice and its states span ten decades, where an unbalanced Schur form lost 4
+    digits (2.5e-9 of the response); python-control's direct recursion is good to 1e-13."""
+    from ident.model import simulate_sensitivities, simulate_states
 
     wn, zeta = 12.55, 0.7
     a = np.convolve([1.0, 1 / 60.0], [1.0, 2 * zeta / wn, 1 / wn**2])
     squared = tuple(np.convolve(a, a))
     t = np.arange(10_001) * 1e-3
     u = ramp(t, 0.35, 1.0)
-    states = simulate_states(squared, 1e-3, u, states=6)
+    if path == "cascade":
+        own, states = simulate_sensitivities(tuple(a), 1e-3, u, states=3)
+        np.testing.assert_allclose(own, simulate_states(tuple(a), 1e-3, u), rtol=0, atol=1e-14)
+    else:
+        states = simulate_states(squared, 1e-3, u, states=4)
+    assert states.shape == (4, t.size)
     for i, got in enumerate(states):
         plant = control.tf([1.0] + [0.0] * i, list(squared[::-1]))  # s^i / A(s)^2
         expected = np.asarray(control.forced_response(plant, T=t, U=u).outputs)
