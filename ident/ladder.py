@@ -61,7 +61,10 @@ def refine_ladder(
     try:
         results: dict[int, ref.Refined] = {}
         fixed: ref.Refined | None = None
-        if order is not None and rungs[order - 1].stable:
+        usable = order is not None and rungs[order - 1].stable
+        if usable and order > 1 and _unseen_pole(rungs[order - 1].a, h):
+            usable = False  # its fit would be suspicious: the ladder from below at once
+        if usable:
             # A fixed order with a usable moment start needs no other order refined, unless
             # its fit is far from the noise: then the moment start may have led to a local
             # minimum, and the ladder from below gives the nested starts.
@@ -73,7 +76,7 @@ def refine_ladder(
                 results[order] = fixed
         previous: tuple[float, ...] | None = None
         for rung in rungs if not results else []:
-            start = rung.a if rung.stable else _pad(previous, h)
+            start = _start(rung, previous, h)
             if start is None:
                 continue
             if fixed is not None and rung.order == order:
@@ -85,6 +88,9 @@ def refine_ladder(
                     continue  # over-parameterised for these data: this order is out
             _nested_restart(results, rung.order, fit, h)
             previous = results[rung.order].a
+            if order is None and results[rung.order].rss <= results[rung.order].rss_floor:
+                break  # at the round-off floor: a higher order can only tie, and BIC then
+                # takes the lower one (a noise-free record)
             if order is not None and rung.order >= order:
                 break  # the orders above a fixed one are not needed
             below = results.get(rung.order - 1)
@@ -170,8 +176,22 @@ def _suspicious(r: ref.Refined, noise_std: float | None, h: float) -> bool:
     samples cannot see (the highest coefficient collapsed towards 0)."""
     if noise_std and r.rss / max(r.samples, 1) > FAR_FROM_NOISE * noise_std**2:
         return True
-    poles = np.roots(np.asarray(r.a[::-1], dtype=float))
+    return _unseen_pole(r.a, h)
+
+
+def _unseen_pole(a: tuple[float, ...], h: float) -> bool:
+    poles = np.roots(np.asarray(a[::-1], dtype=float))
     return bool(poles.size) and float(np.max(np.abs(poles))) * h > UNSEEN_POLE
+
+
+def _start(rung: Rung, previous: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:
+    """Where order ``rung.order`` is refined from: its moment rung, unless that is unstable
+    or has a pole the samples cannot see (a noise-free record's moments put a_n at
+    round-off, a pole at 1e10 rad/s, from which Gauss-Newton halved its way for 30
+    simulations to nothing better); then the order below with a fast pole added."""
+    if rung.stable and (previous is None or not _unseen_pole(rung.a, h)):
+        return rung.a
+    return _pad(previous, h)
 
 
 def _nested_restart(results: dict[int, ref.Refined], n: int, fit: Any, h: float) -> None:

@@ -236,6 +236,43 @@ def test_a_fixed_order_fit_that_looks_trapped_is_not_fitted_again(monkeypatch) -
     np.testing.assert_allclose(result.model.a, (30.0, 11.0, 1.0), rtol=0.1)
 
 
+def test_a_noise_free_record_is_refined_up_to_the_order_that_fits_it(monkeypatch) -> None:
+    """The paper's design pair, noise-free (python-control): order 2 fits it to round-off,
+    so order 3 could only tie, and BIC would take order 2 anyway. The refinement stops
+    there; the order-3 rung keeps its moment fit alone (its moments put a_3 at round-off, a
+    pole at 1e10 rad/s, from which Gauss-Newton halved its way through 30 simulations)."""
+    from ident import refine
+
+    wn, zeta = 12.55, 0.7
+    truth = (1.0, 2 * zeta / wn, 1 / wn**2)
+    t = np.arange(10_001) * 1e-3
+    u = ramp(t, 0.35, 1.0)
+    orders: list[int] = []
+    real = refine.refine
+
+    def spy(start, *args, **kwargs):
+        orders.append(len(start) - 1)
+        return real(start, *args, **kwargs)
+
+    monkeypatch.setattr(refine, "refine", spy)
+    result = ident.identify(ident.Record(t, u, control_response(truth, t, u)))
+    assert sorted(set(orders)) == [1, 2]
+    np.testing.assert_allclose(result.model.a, truth, rtol=1e-9)
+    assert result.ladder[2].refined_a is None and result.ladder[1].refined_a is not None
+
+
+def test_a_moment_start_with_a_pole_the_samples_cannot_see_is_not_used() -> None:
+    from ident.ladder import _start
+    from ident.results import Rung
+
+    below = (1.0, 0.11, 0.0063)
+    seen = Rung(3, (1.0, 0.11, 0.0063, 1e-5), None, True, None)  # poles within 20 / h
+    unseen = Rung(3, (1.0, 0.11, 0.0063, 1e-13), None, True, None)
+    assert _start(seen, below, 1e-3) == seen.a
+    assert _start(unseen, below, 1e-3) == (*below, 0.0063e-3)
+    assert _start(unseen, None, 1e-3) == unseen.a  # order 1 has nothing below it
+
+
 def test_failed_refinement_falls_back_to_the_moments(monkeypatch) -> None:
     from ident import refine
 
