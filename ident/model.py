@@ -171,8 +171,6 @@ def _complex_schur(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``scipy.linalg.schur(phi, output="complex")``, the same LAPACK call (``zgees``) and
     the same numbers, without the wrapper's checks and workspace query: a quarter of the
     time on these few-state matrices, at every simulation."""
-    if not np.isfinite(phi).all():
-        raise ValueError("array must not contain infs or NaNs")
     T, _, _, U, _, info = lapack.zgees(_no_sort, phi.astype(complex))
     if info != 0:
         raise np.linalg.LinAlgError("Schur form not found. Possibly ill-conditioned.")
@@ -314,6 +312,8 @@ def _modes(
     # the Schur form's backward error, small against the largest entry, would otherwise
     # shift clustered poles far enough to cost the response digits. The scaling is by
     # powers of 2, exact.
+    if not np.isfinite(phi).all():  # LAPACK would print its complaint to stderr
+        raise ValueError("array must not contain infs or NaNs")
     balanced, _, _, scale, _ = lapack.dgebal(phi[:n, :n], scale=1, permute=0)
     T, U = _complex_schur(balanced)
     W = U.conj().T / scale  # companion state -> Schur state, per block

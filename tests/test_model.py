@@ -98,3 +98,14 @@ def test_sensitivities_of_an_order_3_model_match_python_control(path: str) -> No
         plant = control.tf([1.0] + [0.0] * i, list(squared[::-1]))  # s^i / A(s)^2
         expected = np.asarray(control.forced_response(plant, T=t, U=u).outputs)
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-11 * np.max(np.abs(expected)))
+
+
+def test_a_model_beyond_double_precision_is_refused_without_lapack_on_stderr(capfd) -> None:
+    """A pole at 1e300 rad/s overflows the discretisation: a ValueError for the caller to
+    handle, and nothing printed (LAPACK's own check writes its complaint to the process's
+    stdout, past Python, which the balancing step once let through)."""
+    from ident.model import simulate_states
+
+    with pytest.raises(ValueError, match="infs or NaNs"):
+        simulate_states((1.0, 1e-300), 1e-3, np.linspace(0.0, 1.0, 100))
+    assert capfd.readouterr() == ("", "")
