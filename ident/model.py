@@ -221,7 +221,7 @@ def simulate_sensitivities(
     hold: Hold = "foh",
     delay_s: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The first ``states`` companion states of 1/A(s) (as ``simulate_states``) and
+    """The first ``states`` (>= 1) companion states of 1/A(s) (as ``simulate_states``) and
     s^i / A(s)^2 u for i = 0..n (what the refinement's sensitivities dy/da_i are, negated),
     from one simulation.
 
@@ -235,8 +235,7 @@ def simulate_sensitivities(
     modes = _modes(a, h, u, hold, delay_s, cascade=True)
     rows = _rows(modes, [*range(states), *range(n, 2 * n)])
     own, second = rows[:states], rows[states:]
-    y = own[0] if states else _rows(modes, [0])[0]
-    highest = y - sum(a[i] * second[i] for i in range(n))
+    highest = own[0] - sum(a[i] * second[i] for i in range(n))
     highest /= a[n]
     return own, np.vstack((second, highest))
 
