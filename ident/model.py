@@ -79,6 +79,11 @@ class AllPoleModel:
         return np.roots(self.a[::-1])
 
     def is_stable(self) -> bool:
+        """All poles in the open left half-plane. Up to order 2 that is all coefficients of
+        one sign (exact, where the computed roots of a marginal a_1 = 0 sit at +-1e-17)."""
+        a = self.a
+        if len(a) <= 3:
+            return all(v > 0 for v in a) or all(v < 0 for v in a)
         return bool(np.all(self.poles().real < 0))
 
     def slowest_time_constant_s(self) -> float:
@@ -143,20 +148,21 @@ def delayed_samples(u: np.ndarray, h: float, delay_s: float, hold: Hold) -> np.n
 
 def _solve_in_place(pole: complex, x: np.ndarray) -> np.ndarray:
     """x_(k+1) += pole x_k, k = 0, 1, ...: the forward substitution of a unit lower
-    bidiagonal system (BLAS ``ztbsv``), over ``x`` itself (a contiguous complex row): what
-    ``lfilter([0, 1], [1, -pole], drive, zi=[x_0])`` gives for x_(k+1) = drive_k, without
-    importing ``scipy.signal`` (most of a second of every rig process's start-up, tens of
-    seconds in an emulated VM). The band's storage is kept per thread and length (its
-    diagonal is never read)."""
+    bidiagonal system (BLAS ``ztbsv``, or ``dtbsv`` for a real row and pole), over ``x``
+    itself (a contiguous row): what ``lfilter([0, 1], [1, -pole], drive, zi=[x_0])`` gives
+    for x_(k+1) = drive_k, without importing ``scipy.signal`` (most of a second of every rig
+    process's start-up, tens of seconds in an emulated VM). The band's storage is kept per
+    thread, length and type (its diagonal is never read)."""
     n = x.size
     bands = _bands.__dict__
-    band = bands.get(n)
+    band = bands.get((n, x.dtype.char))
     if band is None:
         if len(bands) >= 8:  # records of many lengths: keep the storage bounded
             bands.clear()
-        band = bands[n] = np.zeros((2, n), dtype=complex)
+        band = bands[n, x.dtype.char] = np.zeros((2, n), dtype=x.dtype)
     band[1] = -pole
-    solved = blas.ztbsv(1, band, x, lower=1, diag=1, overwrite_x=1)
+    solve = blas.ztbsv if x.dtype.kind == "c" else blas.dtbsv
+    solved = solve(1, band, x, lower=1, diag=1, overwrite_x=1)
     if solved is not x and not np.shares_memory(solved, x):  # f2py made a copy after all
         x[:] = solved
     return x
@@ -315,6 +321,10 @@ def _modes(
         raise ValueError("array must not contain infs or NaNs")
     balanced, _, _, scale, _ = lapack.dgebal(phi[:n, :n], scale=1, permute=0)
     T, U = _complex_schur(balanced)
+    if not (T.imag.any() or U.imag.any()):
+        # Real poles whose Schur form came out real (an order-1 model always does): the
+        # same recursions in real arithmetic, half the work.
+        T, U = T.real.copy(), U.real.copy()
     W = U.conj().T / scale  # companion state -> Schur state, per block
     V = U * scale[:, None]  # and back
 
@@ -326,7 +336,7 @@ def _modes(
     # The cascade's second block is driven by the first's states through Gamma, full in
     # the Schur basis; within a block T is upper triangular.
     gamma = W @ phi[n:, :n] @ V if cascade else None
-    xi = np.empty((m, u.size), dtype=complex)
+    xi = np.empty((m, u.size), dtype=T.dtype)
     # Elementwise sums, not `@`: a threaded BLAS call on these long rows costs ms of thread
     # wake-up on a 2-core machine for microseconds of arithmetic. Each row's drive is built
     # where its solution goes, shifted by a sample (x_(k+1) takes drive_k), and solved there.
@@ -348,8 +358,8 @@ def _modes(
 
 
 def _add_scaled(y: np.ndarray, factor: complex, x: np.ndarray) -> None:
-    """y += factor x in place (BLAS ``zaxpy``: no temporary row)."""
-    out = blas.zaxpy(x, y, a=factor)
+    """y += factor x in place (BLAS ``zaxpy`` or ``daxpy``: no temporary row)."""
+    out = (blas.zaxpy if y.dtype.kind == "c" else blas.daxpy)(x, y, a=factor)
     if out is not y and not np.shares_memory(out, y):  # f2py made a copy after all
         y[:] = out
 

@@ -118,19 +118,25 @@ class Record:
                 )
         t = arrays["t_s"]
         steps = np.diff(t)
-        if np.any(steps <= 0):
+        shortest, longest = float(np.min(steps)), float(np.max(steps))
+        if shortest <= 0:
             i = int(np.flatnonzero(steps <= 0)[0])
             raise RecordError(
                 f"time must increase strictly; t[{i + 1}] = {t[i + 1]:g} s "
                 f"follows t[{i}] = {t[i]:g} s"
             )
-        h = median(steps)
-        if h < MIN_STEP_S:
-            raise RecordError(
-                f"the sample interval is {h:.3g} s, below {MIN_STEP_S:.0e} s: not a time axis "
-                "in seconds; check the time column and its unit"
-            )
-        jitter = float(np.max(np.abs(steps - h))) / h
+        if longest - shortest <= JITTER_LIMIT * shortest and shortest >= MIN_STEP_S:
+            # Steps this even are within the limit of any h between them: the median (a
+            # sort, a third of a clean record's checks) would only say so again.
+            h, jitter = shortest, (longest - shortest) / shortest
+        else:
+            h = median(steps)
+            if h < MIN_STEP_S:
+                raise RecordError(
+                    f"the sample interval is {h:.3g} s, below {MIN_STEP_S:.0e} s: not a time "
+                    "axis in seconds; check the time column and its unit"
+                )
+            jitter = float(np.max(np.abs(steps - h))) / h
         u, y = arrays["u"], arrays["y"]
         if self.intersample not in INTERSAMPLES:
             raise RecordError(

@@ -58,15 +58,17 @@ def test_simulate_needs_equal_steps() -> None:
         AllPoleModel((1.0, 1.0)).simulate(np.array([0.0, 0.1, 0.3]), np.ones(3))
 
 
-@pytest.mark.parametrize("pole", [0.999 + 0.001j, 0.73, -0.5 + 0.5j, 0.2j])
+@pytest.mark.parametrize("pole", [0.999 + 0.001j, 0.73, -0.5 + 0.5j, 0.2j, 0.9995, -0.3])
 def test_first_order_recursion_is_scipy_lfilter(pole: complex) -> None:
+    """Complex rows, and real rows for a real pole (a real Schur form's own recursion)."""
     from scipy.signal import lfilter
 
     from ident.model import _solve_in_place
 
     rng = np.random.default_rng(7)
-    drive = rng.standard_normal(5001) + 1j * rng.standard_normal(5001)
-    start = 0.4 - 0.2j
+    real = isinstance(pole, float)
+    drive = rng.standard_normal(5001) + (0 if real else 1j) * rng.standard_normal(5001)
+    start = 0.4 if real else 0.4 - 0.2j
     expected = lfilter([0.0, 1.0], [1.0, -pole], drive, zi=[start])[0]
     x = np.concatenate(([start], drive[:-1]))  # x_0, then x_(k+1) takes drive_k
     got = _solve_in_place(pole, x)
@@ -109,3 +111,14 @@ def test_a_model_beyond_double_precision_is_refused_without_lapack_on_stderr(cap
     with pytest.raises(ValueError, match="infs or NaNs"):
         simulate_states((1.0, 1e-300), 1e-3, np.linspace(0.0, 1.0, 100))
     assert capfd.readouterr() == ("", "")
+
+
+def test_stability_up_to_order_2_is_the_sign_rule_and_agrees_with_the_roots() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        k = int(rng.integers(2, 4))  # orders 1 and 2
+        a = tuple(rng.choice([-1.0, 1.0], size=k) * 10 ** rng.uniform(-3, 3, size=k))
+        roots_say = bool(np.all(np.roots(a[::-1]).real < 0))
+        assert AllPoleModel(a).is_stable() is roots_say, a
+    assert not AllPoleModel((1.0, 0.0, 1.0)).is_stable()  # poles at +-j: marginal, not stable
+    assert AllPoleModel((-2.0, -3.0, -1.0)).is_stable()  # -(s + 1)(s + 2)

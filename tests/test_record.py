@@ -39,10 +39,14 @@ def test_bad_records_are_refused(t, u, y, match: str) -> None:
 def test_small_jitter_is_snapped_large_jitter_is_resampled() -> None:
     rng = np.random.default_rng(1)
     t_ideal = np.arange(200) * 0.01
-    small = t_ideal + rng.uniform(-0.004, 0.004, 200) * 0.01  # within 1% of the step
-    rec = ident.Record(small, np.sin(small), np.cos(small))
-    assert not rec.resampled
-    np.testing.assert_allclose(np.diff(rec.t_s), np.diff(rec.t_s)[0], rtol=1e-9)
+    # Steps within 1% of their median, spread over 1.6% (the median decides), and steps
+    # all within 1% of each other (no median needed): both snapped to one grid.
+    for spread in (0.004, 0.002):
+        small = t_ideal + rng.uniform(-spread, spread, 200) * 0.01
+        rec = ident.Record(small, np.sin(small), np.cos(small))
+        assert not rec.resampled
+        np.testing.assert_allclose(np.diff(rec.t_s), np.diff(rec.t_s)[0], rtol=1e-9)
+        np.testing.assert_allclose(rec.t_s[[0, -1]], small[[0, -1]], rtol=0, atol=1e-15)
 
     large = t_ideal + rng.uniform(-0.2, 0.2, 200) * 0.01
     rec = ident.Record(large, np.sin(large), 2 * large)
