@@ -89,9 +89,9 @@ def response_and_jacobian(
     simulation) is what a dead time's column would be, kept for ``delay_likelihood_ratio``."""
     td = delay_s or 0.0
     n = a.size - 1
-    own, sq = simulate_sensitivities(a, h, u, states=min(2, n), hold=hold, delay_s=td)
+    own, sens = simulate_sensitivities(a, h, u, states=min(2, n), hold=hold, delay_s=td)
     y = own[0]
-    cols = [-sq[i] for i in range(n + 1)]
+    cols = [-sens[i] for i in range(n + 1)]
     dy = own[1] if n >= 2 else (delayed_samples(u, h, td, hold) - a[0] * y) / a[1]
     if delay_s is not None:
         cols.append(-dy)
