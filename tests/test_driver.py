@@ -101,6 +101,68 @@ def test_disabled_only_after_the_measured_speed_stayed_at_rest() -> None:
     assert len(zeros) >= 50
 
 
+def _emergency(node: DriveNode, code: int, detail: int = 0) -> can.Message:
+    """An EMCY as the drive would send it (DBC: error code, register, detail)."""
+    return node.codec.encode(
+        "emergency", {"ErrorCode": code, "ErrorRegister": 1 if code else 0, "FaultDetail": detail}
+    )
+
+
+def test_an_emergency_before_the_run_not_reset_keeps_the_drive_disabled() -> None:
+    """The drive reports an error while booting and never resets it: the run ends in ARM,
+    every command disabled, with the code in the reason (it used to be ignored, and the
+    drive enabled)."""
+    wire = Wire(profile())
+    emcy = _emergency(wire.node, 0x5000, 7)
+    wire.run(hook=lambda w: [emcy] if w.driver.cycle == 0 else [])
+    d = wire.driver
+    assert d.outcome.status == "aborted"
+    assert "emergency 0x5000 (detail 7) before the run" in d.outcome.reason
+    assert "not enabled" in d.outcome.reason
+    assert all(not enable for enable, _ in wire.commands())
+
+
+def test_an_emergency_before_the_run_that_the_drive_resets_lets_it_run() -> None:
+    wire = Wire(profile())
+    emcy, reset = _emergency(wire.node, 0x5000, 7), _emergency(wire.node, 0)
+    armed = []
+
+    def hook(w: Wire) -> list[can.Message]:
+        if w.driver.cycle == 0:
+            return [emcy]
+        if w.driver.phase is Phase.ARM and not armed:
+            armed.append(w.driver.cycle)
+            return [reset]  # the error reset, after ARM's first disabled command
+        return []
+
+    wire.run(hook=hook)
+    assert armed and wire.driver.outcome.status == "ok"
+    assert any(enable for enable, _ in wire.commands())
+
+
+def test_a_drive_that_never_starts_names_the_emergency_it_sent() -> None:
+    """No operational heartbeat in time: the failure says what the drive did report."""
+    node = DriveNode(Plant.from_config(LinearConfig(a=A, seed=1)))
+    driver = Driver(profile(), RigCodec(), settle=InlineCheck(settled_after(1.0)),
+                    boot_timeout_s=0.1)  # fmt: skip
+    enabled = []
+    for _ in range(100):
+        if driver.done:
+            break
+        if driver.cycle == 3:
+            driver.on_frame(_emergency(node, 0x8130, 2))
+        for frame in driver.tick():
+            cmd = driver.codec.decode_command(frame)
+            if cmd is not None:
+                enabled.append(cmd[2])
+    assert driver.outcome.status == "failed"
+    assert driver.outcome.reason == (
+        f"no operational heartbeat from node {driver.codec.node_id} within 0.1 s; it reported "
+        "emergency 0x8130 (detail 2) before the run and has not reset it (EMCY 0x0000)"
+    )
+    assert enabled and not any(enabled)
+
+
 def test_a_creeping_drive_is_disabled_after_the_rest_timeout_and_the_run_aborted() -> None:
     wire = Wire(profile(rest_timeout_s=0.5), Faults(creep_m_s=0.05))
     wire.run()

@@ -245,6 +245,8 @@ class Driver:
         """The cycle of the drive's newest heartbeat."""
         self._feedback_cycle = -1
         """The newest rig cycle in which a feedback frame arrived, valid or not."""
+        self._boot_emergency: Emergency | None = None
+        """An emergency the drive sent before the run was armed and has not reset since."""
 
     def use_codec(self, codec: RigCodec) -> None:
         """The codec a CANopen configuration produced (the PDO maps the drive reported),
@@ -354,7 +356,13 @@ class Driver:
             elif event.nmt_state != self.codec.nmt_operational and self._armed:
                 self.abort(f"the drive left Operational (NMT state {event.nmt_state})")
         elif isinstance(event, Emergency):
-            if event.error_code != 0 and self._armed:
+            if event.error_code == 0:
+                self._boot_emergency = None  # the drive's error reset
+            elif not self._armed:
+                # Nothing is commanded yet: kept, so that the run does not enable a drive
+                # that reported an error it has not reset, and says why.
+                self._boot_emergency = event
+            else:
                 self.abort(f"drive emergency 0x{event.error_code:04X} (detail {event.detail})")
         elif isinstance(event, Feedback):
             self._feedback_cycle = self.cycle
@@ -405,11 +413,17 @@ class Driver:
                 self._finish(
                     "failed",
                     f"no operational heartbeat from node {self.codec.node_id} within "
-                    f"{self._boot_timeout_cycles * self.profile.cycle_s:g} s",
+                    f"{self._boot_timeout_cycles * self.profile.cycle_s:g} s"
+                    + self._unreset_emergency("; it"),
                 )
         elif phase is Phase.ARM:
             if since >= ARM_CYCLES:
-                self._next()
+                if self._boot_emergency is not None:
+                    # ARM's disabled commands are this protocol's fault reset; an error still
+                    # standing after them is the drive's own: it is not enabled.
+                    self.abort(self._unreset_emergency("the drive") + "; not enabled")
+                else:
+                    self._next()
         elif phase is Phase.HOLD_ZERO:
             self._setpoint = 0.0
             if since * self.profile.cycle_s >= self.profile.hold_before_s - 1e-9:
@@ -428,6 +442,14 @@ class Driver:
             self._setpoint = 0.0
             if since >= DISABLE_CYCLES:
                 self._finish_run()
+
+    def _unreset_emergency(self, who: str) -> str:
+        """What the drive reported before the run and has not reset, or ''."""
+        e = self._boot_emergency
+        if e is None:
+            return ""
+        return (f"{who} reported emergency 0x{e.error_code:04X} (detail {e.detail}) before "
+                "the run and has not reset it (EMCY 0x0000)")  # fmt: skip
 
     def _watch(self) -> None:
         """Every cycle: the watchdog, and the carriage's travel and rest from the feedback
