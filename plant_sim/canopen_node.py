@@ -282,6 +282,7 @@ class CanopenDriveNode(DriveNode):
             self._outbox.clock_s = clock
             self.local.nmt.send_command(NMT_RESET_NODE)  # the library's boot-up frame
             self._set_nmt(NmtState.PRE_OPERATIONAL)  # and its heartbeat producer
+            out += self._outbox.take() + self._boot_emergency()
         at = self._faults.config.nmt_stop_at_s
         if at is not None and clock >= at and self.nmt is NmtState.OPERATIONAL:
             self._faults.count("nmt_stop")

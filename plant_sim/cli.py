@@ -38,6 +38,7 @@ _FAULT_OPTIONS = {
     "reboot_at": "reboot_at_s",
     "emergency_at": "emergency_at_s",
     "emergency_code": "emergency_code",
+    "boot_emergency": "boot_emergency_code",
     "foreign": "foreign_frames_per_cycle",
     "creep": "creep_m_s",
     "heartbeat_stop_at": "heartbeat_stop_at_s",
@@ -79,6 +80,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     faults.add_argument(
         "--emergency-code", type=lambda x: int(x, 0), metavar="CODE", help="EMCY code (0x5000)"
     )
+    faults.add_argument("--boot-emergency", type=lambda x: int(x, 0), metavar="CODE",
+                        help="report this EMCY at every boot and keep the error")  # fmt: skip
     faults.add_argument("--foreign", type=int, metavar="N", help="foreign frames per cycle")
     faults.add_argument(
         "--creep", type=float, metavar="V", help="valve null offset in m/s while enabled"

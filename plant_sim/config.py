@@ -170,6 +170,9 @@ class Faults:
     """The drive reports a fault (EMCY with ``emergency_code``) and goes to its safe state."""
     emergency_code: int = bounded(0x5000, min=1, max=0xFFFF)
     """CANopen error code of the injected emergency (default 0x5000, hardware)."""
+    boot_emergency_code: int | None = bounded(None, min=1, max=0xFFFF)
+    """At every boot the drive reports this EMCY and keeps the error (a hardware fault that
+    Enable low does not clear): it never takes a set-point."""
     foreign_frames_per_cycle: int = bounded(0, min=0, max=100)
     """Another node's traffic on the bus: unknown and extended ids, wrong lengths."""
     heartbeat_stop_at_s: float | None = bounded(None, min=0.0)
@@ -195,6 +198,7 @@ class Faults:
                 self.stop_after_s is not None,
                 self.reboot_at_s is not None,
                 self.emergency_at_s is not None,
+                self.boot_emergency_code is not None,
                 self.foreign_frames_per_cycle,
                 self.heartbeat_stop_at_s is not None,
                 self.nmt_stop_at_s is not None,

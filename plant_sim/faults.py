@@ -64,6 +64,13 @@ class FaultInjector:
         self.count("emergency")
         return True
 
+    def boot_emergency(self) -> int | None:
+        """The EMCY code the drive reports as it boots, if it has one (counted)."""
+        code = self.config.boot_emergency_code
+        if code is not None:
+            self.count("boot_emergency")
+        return code
+
     def foreign(self) -> list[can.Message]:
         """One cycle's worth of another node's frames: unknown standard ids, extended ids
         (some with the drive's own id bits), and the drive's feedback id with a wrong length

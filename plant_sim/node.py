@@ -123,6 +123,8 @@ class DriveNode:
         self.nmt = NmtState.BOOT_UP
         self.enabled = False
         self.fault = False
+        self._fault_held = False
+        """A fault that Enable low does not clear (``Faults.boot_emergency_code``)."""
         self._enable_seen_low = False
         self.setpoint_m_s = 0.0
         self._command_cycle = 0
@@ -209,7 +211,7 @@ class DriveNode:
         self._command_cycle = cycle
         if not enable:
             self._enable_seen_low = True
-            if self.fault:
+            if self.fault and not self._fault_held:
                 self.fault = False
                 self._pending.append(self._emcy(EMCY_NO_ERROR, 0))
         self.enabled = enable and self._enable_seen_low and not self.fault
@@ -254,11 +256,20 @@ class DriveNode:
         if self.nmt is NmtState.BOOT_UP:
             out.append(self._heartbeat(clock))
             self.nmt = NmtState.PRE_OPERATIONAL
+            out += self._boot_emergency()
         if self.nmt is NmtState.PRE_OPERATIONAL and clock >= self._boot_done_s:
             self.nmt = NmtState.OPERATIONAL
         if clock >= self._next_heartbeat_s:
             out.append(self._heartbeat(clock))
         return out
+
+    def _boot_emergency(self) -> list[can.Message]:
+        """Right after boot-up: the EMCY of a fault the drive boots with, held."""
+        code = self._faults.boot_emergency()
+        if code is None:
+            return []
+        self.fault = self._fault_held = True
+        return [self._emcy(code, 0)]
 
     def _without_sync(self, now_s: float) -> list[can.Message]:
         """SYNC lost (the rig died, the bus broke): after the command timeout the drive goes

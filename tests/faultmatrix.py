@@ -91,7 +91,8 @@ class FaultCase:
     disabled_last: bool = True
     """The last command on the bus is Enable low at 0 (not when the bus refuses frames)."""
     commanded: bool = True
-    """False: the run must end before any set-point (a refused configuration)."""
+    """False: the run must end without ever enabling the drive (a refused configuration, a
+    drive that keeps an error)."""
     protocol: str = "dbc"
     """'canopen': the drive serves configs/drive.eds and the rig is its CANopen master."""
 
@@ -138,6 +139,14 @@ CASES: tuple[FaultCase, ...] = (
         identified=False,
         onset_s=MID_RAMP_S,
         max_detect_cycles=2,
+    ),
+    FaultCase(
+        "drive boots with an emergency it keeps",
+        {"boot_emergency_code": 0x5000},
+        status="aborted",
+        reason="emergency 0x5000 (detail 0) before the run and has not reset it",
+        identified=False,
+        commanded=False,
     ),
     FaultCase(
         "foreign node, 10 frames/cycle",
@@ -242,6 +251,15 @@ CASES: tuple[FaultCase, ...] = (
         protocol="canopen",
     ),
     FaultCase(
+        "canopen: boots with an EMCY it keeps",
+        {"boot_emergency_code": 0x5000},
+        status="aborted",
+        reason="emergency 0x5000 (detail 0) before the run and has not reset it",
+        identified=False,
+        commanded=False,
+        protocol="canopen",
+    ),
+    FaultCase(
         "canopen: SDO abort on the heartbeat write",
         {"sdo_abort_index": 0x1017},
         status="aborted",
@@ -292,6 +310,8 @@ class Audit:
     before_disable_m_s: list[float]
     """Measured velocities of the feedback received in the REST_CYCLES command cycles before
     the first disable that follows the last enabled command."""
+    ever_enabled: bool = False
+    """Any command frame with Enable high."""
 
     @property
     def disabled_at_zero(self) -> bool:
@@ -365,7 +385,7 @@ def audit(frames: list[can.Message], protocol: str = "dbc") -> Audit:
         before = [v for k, v in feedback if lo < k < hi]
     _, enable, setpoint = commands[-1]
     peak = max(abs(s) for _, _, s in commands)
-    return Audit((enable, setpoint), peak, before)
+    return Audit((enable, setpoint), peak, before, bool(enabled))
 
 
 def _speeds(seen: Audit) -> str:
@@ -560,8 +580,9 @@ def _check(case: FaultCase, run: RunResult, drive: str, seen: Audit, cycle_s: fl
     if drive != "at rest, disabled":
         why.append(f"drive {drive}")
     if not case.commanded:
-        if seen.peak_setpoint_m_s != 0.0 or (seen.last_command or (False, 0.0))[0]:
-            why.append(f"commanded before its configuration: {seen.last_command}")
+        if seen.ever_enabled or seen.peak_setpoint_m_s != 0.0:
+            why.append(f"the drive was commanded: enabled {seen.ever_enabled}, peak set-point "
+                       f"{seen.peak_setpoint_m_s:g} m/s")  # fmt: skip
     elif case.disabled_last and not seen.disabled_at_zero:
         why.append(f"last command on the bus {seen.last_command}, not (Enable low, 0)")
     if case.commanded and case.rest_confirmed and not seen.rested():

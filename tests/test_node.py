@@ -160,6 +160,26 @@ def test_command_timeout_safe_state_and_reset() -> None:
     assert feedback(rig.step(node, 0.5, enable=True))[0]["Enabled"] == 1
 
 
+def test_a_drive_that_boots_with_an_emergency_keeps_it_and_never_enables() -> None:
+    """``boot_emergency_code``: the EMCY right after the boot-up heartbeat, the Fault flag
+    from the first feedback on, and Enable low does not clear it (a hardware fault, where
+    a command timeout's fault clears)."""
+    node, rig = make_node(faults=Faults(boot_emergency_code=0x5000)), Rig()
+    first = boot(node, rig)
+    assert [name for name, _ in first[:2]] == ["Heartbeat", "Emergency"]
+    assert first[1][1]["ErrorCode"] == 0x5000 and first[1][1]["ErrorRegister"] != 0
+    assert all(name != "Emergency" for name, _ in first[2:])
+    frames = first[2:]
+    for _ in range(20):
+        frames += rig.step(node, 0.0, enable=False)
+    for _ in range(20):
+        frames += rig.step(node, 0.5, enable=True)
+    assert all(fb["Fault"] == 1 and fb["Enabled"] == 0 for fb in feedback(frames))
+    assert not [s for name, s in frames if name == "Emergency"]  # no error reset, no other
+    assert abs(node.plant.velocity_m_s) < 1e-9
+    assert node.injected == {"boot_emergency": 1}
+
+
 def test_bad_crc_stale_counter_wrong_dlc_and_foreign_frames_are_rejected() -> None:
     node, rig = make_node(node=Node(command_timeout_cycles=5)), Rig()
     boot(node, rig)
