@@ -152,6 +152,29 @@ def test_between_speeds_the_rule_is_linear_in_one_over_v() -> None:
         limited.at(20.0)
 
 
+def test_a_long_note_wraps_in_its_column_and_the_figures_keep_theirs() -> None:
+    """An aborted run's whole reason is its row's note: in the plain text a pipe or a file
+    gets, it wraps in its column, where rich used to cut the headers to 'adva...' and 'a...'
+    to fit it."""
+    from rig.app.compensation import compensation_view
+    from rig.app.console import to_text
+
+    reason = ("the drive reported emergency 0x5000 (detail 0) before the run and has not "
+              "reset it (EMCY 0x0000); not enabled")  # fmt: skip
+    rows = [
+        {"line_speed_m_min": 30.0, "status": "ok", "t_eq_s": 0.131, "t_eq_std_s": 1e-4,
+         "gain": 0.98, "gain_std": 2e-4, "rate_limited": False},
+        {"line_speed_m_min": 60.0, "status": "aborted", "reason": reason, "t_eq_s": None,
+         "gain": None},
+    ]  # fmt: skip
+    text = to_text(compensation_view(compensation(rows, 0.1116, 0.002)))
+    header = next(line for line in text.splitlines() if line.startswith("v_line"))
+    assert header.split() == ["v_line", "m/min", "advance", "ms", "1/K", "after", "mm", "after",
+                              "mm/s", "before", "mm", "before", "mm/s", "note"]  # fmt: skip
+    assert "\u2026" not in text and "129.0 +-0.2" in text
+    assert f"not identified ({reason})" in " ".join(text.split())
+
+
 def test_compensation_from_summary_rows() -> None:
     rows = [
         {"line_speed_m_min": 30.0, "status": "ok", "t_eq_s": 0.131, "t_eq_std_s": 1e-4,

@@ -214,6 +214,8 @@ def compensation_view(comp: Compensation) -> Group:
               "before mm/s", ("note", "left"),
               title=f"compensation for the cut controller (feedback delay {delay}, left out "
               "of the advance)")  # fmt: skip
+    # A long note (a run's whole reason) wraps in its column; the figures keep their width.
+    t.columns[-1].no_wrap = False
     for r in comp.rows:
         before = (_mm(r.design_lag_mm), _mm(r.design_drift_mm_per_s))
         if not r.usable:
