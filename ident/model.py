@@ -313,12 +313,12 @@ def _modes(
             _, g_tau, _ = _discrete(F * tau, m)
             taps = [(phi_rest @ g_tau, _shift(u, d + 1)), (g_rest, _shift(u, d))]
         x_start, q_out, u_out = np.zeros(m), np.zeros(m), u
+    if not np.isfinite(phi).all():  # LAPACK would print its complaint to stderr
+        raise ValueError("array must not contain infs or NaNs")
     # Balanced first: the companion states differ in scale by powers of the bandwidth, and
     # the Schur form's backward error, small against the largest entry, would otherwise
     # shift clustered poles far enough to cost the response digits. The scaling is by
     # powers of 2, exact.
-    if not np.isfinite(phi).all():  # LAPACK would print its complaint to stderr
-        raise ValueError("array must not contain infs or NaNs")
     balanced, _, _, scale, _ = lapack.dgebal(phi[:n, :n], scale=1, permute=0)
     T, U = _complex_schur(balanced)
     if not (T.imag.any() or U.imag.any()):

@@ -414,14 +414,14 @@ class Driver:
                     "failed",
                     f"no operational heartbeat from node {self.codec.node_id} within "
                     f"{self._boot_timeout_cycles * self.profile.cycle_s:g} s"
-                    + self._unreset_emergency("; it"),
+                    + ("; it " + self._unreset_emergency() if self._boot_emergency else ""),
                 )
         elif phase is Phase.ARM:
             if since >= ARM_CYCLES:
                 if self._boot_emergency is not None:
                     # ARM's disabled commands are this protocol's fault reset; an error still
                     # standing after them is the drive's own: it is not enabled.
-                    self.abort(self._unreset_emergency("the drive") + "; not enabled")
+                    self.abort(f"the drive {self._unreset_emergency()}; not enabled")
                 else:
                     self._next()
         elif phase is Phase.HOLD_ZERO:
@@ -443,13 +443,12 @@ class Driver:
             if since >= DISABLE_CYCLES:
                 self._finish_run()
 
-    def _unreset_emergency(self, who: str) -> str:
-        """What the drive reported before the run and has not reset, or ''."""
+    def _unreset_emergency(self) -> str:
+        """What the drive reported before the run and has not reset (one is standing)."""
         e = self._boot_emergency
-        if e is None:
-            return ""
-        return (f"{who} reported emergency 0x{e.error_code:04X} (detail {e.detail}) before "
-                "the run and has not reset it (EMCY 0x0000)")  # fmt: skip
+        assert e is not None
+        return (f"reported emergency 0x{e.error_code:04X} (detail {e.detail}) before the run "
+                "and has not reset it (EMCY 0x0000)")  # fmt: skip
 
     def _watch(self) -> None:
         """Every cycle: the watchdog, and the carriage's travel and rest from the feedback
