@@ -258,6 +258,91 @@ def test_the_web_viewer_is_bound_to_loopback() -> None:
     assert url.startswith("http://127.0.0.1:9090/") and "127.0.0.1%3A9876" in url
 
 
+def test_a_viewer_that_cannot_start_says_why_in_one_line(tmp_path: Path, capsys,
+                                                         monkeypatch) -> None:  # fmt: skip
+    """A port taken by another program: Rerun's own reason, with the ports to change, not
+    its last line of hints or its colour codes. Ports outside 1..65535, or the same port
+    twice, are refused before anything starts."""
+    import socket
+    import subprocess
+    import threading
+
+    import rerun as rr
+
+    from rig.app import viz
+
+    rec = rr.RecordingStream("ramprig-test")
+    stream = rec.binary_stream()
+    rec.log("x", rr.Scalars(1.0))
+    rec.flush()
+    rrd = tmp_path / "campaign.rrd"
+    rrd.write_bytes(stream.read())
+    for bad in (["--port", "99999"], ["--grpc-port", "0"], ["--port", "x"],
+                ["--port", "9100", "--grpc-port", "9100"]):  # fmt: skip
+        assert main(["view", str(tmp_path), "--web", *bad]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "port" in err, err
+
+    started: list[subprocess.Popen] = []
+    real_popen = subprocess.Popen
+
+    def popen(*args, **kwargs):
+        started.append(real_popen(*args, **kwargs))
+        return started[-1]
+
+    monkeypatch.setattr(viz.subprocess, "Popen", popen)
+
+    def refused(grpc_port: int, web_port: int) -> str:
+        said: list[BaseException] = []
+
+        def serve() -> None:
+            try:
+                viz.serve_web(rrd, grpc_port=grpc_port, web_port=web_port)
+            except BaseException as exc:
+                said.append(exc)
+
+        worker = threading.Thread(target=serve, daemon=True)
+        worker.start()
+        worker.join(60)
+        if worker.is_alive():  # it started after all: stop it, and fail
+            started[-1].kill()
+            pytest.fail(f"the viewer started on taken port {port}")
+        assert len(said) == 1 and isinstance(said[0], viz.VizError), said
+        return str(said[0])
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        other = port + 1 if port < 65535 else port - 1
+        reasons = [refused(other, port), refused(port, other)]
+    for text in reasons:
+        assert "Address already in use" in text and "\x1b" not in text and "\n" not in text
+        assert f"port {port}" in text and "--help" not in text, text
+
+
+def test_the_viewers_reason_is_its_error_line() -> None:
+    """What Rerun 0.41 printed (recorded here): its argument parser's error before a hint,
+    and log lines in colour, the INFO ones first."""
+    from rig.app.viz import viewer_error
+
+    clap = (
+        "error: invalid value '99999' for '--web-viewer-port <WEB_VIEWER_PORT>': 99999 is not "
+        "in 0..=65535\n\nFor more information, try '--help'.\n"
+    )
+    assert viewer_error(clap).startswith("error: invalid value '99999'")
+    logged = (
+        "\x1b[2m2026-12-17T06:50:47.104985Z\x1b[0m \x1b[32m INFO\x1b[0m "
+        "\x1b[2mre_perf_telemetry::telemetry\x1b[0m\x1b[2m:\x1b[0m Telemetry initialized\n"
+        "\x1b[2m2026-12-17T06:50:47.106150Z\x1b[0m \x1b[33m WARN\x1b[0m "
+        "\x1b[2mrerun::commands::entrypoint\x1b[0m\x1b[2m:\x1b[0m Address already in use "
+        "(os error 98)\n"
+    )
+    assert viewer_error(logged) == "Address already in use (os error 98)"
+    assert viewer_error("") == "no message"
+    assert viewer_error("one\nlast words\n") == "last words"
+
+
 def test_report_false_skips_the_plots_and_rig_report_makes_them_later(tmp_path: Path) -> None:
     """Unattended re-identification: no report.html and no schedule plot (matplotlib is not
     even imported, nor scipy.signal or scipy.optimize: each process's start-up, long in an

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -109,6 +110,30 @@ def web_viewer_command(rrd: Path, grpc_port: int, web_port: int) -> tuple[list[s
            "--web-viewer-port", str(web_port), str(rrd)]  # fmt: skip
     proxy = f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
     return cmd, f"http://127.0.0.1:{web_port}/?url={proxy}"
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+_LOG_LINE = re.compile(r"^\S+Z\s+(?P<level>ERROR|WARN|INFO|DEBUG|TRACE)\s+\S+:\s*(?P<text>.*)")
+"""Rerun's log lines: '2026-12-17T06:50:17.154461Z  WARN rerun::commands::entrypoint: ...'."""
+
+
+def viewer_error(output: str) -> str:
+    """The viewer's reason, from what it printed before it exited: its error line ('error:
+    ...' from its argument parser, 'Error: ...' from main), else its last ERROR or WARN log
+    line, colour codes and log prefixes taken off; else its last line."""
+    lines = [_ANSI.sub("", line).strip() for line in output.splitlines()]
+    lines = [line for line in lines if line]
+    if not lines:
+        return "no message"
+    for line in lines:
+        if line.lower().startswith("error"):
+            return line
+    logged = [m for m in map(_LOG_LINE.match, lines) if m is not None]
+    for level in ("ERROR", "WARN"):
+        said = [m["text"] for m in logged if m["level"] == level]
+        if said:
+            return said[-1]
+    return lines[-1]
 
 
 class CampaignRecording:
@@ -299,9 +324,9 @@ def serve_web(rrd: Path, grpc_port: int = VIEWER_PORT, web_port: int = WEB_VIEWE
             time.sleep(VIEWER_START_S)
             if proc.poll() is not None:
                 log.seek(0)
-                lines = [line for line in log.read().splitlines() if line.strip()]
                 raise VizError(
-                    f"the web viewer did not start: {lines[-1] if lines else 'no message'}"
+                    f"the web viewer did not start (web port {web_port}, data port "
+                    f"{grpc_port}: --port, --grpc-port): {viewer_error(log.read())}"
                 )
             print(f"Rerun's web viewer for {rrd}: open {url} on this machine (Ctrl-C stops it)",
                   flush=True)  # fmt: skip

@@ -10,6 +10,16 @@ from pathlib import Path
 from rig.app.rrd import RRD_FILE, VIEWER_PORT, WEB_VIEWER_PORT
 
 
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port}: a TCP port is 1..65535")
+    return port
+
+
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "view",
@@ -22,9 +32,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("path", type=Path, help="campaign folder or .rrd file")
     p.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1")
-    p.add_argument("--port", type=int, default=WEB_VIEWER_PORT,
+    p.add_argument("--port", type=_port, default=WEB_VIEWER_PORT,
                    help=f"web viewer port (default {WEB_VIEWER_PORT})")  # fmt: skip
-    p.add_argument("--grpc-port", type=int, default=VIEWER_PORT,
+    p.add_argument("--grpc-port", type=_port, default=VIEWER_PORT,
                    help=f"the viewer's data port (default {VIEWER_PORT})")  # fmt: skip
     p.set_defaults(func=run)
 
@@ -36,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
     if not path.is_file():
         raise VizError(f"{path}: no recording here (a campaign folder holds {RRD_FILE})")
     if args.web:
+        if args.port == args.grpc_port:
+            raise VizError(f"--port and --grpc-port are both {args.port}: the viewer needs two")
         return serve_web(path, grpc_port=args.grpc_port, web_port=args.port)
     require_display()
     return subprocess.call([viewer_executable(), "--bind", "127.0.0.1", str(path)])
