@@ -20,11 +20,12 @@ from pathlib import Path
 import pytest
 from conftest import DEFAULT_PLANT, bench
 
-from rig.app.campaign import run_campaign
+from rig.app.campaign import resume_campaign, run_campaign
 from rig.app.cutcycle import CutSetting, cut_cycle
 from rig.app.drift import drift, speed_drift
 from rig.app.history import PENDING_FILE, entry, open_history
 from rig.cli import main
+from rig.errors import RigError
 from rig.io.history_db import MIGRATIONS, HistoryDB, HistoryError
 
 SPEEDS = (30.0, 60.0)
@@ -212,6 +213,34 @@ def test_a_line_speed_twice_in_a_campaign_keeps_both_runs(tmp_path) -> None:
         (1, 30.0, speeds[1]["gain"]),
         (2, 30.0, 0.5),
     ]
+
+
+@pytest.mark.parametrize(
+    ("url", "said"),
+    [
+        ("foo://rig@host/db", "Can't load plugin"),  # no such database
+        ("mysql://rig@host/db", "driver is not installed"),  # no MySQLdb here
+        ("postgresql+pg8000://rig@host/db", "driver is not installed"),
+    ],
+)
+def test_a_history_url_that_cannot_work_is_refused_before_the_campaign(
+    tmp_path, capsys, url: str, said: str
+) -> None:
+    """Before, such a URL was found after every run (a warning, a pending mark, and the same
+    at every later campaign): now one line and exit 2, with no folder made and no frame sent,
+    from the option and from the config's [history] url, on a new campaign and a resume."""
+    out = tmp_path / "out"
+    assert main(["campaign", "--out", str(out), "--quiet", "--history", url]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and said in err and not out.exists(), err
+    b = bench(line_speeds_m_min=(30.0,), report=False)
+    configured = dataclasses.replace(b, history=dataclasses.replace(b.history, url=url))
+    with pytest.raises(RigError, match=said):
+        run_campaign(configured, out, name="c", progress=None)
+    assert not out.exists()
+    done = run_campaign(b, out, name="c", progress=None)
+    with pytest.raises(RigError, match=said):
+        resume_campaign(done.folder, progress=None, history_url=url)
 
 
 def test_a_database_that_is_down_costs_the_campaign_nothing(tmp_path, capsys) -> None:

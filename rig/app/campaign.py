@@ -48,6 +48,7 @@ from rig.app.viz import CampaignRecording, require_display
 from rig.core.driver import Driver
 from rig.errors import RunRefusedError, StorageError, one_line
 from rig.io import signals
+from rig.io.history_db import check_url
 from rig.io.loop import LocalDrive
 from rig.io.storage import (
     campaign_lock,
@@ -113,6 +114,8 @@ def run_campaign(
     )
     link = DriveLink.load(bench)
     travel = _check_profiles(bench, link)  # before any folder or frame
+    if bench.history.enabled:
+        check_url(_url(bench.history, out, history_url))
     if spawn:
         require_display("--spawn (it streams to the native Rerun viewer)")
     hooks = Hooks(progress, on_run, on_cycle, spawn)
@@ -141,6 +144,8 @@ def resume_campaign(
     bench = load_snapshot(folder)
     link = DriveLink.load(bench)
     travel = _check_profiles(bench, link)
+    if bench.history.enabled:
+        check_url(_url(bench.history, folder.parent, history_url))
     if spawn:
         require_display("--spawn (it streams to the native Rerun viewer)")
     hooks = Hooks(progress, on_run, on_cycle, spawn)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.errors import EXIT_RUN_FAILED, RigError
+from rig.errors import EXIT_RUN_FAILED, RigError, one_line
 
 SCHEMA_VERSION = 2
 SPEED_FIELDS = (
@@ -156,6 +156,28 @@ def shown(url: str) -> str:
         return url.split("://", 1)[0] + "://..."
 
 
+def check_url(url: str) -> None:
+    """A URL SQLAlchemy cannot parse, a database it has no dialect for, or a driver that is
+    not installed: ``RigError`` before a campaign, instead of a warning after all its runs on
+    the drive. (A server that is down is found at the campaign's end: no error of the
+    config, and the campaign's files are kept for ``rig history sync``.)"""
+    import sqlalchemy as sa
+
+    try:
+        dialect = sa.make_url(url).get_dialect()
+    except Exception as exc:
+        raise RigError(f"history URL {shown(url)}: {one_line(exc)}") from None
+    try:
+        dialect.import_dbapi()
+    except ImportError as exc:
+        raise RigError(_no_driver(url, exc)) from None
+
+
+def _no_driver(url: str, exc: ImportError) -> str:
+    return (f"history {shown(url)}: its driver is not installed ({exc}); for PostgreSQL: "
+            "pip install 'ramprig[postgres]'")  # fmt: skip
+
+
 class HistoryDB:
     """One open database. ``connect_timeout_s`` bounds how long a server that is down can
     hold a campaign's end; ``busy_timeout_s`` how long a SQLite writer waits for another."""
@@ -189,10 +211,7 @@ class HistoryDB:
         try:
             self.engine = sa.create_engine(url, connect_args=args, pool_pre_ping=True)
         except ImportError as exc:
-            raise HistoryError(
-                f"history {shown(url)}: its driver is not installed ({exc}); for PostgreSQL: "
-                "pip install 'ramprig[postgres]'"
-            ) from None
+            raise HistoryError(_no_driver(url, exc)) from None
         except Exception as exc:
             raise HistoryError(f"history URL {shown(url)}: {exc}") from None
         self.backend = backend
