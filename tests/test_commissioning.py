@@ -3,7 +3,9 @@ linear, the cut controller's compensation, and the cut it gives on the simulated
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import re
 import tomllib
 from pathlib import Path
@@ -258,67 +260,110 @@ def test_the_web_viewer_is_bound_to_loopback() -> None:
     assert url.startswith("http://127.0.0.1:9090/") and "127.0.0.1%3A9876" in url
 
 
-def test_a_viewer_that_cannot_start_says_why_in_one_line(tmp_path: Path, capsys,
-                                                         monkeypatch) -> None:  # fmt: skip
-    """A port taken by another program: Rerun's own reason, with the ports to change, not
-    its last line of hints or its colour codes. Ports outside 1..65535, or the same port
-    twice, are refused before anything starts."""
-    import socket
-    import subprocess
-    import threading
-
+def _small_recording(path: Path) -> Path:
     import rerun as rr
-
-    from rig.app import viz
 
     rec = rr.RecordingStream("ramprig-test")
     stream = rec.binary_stream()
     rec.log("x", rr.Scalars(1.0))
     rec.flush()
-    rrd = tmp_path / "campaign.rrd"
-    rrd.write_bytes(stream.read())
+    path.write_bytes(stream.read())
+    return path
+
+
+def _free_ports(n: int) -> list[int]:
+    import socket
+
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def test_a_taken_viewer_port_is_one_line_and_starts_nothing(tmp_path: Path, capsys,
+                                                            monkeypatch) -> None:  # fmt: skip
+    """A port another program holds, web or data: one line naming it and the option that
+    changes it, and no viewer started (Rerun 0.41, given a taken web port, at times did not
+    exit but loaded on at full CPU). Ports outside 1..65535, or the same port twice, are
+    refused by the parser."""
+    import socket
+    import subprocess
+
+    _small_recording(tmp_path / "campaign.rrd")
     for bad in (["--port", "99999"], ["--grpc-port", "0"], ["--port", "x"],
                 ["--port", "9100", "--grpc-port", "9100"]):  # fmt: skip
         assert main(["view", str(tmp_path), "--web", *bad]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "port" in err, err
 
-    started: list[subprocess.Popen] = []
-    real_popen = subprocess.Popen
+    def no_viewer(*args, **kwargs):
+        raise AssertionError("a viewer was started")
 
-    def popen(*args, **kwargs):
-        started.append(real_popen(*args, **kwargs))
-        return started[-1]
-
-    monkeypatch.setattr(viz.subprocess, "Popen", popen)
-
-    def refused(grpc_port: int, web_port: int) -> str:
-        said: list[BaseException] = []
-
-        def serve() -> None:
-            try:
-                viz.serve_web(rrd, grpc_port=grpc_port, web_port=web_port)
-            except BaseException as exc:
-                said.append(exc)
-
-        worker = threading.Thread(target=serve, daemon=True)
-        worker.start()
-        worker.join(60)
-        if worker.is_alive():  # it started after all: stop it, and fail
-            started[-1].kill()
-            pytest.fail(f"the viewer started on taken port {port}")
-        assert len(said) == 1 and isinstance(said[0], viz.VizError), said
-        return str(said[0])
-
+    monkeypatch.setattr(subprocess, "Popen", no_viewer)
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        other = port + 1 if port < 65535 else port - 1
-        reasons = [refused(other, port), refused(port, other)]
-    for text in reasons:
-        assert "Address already in use" in text and "\x1b" not in text and "\n" not in text
-        assert f"port {port}" in text and "--help" not in text, text
+        (other,) = _free_ports(1)
+        for option, web, data in (("--port", port, other), ("--grpc-port", other, port)):
+            args = ["view", str(tmp_path), "--web", "--port", str(web), "--grpc-port", str(data)]
+            assert main(args) == 2
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and f"port {port} " in err and option in err, err
+
+
+def _processes_naming(text: str) -> list[int]:
+    found = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            if text.encode() in cmdline.read_bytes():
+                found.append(int(cmdline.parent.name))
+        except OSError:
+            pass
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc for the viewer's processes")
+def test_a_stopped_web_viewer_leaves_no_process_behind(tmp_path: Path) -> None:
+    """SIGTERM (a supervisor, or ``timeout``) and SIGINT to ``rig view --web``: the viewer
+    stops with it. Before, the rig stopped the ``rerun`` script, which died alone and left
+    Rerun's binary serving the port, with nobody to stop it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    rrd = _small_recording(tmp_path / "campaign.rrd")
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        web, data = _free_ports(2)
+        rig = subprocess.Popen(
+            [str(Path(sys.executable).parent / "rig"), "view", str(tmp_path), "--web",
+             "--port", str(web), "--grpc-port", str(data)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            cwd=Path(__file__).parents[1],
+        )  # fmt: skip
+        try:
+            line = rig.stdout.readline()
+            assert "open http://127.0.0.1:" in line, (line, rig.stderr.read())
+            assert _processes_naming(str(rrd)), "no viewer serving"
+            rig.send_signal(sig)
+            rig.wait(timeout=30)
+            deadline = time.monotonic() + 10
+            while _processes_naming(str(rrd)) and time.monotonic() < deadline:
+                time.sleep(0.1)
+            left = _processes_naming(str(rrd))
+        finally:
+            for pid in _processes_naming(str(rrd)):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+            if rig.poll() is None:
+                rig.kill()
+            rig.wait()
+        assert not left, f"{signal.Signals(sig).name}: processes left serving: {left}"
 
 
 def test_the_viewers_reason_is_its_error_line() -> None:

@@ -17,6 +17,8 @@ import contextlib
 import os
 import re
 import shutil
+import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -76,6 +78,21 @@ def blueprint(run_names: list[str]) -> rrb.Blueprint:
 
 
 def viewer_executable() -> str:
+    """Rerun's viewer binary itself where it is a plain file (``rerun_cli``'s on Linux), not
+    the ``rerun`` script in front of it: the script runs it as a child and, stopped, dies
+    alone, leaving a web viewer serving that nobody stops. ``RERUN_CLI_PATH`` first, as the
+    script reads it."""
+    override = os.environ.get("RERUN_CLI_PATH")
+    if override:
+        return override
+    try:
+        import rerun_cli
+
+        binary = Path(rerun_cli.__file__).parent / "rerun"
+        if binary.is_file() and os.access(binary, os.X_OK):
+            return str(binary)
+    except ImportError:
+        pass
     beside = Path(sys.executable).parent / "rerun"
     found = str(beside) if beside.exists() else shutil.which("rerun")
     if found is None:
@@ -316,10 +333,18 @@ def _pm(value: float, std: float | None, digits: int) -> str:
 
 
 def serve_web(rrd: Path, grpc_port: int = VIEWER_PORT, web_port: int = WEB_VIEWER_PORT) -> int:
-    """Serve ``rrd`` in Rerun's web viewer on 127.0.0.1 until Ctrl-C."""
+    """Serve ``rrd`` in Rerun's web viewer on 127.0.0.1 until Ctrl-C. The viewer runs in a
+    session of its own and is stopped with everything it started, however this ends."""
+    for port, what, option in ((web_port, "web", "--port"), (grpc_port, "data", "--grpc-port")):
+        # Rerun 0.41 does not always exit on a taken port: its web server failed and it went
+        # on loading at full CPU, serving nothing.
+        if not _port_free(port):
+            raise VizError(f"port {port} on 127.0.0.1 (the viewer's {what} port) is in use by "
+                           f"another program: {option} chooses another")  # fmt: skip
     cmd, url = web_viewer_command(rrd, grpc_port, web_port)
     with tempfile.TemporaryFile("w+") as log:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log)
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
+                                start_new_session=True)  # fmt: skip
         try:
             time.sleep(VIEWER_START_S)
             if proc.poll() is not None:
@@ -330,9 +355,32 @@ def serve_web(rrd: Path, grpc_port: int = VIEWER_PORT, web_port: int = WEB_VIEWE
                 )
             print(f"Rerun's web viewer for {rrd}: open {url} on this machine (Ctrl-C stops it)",
                   flush=True)  # fmt: skip
-            return proc.wait()
+            code = proc.wait()
+            if code != 0:
+                log.seek(0)
+                raise VizError(f"the web viewer stopped (exit {code}): {viewer_error(log.read())}")
+            return 0
         finally:
-            if proc.poll() is None:
-                proc.terminate()
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    proc.wait(timeout=5)
+            _stop_session(proc)
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as probe:
+        # As a server binds: a port that only has connections closing (TIME_WAIT) is free.
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _stop_session(proc: subprocess.Popen) -> None:
+    """SIGTERM to the viewer's whole session, SIGKILL after 5 s."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        if proc.poll() is not None:
+            return
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=5)
