@@ -330,8 +330,9 @@ def _processes_naming(text: str) -> list[int]:
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc for the viewer's processes")
 def test_a_stopped_web_viewer_leaves_no_process_behind(tmp_path: Path) -> None:
     """SIGTERM (a supervisor, or ``timeout``) and SIGINT to ``rig view --web``: the viewer
-    stops with it. Before, the rig stopped the ``rerun`` script, which died alone and left
-    Rerun's binary serving the port, with nobody to stop it."""
+    stops with it, and the rig exits 0 (its documented end) with one line. Before, the rig
+    stopped the ``rerun`` script, which died alone and left Rerun's binary serving the port,
+    with nobody to stop it."""
     import signal
     import subprocess
     import sys
@@ -351,7 +352,8 @@ def test_a_stopped_web_viewer_leaves_no_process_behind(tmp_path: Path) -> None:
             assert "open http://127.0.0.1:" in line, (line, rig.stderr.read())
             assert _processes_naming(str(rrd)), "no viewer serving"
             rig.send_signal(sig)
-            rig.wait(timeout=30)
+            assert rig.wait(timeout=30) == 0  # how it is meant to end
+            assert rig.stderr.read() == "the web viewer stopped\n"
             deadline = time.monotonic() + 10
             while _processes_naming(str(rrd)) and time.monotonic() < deadline:
                 time.sleep(0.1)

@@ -333,8 +333,9 @@ def _pm(value: float, std: float | None, digits: int) -> str:
 
 
 def serve_web(rrd: Path, grpc_port: int = VIEWER_PORT, web_port: int = WEB_VIEWER_PORT) -> int:
-    """Serve ``rrd`` in Rerun's web viewer on 127.0.0.1 until Ctrl-C. The viewer runs in a
-    session of its own and is stopped with everything it started, however this ends."""
+    """Serve ``rrd`` in Rerun's web viewer on 127.0.0.1 until Ctrl-C (or SIGTERM, SIGHUP):
+    exit 0. The viewer runs in a session of its own and is stopped with everything it
+    started, however this ends."""
     for port, what, option in ((web_port, "web", "--port"), (grpc_port, "data", "--grpc-port")):
         # Rerun 0.41 does not always exit on a taken port: its web server failed and it went
         # on loading at full CPU, serving nothing.
@@ -355,7 +356,11 @@ def serve_web(rrd: Path, grpc_port: int = VIEWER_PORT, web_port: int = WEB_VIEWE
                 )
             print(f"Rerun's web viewer for {rrd}: open {url} on this machine (Ctrl-C stops it)",
                   flush=True)  # fmt: skip
-            code = proc.wait()
+            try:
+                code = proc.wait()
+            except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP: how it is meant to end
+                print("the web viewer stopped", file=sys.stderr)
+                return 0
             if code != 0:
                 log.seek(0)
                 raise VizError(f"the web viewer stopped (exit {code}): {viewer_error(log.read())}")
