@@ -260,6 +260,30 @@ def test_the_web_viewer_is_bound_to_loopback() -> None:
     assert url.startswith("http://127.0.0.1:9090/") and "127.0.0.1%3A9876" in url
 
 
+def test_a_campaign_with_no_model_has_no_empty_plots(tmp_path: Path) -> None:
+    """Every run aborted by a drive emergency: the report says there is no schedule instead
+    of four empty axes (nor an empty image in the recording), each run's reason reads across
+    the model's columns, and each run's plot is the response alone, without an empty
+    residual panel. A campaign with models keeps both (the test above)."""
+    from rerun.chunk import RrdReader
+
+    plant = tmp_path / "emergency.toml"
+    plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nemergency_at_s = 1.2\n")
+    result = run_campaign(bench(plant, line_speeds_m_min=(15.0, 30.0)), tmp_path, name="c",
+                          progress=None)  # fmt: skip
+    assert [r.outcome.status for r in result.runs] == ["aborted", "aborted"]
+    page = (result.folder / "report.html").read_text(encoding="utf-8")
+    assert "No run was identified: no schedule to plot." in page
+    assert page.count("<svg") == len(result.runs)  # no schedule, no cut figure
+    for svg in re.findall(r"<svg.*?</svg>", page, flags=re.S):
+        assert len(re.findall(r'<g id="axes_\d+"', svg)) == 1  # the response, no residual
+    reason = result.runs[0].outcome.reason
+    assert f'<td colspan="8">{reason}</td>' in page  # n .. dL mm
+    store = RrdReader(str(result.folder / "campaign.rrd")).store()
+    paths = {chunk.entity_path for chunk in store.stream()}
+    assert "/schedule/table" in paths and "/schedule/plot" not in paths
+
+
 def _small_recording(path: Path) -> Path:
     import rerun as rr
 

@@ -77,7 +77,9 @@ def render(view: CampaignView) -> str:
             _drive(view),
             _warnings(view),
             "<h2>Gain schedule</h2>",
-            svg_block(plots.schedule_figure(view.rows)),
+            svg_block(plots.schedule_figure(view.rows))
+            if plots.has_schedule(view.rows)
+            else '<p class="note">No run was identified: no schedule to plot.</p>',
             _schedule_table(view.rows, view.bench.campaign.design_t_eq_s),
             "<h2>Compensation for the cut controller</h2>",
             _compensation(view.compensation),
@@ -190,8 +192,9 @@ def _schedule_table(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
     for r in rows:
         status = r["status"] + (" (rate-limited)" if r.get("rate_limited") else "")
         if r["order"] is None:
-            body.append([f"{r['line_speed_m_min']:g}", status, _f(r.get("ramp_time_s"), 3),
-                         r["reason"]] + [""] * 7)  # fmt: skip
+            body.append(
+                [f"{r['line_speed_m_min']:g}", status, _f(r.get("ramp_time_s"), 3), r["reason"]]
+            )  # fmt: skip  (across the model's columns)
             continue
         body.append(
             [
@@ -316,9 +319,17 @@ def _table(rows: Iterable[tuple[str, str]]) -> str:
 
 
 def grid(head: Sequence[str], body: Sequence[Sequence[str]]) -> str:
+    """A table; a row shorter than the head has its last cell across the columns left (a
+    run's reason where its figures would be), read left to right."""
     top = "".join(f"<th>{escape(h)}</th>" for h in head)
-    rows = "".join("<tr>" + "".join(f"<td>{escape(c)}</td>" for c in r) + "</tr>" for r in body)
-    return f'<table class="grid"><tr>{top}</tr>{rows}</table>'
+    return f'<table class="grid"><tr>{top}</tr>{"".join(_row(r, len(head)) for r in body)}</table>'
+
+
+def _row(cells: Sequence[str], columns: int) -> str:
+    *first, last = cells
+    span = columns - len(first)
+    wide = f'<td colspan="{span}">' if span > 1 else "<td>"
+    return f"<tr>{''.join(f'<td>{escape(c)}</td>' for c in first)}{wide}{escape(last)}</td></tr>"
 
 
 _PAGE = """<!DOCTYPE html>

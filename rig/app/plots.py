@@ -51,6 +51,12 @@ def png(fig: Figure, dpi: int = 110) -> bytes:
 # -- figures --------------------------------------------------------------------------------
 
 
+def has_schedule(rows: list[dict[str, Any]]) -> bool:
+    """Whether any run has a figure to plot: a campaign whose every run failed has none, and
+    four empty axes say nothing."""
+    return any(r.get(panel.key) is not None for r in rows for panel in PANELS)
+
+
 def schedule_figure(rows: list[dict[str, Any]]) -> Figure:
     from matplotlib.figure import Figure
 
@@ -108,26 +114,32 @@ def run_figure(run: RunResult) -> Figure:
     from matplotlib.figure import Figure
 
     rec = run.record
-    fig = Figure(figsize=(10, 3.6))
-    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
+    res = run.ident
+    if res is not None:  # the residual under the response
+        fig = Figure(figsize=(10, 3.6))
+        top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
+        panels = [top, bottom]
+    else:  # no model (the run failed or was aborted): no residual to show
+        fig = Figure(figsize=(10, 2.7))
+        top = bottom = fig.subplots()
+        panels = [top]
     top.plot(rec.t_s, rec.u, drawstyle="steps-post", color=COLORS["command"], lw=1,
              label="command")  # fmt: skip
     top.plot(rec.t_s, rec.y, color=COLORS["measured"], lw=1, label="measured")
-    res = run.ident
     if res is not None:
         t = res.facts.ramp_start_s + res.t_s
         top.plot(t, res.facts.y_offset + res.y_model, color=COLORS["model"], lw=1.2, ls="--",
                  label="model")  # fmt: skip
         bottom.plot(t, res.y - res.y_model, color=COLORS["residual"], lw=0.8)
+        bottom.set_ylabel("residual m/s")
     for a, b in _spans(rec.t_s, rec.saturated):
-        for ax in (top, bottom):
+        for ax in panels:
             ax.axvspan(a, b, color=SATURATED_COLOR, alpha=0.15, lw=0)
     if rec.saturated_samples:
         top.plot([], [], color=SATURATED_COLOR, alpha=0.3, lw=6, label="saturated")
     top.set_ylabel("velocity m/s")
-    bottom.set_ylabel("residual m/s")
     bottom.set_xlabel("time s")
-    for ax in (top, bottom):
+    for ax in panels:
         ax.grid(True, alpha=0.3)
     top.legend(fontsize=8, loc="lower right")
     return fig

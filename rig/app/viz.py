@@ -220,7 +220,7 @@ class CampaignRecording:
     ) -> None:
         """The schedule's plot and tables, static: they show on any timeline."""
         with plots.quiet():
-            image = plots.png(plots.schedule_figure(rows)) if rows else None
+            image = plots.png(plots.schedule_figure(rows)) if plots.has_schedule(rows) else None
         table = _markdown(rows, comp, design_t_eq_s)
 
         def log(rec: rr.RecordingStream) -> None:
