@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import os
@@ -11,6 +12,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from conftest import DEFAULT_PLANT, bench
 from faultmatrix import (
     CASES,
     DISK_SIZES_KIB,
@@ -29,6 +31,7 @@ from strategies import records
 
 import ident
 from ident import IdentError
+from rig.app.campaign import run_campaign
 from rig.cli import main
 
 ROOT = Path(__file__).parent.parent
@@ -242,3 +245,57 @@ def test_offline_refuses_what_the_campaign_refused(tmp_path: Path) -> None:
     with pytest.raises(LogFileError) as refused:
         identify_path(tmp_path / "run", CampaignConfig())
     assert row.reason in str(refused.value)
+
+
+@pytest.mark.parametrize(
+    ("name", "said"),
+    [
+        ("drive emergency 0x5000", "emergency 0x5000"),
+        ("drive reboots mid-run", "a reboot"),
+        ("canopen: EMCY 0x5000", "emergency 0x5000"),
+        ("canopen: drive goes to NMT Stopped mid-ramp", "NMT state"),
+    ],
+)
+def test_a_bare_log_of_an_aborted_run_is_not_identified_either(
+    tmp_path: Path, name: str, said: str
+) -> None:
+    """The campaign aborted the run mid-ramp on what the drive reported: its log alone,
+    without the run's result.json (a log sent for analysis), is refused for the same reason,
+    read from its frames. Before, it was identified as if the run had gone well."""
+    from faultmatrix import CASES
+
+    from rig.app.config import CampaignConfig
+    from rig.app.offline import LogFileError, drive_settings, identify_path, run_document
+
+    case = next(c for c in CASES if c.name == name)
+    row = run_case(case, tmp_path, channel=f"test_faults_{next(_channels)}")
+    assert row.status == "aborted" and row.held, row.why
+    drive = drive_settings(tmp_path / "run", run_document(tmp_path / "run"))
+    with pytest.raises(LogFileError) as refused:
+        identify_path(tmp_path / "run" / "frames.blf", CampaignConfig(), drive=drive,
+                      folder=tmp_path / "run")  # fmt: skip
+    text = str(refused.value)
+    assert said in text and "in the record" in text and "not identified" in text, text
+
+
+def test_what_the_drive_reports_after_the_record_is_said_and_the_record_stands(
+    tmp_path: Path, capsys
+) -> None:
+    """An emergency after the hold settled (the ramp-down, at rest): the campaign aborted
+    the run, but its record was whole. Its log is identified, with a warning that says what
+    came and when; the same as a run without it to the model."""
+    plant = tmp_path / "late.toml"
+    plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nemergency_at_s = 2.2\n")
+    b = bench(plant, line_speeds_m_min=(6.0,), report=False)
+    result = run_campaign(dataclasses.replace(b, history=dataclasses.replace(b.history,
+                          enabled=False)), tmp_path, name="c", progress=None)  # fmt: skip
+    (run,) = result.runs
+    assert run.outcome.status == "aborted" and "0x5000" in run.outcome.reason
+    log = run.folder / "frames.blf"
+    assert main(["identify", str(log), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert "emergency 0x5000" in err and "after the record" in err and err.count("\n") == 1
+    clean = run_campaign(bench(line_speeds_m_min=(6.0,), report=False), tmp_path / "clean",
+                         name="c", progress=None)  # fmt: skip
+    a = json.loads(out)["a"]
+    np.testing.assert_allclose(a, clean.runs[0].ident.model.a, rtol=1e-9)

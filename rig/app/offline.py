@@ -2,8 +2,11 @@
 
 The log is replayed through the same ``Recorder`` the driver fed online: our frames (this
 node's commands, SYNC, NMT) as sent, everything else as received. So the record, its span
-and its verdict (too much feedback missing: not identified) are the ones the campaign had,
-and a run the campaign ended aborted is not identified here either. In a run folder,
+and its verdict (too much feedback missing: not identified) are the ones the campaign had.
+A run the campaign ended aborted is not identified here either: in a run folder by its
+result.json; in a bare log by what the drive reported within the record that the rig aborts
+a run on (an emergency, its fault flag, a reboot, leaving Operational). One after the record
+(the hold had settled) is said, and the record identified. In a run folder,
 ``result.json`` supplies the campaign settings (node id, cycle time, identification
 settings); for a bare log file they come from the bench config or the options. A log that
 ends in damage (a writer killed mid-frame) is read up to the damage, with a warning.
@@ -50,6 +53,8 @@ class OfflineRecord:
     """Why reading stopped early, when the log ends in damage (a killed writer)."""
     bad_lines: int = 0
     """Lines of a text log that do not parse: skipped (and said)."""
+    after: str | None = None
+    """What the drive reported after the record that the rig aborts a run on (said)."""
 
 
 class LogSource:
@@ -273,4 +278,11 @@ def identify_path(
     verdict = recorder.verdict()
     if verdict is not None:
         raise LogFileError(f"{log}: {verdict}")
+    incident = recorder.incident()
+    if incident is not None and incident.within:
+        raise LogFileError(f"{log}: {incident.text()}, and the rig aborts a run on that: "
+                           "not identified")  # fmt: skip
+    if incident is not None:
+        rec.after = (f"{incident.text()}: the rig aborts a run on that; the record before "
+                     "it is identified")  # fmt: skip
     return identify_record(rec.record, cfg), rec, cfg

@@ -197,6 +197,8 @@ def _run_frames(args: argparse.Namespace) -> int:
             f"warning: {rec.source} ends damaged ({rec.damaged}); identified from what came before",
             file=sys.stderr,
         )
+    if rec.after:
+        print(f"warning: {rec.source}: {rec.after}", file=sys.stderr)
     if args.json:
         sys.stdout.write(to_json({"file": str(rec.source), **result.as_dict()}) + "\n")
     else:

@@ -25,6 +25,7 @@ off the line through the staircase's step midpoints (``"foh"``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import can
 import numpy as np
@@ -87,6 +88,25 @@ class RunRecord:
 
     def __len__(self) -> int:
         return int(self.t_s.size)
+
+
+class Incident(NamedTuple):
+    t_s: float
+    """On the record's time axis (past its end for one after it)."""
+    what: str
+    end_s: float
+    """Where the record ends."""
+
+    @property
+    def within(self) -> bool:
+        """Within the record (it shows the incident's effects), or after it."""
+        return self.t_s <= self.end_s
+
+    def text(self) -> str:
+        where = (
+            "in the record" if self.within else f"after the record (it ends at {self.end_s:.3f} s)"
+        )
+        return f"the drive reported {self.what} at t = {self.t_s:.3f} s, {where}"
 
 
 @dataclass
@@ -188,6 +208,12 @@ class Recorder:
         self.arm_cycle: int | None = None
         """The first command cycle after the drive was operational: feedback counts from it."""
         self._booted = True
+        self.incidents: list[tuple[int, str]] = []
+        """What the drive reported after it was armed that ends a run (an emergency, its
+        fault flag, a reboot, leaving Operational), each at the latest command cycle when it
+        came. Online the driver aborts on each; offline (a bare log) they tell a run that
+        the campaign ended aborted (``incident``)."""
+        self._faulted = False
 
     # -- fed ---------------------------------------------------------------------------
 
@@ -222,12 +248,23 @@ class Recorder:
             if event.nmt_state == self.codec.nmt_boot_up:
                 self._booted = True
                 self.operational = False
+                self._incident("a reboot (boot-up heartbeat)")
             elif event.nmt_state == self.codec.nmt_operational and self._booted:
                 self.operational = True
+            else:
+                self._incident(f"NMT state {event.nmt_state} (not Operational)")
             return event, None
-        if not isinstance(event, Feedback) or self.arm_cycle is None:
+        if not isinstance(event, Feedback):  # an emergency
+            if event.error_code:
+                self._incident(f"emergency 0x{event.error_code:04X} (detail {event.detail})")
+            return event, None
+        if self.arm_cycle is None:
             return event, None  # a booting drive answers SYNC but has taken no command yet
         verdict = self.book.add(event, frame.timestamp)
+        if verdict in ("ok", "late") and event.fault != self._faulted:
+            self._faulted = event.fault
+            if event.fault:
+                self._incident("a fault (its feedback's Fault flag)")
         if verdict == "duplicate":
             self.counters.duplicate += 1
         elif verdict == "late":
@@ -236,7 +273,23 @@ class Recorder:
             self.counters.reject(verdict)
         return event, verdict
 
+    def _incident(self, what: str) -> None:
+        if self.arm_cycle is not None and (not self.incidents or self.incidents[-1][1] != what):
+            self.incidents.append((self.book.latest_command, what))
+
     # -- read --------------------------------------------------------------------------
+
+    def incident(self) -> Incident | None:
+        """The first thing the drive reported from the span's start on that the driver
+        aborts a run on: a run the campaign ended aborted, told from its frames alone."""
+        span = self.span()
+        if span is None:
+            return None
+        for cycle, what in self.incidents:
+            if cycle >= span[0]:
+                return Incident((cycle - span[0]) * self.cycle_s, what,
+                                (span[1] - span[0]) * self.cycle_s)  # fmt: skip
+        return None
 
     def span(self) -> tuple[int, int] | None:
         """First enabled command to the last before the setpoint first steps back; None
