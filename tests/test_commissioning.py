@@ -252,6 +252,21 @@ def test_no_display_is_one_line_before_anything_runs(tmp_path: Path, capsys, mon
     assert err.count("\n") == 1 and "--spawn" in err and not out.exists()
 
 
+def test_viewing_an_unfinished_campaign_says_how_to_finish_it(tmp_path: Path, capsys) -> None:
+    """A campaign stopped or killed before its end has no recording yet (it is written at
+    the end): the one line says so and names the resume, not only "no recording here"."""
+    folder = tmp_path / "c"
+    folder.mkdir()
+    (folder / "campaign.json").write_text("{}")
+    for args in (["view", str(folder)], ["view", str(folder), "--web"]):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"rig campaign --resume {folder}" in err, err
+    (folder / "summary.json").write_text("{}")  # finished, and its recording lost
+    assert main(["view", str(folder), "--web"]) == 2
+    assert "no recording here" in capsys.readouterr().err
+
+
 def test_the_web_viewer_is_bound_to_loopback() -> None:
     from rig.app.viz import web_viewer_command
 

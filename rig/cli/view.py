@@ -44,6 +44,16 @@ def run(args: argparse.Namespace) -> int:
 
     path = args.path / RRD_FILE if args.path.is_dir() else args.path
     if not path.is_file():
+        from rig.app.resume import CAMPAIGN_FILE
+        from rig.app.summary import SUMMARY_JSON
+
+        folder = args.path
+        if (folder / CAMPAIGN_FILE).is_file() and not (folder / SUMMARY_JSON).is_file():
+            raise VizError(
+                f"{folder}: the campaign did not finish (stopped or killed), and its recording "
+                f"is written at its end: rig campaign --resume {folder} finishes it; rig "
+                f"report {folder} shows its runs so far"
+            )
         raise VizError(f"{path}: no recording here (a campaign folder holds {RRD_FILE})")
     if args.web:
         if args.port == args.grpc_port:
