@@ -347,16 +347,16 @@ def serve_web(rrd: Path, grpc_port: int = VIEWER_PORT, web_port: int = WEB_VIEWE
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
                                 start_new_session=True)  # fmt: skip
         try:
-            time.sleep(VIEWER_START_S)
-            if proc.poll() is not None:
-                log.seek(0)
-                raise VizError(
-                    f"the web viewer did not start (web port {web_port}, data port "
-                    f"{grpc_port}: --port, --grpc-port): {viewer_error(log.read())}"
-                )
-            print(f"Rerun's web viewer for {rrd}: open {url} on this machine (Ctrl-C stops it)",
-                  flush=True)  # fmt: skip
             try:
+                time.sleep(VIEWER_START_S)
+                if proc.poll() is not None:
+                    log.seek(0)
+                    raise VizError(
+                        f"the web viewer did not start (web port {web_port}, data port "
+                        f"{grpc_port}: --port, --grpc-port): {viewer_error(log.read())}"
+                    )
+                print(f"Rerun's web viewer for {rrd}: open {url} on this machine (Ctrl-C "
+                      "stops it)", flush=True)  # fmt: skip
                 code = proc.wait()
             except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP: how it is meant to end
                 print("the web viewer stopped", file=sys.stderr)
