@@ -191,10 +191,10 @@ def _schedule_table(rows: list[dict[str, Any]], design_t_eq_s: float) -> str:
     body = []
     for r in rows:
         status = r["status"] + (" (rate-limited)" if r.get("rate_limited") else "")
-        if r["order"] is None:
+        if r["order"] is None:  # the reason across the model's columns
             body.append(
                 [f"{r['line_speed_m_min']:g}", status, _f(r.get("ramp_time_s"), 3), r["reason"]]
-            )  # fmt: skip  (across the model's columns)
+            )
             continue
         body.append(
             [

@@ -249,8 +249,8 @@ class Recorder:
                 self._booted = True
                 self.operational = False
                 self._incident("a reboot (boot-up heartbeat)")
-            elif event.nmt_state == self.codec.nmt_operational and self._booted:
-                self.operational = True
+            elif event.nmt_state == self.codec.nmt_operational:
+                self.operational = self.operational or self._booted
             else:
                 self._incident(f"NMT state {event.nmt_state} (not Operational)")
             return event, None
