@@ -139,6 +139,30 @@ def test_the_alarm_needs_both_the_interval_and_the_tolerance() -> None:
     assert not limited.speeds[0].compared and "rate-limited" in limited.speeds[0].note
 
 
+def test_the_trend_writes_a_model_without_dead_time_as_the_campaign_does() -> None:
+    """A rate-limited run's model has no dead time (0, no interval): '-' in the trend, as in
+    the campaign's table, not '0.0'; a measured one with its interval."""
+    from rig.app.console import to_text
+    from rig.app.history_view import trend_view
+    from rig.io.history_db import StoredCampaign
+
+    def speed(v: float, delay_s: float, std: float | None, limited: bool) -> dict:
+        return {"line_speed_m_min": v, "status": "ok", "reason": "", "gain": 0.98,
+                "gain_std": 1e-4, "t_eq_s": 0.13, "t_eq_std_s": 1e-4, "wn_rad_s": 12.6,
+                "wn_std_rad_s": 0.05, "zeta": 0.7, "zeta_std": 1e-3, "delay_s": delay_s,
+                "delay_std_s": std, "rate_limited": limited}  # fmt: skip
+
+    campaign = StoredCampaign(
+        1, "u" * 32, "saw", "saw", "bench", "f", "h", "2026-12-17T07:46:00", "", "", "ok", "",
+        {}, (speed(30.0, 0.021, 2.3e-4, False), speed(90.0, 0.0, None, True)),
+    )  # fmt: skip
+    text = to_text(trend_view([campaign]), width=160)
+    fast = next(line for line in text.split("90 m/min")[1].splitlines() if line[:4] == "2026")
+    slow = next(line for line in text.split("30 m/min")[1].splitlines() if line[:4] == "2026")
+    assert "21.0 +-0.5" in slow
+    assert fast.split()[-2:] == ["-", "rate-limited"], fast
+
+
 def test_rig_history_lists_trends_and_exits_3_on_drift(history, capsys) -> None:
     out, runs = history
     assert main(["history", "--out", str(out)]) == 0

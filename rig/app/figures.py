@@ -24,3 +24,13 @@ LAG = FigureSpec("t_eq_s", "t_eq_std_s", 1e3, "T_eq ms", 1)
 DEAD_TIME = FigureSpec("delay_s", "delay_std_s", 1e3, "Td ms", 1)
 PANELS = (GAIN, NATURAL_FREQUENCY, DAMPING, LAG)
 """The four a schedule and a trend plot, one panel each."""
+
+
+def interval(value: float | None, std: float | None, digits: int, sep: str = "+-") -> str:
+    """value +- 1.96 std (the 95% interval), or the value alone; the one way every table
+    writes one."""
+    if value is None:
+        return "-"
+    if std is None:
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f}{sep}{1.96 * std:.{digits}f}"

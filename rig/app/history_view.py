@@ -11,7 +11,7 @@ from rich.text import Text
 
 from rig.app.console import table
 from rig.app.drift import DriftReport
-from rig.app.figures import DAMPING, DEAD_TIME, GAIN, LAG, NATURAL_FREQUENCY
+from rig.app.figures import DAMPING, DEAD_TIME, GAIN, LAG, NATURAL_FREQUENCY, interval
 from rig.io.history_db import StoredCampaign
 
 TREND_FIGURES = (GAIN, LAG, NATURAL_FREQUENCY, DAMPING, DEAD_TIME)
@@ -59,13 +59,10 @@ def trend_view(campaigns: Sequence[StoredCampaign]) -> Group:
             cells = []
             for key, std_key, scale, _, digits in TREND_FIGURES:
                 value, std = row.get(key), row.get(std_key)
-                if value is None:
-                    cells.append("-")
-                    continue
-                text = f"{scale * value:.{digits}f}"
-                if std is not None:
-                    text += f" +-{1.96 * scale * std:.{digits}f}"
-                cells.append(text)
+                if key == DEAD_TIME.key and not value:
+                    value = None  # no dead time in the model: '-', as the campaign's table
+                shown = None if value is None else scale * value
+                cells.append(interval(shown, None if std is None else scale * std, digits, " +-"))
             note = "" if row["status"] == "ok" else f"{row['status']}: {row['reason']}"
             if row.get("rate_limited"):
                 note = "rate-limited"

@@ -15,6 +15,7 @@ from rich.text import Text
 
 from ident import IdentResult
 from rig.app.console import console_for, table, to_text
+from rig.app.figures import interval
 from rig.app.run import RunResult
 from rig.core.driver import Driver
 
@@ -167,16 +168,6 @@ def _row_notes(r: dict[str, Any]) -> list[str]:
             f"{r['rate_limit_saturated_m_s2']:.2f} m/s^2 ({r['ramp_runs']} runs)"
         )
     return notes
-
-
-def interval(value: float | None, std: float | None, digits: int, sep: str = "+-") -> str:
-    """value +- 1.96 std (the 95% interval), or the value alone; the one way every table
-    writes one."""
-    if value is None:
-        return "-"
-    if std is None:
-        return f"{value:.{digits}f}"
-    return f"{value:.{digits}f}{sep}{1.96 * std:.{digits}f}"
 
 
 class Progress:
