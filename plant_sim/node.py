@@ -288,14 +288,28 @@ class DriveNode:
         return out
 
     def _cycle(self) -> list[can.Message]:
-        """One physics cycle with the command held, then the feedback frame."""
+        """One physics cycle with the command held, and the feedback frame.
+
+        At SYNC (``sync``) the frame carries the velocity at the end of the cycle the SYNC
+        starts, as ramprig's record rule reads it (``rig.core.recorder``). On its own period
+        (``free``) the drive samples first and then applies the command over its cycle: the
+        frame leaves at the sampling time, and a master that times feedback by the bus (it
+        cannot know the drive's cycle) sees the velocity of that moment, as from a real
+        drive. Sampled after the cycle, it came one cycle early, and the rig's models were a
+        cycle short of the drive's lag (3 ms on the DBC at 30 m/min)."""
         if self.nmt is NmtState.OPERATIONAL:
             self._cycles_since_command += 1
             if self._cycles_since_command > self.config.command_timeout_cycles and not self.fault:
                 self._enter_safe_state()
         u = self.setpoint_m_s
+        sampled_first = self.config.mode == "free"
+        frames = self._sample(u) if sampled_first else []
         self.plant.advance(u, u, self.config.cycle_s)
         self.status.cycles += 1
+        return frames if sampled_first else self._sample(u)
+
+    def _sample(self, u: float) -> list[can.Message]:
+        """The feedback frame now, unless a fault keeps the drive silent."""
         if self._faults.silent(self.plant.time_s):
             return []
         frame = self._feedback(u)

@@ -280,9 +280,15 @@ def test_free_running_drive_recorded_by_timestamps(tmp_path: Path, drive: DriveC
     assert run.outcome.status == "ok", run.outcome.reason
     t = run.record.t_s
     assert np.all(np.diff(t) > 0) and np.median(np.diff(t)) == pytest.approx(0.005, rel=0.2)
-    # Timing by wall clock and the drive's own cycle adds up to a cycle of lag; a_0 is exact.
-    assert run.ident.model.a[0] == pytest.approx(a[0], rel=1e-2)
-    assert run.ident.model.a[1] == pytest.approx(a[1], abs=0.02)
+    # Timed by the wall clock, not exact as in lockstep: a_1/a_0 within 1.5 ms of 300 ms on
+    # this machine, loaded or not, and the dead time is the time the drive takes to pick a
+    # command up on its own period (0 to 5 ms): the model may lag the drive, never lead it.
+    # A drive that sent the velocity at the end of its cycle, stamped at its start (the old
+    # simulated one), gave a model 3 ms ahead of the drive on the DBC: a_1 short, a_2 6 %.
+    assert run.ident.model.a[0] == pytest.approx(a[0], rel=1e-3)
+    assert run.ident.model.a[1] == pytest.approx(a[1], abs=1.5e-3)
+    assert run.ident.model.a[2] == pytest.approx(a[2], rel=0.03)
+    assert a[1] / a[0] - 5e-4 <= run.ident.t_eq_s <= a[1] / a[0] + cfg.campaign.cycle_s + 1e-3
     offline, _, _ = identify_path(run.folder, CampaignConfig())
     np.testing.assert_allclose(offline.model.a, run.ident.model.a, rtol=1e-6)
 
