@@ -13,6 +13,8 @@ by the same rules (h11's "same rules for both sides"):
   or the travel ran out, or the run was stopped).
 - The verdict: a record with more than ``MAX_GAP_SHARE`` of its feedback missing is not
   identified.
+- Incidents: what the drive reported after it was armed that the driver aborts a run on,
+  with the cycle it came in; offline, one within the record refuses it (``incident``).
 
 The record: sample j (j = 1, 2, ...) at t_j = j T after the span starts holds the velocity
 the drive measured at the end of cycle j - 1, and the command the drive holds over the next
