@@ -19,9 +19,11 @@ class Line(NamedTuple):
 
 
 def fit_line(t: np.ndarray, y: np.ndarray) -> Line:
-    """``np.polyfit(t, y, 1)`` to rounding, in closed form on centred samples: polyfit's
-    Vandermonde matrix and SVD cost ten times the arithmetic on a record's few thousand
-    samples, several times an identification. ``t`` holds at least two distinct times."""
+    """The least-squares line (``np.polyfit(t, y, 1)``'s) to rounding, in closed form on
+    centred samples: polyfit's Vandermonde matrix and SVD cost ten times the arithmetic on a
+    record's few thousand samples, several times an identification, and lose digits on a
+    time axis far from zero for its spread, where this does not. ``t`` holds at least two
+    distinct times."""
     t_mean = float(np.mean(t))
     y_mean = float(np.mean(y))
     tc = t - t_mean
