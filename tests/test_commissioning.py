@@ -278,8 +278,9 @@ def test_the_web_viewer_is_bound_to_loopback() -> None:
 def test_a_campaign_with_no_model_has_no_empty_plots(tmp_path: Path) -> None:
     """Every run aborted by a drive emergency: the report says there is no schedule instead
     of four empty axes (nor an empty image in the recording), each run's reason reads across
-    the model's columns, and each run's plot is the response alone, without an empty
-    residual panel. A campaign with models keeps both (the test above)."""
+    the model's columns (and in the recording's table), and each run's plot is the response
+    alone, without an empty residual panel. A campaign with models keeps both (the test
+    above)."""
     from rerun.chunk import RrdReader
 
     plant = tmp_path / "emergency.toml"
@@ -295,8 +296,13 @@ def test_a_campaign_with_no_model_has_no_empty_plots(tmp_path: Path) -> None:
     reason = result.runs[0].outcome.reason
     assert f'<td colspan="8">{reason}</td>' in page  # n .. dL mm
     store = RrdReader(str(result.folder / "campaign.rrd")).store()
-    paths = {chunk.entity_path for chunk in store.stream()}
-    assert "/schedule/table" in paths and "/schedule/plot" not in paths
+    chunks = {chunk.entity_path: chunk for chunk in store.stream()}
+    assert "/schedule/table" in chunks and "/schedule/plot" not in chunks
+    table = chunks["/schedule/table"].to_record_batch().column("TextDocument:text")
+    text = table.to_pylist()[0][0]
+    for run in result.runs:  # each run's reason in its row, with its ramp
+        row = f"| {run.line_speed_m_min:g} | aborted | 0.35 | | | | | | {run.outcome.reason} |"
+        assert row in text, text
 
 
 def _small_recording(path: Path) -> Path:

@@ -286,13 +286,15 @@ def _markdown(rows: list[dict[str, Any]], comp: Compensation, design_t_eq_s: flo
     """The schedule and the compensation as two tables, with the CLI's figures."""
     lines = [
         "### Schedule",
-        "| v_line m/min | status | ramp s | K | wn rad/s | zeta | T_eq ms | fit % |",
-        "|---:|:---|---:|---:|---:|---:|---:|---:|",
+        "| v_line m/min | status | ramp s | K | wn rad/s | zeta | T_eq ms | fit % | note |",
+        "|---:|:---|---:|---:|---:|---:|---:|---:|:---|",
     ]
     for r in rows:
         status = r["status"] + (" rate-limited" if r.get("rate_limited") else "")
-        if r["order"] is None:
-            lines.append(f"| {r['line_speed_m_min']:g} | {status} | | | | | | |")
+        if r["order"] is None:  # why, where its figures would be (as the report's table)
+            reason = str(r.get("reason") or "").replace("|", "\\|")
+            lines.append(f"| {r['line_speed_m_min']:g} | {status} | "
+                         f"{r.get('ramp_time_s') or 0:.3g} | | | | | | {reason} |")  # fmt: skip
             continue
         t_eq_std = 1e3 * r["t_eq_std_s"] if r.get("t_eq_std_s") else None
         lines.append(
@@ -300,7 +302,7 @@ def _markdown(rows: list[dict[str, Any]], comp: Compensation, design_t_eq_s: flo
             f"{_pm(r['gain'], r.get('gain_std'), 4)} | "
             f"{_pm(r['wn_rad_s'], r.get('wn_std_rad_s'), 3)} | "
             f"{_pm(r['zeta'], r.get('zeta_std'), 3)} | {_pm(1e3 * r['t_eq_s'], t_eq_std, 1)} | "
-            f"{r['fit_percent']:.2f} |"
+            f"{r['fit_percent']:.2f} | |"
         )
     lines += [
         "",
