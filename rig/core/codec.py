@@ -53,6 +53,9 @@ class Emergency:
     error_code: int
     detail: int
 
+    def text(self) -> str:
+        return f"emergency 0x{self.error_code:04X} (detail {self.detail})"
+
 
 Event = Feedback | Heartbeat | Emergency
 

@@ -363,7 +363,7 @@ class Driver:
                 # that reported an error it has not reset, and says why.
                 self._boot_emergency = event
             else:
-                self.abort(f"drive emergency 0x{event.error_code:04X} (detail {event.detail})")
+                self.abort(f"drive {event.text()}")
         elif isinstance(event, Feedback):
             self._feedback_cycle = self.cycle
         if isinstance(event, Feedback) and verdict is not None:
@@ -447,8 +447,7 @@ class Driver:
         """What the drive reported before the run and has not reset (one is standing)."""
         e = self._boot_emergency
         assert e is not None
-        return (f"reported emergency 0x{e.error_code:04X} (detail {e.detail}) before the run "
-                "and has not reset it (EMCY 0x0000)")  # fmt: skip
+        return f"reported {e.text()} before the run and has not reset it (EMCY 0x0000)"
 
     def _watch(self) -> None:
         """Every cycle: the watchdog, and the carriage's travel and rest from the feedback

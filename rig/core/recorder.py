@@ -252,13 +252,14 @@ class Recorder:
                 self.operational = False
                 self._incident("a reboot (boot-up heartbeat)")
             elif event.nmt_state == self.codec.nmt_operational:
-                self.operational = self.operational or self._booted
+                if self._booted:
+                    self.operational = True
             else:
                 self._incident(f"NMT state {event.nmt_state} (not Operational)")
             return event, None
         if not isinstance(event, Feedback):  # an emergency
             if event.error_code:
-                self._incident(f"emergency 0x{event.error_code:04X} (detail {event.detail})")
+                self._incident(event.text())
             return event, None
         if self.arm_cycle is None:
             return event, None  # a booting drive answers SYNC but has taken no command yet
