@@ -40,6 +40,20 @@ STATUS_ACTIVE_MASK = 0x0007
 STATUS_READY = 0x0008
 """Set while no fault is pending."""
 
+FeedbackSampling = Literal["at_sync", "after_cycle"]
+"""When the feedback frame that answers SYNC k measured the velocity: at that SYNC (a CiA
+301 synchronous TPDO: sampled when the SYNC comes, sent at once), or at the end of the
+cycle the SYNC began (a drive that runs its cycle first and answers at its end, as
+ramprig's DBC describes). One cycle apart: read with the other rule, a model comes out one
+cycle too slow or too fast."""
+
+
+def feedback_sampling(protocol: str, given: FeedbackSampling | None) -> FeedbackSampling:
+    """The drive's rule: as given, else its protocol's (CANopen's is CiA 301's)."""
+    if given is not None:
+        return given
+    return "at_sync" if protocol == "canopen" else "after_cycle"
+
 
 @dataclass(frozen=True)
 class DeviceObjects:
@@ -78,6 +92,14 @@ class DriveConfig:
     """Producer heartbeat time the rig writes to 0x1017; it gives up on the drive after
     three periods without one."""
     sdo_timeout_s: float = bounded(0.3, min=0.01, max=10.0)
+    feedback_sampled: FeedbackSampling | None = None
+    """When the drive's feedback answering SYNC k measured the velocity (``FeedbackSampling``);
+    not given: at the SYNC for CANopen, after the cycle for a DBC drive. Not used for a
+    free-running drive (``clock = "free"``), whose feedback is timed by the bus."""
+
+    @property
+    def sampling(self) -> FeedbackSampling:
+        return feedback_sampling(self.protocol, self.feedback_sampled)
 
 
 class DeviceError(ConfigError):

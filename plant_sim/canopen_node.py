@@ -12,8 +12,9 @@ Written here, because the library leaves it to the application: the NMT state ch
 effect on the drive (reset node restarts it as at power-on, reset communication restores
 0x1000-0x1FFF, Stopped and Pre-operational take the axis to rest), the CiA 408 device
 state machine on the control word, applying the synchronous RPDO at SYNC and sampling the
-TPDO after the cycle, the length check of a received PDO (EMCY 0x8210), the error register
-and the pre-defined error field. The physics and the safety rules are ``DriveNode``'s.
+synchronous TPDO at it (or, set so, after the cycle), the length check of a received PDO
+(EMCY 0x8210), the error register and the pre-defined error field. The physics and the
+safety rules are ``DriveNode``'s.
 """
 
 from __future__ import annotations
@@ -104,6 +105,8 @@ class _Outbox:
 
 
 class CanopenDriveNode(DriveNode):
+    protocol = "canopen"
+
     def __init__(self, plant: Plant, device: Device, node: Node | None = None) -> None:
         self.device = device
         super().__init__(plant, None, node)

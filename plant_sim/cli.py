@@ -59,6 +59,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     node.add_argument("--node-id", type=int, help="CANopen node id 1..127")
     node.add_argument("--mode", choices=("sync", "free"), help="one cycle per SYNC, or free")
     node.add_argument("--cycle", type=float, metavar="S", help="cycle time in s")
+    node.add_argument(
+        "--feedback-sampled", choices=("at_sync", "after_cycle"),
+        help="sync mode: the answer to a SYNC carries the velocity at the SYNC (CiA 301) or "
+        "after the cycle (default: [node]'s, else --bench's [drive]'s, else the protocol's: "
+        "at_sync for CANopen, after_cycle for the DBC)",
+    )  # fmt: skip
     node.add_argument("--seed", type=int, help="seed of noise and faults")
     faults = p.add_argument_group("faults (override [faults])")
     faults.add_argument("--drop", type=float, metavar="P", help="feedback drop probability")
@@ -110,7 +116,12 @@ def build_node(args: argparse.Namespace) -> DriveNode:
     cfg = load_config(args.plant)
     node_changes = {
         k: v
-        for k, v in (("node_id", args.node_id), ("mode", args.mode), ("cycle_s", args.cycle))
+        for k, v in (
+            ("node_id", args.node_id),
+            ("mode", args.mode),
+            ("cycle_s", args.cycle),
+            ("feedback_sampled", args.feedback_sampled),
+        )
         if v is not None
     }
     fault_changes = {
@@ -140,8 +151,11 @@ def build_node(args: argparse.Namespace) -> DriveNode:
         rest = rest.removeprefix("is ")
         flag = "--" + opt.replace("_", "-")
         raise ConfigError(f"{flag} {value}: {rest}") from None
-    plant = Plant.from_config(cfg)
     drive, folder = _drive(args)
+    if cfg.node.feedback_sampled is None:  # sampled as the rig's [drive] reads it
+        node = dataclasses.replace(cfg.node, feedback_sampled=drive.feedback_sampled)
+        cfg = dataclasses.replace(cfg, node=node)
+    plant = Plant.from_config(cfg)
     if drive.protocol == "canopen":
         return CanopenDriveNode(plant, device_for(drive, folder))
     return DriveNode(plant, Codec(cfg.node.node_id, contract_for(drive, folder)))

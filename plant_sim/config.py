@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from ramprig_configs.device import FeedbackSampling
 from ramprig_configs.filecache import while_unchanged
 from ramprig_configs.tomlconfig import ConfigError, bounded, from_table, read_toml
 
@@ -148,6 +149,11 @@ class Node:
     heartbeat_s: float = bounded(0.1, min=0.01, max=60.0)
     boot_time_s: float = bounded(0.2, min=0.0, max=60.0)
     """After a (re)boot the drive ignores commands this long; it needs Enable low, then high."""
+    feedback_sampled: FeedbackSampling | None = None
+    """sync mode: the velocity its answer to a SYNC carries, sampled at the SYNC (CiA 301) or
+    after the cycle the SYNC began (``ramprig_configs.device.FeedbackSampling``); not given:
+    the protocol's (CANopen at the SYNC, the DBC after the cycle), or on the rig's virtual bus
+    its ``[drive]``'s."""
 
 
 @dataclass(frozen=True)

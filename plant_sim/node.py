@@ -26,6 +26,7 @@ from plant_sim.config import Node
 from plant_sim.faults import FaultInjector
 from plant_sim.plant import Plant
 from plant_sim.protocol import Codec, CounterCheck, FrameError
+from ramprig_configs.device import feedback_sampling
 
 EMCY_NO_ERROR = 0x0000
 EMCY_COMMAND_TIMEOUT = 0x8130
@@ -65,9 +66,16 @@ _NMT_NAMES = {
 
 
 class DriveNode:
+    protocol = "dbc"
+    """Whose default sampling rule the drive follows (``feedback_sampling``)."""
+
     def __init__(self, plant: Plant, codec: Codec | None = None, node: Node | None = None) -> None:
         self.plant = plant
         self.config = node or plant.config.node
+        self.feedback_sampled = feedback_sampling(self.protocol, self.config.feedback_sampled)
+        self._sampled_first = self.config.mode == "free" or self.feedback_sampled == "at_sync"
+        """The feedback measured before the cycle's physics: on its own period (what a
+        master timing it by the bus sees) and at SYNC (a CiA 301 synchronous TPDO)."""
         self.status = NodeStatus()
         self._pending: list[can.Message] = []
         self._t0_s = 0.0
@@ -290,23 +298,24 @@ class DriveNode:
     def _cycle(self) -> list[can.Message]:
         """One physics cycle with the command held, and the feedback frame.
 
-        At SYNC (``sync``) the frame carries the velocity at the end of the cycle the SYNC
-        starts, as ramprig's record rule reads it (``rig.core.recorder``). On its own period
-        (``free``) the drive samples first and then applies the command over its cycle: the
-        frame leaves at the sampling time, and a master that times feedback by the bus (it
-        cannot know the drive's cycle) sees the velocity of that moment, as from a real
-        drive. Sampled after the cycle, it came one cycle early, and the rig's models were a
-        cycle short of the drive's lag (3 ms on the DBC at 30 m/min)."""
+        At SYNC (``sync``) the frame carries the velocity at the SYNC (``at_sync``, CiA
+        301's synchronous TPDO), or at the end of the cycle the SYNC starts
+        (``after_cycle``): the rig's ``[drive] feedback_sampled`` says which its record
+        reads. On its own period (``free``) the drive samples first and then applies the
+        command over its cycle: the frame leaves at the sampling time, and a master that
+        times feedback by the bus (it cannot know the drive's cycle) sees the velocity of
+        that moment, as from a real drive. Sampled after the cycle, it came one cycle early,
+        and the rig's models were a cycle short of the drive's lag (3 ms on the DBC at
+        30 m/min)."""
         if self.nmt is NmtState.OPERATIONAL:
             self._cycles_since_command += 1
             if self._cycles_since_command > self.config.command_timeout_cycles and not self.fault:
                 self._enter_safe_state()
         u = self.setpoint_m_s
-        sampled_first = self.config.mode == "free"
-        frames = self._sample(u) if sampled_first else []
+        frames = self._sample(u) if self._sampled_first else []
         self.plant.advance(u, u, self.config.cycle_s)
         self.status.cycles += 1
-        return frames if sampled_first else self._sample(u)
+        return frames if self._sampled_first else self._sample(u)
 
     def _sample(self, u: float) -> list[can.Message]:
         """The feedback frame now, unless a fault keeps the drive silent."""

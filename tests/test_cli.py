@@ -461,3 +461,37 @@ def test_colour_on_a_terminal_only_and_never_with_no_color(tmp_path: Path) -> No
     rows = [line for line in piped.stdout.splitlines() if line.strip().startswith("30 ")]
     # Aligned columns: every field of the row stands apart from its neighbours.
     assert len(re.split(r"\s{2,}", rows[0].strip())) == 11, rows
+
+
+@pytest.mark.parametrize(
+    ("argv", "drive", "expected"),
+    [
+        ([], "", "after_cycle"),
+        (["--protocol", "canopen"], "", "at_sync"),  # CiA 301's synchronous TPDO
+        (["--protocol", "canopen", "--feedback-sampled", "after_cycle"], "", "after_cycle"),
+        (["--bench", "{bench}"], 'protocol = "canopen"', "at_sync"),
+        (
+            ["--bench", "{bench}"],
+            'protocol = "canopen"\nfeedback_sampled = "after_cycle"',
+            "after_cycle",
+        ),
+        (
+            ["--bench", "{bench}", "--feedback-sampled", "at_sync"],
+            'feedback_sampled = "after_cycle"',
+            "at_sync",
+        ),
+    ],
+)
+def test_the_simulator_samples_as_told_else_as_the_rig_reads_it(
+    argv: list[str], drive: str, expected: str, tmp_path: Path
+) -> None:
+    """The standalone drive (on vcan0, on a bench's adapter) samples its answers as the
+    rig's [drive] reads them, unless its own option says otherwise."""
+    from plant_sim.cli import add_arguments, build_node
+
+    toml = tmp_path / "bench.toml"
+    toml.write_text(f"[drive]\n{drive}\n")
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args([a.format(bench=toml) for a in argv])
+    assert build_node(args).feedback_sampled == expected

@@ -226,6 +226,7 @@ def test_the_report_is_self_contained_and_rebuilt_from_the_folder(
     for row in auto_campaign.rows:
         assert f"{1e3 * row['t_eq_s']:.1f} ± " in page  # the table's T_eq
     assert "auto-ramp" in page and "saturated-1" in page
+    assert "DBC drive.dbc; feedback measured at the end of each cycle" in page  # how it was read
     (folder / "report.html").unlink()
     assert main(["report", str(folder)]) == 0
     again = (folder / "report.html").read_text(encoding="utf-8")

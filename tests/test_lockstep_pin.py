@@ -5,6 +5,11 @@ The pins were measured at commit 31d3645 (before the table CRC, the first of the
 changes): ``configs/bench.toml``, 30 and 90 m/min (a linear and a rate-limited run), on
 ramprig's DBC and as a CANopen device; per run a_0, a_1, a_2, the dead time and the fit's
 RMSE. A change that moves them is a change of results, not of speed: say so and re-pin.
+
+Re-pinned once: CANopen's default became CiA 301's synchronous TPDO, sampled at SYNC, and
+the simulated drive's sensor then draws its noise one cycle earlier against the record (the
+same samples in time, another noise realisation). The CANopen drive that answers after the
+cycle keeps the pin of 31d3645.
 """
 
 from __future__ import annotations
@@ -36,6 +41,22 @@ PINS = {
     ],
     "canopen": [
         (
+            1.0201666564632994,
+            0.1125476531280475,
+            0.006448456998934238,
+            0.02102598844637575,
+            0.00048363895896601076,
+        ),
+        (
+            1.0209129335052562,
+            0.19258021031676398,
+            0.01621106642758329,
+            0.0,
+            0.014928590047853293,
+        ),
+    ],
+    "canopen/after_cycle": [
+        (
             1.0201641621976,
             0.11252624445363983,
             0.006445269477762758,
@@ -53,15 +74,16 @@ PINS = {
 }
 
 
-@pytest.mark.parametrize("protocol", sorted(PINS))
-def test_lockstep_models_are_what_they_were(protocol: str, tmp_path) -> None:
+@pytest.mark.parametrize("drive", sorted(PINS))
+def test_lockstep_models_are_what_they_were(drive: str, tmp_path) -> None:
+    protocol, _, sampled = drive.partition("/")
     bench = load_bench()
     campaign = dataclasses.replace(bench.campaign, line_speeds_m_min=(30.0, 90.0),
                                    report=False, listen_s=0.0)  # fmt: skip
     history = dataclasses.replace(bench.history, enabled=False)
-    bench = dataclasses.replace(bench, campaign=campaign, drive=DriveConfig(protocol=protocol),
-                                history=history)  # fmt: skip
+    config = DriveConfig(protocol=protocol, feedback_sampled=sampled or None)  # type: ignore[arg-type]
+    bench = dataclasses.replace(bench, campaign=campaign, drive=config, history=history)
     result = run_campaign(bench, tmp_path, progress=None)
-    for run, pin in zip(result.runs, PINS[protocol], strict=True):
+    for run, pin in zip(result.runs, PINS[drive], strict=True):
         got = [*run.ident.model.a, run.ident.delay_s, run.ident.fit.rmse]
         assert got == pytest.approx(pin, rel=1e-9, abs=1e-15), run.line_speed_m_min

@@ -103,12 +103,15 @@ def test_boot_up_heartbeat_then_operational() -> None:
     assert all(b == 5 for b in beats)
 
 
-def test_lockstep_one_feedback_per_sync_following_w() -> None:
+@pytest.mark.parametrize("sampled", ["after_cycle", "at_sync", None])
+def test_lockstep_one_feedback_per_sync_following_w(sampled: str | None) -> None:
     """Each SYNC runs one cycle and answers once; the velocity follows W(s) = 1/sum a_i s^i
-    with the command held over each cycle (python-control's zero-order-hold response)."""
+    with the command held over each cycle (python-control's zero-order-hold response),
+    measured at the end of that cycle or, sampled at SYNC (CiA 301), at its start. A DBC
+    drive's default is after the cycle."""
     import control
 
-    node, rig = make_node(), Rig()
+    node, rig = make_node(Node(feedback_sampled=sampled)), Rig()
     boot(node, rig)
     setpoints = np.clip(np.arange(200) * CYCLE_S / 0.2, 0, 1) * 0.8
     measured, cycles = [], []
@@ -124,8 +127,10 @@ def test_lockstep_one_feedback_per_sync_following_w() -> None:
     assert cycles == list(range(BOOT_CYCLES + 1, BOOT_CYCLES + 201))
     dsys = control.c2d(control.tf([1.0], list(A[::-1])), CYCLE_S, method="zoh")
     expected = control.forced_response(dsys, U=setpoints).outputs
-    # y after the cycle with setpoint k is the ZOH response's sample k + 1.
-    np.testing.assert_allclose(measured[:-1], expected[1:], atol=1e-6)  # 1 um/s resolution
+    if sampled == "at_sync":  # y at SYNC k, before setpoint k: the ZOH response's sample k
+        np.testing.assert_allclose(measured, expected, atol=1e-6)  # 1 um/s resolution
+    else:  # y after the cycle with setpoint k: the ZOH response's sample k + 1
+        np.testing.assert_allclose(measured[:-1], expected[1:], atol=1e-6)
 
 
 def test_enable_low_holds_the_valve_at_zero() -> None:

@@ -260,6 +260,7 @@ def drive_table(bench: BenchConfig) -> dict[str, Any]:
     """``[drive]`` with its EDS or DBC as an absolute path, so a resume or a re-identification
     from anywhere finds the same file."""
     table = dataclasses.asdict(bench.drive)
+    table["feedback_sampled"] = bench.drive.sampling  # as the run read it, whatever the default
     for key in ("eds", "dbc"):
         given = getattr(bench.drive, key)
         if given is not None:

@@ -75,13 +75,14 @@ def open_buses(
         local = None
         if bench.embedded:
             plant = Plant.from_toml(bench.plant_path)
-            # The embedded drive follows the campaign: its node id, its cycle, and SYNC-driven
-            # unless the campaign is for a free-running drive.
+            # The embedded drive follows the campaign: its node id, its cycle, SYNC-driven
+            # unless the campaign is for a free-running drive, and sampled as [drive] says.
             node_cfg = dataclasses.replace(
                 plant.config.node,
                 node_id=bench.campaign.node_id,
                 cycle_s=bench.campaign.cycle_s,
                 mode="free" if bench.campaign.clock == "free" else "sync",
+                feedback_sampled=bench.drive.sampling,
             )
             plant = Plant.from_config(dataclasses.replace(plant.config, node=node_cfg))
             drive_bus = open_bus(kwargs)

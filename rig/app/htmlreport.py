@@ -103,6 +103,12 @@ def page(title: str, body: Sequence[str]) -> str:
 # -- sections -------------------------------------------------------------------------------
 
 
+_SAMPLED = {
+    "at_sync": "sampled at each SYNC (feedback_sampled = at_sync)",
+    "after_cycle": "measured at the end of each cycle (feedback_sampled = after_cycle)",
+}
+
+
 def _drive(view: CampaignView) -> str:
     bench, cfg = view.bench, view.bench.campaign
     bus = bench.bus.bus_kwargs()
@@ -118,6 +124,11 @@ def _drive(view: CampaignView) -> str:
         protocol = f"CANopen, EDS {eds}"
     else:
         protocol = f"DBC {Path(bench.drive.dbc).name if bench.drive.dbc else 'drive.dbc'}"
+    protocol += "; feedback " + (
+        "timed by the bus (a free-running drive)"
+        if cfg.clock == "free"
+        else _SAMPLED[bench.drive.sampling]
+    )
     made = time.strftime("%Y-%m-%d %H:%M", time.localtime())
     return _table(
         [

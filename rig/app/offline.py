@@ -27,7 +27,13 @@ from can.io.canutils import CanutilsLogReader
 
 from ident import IdentResult
 from ramprig_configs.contract import Contract
-from ramprig_configs.device import DriveConfig, contract_for, device_for
+from ramprig_configs.device import (
+    DriveConfig,
+    FeedbackSampling,
+    contract_for,
+    device_for,
+    feedback_sampling,
+)
 from ramprig_configs.tomlconfig import ConfigError, from_table
 from rig.app.config import LOG_SUFFIXES, CampaignConfig, table_from_json
 from rig.app.drivelink import Codec
@@ -168,9 +174,10 @@ def drive_settings(folder: Path, doc: dict[str, Any]) -> DriveConfig | None:
     if table is None:
         return None
     try:
-        return from_table(
-            DriveConfig, table_from_json(dict(table)), f"{folder / RESULT_FILE}: config.drive"
-        )
+        table = table_from_json(dict(table))
+        # Runs from before the setting were all recorded (and identified) after the cycle.
+        table.setdefault("feedback_sampled", "after_cycle")
+        return from_table(DriveConfig, table, f"{folder / RESULT_FILE}: config.drive")
     except (TypeError, ValueError) as exc:
         raise LogFileError(f"{folder / RESULT_FILE}: config.drive: {one_line(exc)}") from None
     except ConfigError as exc:
@@ -193,12 +200,16 @@ def offline_codec(
 
 
 def read_frames(
-    path: Path, codec: Codec, cycle_s: float, timestamped: bool = False
+    path: Path,
+    codec: Codec,
+    cycle_s: float,
+    timestamped: bool = False,
+    feedback_sampled: FeedbackSampling = "after_cycle",
 ) -> tuple[OfflineRecord, Recorder]:
     """The log replayed through a ``Recorder``: the record and the recorder's verdicts."""
     if not path.exists():
         raise LogFileError(f"{path}: no such file")
-    recorder = Recorder(codec, cycle_s, timestamped)
+    recorder = Recorder(codec, cycle_s, timestamped, feedback_sampled)
     damaged = None
     source = LogSource(path)
     # python-can's parsers meet damaged files with assorted exception types (struct.error,
@@ -251,10 +262,11 @@ def identify_path(
     drive: DriveConfig | None = None,
     eds: Path | None = None,
     folder: Path | None = None,
+    feedback_sampled: FeedbackSampling | None = None,
 ) -> tuple[IdentResult, OfflineRecord, CampaignConfig]:
     """Identify from a run folder or a log file; settings from the run, else ``fallback``
     (and ``drive``, with EDS paths relative to ``folder``), then ``overrides``
-    (``ident.Settings`` fields)."""
+    (``ident.Settings`` fields) and ``feedback_sampled``."""
     drive = drive if drive is not None else DriveConfig()
     folder = folder if folder is not None else Path.cwd()
     if path.is_dir():
@@ -274,7 +286,10 @@ def identify_path(
         cfg = dataclasses.replace(cfg, ident=dataclasses.replace(cfg.ident, **overrides))
     node = node_id if node_id is not None else cfg.node_id
     codec = offline_codec(drive, folder, node, dbc, eds)
-    rec, recorder = read_frames(log, codec, cfg.cycle_s, timestamped=cfg.clock == "free")
+    protocol = "canopen" if isinstance(codec, CanopenCodec) else "dbc"
+    sampled = feedback_sampling(protocol, feedback_sampled or drive.feedback_sampled)
+    rec, recorder = read_frames(log, codec, cfg.cycle_s, timestamped=cfg.clock == "free",
+                                feedback_sampled=sampled)  # fmt: skip
     verdict = recorder.verdict()
     if verdict is not None:
         raise LogFileError(f"{log}: {verdict}")

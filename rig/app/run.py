@@ -221,6 +221,7 @@ def _drive_run(
         watchdog_cycles=cfg.watchdog_cycles,
         boot_timeout_s=cfg.boot_timeout_s,
         timestamped=cfg.clock == "free",
+        feedback_sampled=bench.drive.sampling,
         reset_drive=cfg.reset_drive and not canopen,  # the CANopen master resets it itself
     )
     kernel = cfg.clock == "realtime" and local is None and cfg.kernel_sync

@@ -102,6 +102,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         type=Path,
         help="a CANopen drive's EDS: read the log as CANopen (mapping from --config's [drive])",
     )
+    frames.add_argument(
+        "--feedback-sampled",
+        choices=("at_sync", "after_cycle"),
+        help="when the drive's answer to a SYNC measured the velocity: at the SYNC (CiA 301's "
+        "synchronous TPDO) or after the cycle it began (default: the run's, else [drive]'s, "
+        "else at_sync for CANopen and after_cycle for a DBC drive)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
 
@@ -127,6 +134,14 @@ def run(args: argparse.Namespace) -> int:
         raise RigError(
             f"{args.file}: rig identify reads a CSV record (.csv, .txt), a run folder or a CAN "
             f"log ({', '.join(LOG_SUFFIXES)}), not a {args.file.suffix or 'suffix-less'} file"
+        )
+    frames_only = {"--node-id": args.node_id, "--dbc": args.dbc, "--eds": args.eds,
+                   "--feedback-sampled": args.feedback_sampled}  # fmt: skip
+    given = [flag for flag, value in frames_only.items() if value is not None]
+    if given:
+        raise RigError(
+            f"{args.file}: {given[0]} reads CAN frames (a log or a run folder); a CSV record "
+            "holds its samples already"
         )
     side = read_sidecar(args.file)  # what the run knew, beside a run's record.csv
     layout = CsvLayout(
@@ -185,6 +200,7 @@ def _run_frames(args: argparse.Namespace) -> int:
     result, rec, _ = identify_path(
         args.file, bench.campaign, args.node_id, _overrides(args), dbc=args.dbc,
         drive=bench.drive, eds=args.eds, folder=bench.source.parent,
+        feedback_sampled=args.feedback_sampled,
     )  # fmt: skip
     source = f"{rec.source} ({rec.commands} commands, {rec.feedback} feedback frames)"
     if rec.bad_lines:

@@ -26,6 +26,7 @@ from typing import Protocol
 
 import can
 
+from ramprig_configs.device import FeedbackSampling
 from rig.core.codec import Emergency, Feedback, Heartbeat, RigCodec
 from rig.core.recorder import FrameCounters, Recorder, RunRecord
 from rig.errors import RigError, one_line
@@ -203,11 +204,12 @@ class Driver:
         watchdog_cycles: int = 20,
         boot_timeout_s: float = 5.0,
         timestamped: bool = False,
+        feedback_sampled: FeedbackSampling = "after_cycle",
         reset_drive: bool = True,
     ) -> None:
         self.profile = profile
         self.codec = codec
-        self.recorder = Recorder(codec, profile.cycle_s, timestamped)
+        self.recorder = Recorder(codec, profile.cycle_s, timestamped, feedback_sampled)
         self._settle = settle
         self.watchdog_cycles = watchdog_cycles
         self._boot_timeout_cycles = math.ceil(boot_timeout_s / profile.cycle_s)

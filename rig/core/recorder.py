@@ -17,11 +17,15 @@ by the same rules (h11's "same rules for both sides"):
   with the cycle it came in; offline, one within the record refuses it (``incident``).
 
 The record: sample j (j = 1, 2, ...) at t_j = j T after the span starts holds the velocity
-the drive measured at the end of cycle j - 1, and the command the drive holds over the next
-cycle, [t_j, t_(j+1)): the drive holds each command for one cycle, so the record's input is
-that staircase exactly, held between samples (``intersample = "zoh"``). A free-running
-drive's feedback (``timestamped``) is kept at its bus timestamps instead, the input read
-off the line through the staircase's step midpoints (``"foh"``).
+the drive measured at the end of the span's cycle j - 1, and the command the drive holds
+over the next cycle, [t_j, t_(j+1)): the drive holds each command for one cycle, so the
+record's input is that staircase exactly, held between samples (``intersample = "zoh"``).
+Which answer carries that velocity is the drive's rule (``feedback_sampled``): the answer to
+that cycle's own SYNC (``after_cycle``: it ran the cycle, then answered), or to the next
+SYNC (``at_sync``: a CiA 301 synchronous TPDO, sampled when the SYNC comes). The book keeps
+answers by the SYNC they answer either way; only the record reads them one cycle on. A
+free-running drive's feedback (``timestamped``) is kept at its bus timestamps instead, the
+input read off the line through the staircase's step midpoints (``"foh"``).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from typing import NamedTuple
 import can
 import numpy as np
 
+from ramprig_configs.device import FeedbackSampling
 from rig.core.codec import Event, Feedback, Heartbeat, Rejected, RigCodec
 
 MAX_GAP_SHARE = 0.1
@@ -200,10 +205,19 @@ class Book:
 
 
 class Recorder:
-    def __init__(self, codec: RigCodec, cycle_s: float, timestamped: bool = False) -> None:
+    def __init__(
+        self,
+        codec: RigCodec,
+        cycle_s: float,
+        timestamped: bool = False,
+        feedback_sampled: FeedbackSampling = "after_cycle",
+    ) -> None:
         self.codec = codec
         self.cycle_s = cycle_s
         self.book = Book(codec.feedback_cycle_modulo, codec.command_cycle_modulo, timestamped)
+        self.feedback_sampled = feedback_sampled
+        self._lag = int(feedback_sampled == "at_sync" and not timestamped)
+        """SYNCs from the end of the cycle a sample measured to the one its answer answers."""
         self.counters = FrameCounters()
         self.operational = False
         """The drive's last heartbeat said operational (after its boot-up, if we reset it)."""
@@ -288,10 +302,10 @@ class Recorder:
         span = self.span()
         if span is None:
             return None
+        start, end = span[0], span[1] + self._lag  # the last answer the record reads
         for cycle, what in self.incidents:
-            if cycle >= span[0]:
-                return Incident((cycle - span[0]) * self.cycle_s, what,
-                                (span[1] - span[0]) * self.cycle_s)  # fmt: skip
+            if cycle >= start:
+                return Incident((cycle - start) * self.cycle_s, what, (end - start) * self.cycle_s)
         return None
 
     def span(self) -> tuple[int, int] | None:
@@ -313,19 +327,13 @@ class Recorder:
 
     def record(self, until: int | None = None) -> RunRecord:
         """The record of the span (or, while the run goes, from its start up to ``until``)."""
-        span = self.span()
-        book = self.book
-        if until is not None:
-            first = next((c for c in book.order if book.enabled[c]), None)
-            if first is None or until < first:
-                return RunRecord.empty()
-            span = (first, until)
+        span = self.span() if until is None else self._open_span(until)
         if span is None:
             return RunRecord.empty()
         start, end = span
-        if book.timestamped:
-            return _timed_record(book, start, end)
-        return _cycle_record(book, start, end, self.cycle_s)
+        if self.book.timestamped:
+            return _timed_record(self.book, start, end)
+        return _cycle_record(self.book, start, end, self.cycle_s, self._lag)
 
     @property
     def record_cycles(self) -> int:
@@ -333,17 +341,23 @@ class Recorder:
         return 0 if span is None else span[1] - span[0] + 1
 
     def gaps(self, until: int | None = None) -> int:
-        """Missing feedback samples in the span (or its start to ``until``)."""
+        """Missing feedback samples in the span (or its start to what answers up to
+        ``until`` can hold)."""
         span = self.span() if until is None else self._open_span(until)
         if span is None:
             return 0
-        return self._missing(*span)
+        start, end = span
+        if self.book.timestamped:
+            return _timed_gaps(self.book, start, end, self.cycle_s)
+        return self._unanswered(start + self._lag, end + self._lag)
 
     def lost(self, until: int) -> int:
         """Cycles since arming whose feedback never came (late arrivals are not lost)."""
         if self.arm_cycle is None or until < self.arm_cycle:
             return 0
-        return self._missing(self.arm_cycle, until)
+        if self.book.timestamped:
+            return _timed_gaps(self.book, self.arm_cycle, until, self.cycle_s)
+        return self._unanswered(self.arm_cycle, until)
 
     def verdict(self) -> str | None:
         """Why the record must not be identified, or None."""
@@ -356,17 +370,19 @@ class Recorder:
         return None
 
     def _open_span(self, until: int) -> tuple[int, int] | None:
+        """The running span, to the last cycle whose sample the answers up to SYNC
+        ``until`` can hold."""
         first = next((c for c in self.book.order if self.book.enabled[c]), None)
-        return None if first is None or until < first else (first, until)
+        end = until - self._lag
+        return None if first is None or end < first else (first, end)
 
-    def _missing(self, start: int, end: int) -> int:
-        book = self.book
-        if book.timestamped:
-            return _timed_gaps(book, start, end, self.cycle_s)
-        return sum(1 for c in range(start, end + 1) if c not in book.feedback)
+    def _unanswered(self, start: int, end: int) -> int:
+        """SYNCs ``start`` to ``end`` without a booked answer."""
+        feedback = self.book.feedback
+        return sum(1 for c in range(start, end + 1) if c not in feedback)
 
 
-def _cycle_record(book: Book, start: int, end: int, cycle_s: float) -> RunRecord:
+def _cycle_record(book: Book, start: int, end: int, cycle_s: float, lag: int) -> RunRecord:
     cycles = np.arange(start, end + 1)
     if cycles.size == 0:
         return RunRecord.empty()
@@ -377,7 +393,7 @@ def _cycle_record(book: Book, start: int, end: int, cycle_s: float) -> RunRecord
     # The command held over the cycle after each sample; the record ends with its last
     # cycle, so the last sample keeps that cycle's command (the ramp-down is not in it).
     u = np.concatenate((sent[1:], sent[-1:]))
-    fbs = [book.feedback.get(int(c)) for c in cycles]
+    fbs = [book.feedback.get(int(c) + lag) for c in cycles]
     y = np.array([fb.velocity_m_s if fb else np.nan for fb in fbs])
     saturated = np.array([bool(fb and fb.saturated) for fb in fbs])
     t = (cycles - start + 1) * cycle_s
