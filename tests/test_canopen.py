@@ -263,3 +263,40 @@ def test_a_canopen_campaign_resumes_as_it_ran(campaigns, tmp_path: Path) -> None
     assert again.runs[1].ident.model.a == second.ident.model.a
     doc = json.loads((folder / second.folder.name / "result.json").read_text())
     assert doc["device"]["pdo"]["tpdo"]["cob_id"] == 0x281
+
+
+def _eds_with_tpdo_type(tmp_path: Path, kind: int) -> Path:
+    text = EDS.read_text()
+    entry = "[1800sub2]\nParameterName=Transmission type\nObjectType=0x7\nDataType=0x0005\n"
+    entry += "AccessType=rw\nDefaultValue=1\n"
+    assert entry in text
+    eds = tmp_path / f"tpdo_type_{kind}.eds"
+    eds.write_text(text.replace(entry, entry.replace("DefaultValue=1", f"DefaultValue={kind}")))
+    return eds
+
+
+@pytest.mark.parametrize(
+    ("kind", "what"),
+    [
+        (255, "event-driven"),
+        (2, "sent once every 2 SYNCs"),
+        (0, "acyclic synchronous"),
+        (253, "sent on a remote request only"),
+    ],
+)
+def test_a_tpdo_not_sent_at_every_sync_is_refused_before_any_set_point(
+    kind: int, what: str, tmp_path: Path
+) -> None:
+    """The drive's own transmission type, read by SDO from 0x1800.2 (the simulated drive
+    serves the EDS it was given): a TPDO that is not one answer per SYNC would be booked to
+    the wrong cycles, so the run ends in pre-operational, with nothing commanded."""
+    drive = DriveConfig(protocol="canopen", eds=str(_eds_with_tpdo_type(tmp_path, kind)))
+    run = run_campaign(bench(drive=drive, line_speeds_m_min=(30.0,)), tmp_path / "out",
+                       progress=None).runs[0]  # fmt: skip
+    assert run.outcome.status == "aborted"
+    assert f"transmission type {kind} ({what}" in run.outcome.reason
+    assert 'clock = "free"' in run.outcome.reason
+    with can.LogReader(str(run.folder / "frames.blf")) as reader:
+        ids = {f.arbitration_id for f in reader}
+    assert 0x201 not in ids and 0x080 not in ids  # no RPDO, no SYNC: never commanded
+    assert 0x000 in ids and 0x601 in ids  # the NMT reset and the SDO reads that found it

@@ -266,7 +266,7 @@ def _drive_run(
                     bus, codec.device, codec.node_id, local=local,
                     sent=[writer, driver.sent], received=[writer, driver.on_frame],
                     reset=cfg.reset_drive, sdo_timeout_s=bench.drive.sdo_timeout_s,
-                    boot_timeout_s=cfg.boot_timeout_s,
+                    boot_timeout_s=cfg.boot_timeout_s, synchronous=cfg.clock != "free",
                 )  # fmt: skip
                 driver.use_codec(codec)
             halt = drive(driver, loop, bus, codec, writer, cycle_hook, errors)

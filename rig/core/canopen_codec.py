@@ -111,6 +111,27 @@ class CanopenCodec:
              "offset_bits": v.offset, "length_bits": v.length} for v in pdo.map if v.length]}
             for name, pdo in (("rpdo", self._rpdo), ("tpdo", self._tpdo))}  # fmt: skip
 
+    def unsynchronous_feedback(self) -> str | None:
+        """Why the drive's TPDO cannot be read as one answer per SYNC, or None. A SYNC-driven
+        run takes the TPDO after each SYNC as that SYNC's answer (``feedback_sampled``): so
+        it must be sent at every SYNC (transmission type 1). Event-driven, every n-th SYNC,
+        on change or on request only, it is no such answer."""
+        kind = self._tpdo.trans_type
+        if kind == 1:
+            return None
+        what = (
+            "acyclic synchronous, sent at a SYNC only after an event" if kind == 0
+            else f"sent once every {kind} SYNCs" if kind is not None and 2 <= kind <= 240
+            else "sent on a remote request only" if kind in (252, 253)
+            else "event-driven, sent on its own timer or on change" if kind in (254, 255)
+            else "reserved"
+        )  # fmt: skip
+        return (
+            f"its TPDO 0x{self.feedback_id:03X} (the actual velocity) has transmission type "
+            f"{kind} ({what}); a SYNC-driven run reads one TPDO per SYNC, transmission type 1: "
+            'map it so, or run the drive with clock = "free"'
+        )
+
     # -- sending ------------------------------------------------------------------------
 
     def command(self, setpoint_m_s: float, enable: bool, cycle: int) -> can.Message:

@@ -4,7 +4,8 @@ Before the first command: NMT reset node and the boot-up; SDO reads of the devic
 (0x1000), its name (0x1008, segmented), the identity (0x1018) and every parameter the EDS
 lists, for the run's ``result.json``; an SDO write of the producer heartbeat time (0x1017);
 SDO reads of the PDO communication and mapping records, so the rig packs and unpacks what
-the drive really maps; NMT start. All of it through the ``canopen`` package's ``RemoteNode``
+the drive really maps (and, for a SYNC-driven run, refuses a TPDO not sent at every SYNC);
+NMT start. All of it through the ``canopen`` package's ``RemoteNode``
 on a ``Network`` whose bus is ``_Port``: every frame either way goes to the frame log and the
 run's recorder, as the run's frames do.
 
@@ -114,8 +115,10 @@ def configure(
     reset: bool = True,
     sdo_timeout_s: float = 0.3,
     boot_timeout_s: float = 5.0,
+    synchronous: bool = True,
 ) -> tuple[CanopenCodec, dict[str, Any]]:
-    """The drive configured and started; its codec (PDO maps as read) and what was read."""
+    """The drive configured and started; its codec (PDO maps as read) and what was read.
+    ``synchronous`` (a SYNC-driven run): a TPDO that is not sent at every SYNC is refused."""
     network = canopen.Network()
     remote = canopen.RemoteNode(node_id, device.od(node_id))
     network.add_node(remote)
@@ -141,6 +144,9 @@ def configure(
             raise MasterError(f"node {node_id}: reading its PDO maps: {_sdo_text(exc)}") from None
         codec = CanopenCodec(device, node_id, remote)
         report["pdo"] = codec.pdo_layout()
+        problem = codec.unsynchronous_feedback() if synchronous else None
+        if problem is not None:
+            raise MasterError(f"node {node_id}: {problem}")
         port.send(nmt_frame(NMT_START, node_id))
     return codec, report
 
