@@ -92,6 +92,11 @@ class DriveConfig:
     """Producer heartbeat time the rig writes to 0x1017; it gives up on the drive after
     three periods without one."""
     sdo_timeout_s: float = bounded(0.3, min=0.01, max=10.0)
+    command_deadline_ms: int = bounded(100, min=0, max=65535)
+    """CANopen: written to the event timer of the drive's RPDO (0x14xx.5), CiA 301's deadline
+    monitoring: no command for this long and the drive itself reports EMCY 0x8250 and takes
+    its fault reaction, whatever became of the rig (a hung process whose kernel still sends
+    SYNC, a dead one, a pulled cable). 0: not written, the drive's own timeouts only."""
     feedback_sampled: FeedbackSampling | None = None
     """When the drive's feedback answering SYNC k measured the velocity (``FeedbackSampling``);
     not given: at the SYNC for CANopen, after the cycle for a DBC drive. Not used for a

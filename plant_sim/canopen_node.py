@@ -49,6 +49,10 @@ from ramprig_configs.device import (
 
 EMCY_PDO_LENGTH = 0x8210
 """CiA 301: PDO not processed due to length error."""
+EMCY_RPDO_TIMEOUT = 0x8250
+"""CiA 301: RPDO timeout, the deadline of the RPDO's event timer passed."""
+EVENT_TIMER = 5
+"""Sub-index of a PDO communication record: the event timer (an RPDO's deadline), ms."""
 ABORT_CANNOT_STORE = 0x08000020
 ERROR_REGISTER_GENERIC = 0x01
 ERROR_REGISTER_COMMUNICATION = 0x10
@@ -134,6 +138,8 @@ class CanopenDriveNode(DriveNode):
         self._compile_pdos()
         self._received: tuple[bool, float] | None = None
         self._listens = {0, self.local.sdo.rx_cobid, self._rpdo.cob_id}
+        self._last_rpdo_s: float | None = None
+        """When the last RPDO came in Operational: deadline monitoring runs from the first."""
 
     def _map_with(self, pdos: Any, *indices: int) -> PdoMap:
         """The enabled PDO that maps all ``indices``, as the dictionary holds it now."""
@@ -169,6 +175,10 @@ class CanopenDriveNode(DriveNode):
         for pdo in (self._rpdo, self._tpdo):
             pdo.read(from_od=False)
         self._compile_pdos()
+        record = self._rpdo.com_record.od
+        timer = record[EVENT_TIMER].default if EVENT_TIMER in record else 0
+        self._rpdo_deadline_s = int(timer or 0) / 1000
+        self._last_rpdo_s = None
 
     def _compile_pdos(self) -> None:
         """The four live objects compiled from the maps as they stand (``PdoField``; None:
@@ -188,6 +198,7 @@ class CanopenDriveNode(DriveNode):
         """The drive's NMT state, and the library's (whose heartbeat carries it)."""
         self.nmt = state
         self.local.nmt.send_command(_COMMAND_FOR[state])
+        self._last_rpdo_s = None  # monitoring starts again with the next RPDO
         if state is not NmtState.OPERATIONAL:
             self._to_rest()
 
@@ -252,6 +263,7 @@ class CanopenDriveNode(DriveNode):
             control, counts = fields[0].read(word), fields[1].read(word)
         setpoint = counts * objects.setpoint_m_s
         self._received = ((control & CONTROL_ACTIVE) == CONTROL_ACTIVE, setpoint)
+        self._last_rpdo_s = self._now_s
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         if index == self.plant.config.faults.sdo_abort_index:
@@ -260,6 +272,8 @@ class CanopenDriveNode(DriveNode):
         if index == 0x2001:
             timeout = struct.unpack("<H", data)[0]
             self.config = dataclasses.replace(self.config, command_timeout_cycles=timeout)
+        if index == self._rpdo.com_record.od.index and subindex == EVENT_TIMER:
+            self._rpdo_deadline_s = struct.unpack("<H", data)[0] / 1000
 
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
         """Live values for an SDO read: what the drive is doing, its parameters."""
@@ -278,6 +292,23 @@ class CanopenDriveNode(DriveNode):
         }.get(index)
 
     # -- time and the cycle --------------------------------------------------------------
+
+    def _due(self, now_s: float) -> list[can.Message]:
+        self._rpdo_deadline(now_s)
+        return super()._due(now_s)
+
+    def _rpdo_deadline(self, now_s: float) -> None:
+        """CiA 301 deadline monitoring on the wall clock (``now_s``), not on SYNC: a master
+        that stops commanding stops the axis, whether its SYNC goes on (a hung process
+        whose kernel still sends it) or not (a dead one). Reported once, until the next
+        RPDO; the fault clears as any other, on a command with Enable low."""
+        last, deadline = self._last_rpdo_s, self._rpdo_deadline_s
+        if last is None or not deadline or now_s - last <= deadline:
+            return
+        self._last_rpdo_s = None
+        if self.nmt is NmtState.OPERATIONAL and not self.fault:
+            self._received = None
+            self._enter_safe_state(EMCY_RPDO_TIMEOUT, round(1000 * (now_s - last)))
 
     def _nmt_due(self, clock: float) -> list[can.Message]:
         out: list[can.Message] = []

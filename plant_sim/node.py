@@ -345,10 +345,14 @@ class DriveNode:
             strict=False,  # every value is clamped or masked to its signal's range above
         )
 
-    def _enter_safe_state(self) -> None:
+    def _enter_safe_state(
+        self, code: int = EMCY_COMMAND_TIMEOUT, detail: int | None = None
+    ) -> None:
+        """A timeout: the fault, reported once (by default the command timeout's EMCY)."""
         if not self.fault:
             self.status.timeouts += 1
-            self._pending.append(self._emcy(EMCY_COMMAND_TIMEOUT, self._cycles_since_command))
+            detail = self._cycles_since_command if detail is None else detail
+            self._pending.append(self._emcy(code, detail))
         self.fault = True
         self.enabled = False
         self._enable_seen_low = False

@@ -175,8 +175,17 @@ def test_watchdog_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
     assert any(f.arbitration_id == 0x181 for f in frames)  # what was received is kept
 
 
+PATIENT_WATCHDOG_CYCLES = 100
+"""On the wall clock the drive is a thread beside pytest's other workers; on a loaded
+machine it stalls now and then past the default 20 cycles (0.1 s), and the watchdog rightly
+aborts. These tests are about the clocks; the watchdog's own tests use a short one."""
+PATIENT_DEADLINE_MS = 5 * PATIENT_WATCHDOG_CYCLES
+"""And a CANopen drive's deadline as patient: its own timer, on the wall clock, would stop
+the run on such a stall (as it must on a bench: the deadline's own tests use a short one)."""
 PROTOCOLS = pytest.mark.parametrize(
-    "drive", [DriveConfig(), DriveConfig(protocol="canopen")], ids=["dbc", "canopen"]
+    "drive",
+    [DriveConfig(), DriveConfig(protocol="canopen", command_deadline_ms=PATIENT_DEADLINE_MS)],
+    ids=["dbc", "canopen"],
 )
 
 
@@ -219,12 +228,6 @@ def _freeze_counts(counts: list[int]) -> Callable[[Driver], None]:
             counts.append(gc.get_freeze_count())
 
     return note
-
-
-PATIENT_WATCHDOG_CYCLES = 100
-"""On the wall clock the drive is a thread beside pytest's other workers; on a loaded
-machine it stalls now and then past the default 20 cycles (0.1 s), and the watchdog rightly
-aborts. These tests are about the clocks; the watchdog's own tests use a short one."""
 
 
 @PROTOCOLS

@@ -300,3 +300,103 @@ def test_a_tpdo_not_sent_at_every_sync_is_refused_before_any_set_point(
         ids = {f.arbitration_id for f in reader}
     assert 0x201 not in ids and 0x080 not in ids  # no RPDO, no SYNC: never commanded
     assert 0x000 in ids and 0x601 in ids  # the NMT reset and the SDO reads that found it
+
+
+def _started(node: CanopenDriveNode, deadline_ms: int | None) -> None:
+    """Booted, the RPDO's event timer written by SDO (CiA 301 expedited download, as any
+    master sends it), started, and armed with Enable low."""
+    node.start()
+    for k in range(60):  # through the boot time
+        node.poll(0.005 * k)
+    if deadline_ms is not None:
+        download = [0x2B, 0x00, 0x14, 0x05, *deadline_ms.to_bytes(2, "little"), 0, 0]
+        (answer,) = node.on_frame(frame(0x601, download), 0.3)
+        assert bytes(answer.data[:4]) == bytes([0x60, 0x00, 0x14, 0x05])  # download confirmed
+    node.on_frame(frame(0x000, [0x01, 0x01]), 0.3)
+    node.on_frame(frame(0x201, struct.pack("<Hh", 0x0009, 0)), 0.3)
+    node.on_frame(frame(0x080, []), 0.3)
+
+
+def _emergencies(frames: list[can.Message]) -> list[int]:
+    return [struct.unpack_from("<H", bytes(f.data))[0] for f in frames if f.arbitration_id == 0x81]
+
+
+@pytest.mark.parametrize("sync_goes_on", [True, False], ids=["hung rig", "dead rig"])
+def test_a_drive_told_a_deadline_stops_when_the_commands_stop(sync_goes_on: bool) -> None:
+    """CiA 301 deadline monitoring: the rig writes its RPDO's event timer; when commands stop
+    (a hung rig whose kernel still sends SYNC, or a dead one that sends nothing) the drive
+    reports EMCY 0x8250 after that time and brings the axis to rest, long before its own
+    command timeout (20 cycles) or SYNC timeout (0.5 s) would."""
+    node = drive_node()
+    _started(node, deadline_ms=30)
+    t = 0.3
+    for _ in range(40):  # commanded at 0.1 m/s (1000 counts of 0.1 mm/s)
+        t += 0.005
+        node.on_frame(frame(0x201, struct.pack("<Hh", 0x0007, 1000)), t)
+        node.on_frame(frame(0x080, []), t)
+    assert node.enabled and node.plant.velocity_m_s > 0.02
+    last_command_s, out = t, []
+    for ms in range(1, 50):  # SYNC every 5 ms, or nothing; the drive's timers every 1 ms
+        t = last_command_s + ms / 1000
+        sync = sync_goes_on and ms % 5 == 0
+        out += node.on_frame(frame(0x080, []), t) if sync else node.poll(t)
+        if _emergencies(out):
+            break
+    assert _emergencies(out) == [0x8250]
+    assert 0.030 < t - last_command_s <= 0.032  # the deadline, on the drive's wall clock
+    assert node.fault and not node.enabled and node.setpoint_m_s == 0.0
+    assert node.local.data_store[0x1001][0][0] & 0x10  # error register: communication
+
+
+def test_without_a_deadline_the_drive_waits_for_its_own_timeouts() -> None:
+    """The EDS's event timer is 0 (off): what a master that does not write it gets."""
+    node = drive_node()
+    _started(node, deadline_ms=None)
+    t, out = 0.3, []
+    node.on_frame(frame(0x201, struct.pack("<Hh", 0x0007, 1000)), t)
+    for _ in range(10):  # 50 ms of SYNC without commands: within the 20-cycle timeout
+        t += 0.005
+        out += node.on_frame(frame(0x080, []), t)
+    assert _emergencies(out) == [] and not node.fault
+
+
+def _eds_without_event_timer(tmp_path: Path) -> Path:
+    text = EDS.read_text()
+    sub5 = "[1400sub5]\nParameterName=Event timer\nObjectType=0x7\nDataType=0x0006\n"
+    sub5 += "AccessType=rw\nDefaultValue=0\nPDOMapping=0\n\n"
+    assert sub5 in text
+    text = text.replace(sub5, "").replace("SubNumber=4\n\n[1400sub0]", "SubNumber=3\n\n[1400sub0]")
+    eds = tmp_path / "no_event_timer.eds"
+    eds.write_text(text.replace("DefaultValue=5\nPDOMapping=0\n\n[1400sub1]",
+                                "DefaultValue=2\nPDOMapping=0\n\n[1400sub1]"))  # fmt: skip
+    return eds
+
+
+def test_the_rig_tells_the_drive_its_deadline_or_refuses_a_drive_without_one(
+    tmp_path: Path,
+) -> None:
+    """A run writes [drive] command_deadline_ms to the RPDO's event timer before NMT start
+    (result.json says so); a drive whose RPDO has none cannot stop by itself when the rig
+    stops, so it is not commanded, unless the bench says to rely on its own timeouts."""
+    speeds = {"line_speeds_m_min": (30.0,)}
+    run = run_campaign(bench(drive=CANOPEN, **speeds), tmp_path / "ok", progress=None).runs[0]
+    doc = json.loads((run.folder / "result.json").read_text())
+    assert run.outcome.status == "ok" and doc["device"]["command_deadline_ms"] == 100
+    with can.LogReader(str(run.folder / "frames.blf")) as reader:
+        writes = [bytes(f.data[:6]) for f in reader if f.arbitration_id == 0x601]
+    assert bytes([0x2B, 0x00, 0x14, 0x05, 100, 0]) in writes  # 0x1400.5 = 100 ms
+    bare = DriveConfig(protocol="canopen", eds=str(_eds_without_event_timer(tmp_path)))
+    run = run_campaign(bench(drive=bare, **speeds), tmp_path / "no", progress=None).runs[0]
+    assert run.outcome.status == "aborted" and "no event timer (0x1400.5)" in run.outcome.reason
+    with can.LogReader(str(run.folder / "frames.blf")) as reader:
+        assert 0x201 not in {f.arbitration_id for f in reader}  # never commanded
+    trusted = dataclasses.replace(bare, command_deadline_ms=0)
+    run = run_campaign(bench(drive=trusted, **speeds), tmp_path / "own", progress=None).runs[0]
+    assert run.outcome.status == "ok"
+
+
+def test_a_deadline_shorter_than_the_rigs_own_gaps_is_refused() -> None:
+    from ramprig_configs.tomlconfig import ConfigError
+
+    with pytest.raises(ConfigError, match=r"command_deadline_ms: 10 ms is shorter .* \(15 ms"):
+        bench(drive=dataclasses.replace(CANOPEN, command_deadline_ms=10))

@@ -364,7 +364,9 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
 
 
 EDS = ROOT / "configs" / "drive.eds"
-CANOPEN = DriveConfig(protocol="canopen", sdo_timeout_s=5.0)  # an emulated VM is slow
+# An emulated VM is slow: its SDO answers, and the loop's gaps between commands (each cycle
+# waits up to SLOW's feedback_timeout_s), which the drive's deadline must allow.
+CANOPEN = DriveConfig(protocol="canopen", sdo_timeout_s=5.0, command_deadline_ms=3000)
 
 
 @pytest.fixture(scope="module")

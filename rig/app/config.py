@@ -221,6 +221,28 @@ class BenchConfig:
     source: Path = DEFAULT_CONFIG
     """The file it came from: plant paths are relative to its folder."""
 
+    def __post_init__(self) -> None:
+        deadline_ms, least_ms = self.drive.command_deadline_ms, self.command_gap_ms
+        if self.drive.protocol == "canopen" and 0 < deadline_ms < least_ms:
+            raise ConfigError(
+                f"drive.command_deadline_ms: {deadline_ms} ms is shorter than the rig may go "
+                f"between two commands of a run that goes well ({least_ms:g} ms: three cycles"
+                + (", or a cycle and campaign.feedback_timeout_s" if self._waits else "")
+                + "): the drive would stop it"
+            )
+
+    @property
+    def _waits(self) -> bool:
+        """Lockstep with a drive on the bus: each cycle waits for its answer."""
+        return self.campaign.clock == "lockstep" and self.bus.interface != "virtual"
+
+    @property
+    def command_gap_ms(self) -> float:
+        """The longest the rig goes between two commands while all is well."""
+        cycle_ms = 1e3 * self.campaign.cycle_s
+        wait_ms = 1e3 * self.campaign.feedback_timeout_s + cycle_ms if self._waits else 0.0
+        return max(3 * cycle_ms, wait_ms)
+
     @property
     def plant_path(self) -> Path:
         path = Path(self.plant.path)

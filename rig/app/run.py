@@ -267,6 +267,7 @@ def _drive_run(
                     sent=[writer, driver.sent], received=[writer, driver.on_frame],
                     reset=cfg.reset_drive, sdo_timeout_s=bench.drive.sdo_timeout_s,
                     boot_timeout_s=cfg.boot_timeout_s, synchronous=cfg.clock != "free",
+                    command_deadline_ms=bench.drive.command_deadline_ms,
                 )  # fmt: skip
                 driver.use_codec(codec)
             halt = drive(driver, loop, bus, codec, writer, cycle_hook, errors)

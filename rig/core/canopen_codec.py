@@ -111,6 +111,13 @@ class CanopenCodec:
              "offset_bits": v.offset, "length_bits": v.length} for v in pdo.map if v.length]}
             for name, pdo in (("rpdo", self._rpdo), ("tpdo", self._tpdo))}  # fmt: skip
 
+    @property
+    def command_record(self) -> tuple[int, bool]:
+        """The RPDO's communication record (0x14xx) and whether it has an event timer
+        (sub-index 5: CiA 301's deadline monitoring of a received PDO)."""
+        record = self._rpdo.com_record.od
+        return record.index, 5 in record
+
     def unsynchronous_feedback(self) -> str | None:
         """Why the drive's TPDO cannot be read as one answer per SYNC, or None. A SYNC-driven
         run takes the TPDO after each SYNC as that SYNC's answer (``feedback_sampled``): so

@@ -5,9 +5,10 @@ Before the first command: NMT reset node and the boot-up; SDO reads of the devic
 lists, for the run's ``result.json``; an SDO write of the producer heartbeat time (0x1017);
 SDO reads of the PDO communication and mapping records, so the rig packs and unpacks what
 the drive really maps (and, for a SYNC-driven run, refuses a TPDO not sent at every SYNC);
-NMT start. All of it through the ``canopen`` package's ``RemoteNode``
-on a ``Network`` whose bus is ``_Port``: every frame either way goes to the frame log and the
-run's recorder, as the run's frames do.
+an SDO write of the RPDO's event timer, CiA 301's deadline monitoring, so that the drive
+stops by itself when the commands stop, whatever stopped the rig; NMT start. All of it
+through the ``canopen`` package's ``RemoteNode`` on a ``Network`` whose bus is ``_Port``:
+every frame either way goes to the frame log and the run's recorder, as the run's frames do.
 
 On a drive in this process (the virtual bus) the port pumps it on each send, so the SDO
 answer is there when the library looks (no thread, deterministic); on any other bus a
@@ -116,9 +117,13 @@ def configure(
     sdo_timeout_s: float = 0.3,
     boot_timeout_s: float = 5.0,
     synchronous: bool = True,
+    command_deadline_ms: int = 0,
 ) -> tuple[CanopenCodec, dict[str, Any]]:
     """The drive configured and started; its codec (PDO maps as read) and what was read.
-    ``synchronous`` (a SYNC-driven run): a TPDO that is not sent at every SYNC is refused."""
+    ``synchronous`` (a SYNC-driven run): a TPDO that is not sent at every SYNC is refused.
+    ``command_deadline_ms``: written to the RPDO's event timer, so that the drive stops on
+    its own when the rig stops commanding; a drive that has none is refused (0: not
+    written)."""
     network = canopen.Network()
     remote = canopen.RemoteNode(node_id, device.od(node_id))
     network.add_node(remote)
@@ -147,6 +152,9 @@ def configure(
         problem = codec.unsynchronous_feedback() if synchronous else None
         if problem is not None:
             raise MasterError(f"node {node_id}: {problem}")
+        if command_deadline_ms:
+            _write_deadline(remote, codec, command_deadline_ms)
+            report["command_deadline_ms"] = command_deadline_ms
         port.send(nmt_frame(NMT_START, node_id))
     return codec, report
 
@@ -176,6 +184,17 @@ def _read_device(remote: Any, device: Device) -> dict[str, Any]:
             f"says 0x{int(expected):08X}: not the drive the bench config describes"
         )
     return {"eds": str(device.eds), "objects": values}
+
+
+def _write_deadline(remote: Any, codec: CanopenCodec, deadline_ms: int) -> None:
+    index, has_timer = codec.command_record
+    if not has_timer:
+        raise MasterError(
+            f"node {remote.id}: its RPDO has no event timer (0x{index:04X}.5) to watch the "
+            "rig's commands with: the drive would not stop by itself if the rig stopped "
+            "commanding; set [drive] command_deadline_ms = 0 to rely on its own timeouts"
+        )
+    _write(remote, index, 5, deadline_ms, "the deadline of its commands (RPDO event timer)")
 
 
 def _write(remote: Any, index: int, subindex: int, value: int, what: str) -> None:

@@ -9,8 +9,9 @@ other sockets of the host), then for the drive's answer or half a period.
 
 Only SYNC is left to the kernel, not the command: a kernel task repeats its frame for as
 long as the process lives, and a hung rig must never go on commanding motion. Without fresh
-commands the drive's command timeout takes it to its safe state; without the process the
-socket closes, the kernel drops the task, and the drive's SYNC timeout does the same. A
+commands the drive's command timeout takes it to its safe state (a CANopen drive's: the
+deadline the rig wrote to its RPDO's event timer); without the process the socket closes,
+the kernel drops the task, and the drive's SYNC timeout (or that deadline) does the same. A
 command sent after the SYNC it was meant for is counted (``late_commands``): the drive
 applied the previous one once more, and its cycle echo says so.
 
