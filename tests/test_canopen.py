@@ -400,3 +400,36 @@ def test_a_deadline_shorter_than_the_rigs_own_gaps_is_refused() -> None:
 
     with pytest.raises(ConfigError, match=r"command_deadline_ms: 10 ms is shorter .* \(15 ms"):
         bench(drive=dataclasses.replace(CANOPEN, command_deadline_ms=10))
+
+
+def test_a_released_drive_watches_no_deadline() -> None:
+    """After a run the rig sends NMT Pre-operational: no PDO is taken there, so no deadline
+    runs out, and the drive is not left reporting EMCY 0x8250 after every campaign."""
+    node = drive_node()
+    _started(node, deadline_ms=30)
+    node.on_frame(frame(0x201, struct.pack("<Hh", 0x0009, 0)), 0.305)
+    node.on_frame(frame(0x080, []), 0.305)
+    node.on_frame(frame(0x000, [0x80, 0x01]), 0.31)
+    out = [f for k in range(1, 200) for f in node.poll(0.31 + 0.01 * k)]
+    assert _emergencies(out) == [] and not node.fault
+    assert node.nmt_state == "PRE-OPERATIONAL"
+    assert {bytes(f.data) for f in out if f.arbitration_id == 0x701} == {b"\x7f"}
+
+
+def test_each_canopen_run_ends_by_releasing_the_drive(campaigns, tmp_path: Path) -> None:
+    """The run's last frame, on its own time line; the drive's heartbeat from Pre-operational
+    after it (there in a log of a drive on a bus) is no incident: the log identifies as the
+    run did, without a warning."""
+    run = campaigns["canopen"].runs[0]
+    with can.LogReader(str(run.folder / "frames.blf")) as reader:
+        frames = list(reader)
+    last = max(frames, key=lambda f: f.timestamp)
+    assert (last.arbitration_id, bytes(last.data)) == (0x000, b"\x80\x01")
+    beat = can.Message(timestamp=last.timestamp + 0.05, arbitration_id=0x701, data=b"\x7f",
+                       is_extended_id=False, is_rx=True)  # fmt: skip
+    log = tmp_path / "with_heartbeat.blf"
+    with can.Logger(str(log)) as writer:
+        for f in [*frames, beat]:
+            writer.on_message_received(f)
+    result, rec, _ = identify_path(log, bench().campaign, drive=CANOPEN)
+    assert result.model.a == run.ident.model.a and rec.after is None

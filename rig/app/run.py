@@ -271,6 +271,8 @@ def _drive_run(
                 )  # fmt: skip
                 driver.use_codec(codec)
             halt = drive(driver, loop, bus, codec, writer, cycle_hook, errors)
+            if isinstance(codec, CanopenCodec):
+                release(bus, codec, driver, writer, local)
     except MasterError as exc:  # the drive refused its configuration: nothing was commanded
         errors.append(str(exc))
         halt = f"CANopen configuration: {exc}"
@@ -370,6 +372,23 @@ def drive(
             driver.abort(f"error in the run loop: {type(exc).__name__}: {one_line(exc)}")
             loop.after_error(driver)
     return None
+
+
+def release(
+    bus: can.BusABC, codec: CanopenCodec, driver: Driver, log: Log, local: LocalDrive | None
+) -> None:
+    """The run is over and the drive disabled: NMT Pre-operational, so that its deadline
+    does not fault it (EMCY 0x8250) once the commands have stopped. A bus that refuses the
+    frame leaves it to that fault, which is safe."""
+    book, period_s = driver.recorder.book, driver.profile.cycle_s
+    last_s = book.sent_at.get(book.latest_command, 0.0)
+    # After the run's last frame, on the run's own time line (a lockstep run's runs ahead of
+    # the wall clock), so that a log replayed in time order ends with it.
+    with contextlib.suppress(SendError):
+        send_frames(bus, [codec.release()], log, driver.sent,
+                    timestamp=max(time.time(), last_s + period_s))  # fmt: skip
+    if local is not None:  # the simulated drive takes it now, as one on the bus would
+        local.pump((driver.cycle + 1) * period_s)
 
 
 def emergency_stop(bus: can.BusABC, codec: Codec, driver: Driver, log: Log, loop: Loop) -> None:

@@ -32,6 +32,7 @@ from canopen.pdo import PdoMap
 from ramprig_configs.device import (
     CONTROL_ACTIVE,
     CONTROL_DISABLE,
+    NMT_PRE_OPERATIONAL,
     NMT_RESET_NODE,
     STATUS_ACTIVE_MASK,
     STATUS_READY,
@@ -166,10 +167,22 @@ class CanopenCodec:
         """SYNC, NMT, our RPDO or an SDO request to our drive: frames only a master sends."""
         return not frame.is_extended_id and frame.arbitration_id in self._master_ids
 
+    def release(self) -> can.Message:
+        """After a run: NMT Pre-operational, where the drive takes no PDO and watches no
+        deadline (left Operational, it would report the deadline's EMCY after every run)."""
+        return nmt_frame(NMT_PRE_OPERATIONAL, self.node_id)
+
+    def is_release(self, frame: can.Message) -> bool:
+        """Our ``release``, read back from a log: what the drive says after it is no fault."""
+        return self._is_nmt(frame, NMT_PRE_OPERATIONAL)
+
     def is_reset(self, frame: can.Message) -> bool:
+        return self._is_nmt(frame, NMT_RESET_NODE)
+
+    def _is_nmt(self, frame: can.Message, command: int) -> bool:
         if frame.arbitration_id != self.nmt_id or frame.is_extended_id or len(frame.data) != 2:
             return False
-        return frame.data[0] == NMT_RESET_NODE and frame.data[1] in (0, self.node_id)
+        return frame.data[0] == command and frame.data[1] in (0, self.node_id)
 
     # -- receiving ----------------------------------------------------------------------
 

@@ -143,6 +143,11 @@ class RigCodec:
         """SYNC, NMT or this node's command: frames only a bus master sends."""
         return not frame.is_extended_id and frame.arbitration_id in self._own_ids
 
+    def is_release(self, frame: can.Message) -> bool:
+        """The rig releases only a CANopen drive after a run (its deadline): this drive's
+        NMT frames from the rig are resets."""
+        return False
+
     def is_reset(self, frame: can.Message) -> bool:
         """One of our NMT resets, read back from a log."""
         if frame.arbitration_id != self.nmt_id or frame.is_extended_id:

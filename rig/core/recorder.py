@@ -230,6 +230,7 @@ class Recorder:
         came. Online the driver aborts on each; offline (a bare log) they tell a run that
         the campaign ended aborted (``incident``)."""
         self._faulted = False
+        self._released = False
 
     # -- fed ---------------------------------------------------------------------------
 
@@ -240,6 +241,9 @@ class Recorder:
         if codec.is_reset(frame):
             self._booted = False
             self.operational = False
+            return
+        if codec.is_release(frame):  # the run is over: what the drive says now is no incident
+            self._released = True
             return
         cmd = codec.decode_command(frame)
         if cmd is None:
@@ -291,7 +295,9 @@ class Recorder:
         return event, verdict
 
     def _incident(self, what: str) -> None:
-        if self.arm_cycle is not None and (not self.incidents or self.incidents[-1][1] != what):
+        if self._released or self.arm_cycle is None:
+            return
+        if not self.incidents or self.incidents[-1][1] != what:
             self.incidents.append((self.book.latest_command, what))
 
     # -- read --------------------------------------------------------------------------
