@@ -25,6 +25,7 @@ from plant_sim.runner import serve
 from ramprig_configs.device import DeviceError, DeviceObjects, DriveConfig
 from rig.app.campaign import run_campaign
 from rig.app.offline import identify_path
+from rig.app.report import device_line
 from rig.cli import main
 
 ROOT = Path(__file__).parent.parent
@@ -382,6 +383,7 @@ def test_the_rig_tells_the_drive_its_deadline_or_refuses_a_drive_without_one(
     run = run_campaign(bench(drive=CANOPEN, **speeds), tmp_path / "ok", progress=None).runs[0]
     doc = json.loads((run.folder / "result.json").read_text())
     assert run.outcome.status == "ok" and doc["device"]["command_deadline_ms"] == 100
+    assert device_line(doc["device"]).endswith("heartbeat 100 ms, command deadline 100 ms")
     with can.LogReader(str(run.folder / "frames.blf")) as reader:
         writes = [bytes(f.data[:6]) for f in reader if f.arbitration_id == 0x601]
     assert bytes([0x2B, 0x00, 0x14, 0x05, 100, 0]) in writes  # 0x1400.5 = 100 ms
@@ -393,6 +395,8 @@ def test_the_rig_tells_the_drive_its_deadline_or_refuses_a_drive_without_one(
     trusted = dataclasses.replace(bare, command_deadline_ms=0)
     run = run_campaign(bench(drive=trusted, **speeds), tmp_path / "own", progress=None).runs[0]
     assert run.outcome.status == "ok"
+    doc = json.loads((run.folder / "result.json").read_text())
+    assert device_line(doc["device"]).endswith("no command deadline (its own timeouts)")
 
 
 def test_a_deadline_shorter_than_the_rigs_own_gaps_is_refused() -> None:

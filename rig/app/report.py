@@ -323,5 +323,10 @@ def device_line(device: dict) -> str:
     return (
         f"CANopen {value('0x1008')} ({profile}; vendor {hex32('0x1018.1')}, product "
         f"{hex32('0x1018.2')}, revision {hex32('0x1018.3')}, serial {value('0x1018.4')}), "
-        f"heartbeat {device.get('heartbeat_ms', '?')} ms"
+        f"heartbeat {device.get('heartbeat_ms', '?')} ms, "
+        + (
+            f"command deadline {device['command_deadline_ms']} ms"
+            if device.get("command_deadline_ms")
+            else "no command deadline (its own timeouts)"
+        )
     )
