@@ -60,6 +60,10 @@ WATCHDOG_CYCLES = 20
 DEFAULT_PLANT = DEFAULT_CONFIG.parent / "plant" / "flying_saw.toml"
 # The ramp starts after ~45 boot/arm cycles and a 0.5 s hold: 0.8 s of drive time is mid-ramp.
 MID_RAMP_S = 0.8
+CYCLE_S = 0.005
+DEADLINE_CYCLES = 10
+"""The command deadline a case tells the drive, shorter than its own 20-cycle timeout, so
+that the row shows the deadline's EMCY (0x8250)."""
 REST_BAND_M_S = 0.005
 REST_CYCLES = 50
 PROCESS_TIMEOUT_S = 180.0
@@ -95,6 +99,11 @@ class FaultCase:
     drive that keeps an error)."""
     protocol: str = "dbc"
     """'canopen': the drive serves configs/drive.eds and the rig is its CANopen master."""
+    drive: dict[str, Any] = field(default_factory=dict)
+    """``[drive]`` settings of the case (with ``protocol``)."""
+    commands_stop_after: int | None = None
+    """The rig's command frames stop reaching the bus after this many (a hung loop whose
+    SYNC the kernel goes on sending); the rig itself runs on, unaware."""
 
 
 CASES: tuple[FaultCase, ...] = (
@@ -269,6 +278,18 @@ CASES: tuple[FaultCase, ...] = (
         protocol="canopen",
     ),
     FaultCase(
+        "canopen: the rig's commands stop, its SYNC goes on",
+        status="aborted",
+        reason="0x8250",
+        identified=False,
+        onset_s=MID_RAMP_S,
+        max_detect_cycles=DEADLINE_CYCLES + 2,
+        disabled_last=False,
+        protocol="canopen",
+        drive={"command_deadline_ms": round(1000 * DEADLINE_CYCLES * CYCLE_S)},
+        commands_stop_after=round(MID_RAMP_S / CYCLE_S),
+    ),
+    FaultCase(
         "canopen: TPDO of the wrong length, foreign node",
         {"foreign_frames_per_cycle": 10},
         rejected=("foreign", "dlc"),
@@ -312,6 +333,8 @@ class Audit:
     the first disable that follows the last enabled command."""
     ever_enabled: bool = False
     """Any command frame with Enable high."""
+    last_m_s: list[float] = field(default_factory=list)
+    """Measured velocities of the last REST_CYCLES feedback frames."""
 
     @property
     def disabled_at_zero(self) -> bool:
@@ -321,6 +344,12 @@ class Audit:
         """Inside the band all the last REST_CYCLES cycles, with feedback in half of them."""
         seen = self.before_disable_m_s
         return 2 * len(seen) >= REST_CYCLES and all(abs(v) <= band_m_s for v in seen)
+
+    def rested_at_end(self, band_m_s: float = REST_BAND_M_S) -> bool:
+        """Inside the band in the last REST_CYCLES feedback frames: a drive that stopped by
+        itself, its disable never having reached it."""
+        seen = self.last_m_s
+        return len(seen) == REST_CYCLES and all(abs(v) <= band_m_s for v in seen)
 
 
 def _dbc_frame(frame: can.Message) -> tuple[str, bool, float] | None:
@@ -385,7 +414,8 @@ def audit(frames: list[can.Message], protocol: str = "dbc") -> Audit:
         before = [v for k, v in feedback if lo < k < hi]
     _, enable, setpoint = commands[-1]
     peak = max(abs(s) for _, _, s in commands)
-    return Audit((enable, setpoint), peak, before, bool(enabled))
+    last = [v for _, v in feedback][-REST_CYCLES:]
+    return Audit((enable, setpoint), peak, before, bool(enabled), last)
 
 
 def _speeds(seen: Audit) -> str:
@@ -405,12 +435,19 @@ class Tap:
     ``recv`` calls."""
 
     def __init__(
-        self, bus: can.BusABC, send_fails_after: int | None = None, recv_fails: range = range(0)
+        self,
+        bus: can.BusABC,
+        send_fails_after: int | None = None,
+        recv_fails: range = range(0),
+        commands_stop_after: int | None = None,
+        command_id: int = 0,
     ) -> None:
         self._bus = bus
         self._send_left = send_fails_after
         self._recv_fails = recv_fails
         self._recv_calls = 0
+        self._commands_left = commands_stop_after
+        self._command_id = command_id
         self.frames: list[can.Message] = []
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -418,6 +455,10 @@ class Tap:
             self._send_left -= 1
             if self._send_left < 0:
                 raise can.CanOperationError("Transmit buffer full (injected)")
+        if self._commands_left is not None and msg.arbitration_id == self._command_id:
+            self._commands_left -= 1
+            if self._commands_left < 0:
+                return  # never reaches the bus
         self._bus.send(msg, timeout)
         self.frames.append(msg)
 
@@ -467,7 +508,7 @@ def bench_for(case: FaultCase, folder: Path, channel: str) -> BenchConfig:
         bus=BusConfig(interface="virtual", channel=channel),
         plant=PlantRef(path=str(plant)),
         campaign=campaign,
-        drive=DriveConfig(protocol="canopen") if case.protocol == "canopen" else base.drive,
+        drive=DriveConfig(protocol=case.protocol, **case.drive),  # type: ignore[arg-type]
     )
 
 
@@ -544,7 +585,9 @@ def run_case(case: FaultCase, folder: Path, channel: str | None = None) -> Row:
     frame_log = _failing_log(case.log_fails_after) if case.log_fails_after else FrameLog
     with open_buses(bench) as (bus, local):
         assert local is not None
-        tap = Tap(bus, case.send_fails_after, case.recv_fails or range(0))
+        command_id = 0x201 if case.protocol == "canopen" else COMMAND.frame_id
+        tap = Tap(bus, case.send_fails_after, case.recv_fails or range(0),
+                  case.commands_stop_after, command_id)  # fmt: skip
         with _injected(case, local, channel) as hook:
             run = run_one(bench, LINE_SPEED_M_MIN, 1, folder / "run", tap, local=local,
                           frame_log=frame_log, on_cycle=hook,
@@ -585,7 +628,10 @@ def _check(case: FaultCase, run: RunResult, drive: str, seen: Audit, cycle_s: fl
                        f"{seen.peak_setpoint_m_s:g} m/s")  # fmt: skip
     elif case.disabled_last and not seen.disabled_at_zero:
         why.append(f"last command on the bus {seen.last_command}, not (Enable low, 0)")
-    if case.commanded and case.rest_confirmed and not seen.rested():
+    stopped_itself = case.commands_stop_after is not None
+    if case.commanded and case.rest_confirmed and stopped_itself and not seen.rested_at_end():
+        why.append(f"the drive did not stop by itself: last speeds {seen.last_m_s[-3:]}")
+    elif case.commanded and case.rest_confirmed and not stopped_itself and not seen.rested():
         why.append(f"not at rest before the disable: {_speeds(seen)}")
     said = ("did not come to rest", "not confirmed")
     if not case.rest_confirmed and not any(w in run.outcome.reason for w in said):
@@ -598,7 +644,11 @@ def _check(case: FaultCase, run: RunResult, drive: str, seen: Audit, cycle_s: fl
     kept = len(log_frames(run.folder / "frames.blf"))
     if kept != c["log_written"]:
         why.append(f"{c['log_written']} frames logged, {kept} read back")
-    rest = "rest seen" if seen.rested() else "rest not seen"
+    rest = (
+        "rest seen"
+        if seen.rested() or (stopped_itself and seen.rested_at_end())
+        else ("rest not seen")
+    )
     return Row(case.name, detected, f"{drive}; {rest}", kept, c["log_written"], c["received"],
                run.outcome.status, run.outcome.reason, not why, why)  # fmt: skip
 
