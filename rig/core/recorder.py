@@ -215,7 +215,6 @@ class Recorder:
         self.codec = codec
         self.cycle_s = cycle_s
         self.book = Book(codec.feedback_cycle_modulo, codec.command_cycle_modulo, timestamped)
-        self.feedback_sampled = feedback_sampled
         self._lag = int(feedback_sampled == "at_sync" and not timestamped)
         """SYNCs from the end of the cycle a sample measured to the one its answer answers."""
         self.counters = FrameCounters()
@@ -352,18 +351,13 @@ class Recorder:
         span = self.span() if until is None else self._open_span(until)
         if span is None:
             return 0
-        start, end = span
-        if self.book.timestamped:
-            return _timed_gaps(self.book, start, end, self.cycle_s)
-        return self._unanswered(start + self._lag, end + self._lag)
+        return self._missing(span[0] + self._lag, span[1] + self._lag)
 
     def lost(self, until: int) -> int:
         """Cycles since arming whose feedback never came (late arrivals are not lost)."""
         if self.arm_cycle is None or until < self.arm_cycle:
             return 0
-        if self.book.timestamped:
-            return _timed_gaps(self.book, self.arm_cycle, until, self.cycle_s)
-        return self._unanswered(self.arm_cycle, until)
+        return self._missing(self.arm_cycle, until)
 
     def verdict(self) -> str | None:
         """Why the record must not be identified, or None."""
@@ -382,10 +376,13 @@ class Recorder:
         end = until - self._lag
         return None if first is None or end < first else (first, end)
 
-    def _unanswered(self, start: int, end: int) -> int:
-        """SYNCs ``start`` to ``end`` without a booked answer."""
-        feedback = self.book.feedback
-        return sum(1 for c in range(start, end + 1) if c not in feedback)
+    def _missing(self, start: int, end: int) -> int:
+        """SYNCs ``start`` to ``end`` without a booked answer (a free-running drive's:
+        its silent stretches, in cycles)."""
+        book = self.book
+        if book.timestamped:
+            return _timed_gaps(book, start, end, self.cycle_s)
+        return sum(1 for c in range(start, end + 1) if c not in book.feedback)
 
 
 def _cycle_record(book: Book, start: int, end: int, cycle_s: float, lag: int) -> RunRecord:
