@@ -150,3 +150,18 @@ def test_a_csv_record_refuses_the_frame_options(tmp_path: Path, capsys) -> None:
     assert main(["identify", str(path), "--feedback-sampled", "at_sync"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--feedback-sampled reads CAN frames" in err
+
+
+def test_a_campaign_from_before_the_setting_resumes_by_the_rule_it_ran_by(
+    runs, tmp_path: Path
+) -> None:
+    """Its snapshot has no feedback_sampled: its runs were all read after the cycle, CANopen's
+    too, and the rest of the campaign is read so (and, on the virtual bus, simulated so)."""
+    from rig.app.resume import CAMPAIGN_FILE, load_snapshot
+
+    campaign = runs[("canopen", "at_sync")].folder.parent
+    doc = json.loads((campaign / CAMPAIGN_FILE).read_text())
+    assert load_snapshot(campaign).drive.sampling == "at_sync"
+    del doc["drive"]["feedback_sampled"]
+    (tmp_path / CAMPAIGN_FILE).write_text(json.dumps(doc))
+    assert load_snapshot(tmp_path).drive.sampling == "after_cycle"

@@ -278,6 +278,16 @@ def table_from_json(table: Any) -> Any:
     return table
 
 
+def recorded_drive(table: Any) -> Any:
+    """A ``[drive]`` table a run or a campaign recorded, read back: one from before
+    ``feedback_sampled`` was recorded by the rule of the time, after the cycle (a resume
+    or a re-identification keeps it)."""
+    table = table_from_json(table)
+    if isinstance(table, dict):
+        table.setdefault("feedback_sampled", "after_cycle")
+    return table
+
+
 def drive_table(bench: BenchConfig) -> dict[str, Any]:
     """``[drive]`` with its EDS or DBC as an absolute path, so a resume or a re-identification
     from anywhere finds the same file."""

@@ -35,7 +35,7 @@ from ramprig_configs.device import (
     feedback_sampling,
 )
 from ramprig_configs.tomlconfig import ConfigError, from_table
-from rig.app.config import LOG_SUFFIXES, CampaignConfig, table_from_json
+from rig.app.config import LOG_SUFFIXES, CampaignConfig, recorded_drive, table_from_json
 from rig.app.drivelink import Codec
 from rig.app.run import identify_record
 from rig.app.runfiles import RESULT_FILE
@@ -174,10 +174,9 @@ def drive_settings(folder: Path, doc: dict[str, Any]) -> DriveConfig | None:
     if table is None:
         return None
     try:
-        table = table_from_json(dict(table))
-        # Runs from before the setting were all recorded (and identified) after the cycle.
-        table.setdefault("feedback_sampled", "after_cycle")
-        return from_table(DriveConfig, table, f"{folder / RESULT_FILE}: config.drive")
+        return from_table(
+            DriveConfig, recorded_drive(dict(table)), f"{folder / RESULT_FILE}: config.drive"
+        )
     except (TypeError, ValueError) as exc:
         raise LogFileError(f"{folder / RESULT_FILE}: config.drive: {one_line(exc)}") from None
     except ConfigError as exc:

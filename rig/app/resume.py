@@ -15,7 +15,7 @@ from typing import Any
 
 from ramprig_configs.tomlconfig import ConfigError, from_table
 from rig.app.autoramp import AutoRamp
-from rig.app.config import BenchConfig, drive_table, table_from_json
+from rig.app.config import BenchConfig, drive_table, recorded_drive, table_from_json
 from rig.app.offline import identify_path
 from rig.app.run import RunResult
 from rig.app.runfiles import RECORD_FILE, RESULT_FILE
@@ -47,9 +47,10 @@ def load_snapshot(folder: Path) -> BenchConfig:
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
         table = {k: table_from_json(doc[k]) for k in ("bus", "plant", "campaign")}
-        for key in ("drive", "history"):  # not in the snapshots of older campaigns
-            if key in doc:
-                table[key] = table_from_json(doc[key])
+        if "drive" in doc:  # not in the snapshots of older campaigns
+            table["drive"] = recorded_drive(doc["drive"])
+        if "history" in doc:
+            table["history"] = table_from_json(doc["history"])
         source = Path(doc.get("source", path))
         bench = from_table(BenchConfig, table, f"{path}:")
     except ConfigError as exc:
