@@ -245,6 +245,11 @@ class Contract:
             )  # fmt: skip
         return known
 
+    def choices(self, role: str, signal: str) -> dict[int, str]:
+        """The DBC's value table of a signal (``VAL_``), number to name; empty without one."""
+        sig = self._messages[role].get_signal_by_name(self._signals[role][signal])
+        return {int(number): str(named) for number, named in (sig.choices or {}).items()}
+
     def value(self, role: str, signal: str, choice: str, standard: int | None = None) -> int:
         """The number the DBC's value table gives ``choice`` (``VAL_``); a DBC without a
         table for the signal gets ``standard`` (CiA 301's number), if there is one."""

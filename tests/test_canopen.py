@@ -22,7 +22,7 @@ from conftest import DATA, bench
 from plant_sim import Plant
 from plant_sim.canopen_node import CanopenDriveNode
 from plant_sim.runner import serve
-from ramprig_configs.device import DeviceError, DeviceObjects, DriveConfig
+from ramprig_configs.device import Device, DeviceError, DeviceObjects, DriveConfig
 from rig.app.campaign import run_campaign
 from rig.app.offline import identify_path
 from rig.app.report import device_line
@@ -437,3 +437,22 @@ def test_each_canopen_run_ends_by_releasing_the_drive(campaigns, tmp_path: Path)
             writer.on_message_received(f)
     result, rec, _ = identify_path(log, bench().campaign, drive=CANOPEN)
     assert result.model.a == run.ident.model.a and rec.after is None
+
+
+@pytest.mark.parametrize(
+    ("code", "said"),
+    [
+        (0x8250, "emergency 0x8250 (RPDO timeout, detail 55)"),
+        (0x8130, "emergency 0x8130 (life guard or heartbeat error, detail 55)"),
+        (0x5012, "emergency 0x5012 (device hardware, detail 55)"),  # a finer code: its class
+        (0xFF42, "emergency 0xFF42 (device specific, detail 55)"),
+        (0xE000, "emergency 0xE000 (detail 55)"),  # no such class in CiA 301
+    ],
+)
+def test_an_emergency_is_said_in_cia301s_words(code: int, said: str) -> None:
+    """A CANopen drive's EMCY, as CiA 301's table of error codes names it (the codes the
+    stack itself sends exactly, the rest by their class), in every reason that quotes it."""
+    from rig.core.canopen_codec import CanopenCodec
+
+    emcy = frame(0x081, struct.pack("<HBH3x", code, 0x11, 55))
+    assert CanopenCodec(Device.load()).decode(emcy).text() == said

@@ -117,7 +117,8 @@ def test_an_emergency_before_the_run_not_reset_keeps_the_drive_disabled() -> Non
     wire.run(hook=lambda w: [emcy] if w.driver.cycle == 0 else [])
     d = wire.driver
     assert d.outcome.status == "aborted"
-    assert "emergency 0x5000 (detail 7) before the run" in d.outcome.reason
+    # Named as the DBC's value table names it (ErrorCode: Hardware).
+    assert "emergency 0x5000 (Hardware, detail 7) before the run" in d.outcome.reason
     assert "not enabled" in d.outcome.reason
     assert all(not enable for enable, _ in wire.commands())
 
@@ -158,7 +159,8 @@ def test_a_drive_that_never_starts_names_the_emergency_it_sent() -> None:
     assert driver.outcome.status == "failed"
     assert driver.outcome.reason == (
         f"no operational heartbeat from node {driver.codec.node_id} within 0.1 s; it reported "
-        "emergency 0x8130 (detail 2) before the run and has not reset it (EMCY 0x0000)"
+        "emergency 0x8130 (CommandTimeout, detail 2) before the run and has not reset it "
+        "(EMCY 0x0000)"
     )
     assert enabled and not any(enabled)
 

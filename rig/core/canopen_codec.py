@@ -42,6 +42,7 @@ from ramprig_configs.device import (
     read_raw,
     to_counts,
 )
+from ramprig_configs.emergency import emergency_name
 from rig.core.codec import Emergency, Event, Feedback, Heartbeat, Rejected
 
 NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
@@ -201,7 +202,7 @@ class CanopenCodec:
             if len(data) != 8:
                 return Rejected.DLC
             code, _register, detail = struct.unpack_from("<HBH", data)
-            return Emergency(code, detail)
+            return Emergency(code, detail, emergency_name(code))
         if fid != self.feedback_id:
             return Rejected.FOREIGN
         if len(data) != self._tpdo_bytes:

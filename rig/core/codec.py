@@ -17,6 +17,7 @@ import can
 
 from ramprig_configs.contract import Contract
 from ramprig_configs.e2e import apply_profile2_crc, check_profile2_crc
+from ramprig_configs.emergency import emergency_name
 
 
 class Rejected(Enum):
@@ -52,9 +53,12 @@ class Heartbeat:
 class Emergency:
     error_code: int
     detail: int
+    name: str = ""
+    """The code in words (``ramprig_configs.emergency``), as the codec's protocol names it."""
 
     def text(self) -> str:
-        return f"emergency 0x{self.error_code:04X} (detail {self.detail})"
+        named = f"{self.name}, " if self.name else ""
+        return f"emergency 0x{self.error_code:04X} ({named}detail {self.detail})"
 
 
 Event = Feedback | Heartbeat | Emergency
@@ -75,6 +79,8 @@ class RigCodec:
         self._feedback = c.message("feedback")
         self._heartbeat = c.message("heartbeat")
         self._emergency = c.message("emergency")
+        self._names = c.choices("emergency", "ErrorCode")
+        """The DBC's names of its EMCY codes (its value table), before CiA 301's."""
         self._nmt = c.message("nmt")
         self._setpoint = c.field("command", "VelocitySetpoint")
         self._command_protected = c.protected("command")
@@ -178,7 +184,8 @@ class RigCodec:
             return Heartbeat(int(c.decode("heartbeat", data)["NmtState"]))
         if msg is self._emergency:
             s = c.decode("emergency", data)
-            return Emergency(int(s["ErrorCode"]), int(s.get("FaultDetail", 0)))
+            code = int(s["ErrorCode"])
+            return Emergency(code, int(s.get("FaultDetail", 0)), emergency_name(code, self._names))
         if self._feedback_protected and not check_profile2_crc(data, self._feedback_data_id):
             return Rejected.CRC
         s = c.decode("feedback", data)
