@@ -48,6 +48,14 @@ ramprig's DBC describes). One cycle apart: read with the other rule, a model com
 cycle too slow or too fast."""
 
 
+SAMPLING_WORDS: dict[str, str] = {
+    "at_sync": "sampled at each SYNC",
+    "after_cycle": "measured at the end of each cycle",
+    "bus": "timed by the bus (a free-running drive)",
+}
+"""How a record read its feedback, in words: by each rule, or by bus timestamps."""
+
+
 def feedback_sampling(protocol: str, given: FeedbackSampling | None) -> FeedbackSampling:
     """The drive's rule: as given, else its protocol's (CANopen's is CiA 301's)."""
     if given is not None:

@@ -165,3 +165,16 @@ def test_a_campaign_from_before_the_setting_resumes_by_the_rule_it_ran_by(
     del doc["drive"]["feedback_sampled"]
     (tmp_path / CAMPAIGN_FILE).write_text(json.dumps(doc))
     assert load_snapshot(tmp_path).drive.sampling == "after_cycle"
+
+
+def test_rig_identify_says_how_it_read_the_feedback(runs, capsys) -> None:
+    """A wrong rule is a model a cycle off and nothing else to see: the output says which
+    rule read the log, in the table's source line and in the JSON."""
+    run = runs[("canopen", "at_sync")]
+    log = str(run.folder / "frames.blf")
+    eds = str(Path(__file__).parent.parent / "configs" / "drive.eds")
+    assert main(["identify", log, "--eds", eds]) == 0
+    assert "feedback frames sampled at each SYNC)" in capsys.readouterr().out
+    assert main(["identify", log, "--eds", eds, "--feedback-sampled", "after_cycle", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["feedback_read"] == "after_cycle" and doc["a"] != list(run.ident.model.a)

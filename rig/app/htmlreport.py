@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ramprig_configs.device import SAMPLING_WORDS
 from rig.app import plots
 from rig.app.compensation import Compensation, compensation
 from rig.app.config import BenchConfig
@@ -103,12 +104,6 @@ def page(title: str, body: Sequence[str]) -> str:
 # -- sections -------------------------------------------------------------------------------
 
 
-_SAMPLED = {
-    "at_sync": "sampled at each SYNC (feedback_sampled = at_sync)",
-    "after_cycle": "measured at the end of each cycle (feedback_sampled = after_cycle)",
-}
-
-
 def _drive(view: CampaignView) -> str:
     bench, cfg = view.bench, view.bench.campaign
     bus = bench.bus.bus_kwargs()
@@ -124,11 +119,9 @@ def _drive(view: CampaignView) -> str:
         protocol = f"CANopen, EDS {eds}"
     else:
         protocol = f"DBC {Path(bench.drive.dbc).name if bench.drive.dbc else 'drive.dbc'}"
-    protocol += "; feedback " + (
-        "timed by the bus (a free-running drive)"
-        if cfg.clock == "free"
-        else _SAMPLED[bench.drive.sampling]
-    )
+    rule = "bus" if cfg.clock == "free" else bench.drive.sampling
+    named = "" if rule == "bus" else f" (feedback_sampled = {rule})"
+    protocol += f"; feedback {SAMPLING_WORDS[rule]}{named}"
     made = time.strftime("%Y-%m-%d %H:%M", time.localtime())
     return _table(
         [

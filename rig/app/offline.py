@@ -61,6 +61,8 @@ class OfflineRecord:
     """Lines of a text log that do not parse: skipped (and said)."""
     after: str | None = None
     """What the drive reported after the record that the rig aborts a run on (said)."""
+    read_as: str = "after_cycle"
+    """How its feedback was read: ``feedback_sampled``'s rule, or "bus" (timestamps)."""
 
 
 class LogSource:
@@ -247,7 +249,8 @@ def read_frames(
             f"commands, {len(book.feedback) + len(book.stream)} feedback frames)"
         )
     feedback = len(book.feedback) + len(book.stream)
-    rec = OfflineRecord(path, record, len(book.commands), feedback, damaged, source.bad_lines)
+    rec = OfflineRecord(path, record, len(book.commands), feedback, damaged, source.bad_lines,
+                        read_as="bus" if timestamped else feedback_sampled)  # fmt: skip
     return rec, recorder
 
 

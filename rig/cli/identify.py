@@ -190,6 +190,7 @@ def _settings(args: argparse.Namespace, base: Settings) -> Settings:
 
 
 def _run_frames(args: argparse.Namespace) -> int:
+    from ramprig_configs.device import SAMPLING_WORDS
     from rig.app.config import load_bench
     from rig.app.console import show
     from rig.app.offline import identify_path
@@ -202,7 +203,10 @@ def _run_frames(args: argparse.Namespace) -> int:
         drive=bench.drive, eds=args.eds, folder=bench.source.parent,
         feedback_sampled=args.feedback_sampled,
     )  # fmt: skip
-    source = f"{rec.source} ({rec.commands} commands, {rec.feedback} feedback frames)"
+    source = (
+        f"{rec.source} ({rec.commands} commands, {rec.feedback} feedback frames "
+        f"{SAMPLING_WORDS[rec.read_as]})"
+    )
     if rec.bad_lines:
         print(
             f"warning: {rec.source}: {rec.bad_lines} line(s) that are not CAN frames skipped",
@@ -216,7 +220,8 @@ def _run_frames(args: argparse.Namespace) -> int:
     if rec.after:
         print(f"warning: {rec.source}: {rec.after}", file=sys.stderr)
     if args.json:
-        sys.stdout.write(to_json({"file": str(rec.source), **result.as_dict()}) + "\n")
+        doc = {"file": str(rec.source), "feedback_read": rec.read_as, **result.as_dict()}
+        sys.stdout.write(to_json(doc) + "\n")
     else:
         show(sys.stdout, result_view(result, source=source))
     return 0
