@@ -446,3 +446,74 @@ def test_a_campaign_and_its_drift_on_postgres(history, postgres_url, capsys) -> 
     b = dataclasses.replace(bench(line_speeds_m_min=(30.0,), report=False))
     result = run_campaign(b, out, name="pg", progress=None, history_url=postgres_url)
     assert result.history is not None and result.history.stored, result.history
+
+
+def _rule_campaign(uid: str, t_eq_s: float, rule: str | None) -> tuple[dict, list[dict]]:
+    campaign, _ = synthetic_campaign("rule", 0)
+    campaign |= {"uid": uid, "drive_id": "drive-rule", "started_utc": f"2026-12-1{len(uid)}"
+                 "T00:00:00.000000+00:00", "feedback_read": rule}  # fmt: skip
+    speeds = [{"line_speed_m_min": 60.0, "status": "ok", "reason": "", "order": 2,
+               "gain": 0.98, "gain_std": 2e-4, "t_eq_s": t_eq_s, "t_eq_std_s": 1e-4,
+               "ramp_time_s": 0.35, "a": [1.0, 0.1, 0.01], "usable": True}]  # fmt: skip
+    return campaign, speeds
+
+
+def test_a_campaign_read_by_another_feedback_rule_is_not_compared(tmp_path) -> None:
+    """One cycle of T_eq (5 ms, 5 mm at the cut at 60 m/min) is what a change of the
+    feedback rule alone makes of an unchanged drive (a CANopen drive read after the cycle
+    before ramprig knew better, then at SYNC): such a campaign is not compared with its
+    baseline, and says why. The same figures read by one rule are a drift."""
+    from rig.app.config import HistoryConfig
+    from rig.app.console import to_text
+    from rig.app.history import against_baseline
+    from rig.app.history_view import drift_view
+
+    with HistoryDB(f"sqlite:///{tmp_path / 'h.sqlite'}") as db:
+        db.store(*_rule_campaign("b", 0.136, None))  # stored before the history kept the rule
+        db.store(*_rule_campaign("ss", 0.131, "after_cycle"))
+        db.store(*_rule_campaign("sss", 0.131, "at_sync"))
+        base, same_rule, other_rule = db.campaigns("drive-rule")
+    assert base.feedback_read is None and other_rule.feedback_read == "at_sync"
+    drifted = against_baseline(same_rule, base, HistoryConfig())
+    assert drifted is not None and drifted.alarm and not drifted.note
+    (s,) = drifted.speeds
+    assert s.compared and s.d_t_eq_s == pytest.approx(-0.005)
+    kept = against_baseline(other_rule, base, HistoryConfig())
+    assert kept is not None and not kept.alarm and not kept.speeds[0].compared
+    text = to_text(drift_view(kept, base, other_rule))
+    assert (
+        "not compared with the baseline: its feedback sampled at each SYNC, the baseline's "
+        "measured at the end of each cycle" in " ".join(text.split())
+    )
+
+
+def test_the_schema_before_the_feedback_rule_is_upgraded(tmp_path) -> None:
+    """A version-2 history with a campaign in it: opened, it gains the column, and the old
+    campaign reads as read after the cycle (as every campaign then was)."""
+    import sqlalchemy as sa
+
+    from rig.app.history import feedback_read
+
+    url = f"sqlite:///{tmp_path / 'v2.sqlite'}"
+    engine = sa.create_engine(url)
+    with engine.begin() as conn:
+        conn.execute(sa.text(
+            "CREATE TABLE campaigns (seq INTEGER PRIMARY KEY, uid VARCHAR(64) NOT NULL UNIQUE, "
+            "drive_id VARCHAR(200) NOT NULL, drive_name VARCHAR(200) NOT NULL, bench TEXT NOT "
+            "NULL, folder TEXT NOT NULL, host TEXT NOT NULL, started_utc TEXT NOT NULL, "
+            "finished_utc TEXT NOT NULL, config_hash TEXT NOT NULL, status TEXT NOT NULL, "
+            "halted TEXT NOT NULL, versions TEXT NOT NULL)"))  # fmt: skip
+        conn.execute(
+            sa.text(
+                "INSERT INTO campaigns VALUES (1, 'old', 'd', 'd', 'b', 'f', 'h', "
+                "'2026-01-01T00:00:00+00:00', '2026-01-01T00:00:00+00:00', '0', 'ok', '', '{}')"
+            )
+        )
+        MIGRATIONS[0](conn)  # the rest of version 1 (the speeds), then version 2
+        MIGRATIONS[1](conn)
+        conn.execute(sa.text("INSERT INTO ramprig_schema VALUES (2)"))
+    engine.dispose()
+    with HistoryDB(url) as db:
+        assert db.version == 3
+        (old,) = db.campaigns()
+    assert old.feedback_read is None and feedback_read(old) == "after_cycle"

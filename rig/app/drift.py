@@ -51,6 +51,8 @@ class DriftReport:
     latest_uid: str
     tolerance_mm: float
     speeds: tuple[SpeedDrift, ...]
+    note: str = ""
+    """Why nothing was compared, when the two campaigns cannot be (``incomparable``)."""
 
     @property
     def alarm(self) -> bool:
@@ -125,3 +127,18 @@ def drift(
         out.append(speed_drift(base[v], row, tolerance_mm=tolerance_mm,
                                cut_after_sync_s=cut_after_sync_s))  # fmt: skip
     return DriftReport(drive_id, baseline_uid, latest_uid, tolerance_mm, tuple(out))
+
+
+def incomparable(
+    drive_id: str,
+    baseline_uid: str,
+    latest_uid: str,
+    latest: Sequence[Mapping[str, Any]],
+    note: str,
+    *,
+    tolerance_mm: float = DEFAULT_TOLERANCE_MM,
+) -> DriftReport:
+    """A report that compares nothing, and says why: no alarm can come of it."""
+    speeds = sorted({float(r["line_speed_m_min"]) for r in latest})
+    rows = tuple(SpeedDrift(v, False, "read by another rule than the baseline") for v in speeds)
+    return DriftReport(drive_id, baseline_uid, latest_uid, tolerance_mm, rows, note)

@@ -22,9 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ramprig_configs.device import SAMPLING_WORDS
 from rig.app.compensation import COMPENSATION_JSON
 from rig.app.config import BenchConfig, HistoryConfig
-from rig.app.drift import DriftReport, drift, usable
+from rig.app.drift import DriftReport, drift, incomparable, usable
 from rig.app.resume import CAMPAIGN_FILE, load_snapshot
 from rig.app.summary import SUMMARY_JSON
 from rig.errors import RigError, one_line
@@ -103,6 +104,7 @@ def entry(folder: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         "status": "ok" if ok else ("halted" if halted else "partial"),
         "halted": halted,
         "versions": doc.get("versions") or {},
+        "feedback_read": "bus" if bench.campaign.clock == "free" else bench.drive.sampling,
     }
     comp = _compensation_rows(folder)
     speeds = []
@@ -247,12 +249,27 @@ def baseline_of(campaigns: Sequence[StoredCampaign]) -> StoredCampaign | None:
 def against_baseline(
     campaign: StoredCampaign, baseline: StoredCampaign | None, cfg: HistoryConfig
 ) -> DriftReport | None:
-    """None when the campaign is the baseline (or there is none yet)."""
+    """None when the campaign is the baseline (or there is none yet). A campaign that read
+    its feedback by another rule than the baseline is not compared: one cycle of T_eq is the
+    rule's, not the drive's, and would raise the alarm on an unchanged drive."""
     if baseline is None or baseline.uid == campaign.uid:
         return None
+    ours, theirs = feedback_read(campaign), feedback_read(baseline)
+    if ours != theirs:
+        note = (f"its feedback {SAMPLING_WORDS[ours]}, the baseline's "
+                f"{SAMPLING_WORDS[theirs]} (feedback_sampled): a cycle of T_eq is the rule's, "
+                f"not the drive's; make a campaign read as this one the baseline "
+                f"(rig history --baseline {campaign.uid[:8]})")  # fmt: skip
+        return incomparable(campaign.drive_id, baseline.uid, campaign.uid, campaign.speeds,
+                            note, tolerance_mm=cfg.tolerance_mm)  # fmt: skip
     return drift(campaign.drive_id, baseline.uid, baseline.speeds, campaign.uid, campaign.speeds,
                  tolerance_mm=cfg.tolerance_mm,
                  cut_after_sync_s=cfg.cut_after_sync_s)  # fmt: skip
+
+
+def feedback_read(campaign: StoredCampaign) -> str:
+    """Its rule; a campaign stored before the history kept it was read after the cycle."""
+    return campaign.feedback_read or "after_cycle"
 
 
 __all__ = ["HistoryError", "HistoryNote", "record_campaign"]

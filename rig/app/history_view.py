@@ -88,7 +88,9 @@ def drift_view(report: DriftReport, baseline: StoredCampaign, latest: StoredCamp
             verdict.append(f" ({s.note})")
         t.add_row(f"{s.line_speed_m_min:g}", f"{1e3 * s.d_t_eq_s:+.2f}", f"{s.d_gain:+.4f}",
                   f"{s.cut_error_mm:+.2f}", f"{s.interval_mm:.2f}", verdict)  # fmt: skip
-    if report.alarm:
+    if report.note:
+        line = Text(f"not compared with the baseline: {report.note}", style="bold")
+    elif report.alarm:
         line = Text(
             f"drift alarm: the cut-length error exceeds both its 95% interval and the "
             f"tolerance of {report.tolerance_mm:g} mm; re-commission the drive "

@@ -14,11 +14,12 @@ import datetime as dt
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from ramprig_configs.device import SAMPLING_WORDS
 from rig.app import plots
 from rig.app.config import HistoryConfig
 from rig.app.drift import DriftReport, usable
 from rig.app.figures import PANELS
-from rig.app.history import against_baseline
+from rig.app.history import against_baseline, feedback_read
 from rig.app.history_view import when
 from rig.app.htmlreport import escape, grid, page, svg_block
 from rig.io.history_db import StoredCampaign
@@ -82,7 +83,9 @@ def history_section(
         by_speed = {s.line_speed_m_min: s for s in report.speeds} if report else {}
         for v in speeds:
             s = by_speed.get(v)
-            if s is None or not s.compared or s.cut_error_mm is None:
+            if s is not None and report is not None and report.note:
+                cells.append("not compared: another feedback rule")
+            elif s is None or not s.compared or s.cut_error_mm is None:
                 cells.append("-")
             else:
                 flag = " DRIFT" if s.alarm else ""
@@ -114,8 +117,18 @@ def _page(
         *history_section(campaigns, baseline, drifts),
         "<h2>Campaigns</h2>",
         grid(
-            ["started (UTC)", "campaign", "status", "host", "folder"],
-            [[when(c.started_utc), c.uid, c.status, c.host, c.folder] for c in campaigns],
+            ["started (UTC)", "campaign", "status", "feedback", "host", "folder"],
+            [
+                [
+                    when(c.started_utc),
+                    c.uid,
+                    c.status,
+                    SAMPLING_WORDS[feedback_read(c)],
+                    c.host,
+                    c.folder,
+                ]
+                for c in campaigns
+            ],
         ),
     ]
     return page(f"ramprig trend {drive}", body)

@@ -22,7 +22,7 @@ from typing import Any
 
 from rig.errors import EXIT_RUN_FAILED, RigError, one_line
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 SPEED_FIELDS = (
     "status", "reason", "order", "gain", "gain_std", "t_eq_s", "t_eq_std_s", "wn_rad_s",
     "wn_std_rad_s", "zeta", "zeta_std", "delay_s", "delay_std_s", "fit_percent", "ramp_time_s",
@@ -62,6 +62,9 @@ class StoredCampaign:
     ``SPEED_FIELDS``."""
     baseline: bool = False
     """Marked as the drive's baseline (``rig history --baseline``)."""
+    feedback_read: str | None = None
+    """How the campaign read its feedback: ``feedback_sampled``'s rule, or "bus"; None for
+    one stored before the history kept it (read after the cycle)."""
 
 
 def _tables():  # type: ignore[no-untyped-def]
@@ -85,6 +88,7 @@ def _tables():  # type: ignore[no-untyped-def]
         sa.Column("status", sa.String(20), nullable=False),
         sa.Column("halted", sa.Text, nullable=False),
         sa.Column("versions", sa.Text, nullable=False),
+        sa.Column("feedback_read", sa.String(20)),
     )
     speeds = sa.Table(
         "speeds",
@@ -129,7 +133,16 @@ def _v2(conn: Any) -> None:
     _tables()[4].create(conn, checkfirst=True)
 
 
-MIGRATIONS: tuple[Callable[[Any], None], ...] = (_v1, _v2)
+def _v3(conn: Any) -> None:
+    """How each campaign read its feedback (``feedback_sampled``): campaigns read by another
+    rule than their baseline are not compared with it."""
+    import sqlalchemy as sa
+
+    if "feedback_read" not in {c["name"] for c in sa.inspect(conn).get_columns("campaigns")}:
+        conn.execute(sa.text("ALTER TABLE campaigns ADD COLUMN feedback_read VARCHAR(20)"))
+
+
+MIGRATIONS: tuple[Callable[[Any], None], ...] = (_v1, _v2, _v3)
 """``MIGRATIONS[k]`` brings a database from version k to k + 1."""
 
 
@@ -293,6 +306,7 @@ class HistoryDB:
         different) or "unchanged"."""
         sa = self._sa
         values = {k: campaign[k] for k in CAMPAIGN_FIELDS}
+        values["feedback_read"] = campaign.get("feedback_read")
         values["versions"] = json.dumps(values["versions"], sort_keys=True)
         rows = [_speed_values(s, i) for i, s in enumerate(speeds, start=1)]
         for _attempt in range(3):
@@ -366,6 +380,7 @@ class HistoryDB:
                 versions=json.loads(r["versions"]),
                 speeds=tuple(speeds.get(r["seq"], [])),
                 baseline=marks.get(r["drive_id"]) == r["uid"],
+                feedback_read=r["feedback_read"],
             )
             for r in found
         ]
