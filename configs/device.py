@@ -56,6 +56,12 @@ SAMPLING_WORDS: dict[str, str] = {
 """How a record read its feedback, in words: by each rule, or by bus timestamps."""
 
 
+def feedback_read(sampling: FeedbackSampling, timestamped: bool) -> str:
+    """How a record reads its feedback (a key of ``SAMPLING_WORDS``): by the drive's rule,
+    or, a free-running drive's, by bus timestamps whatever the rule."""
+    return "bus" if timestamped else sampling
+
+
 def feedback_sampling(protocol: str, given: FeedbackSampling | None) -> FeedbackSampling:
     """The drive's rule: as given, else its protocol's (CANopen's is CiA 301's)."""
     if given is not None:

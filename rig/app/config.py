@@ -16,7 +16,7 @@ from typing import Any, Literal
 import ramprig_configs
 from ident import Settings
 from ramprig_configs.canbus import resolved
-from ramprig_configs.device import DriveConfig
+from ramprig_configs.device import DriveConfig, feedback_read
 from ramprig_configs.tomlconfig import ConfigError, bounded, from_table, read_toml
 
 DEFAULT_CONFIG = ramprig_configs.path(ramprig_configs.BENCH_TOML)
@@ -242,6 +242,11 @@ class BenchConfig:
         cycle_ms = 1e3 * self.campaign.cycle_s
         wait_ms = 1e3 * self.campaign.feedback_timeout_s + cycle_ms if self._waits else 0.0
         return max(3 * cycle_ms, wait_ms)
+
+    @property
+    def feedback_read(self) -> str:
+        """How this bench's records read the feedback (``SAMPLING_WORDS``'s key)."""
+        return feedback_read(self.drive.sampling, self.campaign.clock == "free")
 
     @property
     def plant_path(self) -> Path:

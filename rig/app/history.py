@@ -104,7 +104,7 @@ def entry(folder: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         "status": "ok" if ok else ("halted" if halted else "partial"),
         "halted": halted,
         "versions": doc.get("versions") or {},
-        "feedback_read": "bus" if bench.campaign.clock == "free" else bench.drive.sampling,
+        "feedback_read": bench.feedback_read,
     }
     comp = _compensation_rows(folder)
     speeds = []

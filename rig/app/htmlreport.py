@@ -119,7 +119,7 @@ def _drive(view: CampaignView) -> str:
         protocol = f"CANopen, EDS {eds}"
     else:
         protocol = f"DBC {Path(bench.drive.dbc).name if bench.drive.dbc else 'drive.dbc'}"
-    rule = "bus" if cfg.clock == "free" else bench.drive.sampling
+    rule = bench.feedback_read
     named = "" if rule == "bus" else f" (feedback_sampled = {rule})"
     protocol += f"; feedback {SAMPLING_WORDS[rule]}{named}"
     made = time.strftime("%Y-%m-%d %H:%M", time.localtime())

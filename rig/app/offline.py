@@ -32,6 +32,7 @@ from ramprig_configs.device import (
     FeedbackSampling,
     contract_for,
     device_for,
+    feedback_read,
     feedback_sampling,
 )
 from ramprig_configs.tomlconfig import ConfigError, from_table
@@ -250,7 +251,7 @@ def read_frames(
         )
     feedback = len(book.feedback) + len(book.stream)
     rec = OfflineRecord(path, record, len(book.commands), feedback, damaged, source.bad_lines,
-                        read_as="bus" if timestamped else feedback_sampled)  # fmt: skip
+                        read_as=feedback_read(feedback_sampled, timestamped))  # fmt: skip
     return rec, recorder
 
 
