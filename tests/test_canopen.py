@@ -8,11 +8,14 @@ same simulated drive: the physics are the protocol's business no more than the m
 from __future__ import annotations
 
 import dataclasses
+import html
 import importlib.util
+import io
 import json
 import struct
 import threading
 from pathlib import Path
+from typing import ClassVar
 
 import can
 import canopen
@@ -383,7 +386,9 @@ def test_the_rig_tells_the_drive_its_deadline_or_refuses_a_drive_without_one(
     run = run_campaign(bench(drive=CANOPEN, **speeds), tmp_path / "ok", progress=None).runs[0]
     doc = json.loads((run.folder / "result.json").read_text())
     assert run.outcome.status == "ok" and doc["device"]["command_deadline_ms"] == 100
-    assert device_line(doc["device"]).endswith("heartbeat 100 ms, command deadline 100 ms")
+    assert device_line(doc["device"]).endswith(
+        "command deadline 100 ms; its own values given back after the run (0x1400.5 = 0)"
+    )
     with can.LogReader(str(run.folder / "frames.blf")) as reader:
         writes = [bytes(f.data[:6]) for f in reader if f.arbitration_id == 0x601]
     assert bytes([0x2B, 0x00, 0x14, 0x05, 100, 0]) in writes  # 0x1400.5 = 100 ms
@@ -421,14 +426,21 @@ def test_a_released_drive_watches_no_deadline() -> None:
 
 
 def test_each_canopen_run_ends_by_releasing_the_drive(campaigns, tmp_path: Path) -> None:
-    """The run's last frame, on its own time line; the drive's heartbeat from Pre-operational
-    after it (there in a log of a drive on a bus) is no incident: the log identifies as the
-    run did, without a warning."""
+    """After the run's last frame, on its own time line: NMT Pre-operational, then the
+    drive's own RPDO deadline (the EDS's 0) written back by SDO and confirmed, CiA 301's
+    bytes. The drive's heartbeat from Pre-operational after it (there in a log of a drive on
+    a bus) is no incident: the log identifies as the run did, without a warning."""
     run = campaigns["canopen"].runs[0]
     with can.LogReader(str(run.folder / "frames.blf")) as reader:
         frames = list(reader)
-    last = max(frames, key=lambda f: f.timestamp)
-    assert (last.arbitration_id, bytes(last.data)) == (0x000, b"\x80\x01")
+    in_time = sorted(frames, key=lambda f: f.timestamp)
+    released = next(i for i, f in enumerate(in_time) if bytes(f.data) == b"\x80\x01")
+    assert in_time[released].arbitration_id == 0x000
+    assert [(f.arbitration_id, bytes(f.data)) for f in in_time[released + 1 :]] == [
+        (0x601, bytes([0x2B, 0x00, 0x14, 0x05, 0, 0, 0, 0])),  # 0x1400.5 = 0, 2 bytes
+        (0x581, bytes([0x60, 0x00, 0x14, 0x05, 0, 0, 0, 0])),  # download confirmed
+    ]
+    last = in_time[-1]
     beat = can.Message(timestamp=last.timestamp + 0.05, arbitration_id=0x701, data=b"\x7f",
                        is_extended_id=False, is_rx=True)  # fmt: skip
     log = tmp_path / "with_heartbeat.blf"
@@ -437,6 +449,127 @@ def test_each_canopen_run_ends_by_releasing_the_drive(campaigns, tmp_path: Path)
             writer.on_message_received(f)
     result, rec, _ = identify_path(log, bench().campaign, drive=CANOPEN)
     assert result.model.a == run.ident.model.a and rec.after is None
+
+
+class _LineConfigured(CanopenDriveNode):
+    """The drive as the line's own master left it: a 250 ms heartbeat and a 1 s RPDO
+    deadline, kept as its power-on values (what 0x1010 "store" would have done), so the
+    rig's NMT reset finds them too; ``refuse`` aborts an SDO write of these values back."""
+
+    made: ClassVar[list[_LineConfigured]] = []
+    refuse: ClassVar[tuple[int, int] | None] = None
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.made.append(self)
+
+    def _restore_communication(self) -> None:
+        super()._restore_communication()
+        self.local.data_store[0x1017] = {0: struct.pack("<H", 250)}
+        self.local.data_store.setdefault(0x1400, {})[5] = struct.pack("<H", 1000)
+        self._rpdo_deadline_s = 1.0
+
+    def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
+        if self.refuse == (index, subindex) and data == struct.pack("<H", 1000):
+            from canopen.sdo import SdoAbortedError
+
+            raise SdoAbortedError(0x08000020)
+        super()._on_write(index, subindex, od, data)
+
+
+def _line_drive_campaign(
+    tmp_path: Path,
+    monkeypatch,
+    refuse: tuple[int, int] | None = None,
+    drive: DriveConfig = CANOPEN,
+    progress: io.StringIO | None = None,
+):
+    monkeypatch.setattr("rig.app.embedded.CanopenDriveNode", _LineConfigured)
+    monkeypatch.setattr(_LineConfigured, "made", [])
+    monkeypatch.setattr(_LineConfigured, "refuse", refuse)
+    cfg = bench(drive=drive, line_speeds_m_min=(30.0, 60.0))
+    return run_campaign(cfg, tmp_path / "out", progress=progress), _LineConfigured.made[0]
+
+
+def _held(node: CanopenDriveNode, index: int, subindex: int) -> int:
+    """The value an SDO upload gets from the drive now: what the line's master would read."""
+    var = node.local.sdo[index] if not subindex else node.local.sdo[index][subindex]
+    return int(var.raw)
+
+
+def test_what_the_rig_set_on_the_drive_it_gives_back_after_each_run(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """A drive the line's master configured (heartbeat 250 ms, RPDO deadline 1 s): the rig
+    runs it with its own (100 ms, 100 ms), and after each run the drive holds the line's
+    values again, read from the drive as any master would read them. Left with the rig's
+    100 ms deadline, the line's slower set-points would fault it with EMCY 0x8250."""
+    result, node = _line_drive_campaign(tmp_path, monkeypatch)
+    assert [r.outcome.status for r in result.runs] == ["ok", "ok"]
+    assert (_held(node, 0x1017, 0), _held(node, 0x1400, 5)) == (250, 1000)
+    assert node.nmt_state == "PRE-OPERATIONAL" and not node.fault
+    for run in result.runs:
+        device = json.loads((run.folder / "result.json").read_text())["device"]
+        assert [(b["object"], b["found"], b["set"]) for b in device["borrowed"]] == [
+            ("0x1017", 250, 100),
+            ("0x1400.5", 1000, 100),
+        ]
+        assert device["given_back"] is True and "give_back_problem" not in device
+        with can.LogReader(str(run.folder / "frames.blf")) as reader:
+            writes = [bytes(f.data[:6]) for f in reader if f.arbitration_id == 0x601]
+        # the deadline back first, the last set, then the heartbeat: 1000 and 250 ms
+        assert writes[-2:] == [bytes([0x2B, 0x00, 0x14, 0x05, 0xE8, 0x03]),
+                               bytes([0x2B, 0x17, 0x10, 0x00, 0xFA, 0x00])]  # fmt: skip
+    assert device_line(device).endswith(
+        "its own values given back after the run (0x1017 = 250, 0x1400.5 = 1000)"
+    )
+
+
+def test_a_setting_the_drive_will_not_take_back_is_said_and_the_rest_given_back(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
+    """The drive refuses its own deadline back (SDO abort): it keeps the rig's 100 ms, its
+    heartbeat is still given back, the run's identification stands, and the console and
+    result.json name what the drive kept."""
+    shown = io.StringIO()
+    result, node = _line_drive_campaign(tmp_path, monkeypatch, (0x1400, 5), progress=shown)
+    assert [r.outcome.status for r in result.runs] == ["ok", "ok"]
+    assert (_held(node, 0x1017, 0), _held(node, 0x1400, 5)) == (250, 100)
+    device = json.loads((result.runs[0].folder / "result.json").read_text())["device"]
+    assert device["given_back"] is False
+    problem = (
+        "node 1 keeps what the rig set: the deadline of its commands (RPDO event timer) "
+        "0x1400.5 = 100 (it had 1000); 0x1400.5 = 1000: SDO abort 0x08000020 (Data cannot "
+        "be transferred or stored to the application)"
+    )
+    assert device["give_back_problem"] == problem
+    assert device_line(device).endswith(
+        "its own values NOT given back after the run (0x1017 = 250, 0x1400.5 = 1000)"
+    )
+    page = (result.folder / "report.html").read_text()
+    assert f"60 m/min: not given back after the run: {problem}" in html.unescape(page)
+    said = shown.getvalue().splitlines()
+    assert said.count(f"run 1/2 at 30 m/min: not given back: {problem}") == 1
+    assert said.count(f"run 2/2 at 60 m/min: not given back: {problem}") == 1
+
+
+def test_a_drive_refused_before_its_start_gets_back_what_was_set(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """The heartbeat is set before the PDO maps are read; a TPDO the run cannot use ends the
+    run there, and the drive has its own heartbeat again at once."""
+    drive = DriveConfig(protocol="canopen", eds=str(_eds_with_tpdo_type(tmp_path, 255)))
+    result, node = _line_drive_campaign(tmp_path, monkeypatch, drive=drive)
+    run = result.runs[0]
+    assert run.outcome.status == "aborted" and "transmission type 255" in run.outcome.reason
+    assert (_held(node, 0x1017, 0), _held(node, 0x1400, 5)) == (250, 1000)
+    with can.LogReader(str(run.folder / "frames.blf")) as reader:
+        writes = [bytes(f.data[:6]) for f in reader
+                  if f.arbitration_id == 0x601 and f.data[0] & 0xE0 == 0x20]  # fmt: skip
+    assert writes == [
+        bytes([0x2B, 0x17, 0x10, 0x00, 100, 0x00]),  # the rig's 100 ms
+        bytes([0x2B, 0x17, 0x10, 0x00, 0xFA, 0x00]),
+    ]  # and back: 250 ms
 
 
 @pytest.mark.parametrize(

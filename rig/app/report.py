@@ -239,11 +239,16 @@ class Progress:
         self._advance()
 
     def device(self, run: RunResult) -> None:
-        """A CANopen drive's identity, once: what the rig is talking to."""
-        if run.device is None or self._device_shown:
+        """A CANopen drive's identity, once: what the rig is talking to; and after any run,
+        what the rig set on it that the drive kept."""
+        if run.device is None:
             return
-        self._device_shown = True
-        self._print(f"{self._label}: {device_line(run.device)}")
+        if not self._device_shown:
+            self._device_shown = True
+            self._print(f"{self._label}: {device_line(run.device)}")
+        problem = run.device.get("give_back_problem")
+        if problem is not None:
+            self._print(f"{self._label}: not given back: {problem}", "yellow")
 
     def done(self, run: RunResult) -> None:
         model = run.ident.model if run.ident else None
@@ -329,4 +334,15 @@ def device_line(device: dict) -> str:
             if device.get("command_deadline_ms")
             else "no command deadline (its own timeouts)"
         )
+        + _given_back(device)
     )
+
+
+def _given_back(device: dict) -> str:
+    """What the rig set on the drive for the run, and whether the drive has its own again."""
+    borrowed = device.get("borrowed") or []
+    if not borrowed:
+        return ""
+    found = ", ".join(f"{b['object']} = {b['found']}" for b in borrowed)
+    given = "given back" if device.get("given_back", True) else "NOT given back"
+    return f"; its own values {given} after the run ({found})"

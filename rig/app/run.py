@@ -36,7 +36,7 @@ from rig.core.driver import DISABLE_CYCLES, Driver, Outcome, Profile
 from rig.core.recorder import RunRecord, Saturation
 from rig.errors import StorageError, one_line
 from rig.io import signals
-from rig.io.canopen_master import MasterError, configure
+from rig.io.canopen_master import Borrowed, MasterError, configure
 from rig.io.framelog import FrameLog
 from rig.io.kernel_sync import KernelSync, kernel_sync_available
 from rig.io.loop import (
@@ -262,7 +262,7 @@ def _drive_run(
             if local is not None:
                 local.start(run=index)
             if isinstance(codec, CanopenCodec):
-                codec, device = configure(
+                codec, device, borrowed = configure(
                     bus, codec.device, codec.node_id, local=local,
                     sent=[writer, driver.sent], received=[writer, driver.on_frame],
                     reset=cfg.reset_drive, sdo_timeout_s=bench.drive.sdo_timeout_s,
@@ -272,7 +272,7 @@ def _drive_run(
                 driver.use_codec(codec)
             halt = drive(driver, loop, bus, codec, writer, cycle_hook, errors)
             if isinstance(codec, CanopenCodec):
-                release(bus, codec, driver, writer, local)
+                release(bus, codec, driver, writer, local, borrowed, device)
     except MasterError as exc:  # the drive refused its configuration: nothing was commanded
         errors.append(str(exc))
         halt = f"CANopen configuration: {exc}"
@@ -375,20 +375,37 @@ def drive(
 
 
 def release(
-    bus: can.BusABC, codec: CanopenCodec, driver: Driver, log: Log, local: LocalDrive | None
+    bus: can.BusABC,
+    codec: CanopenCodec,
+    driver: Driver,
+    log: Log,
+    local: LocalDrive | None,
+    borrowed: Borrowed,
+    device: dict[str, Any],
 ) -> None:
     """The run is over and the drive disabled: NMT Pre-operational, so that its deadline
-    does not fault it (EMCY 0x8250) once the commands have stopped. A bus that refuses the
-    frame leaves it to that fault, which is safe."""
+    does not fault it (EMCY 0x8250) once the commands have stopped; then what the rig set on
+    it is given back (``device["given_back"]``, and why not). A bus that refuses the frame
+    leaves the drive to that fault, which is safe."""
     book, period_s = driver.recorder.book, driver.profile.cycle_s
     last_s = book.sent_at.get(book.latest_command, 0.0)
     # After the run's last frame, on the run's own time line (a lockstep run's runs ahead of
     # the wall clock), so that a log replayed in time order ends with it.
-    with contextlib.suppress(SendError):
-        send_frames(bus, [codec.release()], log, driver.sent,
-                    timestamp=max(time.time(), last_s + period_s))  # fmt: skip
-    if local is not None:  # the simulated drive takes it now, as one on the bus would
-        local.pump((driver.cycle + 1) * period_s)
+    at_s = max(time.time(), last_s + period_s)
+    drive_s = (driver.cycle + 1) * period_s
+    lent = bool(borrowed.settings)
+    try:
+        send_frames(bus, [codec.release()], log, driver.sent, timestamp=at_s)
+    except SendError as exc:
+        problem: str | None = f"the drive keeps what the rig set, not released: {exc}"
+    else:
+        if local is not None:  # the simulated drive takes it now, as one on the bus would
+            local.pump(drive_s)
+        problem = borrowed.give_back(after_s=at_s, drive_s=drive_s)
+    if lent:
+        device["given_back"] = problem is None
+        if problem is not None:
+            device["give_back_problem"] = problem
 
 
 def emergency_stop(bus: can.BusABC, codec: Codec, driver: Driver, log: Log, loop: Loop) -> None:

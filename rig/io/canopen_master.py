@@ -6,7 +6,10 @@ lists, for the run's ``result.json``; an SDO write of the producer heartbeat tim
 SDO reads of the PDO communication and mapping records, so the rig packs and unpacks what
 the drive really maps (and, for a SYNC-driven run, refuses a TPDO not sent at every SYNC);
 an SDO write of the RPDO's event timer, CiA 301's deadline monitoring, so that the drive
-stops by itself when the commands stop, whatever stopped the rig; NMT start. All of it
+stops by itself when the commands stop, whatever stopped the rig; NMT start. Each setting the
+rig writes is read first and given back after the run (``Borrowed``), once the drive is
+released: the line's own master finds the drive as the rig found it, not with a 100 ms
+deadline that its slower, event-driven set-points would run out. All of it
 through the ``canopen`` package's ``RemoteNode`` on a ``Network`` whose bus is ``_Port``:
 every frame either way goes to the frame log and the run's recorder, as the run's frames do.
 
@@ -22,6 +25,7 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -48,9 +52,14 @@ class _Port:
         self.bus, self.network, self.local = bus, network, local
         self.sent, self.received = sent, received
         self._lock = threading.Lock()
+        self.stamp: Callable[[], float] | None = None
+        """The time line frames either way are stamped on, where it is not the wall clock's
+        (after a lockstep run, whose own runs ahead of it)."""
+        self.drive_s = 0.0
+        """The in-process drive's time while it is pumped."""
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        msg.timestamp = time.time()
+        msg.timestamp = time.time() if self.stamp is None else self.stamp()
         msg.is_rx = False
         try:
             self.bus.send(msg)
@@ -65,11 +74,13 @@ class _Port:
     def pump(self) -> None:
         """The in-process drive answers; what it sent is read back."""
         assert self.local is not None
-        self.local.pump(0.0)
+        self.local.pump(self.drive_s)
         while (frame := self.bus.recv(timeout=0.0)) is not None:
             self.deliver(frame)
 
     def deliver(self, frame: can.Message) -> None:
+        if self.stamp is not None:
+            frame.timestamp = self.stamp()
         with self._lock:
             for log in self.received:
                 log(frame)
@@ -105,6 +116,83 @@ class _Port:
         return True
 
 
+@dataclass(frozen=True)
+class Setting:
+    """One object the rig set on the drive for its runs, and the value it found there."""
+
+    index: int
+    subindex: int
+    what: str
+    found: int
+    value: int
+
+    @property
+    def key(self) -> str:
+        return _key(self.index, self.subindex)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"object": self.key, "what": self.what, "found": self.found, "set": self.value}
+
+
+class Borrowed:
+    """What the rig changed on the drive before a run, to give back after it."""
+
+    def __init__(self, remote: Any, port: _Port) -> None:
+        self.remote, self._port = remote, port
+        self.settings: list[Setting] = []
+
+    def set(self, index: int, subindex: int, value: int, what: str) -> None:
+        """``value`` written, the value found kept first (where it differs, to give back)."""
+        try:
+            found = int(_variable(self.remote, index, subindex).raw)
+        except (SdoAbortedError, SdoCommunicationError) as exc:
+            raise MasterError(
+                f"node {self.remote.id}: reading {what} ({_key(index, subindex)}) before "
+                f"setting it: {_sdo_text(exc)}"
+            ) from None
+        _write(self.remote, index, subindex, value, what)
+        if found != value:
+            self.settings.append(Setting(index, subindex, what, found, value))
+
+    def give_back(self, after_s: float, drive_s: float) -> str | None:
+        """Each setting back to the value found, once the drive is released (in
+        Pre-operational no deadline runs, whatever the value), its frames on the run's time
+        line after ``after_s``. None: all given back; else what the drive keeps, and why."""
+        if not self.settings:
+            return None
+        port = self._port
+        offset = max(after_s - time.time(), 0.0)
+        port.stamp = lambda: time.time() + offset
+        port.drive_s = drive_s
+        try:
+            with port.listening():
+                return self.restore()
+        finally:
+            port.stamp = None
+
+    def restore(self) -> str | None:
+        """``give_back`` on a port already listening, the last set first. A value the drive
+        refuses is kept and the rest given back; once it does not answer, the rest is kept."""
+        kept: list[Setting] = []
+        problem: str | None = None
+        answering = True
+        for setting in reversed(self.settings):
+            if not answering:
+                kept.append(setting)
+                continue
+            try:
+                _variable(self.remote, setting.index, setting.subindex).raw = setting.found
+            except (SdoAbortedError, SdoCommunicationError) as exc:
+                kept.append(setting)
+                answering = isinstance(exc, SdoAbortedError)
+                problem = problem or f"{setting.key} = {setting.found}: {_sdo_text(exc)}"
+        self.settings = kept[::-1]
+        if not kept:
+            return None
+        what = ", ".join(f"{s.what} {s.key} = {s.value} (it had {s.found})" for s in self.settings)
+        return f"node {self.remote.id} keeps what the rig set: {what}; {problem}"
+
+
 def configure(
     bus: can.BusABC,
     device: Device,
@@ -118,8 +206,9 @@ def configure(
     boot_timeout_s: float = 5.0,
     synchronous: bool = True,
     command_deadline_ms: int = 0,
-) -> tuple[CanopenCodec, dict[str, Any]]:
-    """The drive configured and started; its codec (PDO maps as read) and what was read.
+) -> tuple[CanopenCodec, dict[str, Any], Borrowed]:
+    """The drive configured and started; its codec (PDO maps as read), what was read, and
+    what was set (to give back after the run).
     ``synchronous`` (a SYNC-driven run): a TPDO that is not sent at every SYNC is refused.
     ``command_deadline_ms``: written to the RPDO's event timer, so that the drive stops on
     its own when the rig stops commanding; a drive that has none is refused (0: not
@@ -130,6 +219,7 @@ def configure(
     remote.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
     port = _Port(bus, network, local, sent, received)
     network.bus = port  # type: ignore[assignment]
+    borrowed = Borrowed(remote, port)
     booted: list[int] = []
     remote.nmt.add_heartbeat_callback(booted.append)
     with port.listening():
@@ -140,23 +230,44 @@ def configure(
                     f"node {node_id} sent no boot-up within {boot_timeout_s:g} s of the NMT reset"
                 )
         report = _read_device(remote, device)
-        _write(remote, 0x1017, 0, device.heartbeat_ms, "the producer heartbeat time")
-        report["heartbeat_ms"] = device.heartbeat_ms
         try:
-            for pdo in (*remote.rpdo.map.values(), *remote.tpdo.map.values()):
-                pdo.read()
-        except (SdoAbortedError, SdoCommunicationError) as exc:
-            raise MasterError(f"node {node_id}: reading its PDO maps: {_sdo_text(exc)}") from None
-        codec = CanopenCodec(device, node_id, remote)
-        report["pdo"] = codec.pdo_layout()
-        problem = codec.unsynchronous_feedback() if synchronous else None
-        if problem is not None:
-            raise MasterError(f"node {node_id}: {problem}")
-        if command_deadline_ms:
-            _write_deadline(remote, codec, command_deadline_ms)
-            report["command_deadline_ms"] = command_deadline_ms
+            codec = _set_up(remote, device, borrowed, report, synchronous, command_deadline_ms)
+        except MasterError as exc:  # refused before its start: what was set goes back now
+            kept = borrowed.restore()
+            if kept is None:
+                raise
+            raise MasterError(f"{exc}; {kept}") from None
+        report["borrowed"] = [s.as_dict() for s in borrowed.settings]
         port.send(nmt_frame(NMT_START, node_id))
-    return codec, report
+    return codec, report, borrowed
+
+
+def _set_up(
+    remote: Any,
+    device: Device,
+    borrowed: Borrowed,
+    report: dict[str, Any],
+    synchronous: bool,
+    command_deadline_ms: int,
+) -> CanopenCodec:
+    """The heartbeat, the PDO maps as the drive has them, the deadline: the codec."""
+    node_id = remote.id
+    borrowed.set(0x1017, 0, device.heartbeat_ms, "the producer heartbeat time")
+    report["heartbeat_ms"] = device.heartbeat_ms
+    try:
+        for pdo in (*remote.rpdo.map.values(), *remote.tpdo.map.values()):
+            pdo.read()
+    except (SdoAbortedError, SdoCommunicationError) as exc:
+        raise MasterError(f"node {node_id}: reading its PDO maps: {_sdo_text(exc)}") from None
+    codec = CanopenCodec(device, node_id, remote)
+    report["pdo"] = codec.pdo_layout()
+    problem = codec.unsynchronous_feedback() if synchronous else None
+    if problem is not None:
+        raise MasterError(f"node {node_id}: {problem}")
+    if command_deadline_ms:
+        _set_deadline(borrowed, codec, command_deadline_ms)
+        report["command_deadline_ms"] = command_deadline_ms
+    return codec
 
 
 def _read_device(remote: Any, device: Device) -> dict[str, Any]:
@@ -186,28 +297,36 @@ def _read_device(remote: Any, device: Device) -> dict[str, Any]:
     return {"eds": str(device.eds), "objects": values}
 
 
-def _write_deadline(remote: Any, codec: CanopenCodec, deadline_ms: int) -> None:
+def _set_deadline(borrowed: Borrowed, codec: CanopenCodec, deadline_ms: int) -> None:
     index, has_timer = codec.command_record
     if not has_timer:
         raise MasterError(
-            f"node {remote.id}: its RPDO has no event timer (0x{index:04X}.5) to watch the "
+            f"node {codec.node_id}: its RPDO has no event timer (0x{index:04X}.5) to watch the "
             "rig's commands with: the drive would not stop by itself if the rig stopped "
             "commanding; set [drive] command_deadline_ms = 0 to rely on its own timeouts"
         )
-    _write(remote, index, 5, deadline_ms, "the deadline of its commands (RPDO event timer)")
+    borrowed.set(index, 5, deadline_ms, "the deadline of its commands (RPDO event timer)")
+
+
+def _variable(remote: Any, index: int, subindex: int) -> Any:
+    return remote.sdo[index] if not subindex else remote.sdo[index][subindex]
 
 
 def _write(remote: Any, index: int, subindex: int, value: int, what: str) -> None:
     try:
-        var = remote.sdo[index] if not subindex else remote.sdo[index][subindex]
-        var.raw = value
+        _variable(remote, index, subindex).raw = value
     except (SdoAbortedError, SdoCommunicationError) as exc:
         raise MasterError(
-            f"node {remote.id} refused {what} (0x{index:04X} = {value}): {_sdo_text(exc)}"
+            f"node {remote.id} refused {what} ({_key(index, subindex)} = {value}): {_sdo_text(exc)}"
         ) from None
+
+
+def _key(index: int, subindex: int) -> str:
+    return f"0x{index:04X}" + (f".{subindex}" if subindex else "")
 
 
 def _sdo_text(exc: Exception) -> str:
     if isinstance(exc, SdoAbortedError):
-        return f"SDO abort 0x{exc.code:08X} ({exc})"
+        reason = SdoAbortedError.CODES.get(exc.code)
+        return f"SDO abort 0x{exc.code:08X}" + (f" ({reason})" if reason else "")
     return f"no SDO answer ({exc})"
