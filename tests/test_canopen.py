@@ -553,6 +553,43 @@ def test_a_setting_the_drive_will_not_take_back_is_said_and_the_rest_given_back(
     assert said.count(f"run 2/2 at 60 m/min: not given back: {problem}") == 1
 
 
+def test_a_bus_that_takes_no_frame_after_the_run_leaves_the_rest_kept_and_says_so() -> None:
+    """The master on its own (``configure``, ``Borrowed``) against the simulated drive: the
+    values found are what the drive holds; once the bus refuses frames, nothing more is
+    tried and every value still the rig's is named, with the bus's words."""
+    from ramprig_configs.device import device_for
+    from rig.io.canopen_master import configure
+    from rig.io.loop import LocalDrive
+
+    channel = "give_back_bus_refuses"
+    with (
+        can.Bus(interface="virtual", channel=channel) as bus,
+        can.Bus(interface="virtual", channel=channel) as drive_bus,
+    ):
+        node = _LineConfigured(drive_node().plant, device_for(CANOPEN, ROOT / "configs"))
+        local = LocalDrive(drive_bus, node, reset_by_rig=True)
+        local.start(run=1)
+        _, report, borrowed = configure(bus, node.device, 1, local=local, sent=[], received=[],
+                                        command_deadline_ms=100)  # fmt: skip
+        assert [(b["object"], b["found"]) for b in report["borrowed"]] == [
+            ("0x1017", 250),
+            ("0x1400.5", 1000),
+        ]
+        assert (_held(node, 0x1017, 0), _held(node, 0x1400, 5)) == (100, 100)
+
+        def refused(msg: can.Message, timeout: float | None = None) -> None:
+            raise can.CanOperationError("Transmit buffer full")
+
+        bus.send = refused  # type: ignore[method-assign]
+        problem = borrowed.give_back(after_s=0.0, drive_s=1.0)
+    assert problem == (
+        "node 1 keeps what the rig set: the producer heartbeat time 0x1017 = 100 (it had 250), "
+        "the deadline of its commands (RPDO event timer) 0x1400.5 = 100 (it had 1000); "
+        "0x1400.5 = 1000: bus send failed: Transmit buffer full"
+    )
+    assert (_held(node, 0x1017, 0), _held(node, 0x1400, 5)) == (100, 100)
+
+
 def test_a_drive_refused_before_its_start_gets_back_what_was_set(
     tmp_path: Path, monkeypatch
 ) -> None:

@@ -172,7 +172,8 @@ class Borrowed:
 
     def restore(self) -> str | None:
         """``give_back`` on a port already listening, the last set first. A value the drive
-        refuses is kept and the rest given back; once it does not answer, the rest is kept."""
+        refuses is kept and the rest given back; once it does not answer (or the bus takes
+        no frame), the rest is kept."""
         kept: list[Setting] = []
         problem: str | None = None
         answering = True
@@ -182,10 +183,11 @@ class Borrowed:
                 continue
             try:
                 _variable(self.remote, setting.index, setting.subindex).raw = setting.found
-            except (SdoAbortedError, SdoCommunicationError) as exc:
+            except (SdoAbortedError, SdoCommunicationError, MasterError) as exc:
                 kept.append(setting)
                 answering = isinstance(exc, SdoAbortedError)
-                problem = problem or f"{setting.key} = {setting.found}: {_sdo_text(exc)}"
+                why = str(exc) if isinstance(exc, MasterError) else _sdo_text(exc)
+                problem = problem or f"{setting.key} = {setting.found}: {why}"
         self.settings = kept[::-1]
         if not kept:
             return None
