@@ -407,6 +407,12 @@ def test_canopen_campaign_matches_the_virtual_bus_and_candump_reads_it(
     _same_models([_run_doc(over_vcan)], reference("canopen", tmp_path / "reference"))
     doc = json.loads((over_vcan.folder / "result.json").read_text())
     assert doc["device"]["objects"]["0x1018.1"]["value"] == 0x0A17
+    assert doc["device"]["given_back"] is True
+    # The drive process holds its own RPDO deadline again (the EDS's 0), asked with cansend:
+    # CiA 301 expedited upload response 0x4B (2 bytes), index 0x1400, sub 5, 0x0000.
+    answer = _candump("-n", "1", f"{CHANNEL},581:7FF")
+    subprocess.run(["cansend", CHANNEL, "601#4000140500000000"], check=True)
+    assert _first_line(answer)[1:] == ["581", "[8]", "4B", "00", "14", "05", "00", "00", "00", "00"]
     (log,) = tmp_path.glob("candump-*.log")
     result, rec, _ = identify_path(log, CampaignConfig(), drive=CANOPEN)
     assert rec.commands > 100
