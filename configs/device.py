@@ -36,6 +36,8 @@ CONTROL_DISABLE = 0x0009
 NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
 """CiA 301 NMT commands, as master and slave send and read them."""
+NMT_STATE_NAMES = {0: "boot-up", 4: "Stopped", 5: "Operational", 127: "Pre-operational"}
+"""CiA 301's NMT states, as a heartbeat carries them (bit 7 aside, node guarding's toggle)."""
 STATUS_ACTIVE_MASK = 0x0007
 STATUS_READY = 0x0008
 """Set while no fault is pending."""

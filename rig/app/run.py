@@ -36,7 +36,7 @@ from rig.core.driver import DISABLE_CYCLES, Driver, Outcome, Profile
 from rig.core.recorder import RunRecord, Saturation
 from rig.errors import StorageError, one_line
 from rig.io import signals
-from rig.io.canopen_master import Borrowed, MasterError, configure
+from rig.io.canopen_master import Borrowed, MasterError, SilentNodeError, configure
 from rig.io.framelog import FrameLog
 from rig.io.kernel_sync import KernelSync, kernel_sync_available
 from rig.io.loop import (
@@ -274,8 +274,9 @@ def _drive_run(
             if isinstance(codec, CanopenCodec):
                 release(bus, codec, driver, writer, local, borrowed, device)
     except MasterError as exc:  # the drive refused its configuration: nothing was commanded
-        errors.append(str(exc))
-        halt = f"CANopen configuration: {exc}"
+        hint = driver.recorder.silence_hint() if isinstance(exc, SilentNodeError) else ""
+        errors.append(f"{exc}{hint}")
+        halt = f"CANopen configuration: {exc}{hint}"
         driver.halt(f"the run could not start: {halt}")
     except Exception as exc:  # starting the embedded drive failed: nothing was commanded
         errors.append(f"{type(exc).__name__}: {one_line(exc)}")
@@ -325,6 +326,8 @@ def _conclude(
         halt = f"stopped by {signals.name(stopped_by)}"
     elif driver.rest_problem is not None:
         halt = driver.rest_problem
+    elif driver.never_up is not None:
+        halt = driver.never_up
     elif driver.counters.foreign_master:
         halt = "another master is on the bus"
     elif writer.error is not None:

@@ -43,9 +43,11 @@ from ramprig_configs.device import (
     to_counts,
 )
 from ramprig_configs.emergency import emergency_name
-from rig.core.codec import Emergency, Event, Feedback, Heartbeat, Rejected
+from rig.core.codec import Emergency, Event, Feedback, Heartbeat, Rejected, other_heartbeat
 
 NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
+HEARTBEAT_BASE_ID = 0x700
+"""CiA 301: node n's heartbeat (and boot-up) is COB-ID 0x700 + n."""
 """CiA 301 NMT states in the heartbeat."""
 
 
@@ -75,7 +77,7 @@ class CanopenCodec:
         self.nmt_id = 0
         self.command_id = self._rpdo.cob_id
         self.feedback_id = self._tpdo.cob_id
-        self.heartbeat_id = 0x700 + node_id
+        self.heartbeat_id = HEARTBEAT_BASE_ID + node_id
         self.emergency_id = 0x80 + node_id
         self.sdo_request_id = 0x600 + node_id
         self.sdo_response_id = 0x580 + node_id
@@ -163,6 +165,10 @@ class CanopenCodec:
 
     def reset_node(self) -> can.Message:
         return nmt_frame(NMT_RESET_NODE, self.node_id)
+
+    def heard_node(self, frame: can.Message) -> tuple[int, int] | None:
+        """Another node's heartbeat (CiA 301: 0x700 + its node id): its id and NMT state."""
+        return other_heartbeat(frame, HEARTBEAT_BASE_ID, self.node_id, 1)
 
     def is_master_frame(self, frame: can.Message) -> bool:
         """SYNC, NMT, our RPDO or an SDO request to our drive: frames only a master sends."""

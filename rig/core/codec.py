@@ -64,6 +64,19 @@ class Emergency:
 Event = Feedback | Heartbeat | Emergency
 
 
+def other_heartbeat(
+    frame: can.Message, base_id: int | None, own_node: int, length: int
+) -> tuple[int, int] | None:
+    """``frame`` as another node's heartbeat at ``base_id`` + node id: (node, NMT state).
+    What a rig that hears nothing of its drive tells its user: a drive at another node id."""
+    if base_id is None or frame.is_extended_id or frame.is_remote_frame or frame.is_error_frame:
+        return None
+    node = frame.arbitration_id - base_id
+    if not 1 <= node <= 127 or node == own_node or len(frame.data) != length:
+        return None
+    return node, frame.data[0] & 0x7F
+
+
 class RigCodec:
     def __init__(self, node_id: int = 1, contract: Contract | None = None) -> None:
         self.contract = contract if contract is not None else Contract.load()
@@ -103,6 +116,9 @@ class RigCodec:
             self.heartbeat_id: self._heartbeat,
             self.emergency_id: self._emergency,
         }
+        scoped = c.frame_id("heartbeat", 2) != c.frame_id("heartbeat", 1)
+        self._heartbeat_base = c.frame_id("heartbeat", 1) - 1 if scoped else None
+        """Node n's heartbeat is at this id + n (CiA 301's 0x700), or one id for all."""
         self._command_data_id = c.data_id("command")
         self._feedback_data_id = c.data_id("feedback")
 
@@ -144,6 +160,10 @@ class RigCodec:
         """CANopen NMT reset node for our drive: it restarts as at power-on."""
         data = self.contract.encode("nmt", {"Command": self._reset, "NodeId": self.node_id})
         return can.Message(arbitration_id=self.nmt_id, data=data, is_extended_id=False)
+
+    def heard_node(self, frame: can.Message) -> tuple[int, int] | None:
+        """Another node's heartbeat in this protocol's layout: its node id and NMT state."""
+        return other_heartbeat(frame, self._heartbeat_base, self.node_id, self._heartbeat.length)
 
     def is_master_frame(self, frame: can.Message) -> bool:
         """SYNC, NMT or this node's command: frames only a bus master sends."""

@@ -228,6 +228,9 @@ class Driver:
         self._failure: str | None = None
         self.rest_problem: str | None = None
         """Set when the drive was disabled without its rest confirmed."""
+        self.never_up: str | None = None
+        """Why the drive never came up (no operational heartbeat in time): the next run
+        would wait as long for it."""
         self._phase_cycle = 0
         self._setpoint = 0.0
         self._ramp_cycle: int | None = None
@@ -412,12 +415,13 @@ class Driver:
             if self.recorder.operational:
                 self._next()
             elif since >= self._boot_timeout_cycles:
-                self._finish(
-                    "failed",
+                self.never_up = (
                     f"no operational heartbeat from node {self.codec.node_id} within "
                     f"{self._boot_timeout_cycles * self.profile.cycle_s:g} s"
-                    + ("; it " + self._unreset_emergency() if self._boot_emergency else ""),
+                    + ("; it " + self._unreset_emergency() if self._boot_emergency else "")
+                    + self.recorder.silence_hint()
                 )
+                self._finish("failed", self.never_up)
         elif phase is Phase.ARM:
             if since >= ARM_CYCLES:
                 if self._boot_emergency is not None:

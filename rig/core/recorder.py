@@ -36,7 +36,7 @@ from typing import NamedTuple
 import can
 import numpy as np
 
-from ramprig_configs.device import FeedbackSampling
+from ramprig_configs.device import NMT_STATE_NAMES, FeedbackSampling
 from rig.core.codec import Event, Feedback, Heartbeat, Rejected, RigCodec
 
 MAX_GAP_SHARE = 0.1
@@ -230,6 +230,8 @@ class Recorder:
         the campaign ended aborted (``incident``)."""
         self._faulted = False
         self._released = False
+        self.heard: dict[int, int] = {}
+        """Other nodes' heartbeats on the bus: node id -> its last NMT state."""
 
     # -- fed ---------------------------------------------------------------------------
 
@@ -262,6 +264,8 @@ class Recorder:
         self.counters.received += 1
         if isinstance(event, Rejected):
             self.counters.reject(event.value)
+            if event is Rejected.FOREIGN and (heard := self.codec.heard_node(frame)):
+                self.heard[heard[0]] = heard[1]
             return event, None
         if isinstance(event, Heartbeat):
             if event.nmt_state == self.codec.nmt_boot_up:
@@ -292,6 +296,28 @@ class Recorder:
         elif verdict != "ok":
             self.counters.reject(verdict)
         return event, verdict
+
+    def silence_hint(self) -> str:
+        """What the bus said instead, for a drive that never answered: another node's
+        heartbeat (the drive at another node id: a bench's commonest slip), or not a frame
+        from anyone (no drive, or another bitrate). Empty when neither helps."""
+        if self.heard:
+            said = ", ".join(
+                f"node {n} ({NMT_STATE_NAMES.get(state, f'NMT state {state}')})"
+                for n, state in sorted(self.heard.items())
+            )
+            if len(self.heard) == 1:
+                (node,) = self.heard
+                return (
+                    f"; heard {said} instead: if that is the drive, set [campaign] node_id = {node}"
+                )
+            return f"; heard {said} instead: set [campaign] node_id to the drive's"
+        if self.counters.received == 0:
+            return (
+                "; not a frame from any node on the bus: is the drive powered and connected, "
+                "at the bus's bitrate?"
+            )
+        return ""
 
     def _incident(self, what: str) -> None:
         if self._released or self.arm_cycle is None:

@@ -44,6 +44,11 @@ class MasterError(RigError):
     """The drive did not answer, or refused, its configuration: nothing was commanded."""
 
 
+class SilentNodeError(MasterError):
+    """Nothing at all from the node: no boot-up, no answer to the first SDO read (what a
+    drive at another node id, or none, gives)."""
+
+
 class _Port:
     """The bus as the ``canopen`` library sees it; every frame also goes to the logs."""
 
@@ -228,7 +233,7 @@ def configure(
         if reset:
             port.send(nmt_frame(NMT_RESET_NODE, node_id))
             if not port.wait(lambda: NMT_BOOT_UP in booted, boot_timeout_s):
-                raise MasterError(
+                raise SilentNodeError(
                     f"node {node_id} sent no boot-up within {boot_timeout_s:g} s of the NMT reset"
                 )
         report = _read_device(remote, device)
@@ -281,9 +286,8 @@ def _read_device(remote: Any, device: Device) -> dict[str, Any]:
             raw = remote.sdo.upload(index, subindex)
         except (SdoAbortedError, SdoCommunicationError) as exc:
             if index == 0x1000:  # mandatory: a node that cannot say what it is is not ours
-                raise MasterError(
-                    f"node {remote.id}: device type (0x1000): {_sdo_text(exc)}"
-                ) from None
+                error = MasterError if isinstance(exc, SdoAbortedError) else SilentNodeError
+                raise error(f"node {remote.id}: device type (0x1000): {_sdo_text(exc)}") from None
             values[key] = {"name": name, "error": _sdo_text(exc)}
             continue
         var = od.get_variable(index, subindex)
