@@ -89,6 +89,20 @@ def test_a_bus_where_nothing_answers_says_so() -> None:
     assert driver.never_up == driver.outcome.reason
 
 
+def test_a_bus_of_error_frames_only_points_at_the_bitrate() -> None:
+    """What a controller at another bitrate than the drive's reports: error frames, and
+    nothing it can read."""
+    profile = Profile(setpoint_m_s=0.5, ramp_time_s=0.35, cycle_s=0.005)
+    driver = Driver(profile, RigCodec(), settle=InlineCheck(lambda record: True),
+                    boot_timeout_s=0.1)  # fmt: skip
+    while not driver.done:
+        driver.tick()
+        driver.on_frame(can.Message(is_error_frame=True, arbitration_id=0x20000004, dlc=8))
+    assert driver.outcome is not None and driver.outcome.reason.endswith(
+        "; only error frames on the bus (20): is the bus at the drive's bitrate?"  # 0.1 s of 5 ms
+    )
+
+
 def test_other_nodes_frames_that_are_no_heartbeat_are_not_taken_for_one() -> None:
     """CiA 301's layout only: one byte at 0x701-0x77F, standard id, not our own node."""
     codec = RigCodec()

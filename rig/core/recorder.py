@@ -232,6 +232,8 @@ class Recorder:
         self._released = False
         self.heard: dict[int, int] = {}
         """Other nodes' heartbeats on the bus: node id -> its last NMT state."""
+        self.error_frames = 0
+        """Error frames the interface reported (a controller at another bitrate sees them)."""
 
     # -- fed ---------------------------------------------------------------------------
 
@@ -264,8 +266,11 @@ class Recorder:
         self.counters.received += 1
         if isinstance(event, Rejected):
             self.counters.reject(event.value)
-            if event is Rejected.FOREIGN and (heard := self.codec.heard_node(frame)):
-                self.heard[heard[0]] = heard[1]
+            if event is Rejected.FOREIGN:
+                if frame.is_error_frame:
+                    self.error_frames += 1
+                elif heard := self.codec.heard_node(frame):
+                    self.heard[heard[0]] = heard[1]
             return event, None
         if isinstance(event, Heartbeat):
             if event.nmt_state == self.codec.nmt_boot_up:
@@ -316,6 +321,11 @@ class Recorder:
             return (
                 "; not a frame from any node on the bus: is the drive powered and connected, "
                 "at the bus's bitrate?"
+            )
+        if self.counters.received == self.error_frames:
+            return (
+                f"; only error frames on the bus ({self.error_frames}): is the bus at the "
+                "drive's bitrate?"
             )
         return ""
 
