@@ -25,9 +25,10 @@ from typing import Any, TextIO
 
 import can
 
+from ramprig_configs.canbus import BusOpenError, resolved
 from rig.app.autoramp import AutoRamp, next_ramp_time, ramp_try
 from rig.app.compensation import Compensation, compensation, write_compensation
-from rig.app.config import BenchConfig, CampaignConfig
+from rig.app.config import BenchConfig, CampaignConfig, ConfigError
 from rig.app.drivelink import Codec, DriveLink
 from rig.app.embedded import BusError, feedback_delay, open_buses, travel_budget_m
 from rig.app.history import HistoryNote, campaign_identity, record_campaign
@@ -45,6 +46,7 @@ from rig.app.run import RunResult, profile_for, run_one
 from rig.app.runfiles import add_to_result
 from rig.app.summary import summary_row, write_summary
 from rig.app.viz import CampaignRecording, require_display
+from rig.core.busload import BusLoad, cycle_load
 from rig.core.driver import Driver
 from rig.errors import RunRefusedError, StorageError, one_line
 from rig.io import signals
@@ -164,7 +166,31 @@ def _check_profiles(bench: BenchConfig, link: DriveLink) -> float:
     codec = link.codec()
     for v in bench.campaign.line_speeds_m_min:
         profile_for(bench.campaign, v, codec, travel)
+    bus_load(bench, codec)
     return travel
+
+
+def bus_load(bench: BenchConfig, codec: Codec) -> BusLoad | None:
+    """The share of the bus a cycle's frames take, where the bus's bitrate is known (the
+    config or python-can's) and the wall clock sets the cycle; a cycle whose frames do not
+    fit in it is a config error. Lockstep waits for each answer, however long the wire."""
+    cfg = bench.campaign
+    if cfg.clock == "lockstep":
+        return None
+    try:
+        bitrate = resolved(bench.bus.bus_kwargs()).get("bitrate")
+    except BusOpenError:
+        return None  # said when the bus is opened
+    if not bitrate:
+        return None
+    load = cycle_load(codec.cycle_payload_bytes, cfg.cycle_s, int(bitrate),
+                      codec.heartbeat_period_s)  # fmt: skip
+    if load.share > 1.0:
+        raise ConfigError(
+            f"campaign.cycle_s: {load.text()}: they need {load.wire_s * 1e3:.2g} ms of "
+            "each cycle; lengthen the cycle or raise the bus's bitrate"
+        )
+    return load
 
 
 def _run_speeds(
@@ -183,6 +209,9 @@ def _run_speeds(
     names = [run_dir_name(i, v) for i, v in enumerate(speeds, start=1)]
     result = CampaignResult(folder, [], [])
     show = Progress(hooks.progress, len(speeds))
+    load = bus_load(bench, link.codec())
+    if load is not None:
+        show.say(f"bus: {load.text()}")
     recording = CampaignRecording(folder, folder.name, names, spawn=hooks.spawn)
 
     def on_cycle(driver: Driver) -> None:

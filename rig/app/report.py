@@ -273,6 +273,10 @@ class Progress:
     def note(self, text: str) -> None:
         self._print(f"{self._label}: {text}")
 
+    def say(self, text: str) -> None:
+        """A line about the whole campaign, before its runs."""
+        self._print(text)
+
     def close(self) -> None:
         """Leave the bars where they are, finished."""
         if self._bars is not None:

@@ -166,6 +166,11 @@ class CanopenCodec:
     def reset_node(self) -> can.Message:
         return nmt_frame(NMT_RESET_NODE, self.node_id)
 
+    @property
+    def cycle_payload_bytes(self) -> tuple[int, ...]:
+        """The data bytes of each frame of one cycle: SYNC (no counter), RPDO, TPDO."""
+        return (0, self._rpdo_bytes, self._tpdo_bytes)
+
     def heard_node(self, frame: can.Message) -> tuple[int, int] | None:
         """Another node's heartbeat (CiA 301: 0x700 + its node id): its id and NMT state."""
         return other_heartbeat(frame, HEARTBEAT_BASE_ID, self.node_id, 1)

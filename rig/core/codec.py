@@ -161,6 +161,11 @@ class RigCodec:
         data = self.contract.encode("nmt", {"Command": self._reset, "NodeId": self.node_id})
         return can.Message(arbitration_id=self.nmt_id, data=data, is_extended_id=False)
 
+    @property
+    def cycle_payload_bytes(self) -> tuple[int, ...]:
+        """The data bytes of each frame of one cycle: SYNC, command, feedback."""
+        return (0, self._command.length, self._feedback.length)
+
     def heard_node(self, frame: can.Message) -> tuple[int, int] | None:
         """Another node's heartbeat in this protocol's layout: its node id and NMT state."""
         return other_heartbeat(frame, self._heartbeat_base, self.node_id, self._heartbeat.length)
