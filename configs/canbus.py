@@ -114,3 +114,33 @@ def quiet_library_logs() -> None:
     for name in ("can", "canopen"):
         logging.getLogger(name).addHandler(logging.NullHandler())
         logging.getLogger(name).propagate = False
+
+
+def bitrate_of(bus: Mapping[str, Any]) -> int | None:
+    """The bus's bitrate in bit/s: as configured, or for SocketCAN as the kernel has the
+    interface (``ip link set can0 type can bitrate ...``, which python-can never sees);
+    None where neither says (a virtual CAN interface has none)."""
+    if bus.get("bitrate"):
+        return int(bus["bitrate"])
+    if bus.get("interface") != "socketcan" or not bus.get("channel"):
+        return None
+    import json
+    import subprocess
+
+    try:
+        shown = subprocess.run(
+            ["ip", "-details", "-json", "link", "show", "dev", str(bus["channel"])],
+            capture_output=True, text=True, timeout=2, check=True,
+        )  # fmt: skip
+        return link_bitrate(json.loads(shown.stdout))
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return None
+
+
+def link_bitrate(links: Any) -> int | None:
+    """The bitrate in iproute2's JSON of a CAN link (``linkinfo.info_data.bittiming``)."""
+    try:
+        bitrate = links[0]["linkinfo"]["info_data"]["bittiming"]["bitrate"]
+    except (KeyError, IndexError, TypeError):
+        return None
+    return int(bitrate) if isinstance(bitrate, int) and bitrate > 0 else None

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from conftest import bench
 
+from ramprig_configs.canbus import bitrate_of, link_bitrate
 from ramprig_configs.device import DriveConfig
 from ramprig_configs.tomlconfig import ConfigError
 from rig.app.campaign import bus_load, run_campaign
@@ -88,3 +89,19 @@ def test_a_campaign_on_a_bus_says_its_share_first(tmp_path: Path) -> None:
         "bus: at 500 kbit/s a 5 ms cycle's frames take 13 % of the bus (worst case, bit "
         "stuffing included)"
     )
+
+
+def test_a_socketcan_interfaces_bitrate_is_the_kernels() -> None:
+    """python-can's SocketCAN bus takes no bitrate: the interface has it (``ip link set can0
+    type can bitrate 500000``) and iproute2 says it; a link that is no CAN controller (lo
+    here, a vcan) has none, and an interface that does not exist gives none either."""
+    bittiming = {"bitrate": 500000, "sample_point": "0.875", "tq": 125, "sjw": 1}
+    data = {"ctrlmode": ["ONE-SHOT"], "state": "ERROR-ACTIVE", "bittiming": bittiming}
+    can0 = [{"ifname": "can0", "linkinfo": {"info_kind": "can", "info_data": data}}]
+    assert link_bitrate(can0) == 500_000
+    vcan = [{"ifname": "vcan0", "link_type": "can", "linkinfo": {"info_kind": "vcan"}}]
+    assert link_bitrate(vcan) is None and link_bitrate([]) is None
+    assert bitrate_of({"interface": "socketcan", "channel": "lo"}) is None  # the real ip
+    assert bitrate_of({"interface": "socketcan", "channel": "nosuchcan7"}) is None
+    assert bitrate_of({"interface": "pcan", "bitrate": 250_000}) == 250_000
+    assert bitrate_of({"interface": "virtual"}) is None

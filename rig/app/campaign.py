@@ -25,7 +25,7 @@ from typing import Any, TextIO
 
 import can
 
-from ramprig_configs.canbus import BusOpenError, resolved
+from ramprig_configs.canbus import BusOpenError, bitrate_of, resolved
 from rig.app.autoramp import AutoRamp, next_ramp_time, ramp_try
 from rig.app.compensation import Compensation, compensation, write_compensation
 from rig.app.config import BenchConfig, CampaignConfig, ConfigError
@@ -172,18 +172,19 @@ def _check_profiles(bench: BenchConfig, link: DriveLink) -> float:
 
 def bus_load(bench: BenchConfig, codec: Codec) -> BusLoad | None:
     """The share of the bus a cycle's frames take, where the bus's bitrate is known (the
-    config or python-can's) and the wall clock sets the cycle; a cycle whose frames do not
-    fit in it is a config error. Lockstep waits for each answer, however long the wire."""
+    config, python-can's, or a SocketCAN interface's) and the wall clock sets the cycle; a
+    cycle whose frames do not fit in it is a config error. Lockstep waits for each answer,
+    however long the wire."""
     cfg = bench.campaign
     if cfg.clock == "lockstep":
         return None
     try:
-        bitrate = resolved(bench.bus.bus_kwargs()).get("bitrate")
+        bitrate = bitrate_of(resolved(bench.bus.bus_kwargs()))
     except BusOpenError:
         return None  # said when the bus is opened
-    if not bitrate:
+    if bitrate is None:
         return None
-    load = cycle_load(codec.cycle_payload_bytes, cfg.cycle_s, int(bitrate),
+    load = cycle_load(codec.cycle_payload_bytes, cfg.cycle_s, bitrate,
                       codec.heartbeat_period_s)  # fmt: skip
     if load.share > 1.0:
         raise ConfigError(
