@@ -281,7 +281,7 @@ class CanopenDriveNode(DriveNode):
         if index == objects.status_word:
             return self._status_word()
         if index == objects.actual_velocity:
-            return to_counts(self.plant.measure(), objects.actual_velocity_m_s, od)
+            return to_counts(self.measured_m_s(), objects.actual_velocity_m_s, od)
         config = self.plant.config
         travel = config.travel_ahead_m
         return {
@@ -341,7 +341,7 @@ class CanopenDriveNode(DriveNode):
         objects = self.device.objects
         pdo = self._tpdo
         status = self._status_word()
-        counts = to_counts(self.plant.measure(), objects.actual_velocity_m_s, self._velocity_od)
+        counts = to_counts(self.measured_m_s(), objects.actual_velocity_m_s, self._velocity_od)
         fields = self._tpdo_fields
         if fields is None:
             pdo[objects.status_word].raw = status

@@ -41,6 +41,8 @@ _FAULT_OPTIONS = {
     "boot_emergency": "boot_emergency_code",
     "foreign": "foreign_frames_per_cycle",
     "creep": "creep_m_s",
+    "reversed_command": "reversed_command",
+    "reversed_feedback": "reversed_feedback",
     "heartbeat_stop_at": "heartbeat_stop_at_s",
     "nmt_stop_at": "nmt_stop_at_s",
     "sdo_abort": "sdo_abort_index",
@@ -92,6 +94,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     faults.add_argument(
         "--creep", type=float, metavar="V", help="valve null offset in m/s while enabled"
     )
+    faults.add_argument("--reversed-command", action="store_true", default=None,
+                        help="the axis runs the other way to its set-point")  # fmt: skip
+    faults.add_argument("--reversed-feedback", action="store_true", default=None,
+                        help="the velocity is reported with the wrong sign")  # fmt: skip
     drive = p.add_argument_group("protocol (default: ramprig's DBC)")
     drive.add_argument(
         "--bench", type=Path, metavar="TOML",

@@ -190,6 +190,12 @@ class Faults:
     creep_m_s: float = bounded(0.0, min=-1.0, max=1.0)
     """An uncompensated valve null offset: while enabled the drive adds this to every
     setpoint, so it creeps at a zero setpoint and only Enable low stops it."""
+    reversed_command: bool = False
+    """The axis runs the other way to its set-point (valve wired or parametrised the wrong
+    way round); its feedback is true to the motion, so it reads against the command too."""
+    reversed_feedback: bool = False
+    """The velocity is reported with the wrong sign (tacho or encoder wired the wrong way
+    round); the axis itself follows its set-point."""
 
     @functools.cached_property
     def any(self) -> bool:

@@ -313,7 +313,8 @@ class DriveNode:
                 self._enter_safe_state()
         u = self.setpoint_m_s
         frames = self._sample(u) if self._sampled_first else []
-        self.plant.advance(u, u, self.config.cycle_s)
+        applied = -u if self._faults.config.reversed_command else u
+        self.plant.advance(applied, applied, self.config.cycle_s)
         self.status.cycles += 1
         return frames if self._sampled_first else self._sample(u)
 
@@ -337,13 +338,18 @@ class DriveNode:
                 "Fault": int(self.fault),
                 "CommandValid": int(self._cycles_since_command <= 1),
                 "MeasuredVelocity": self._velocity.quantise(
-                    self._velocity.clamp(self.plant.measure())
+                    self._velocity.clamp(self.measured_m_s())
                 ),
                 "SetpointEcho": self._echo.quantise(self._echo.clamp(u)) if self._echo else 0.0,
                 "Cycle": self._command_cycle % self._cycle_modulo,
             },
             strict=False,  # every value is clamped or masked to its signal's range above
         )
+
+    def measured_m_s(self) -> float:
+        """The velocity the drive reports: its sensor's, with the sign it is wired with."""
+        v = self.plant.measure()
+        return -v if self._faults.config.reversed_feedback else v
 
     def _enter_safe_state(
         self, code: int = EMCY_COMMAND_TIMEOUT, detail: int | None = None

@@ -64,6 +64,9 @@ CYCLE_S = 0.005
 DEADLINE_CYCLES = 10
 """The command deadline a case tells the drive, shorter than its own 20-cycle timeout, so
 that the row shows the deadline's EMCY (0x8250)."""
+TRAVEL_MARGIN_M = 0.2
+"""The rig's default end-stop margin (campaign.travel_margin_m): a carriage that goes no
+further than this the wrong way reaches no end stop the budget kept it clear of."""
 REST_BAND_M_S = 0.005
 REST_CYCLES = 50
 PROCESS_TIMEOUT_S = 180.0
@@ -101,6 +104,9 @@ class FaultCase:
     """'canopen': the drive serves configs/drive.eds and the rig is its CANopen master."""
     drive: dict[str, Any] = field(default_factory=dict)
     """``[drive]`` settings of the case (with ``protocol``)."""
+    max_backward_m: float | None = None
+    """How far the carriage may go against the commanded direction, from where it was at
+    the first command (the simulated drive's position, cycle by cycle)."""
     commands_stop_after: int | None = None
     """The rig's command frames stop reaching the bus after this many (a hung loop whose
     SYNC the kernel goes on sending); the rig itself runs on, unaware."""
@@ -226,6 +232,22 @@ CASES: tuple[FaultCase, ...] = (
         identified=False,
         # The first settling check only after 2 s held: the travel runs out before it.
         campaign={"travel_m": 0.95, "settle_check_s": 2.0},
+    ),
+    FaultCase(
+        "drive runs against its command (polarity reversed)",
+        {"reversed_command": True},
+        status="aborted",
+        reason="moves against its command",
+        identified=False,
+        max_backward_m=TRAVEL_MARGIN_M,
+    ),
+    FaultCase(
+        "feedback with the wrong sign",
+        {"reversed_feedback": True},
+        status="aborted",
+        reason="moves against its command",
+        identified=False,
+        max_backward_m=0.0,
     ),
     FaultCase("canopen: none", protocol="canopen"),
     FaultCase(
@@ -490,10 +512,14 @@ def _failing_log(after: int) -> Callable[[Path], FrameLog]:
 # -- run rows ------------------------------------------------------------------------------
 
 
+def _toml(value: Any) -> str:
+    return ("true" if value else "false") if isinstance(value, bool) else repr(value)
+
+
 def bench_for(case: FaultCase, folder: Path, channel: str) -> BenchConfig:
     base = load_bench()
     plant = folder / "plant.toml"
-    faults = "".join(f"{k} = {v!r}\n" for k, v in case.faults.items())
+    faults = "".join(f"{k} = {_toml(v)}\n" for k, v in case.faults.items())
     plant.write_text(DEFAULT_PLANT.read_text() + ("\n[faults]\n" + faults if faults else ""))
     campaign = dataclasses.replace(
         base.campaign,
@@ -588,12 +614,22 @@ def run_case(case: FaultCase, folder: Path, channel: str | None = None) -> Row:
         command_id = 0x201 if case.protocol == "canopen" else COMMAND.frame_id
         tap = Tap(bus, case.send_fails_after, case.recv_fails or range(0),
                   case.commands_stop_after, command_id)  # fmt: skip
+        positions: list[float] = []
         with _injected(case, local, channel) as hook:
+
+            def watched(driver: Any) -> None:
+                if driver.setpoint_m_s != 0.0 or positions:
+                    positions.append(local.node.plant.position_m)
+                if hook is not None:
+                    hook(driver)
+
             run = run_one(bench, LINE_SPEED_M_MIN, 1, folder / "run", tap, local=local,
-                          frame_log=frame_log, on_cycle=hook,
+                          frame_log=frame_log, on_cycle=watched,
                           travel_m=travel_budget_m(bench))  # fmt: skip
         drive = _drive_state(local, bench.campaign.cycle_s, run)
-    return _check(case, run, drive, audit(tap.frames, case.protocol), bench.campaign.cycle_s)
+    backward = max(0.0, positions[0] - min(positions)) if positions else 0.0
+    seen = audit(tap.frames, case.protocol)
+    return _check(case, run, drive, seen, bench.campaign.cycle_s, backward)
 
 
 def _drive_state(local: LocalDrive, cycle_s: float, run: RunResult) -> str:
@@ -608,9 +644,14 @@ def _drive_state(local: LocalDrive, cycle_s: float, run: RunResult) -> str:
     return f"{state}, {'enabled' if node.enabled else 'disabled'}"
 
 
-def _check(case: FaultCase, run: RunResult, drive: str, seen: Audit, cycle_s: float) -> Row:
+def _check(
+    case: FaultCase, run: RunResult, drive: str, seen: Audit, cycle_s: float, backward_m: float
+) -> Row:
     c = run.counters
     why: list[str] = []
+    if case.max_backward_m is not None and backward_m > case.max_backward_m + 1e-4:
+        why.append(f"the carriage went {backward_m * 1e3:.0f} mm the wrong way, limit "
+                   f"{case.max_backward_m * 1e3:.0f} mm")  # fmt: skip
     if run.outcome.status != case.status:
         why.append(f"status {run.outcome.status}, expected {case.status}")
     if case.reason and case.reason not in run.outcome.reason:

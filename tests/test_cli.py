@@ -495,3 +495,19 @@ def test_the_simulator_samples_as_told_else_as_the_rig_reads_it(
     add_arguments(parser)
     args = parser.parse_args([a.format(bench=toml) for a in argv])
     assert build_node(args).feedback_sampled == expected
+
+
+@pytest.mark.parametrize("flag", ["--reversed-command", "--reversed-feedback"])
+def test_the_simulators_polarity_faults_reach_its_drive(flag: str) -> None:
+    """The standalone drive takes the wiring faults the fault matrix runs: its set-point
+    applied the other way round, or its velocity reported with the wrong sign."""
+    from plant_sim.cli import add_arguments, build_node
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    node = build_node(parser.parse_args([flag]))
+    faults = node.plant.config.faults
+    assert (faults.reversed_command, faults.reversed_feedback) == (
+        flag == "--reversed-command",
+        flag == "--reversed-feedback",
+    )

@@ -35,6 +35,11 @@ ARM_CYCLES = 3
 DISABLE_CYCLES = 3
 HEARTBEAT_TIMEOUT_PERIODS = 3
 """The heartbeat consumer gives up on a drive silent for this many producer periods."""
+AGAINST_CYCLES = 3
+"""Fresh samples in a row that move against the set-point before the run is aborted."""
+AGAINST_SHARE = 0.25
+"""Against the set-point by more than this share of it (and the rest band): no lag or noise
+of a drive that follows its command reads so; one whose polarity is reversed does at once."""
 MIN_SETPOINT_STEPS = 10
 """A setpoint below this many steps of the frame's resolution is quantisation, not a ramp."""
 
@@ -244,6 +249,8 @@ class Driver:
         self._in_band = 0
         """Fresh measurements inside the rest band since ``_band_since``."""
         self._band_since = 0
+        self._against = 0
+        """Fresh samples in a row that moved against the set-point."""
         """The cycle after the last measurement outside the rest band (or entering REST)."""
         self.reset_drive = reset_drive
         self._heartbeat_cycle = -1
@@ -487,12 +494,32 @@ class Driver:
                 self._in_band += 1
             else:
                 self._in_band, self._band_since = 0, self.cycle
+        if self.phase in (Phase.RAMP_UP, Phase.HOLD) and fresh:
+            self._watch_direction(v)
         if self.phase in (Phase.RAMP_UP, Phase.HOLD) and self._travel_left_m(v) <= 0:
             self.abort(
                 f"travel budget: {self.motion.measured_m:.3g} m travelled and "
                 f"{stop_distance_m(max(abs(v), self._setpoint), p.deceleration_m_s2):.3g} m "
                 f"needed to stop, of the {p.travel_m:.3g} m allowed; ramped down before the "
                 "end of the stroke"
+            )
+
+    def _watch_direction(self, v_measured: float) -> None:
+        """A carriage that moves against its command has its command's or its feedback's
+        polarity reversed. Either way the travel budget, kept in the command's direction,
+        does not hold: the carriage may be heading for the end stop behind it."""
+        setpoint, band = self._setpoint, self.profile.rest_band_m_s
+        against = -v_measured if setpoint > 0 else v_measured
+        if abs(setpoint) <= band or against <= max(band, AGAINST_SHARE * abs(setpoint)):
+            self._against = 0
+            return
+        self._against += 1
+        if self._against >= AGAINST_CYCLES:
+            self.abort(
+                f"the drive moves against its command: measured {v_measured:+.3f} m/s at a "
+                f"set-point of {setpoint:+.3f} m/s, {AGAINST_CYCLES} cycles in a row; its "
+                "command's or its feedback's polarity is reversed (the travel budget holds "
+                "only in the command's direction)"
             )
 
     def _travel_left_m(self, v_measured: float) -> float:
