@@ -590,6 +590,25 @@ def test_a_bus_that_takes_no_frame_after_the_run_leaves_the_rest_kept_and_says_s
     assert (_held(node, 0x1017, 0), _held(node, 0x1400, 5)) == (100, 100)
 
 
+def test_a_give_back_that_breaks_keeps_the_runs_results(tmp_path: Path, monkeypatch) -> None:
+    """Whatever goes wrong in giving back, after the run with the drive at rest: the run's
+    identification stands and the failure is kept, not taken for a failed start."""
+    from rig.io.canopen_master import Borrowed
+
+    def broken(self, after_s: float, drive_s: float) -> str | None:
+        raise RuntimeError("injected: the library broke")
+
+    monkeypatch.setattr(Borrowed, "give_back", broken)
+    result, _ = _line_drive_campaign(tmp_path, monkeypatch)
+    assert [r.outcome.status for r in result.runs] == ["ok", "ok"] and result.halted is None
+    device = result.runs[0].device
+    assert device is not None and device["given_back"] is False
+    assert device["give_back_problem"] == (
+        "giving back what the rig set failed: RuntimeError: injected: the library broke"
+    )
+    assert result.runs[0].errors == []
+
+
 def test_a_drive_refused_before_its_start_gets_back_what_was_set(
     tmp_path: Path, monkeypatch
 ) -> None:

@@ -402,9 +402,12 @@ def release(
     except SendError as exc:
         problem: str | None = f"the drive keeps what the rig set, not released: {exc}"
     else:
-        if local is not None:  # the simulated drive takes it now, as one on the bus would
-            local.pump(drive_s)
-        problem = borrowed.give_back(after_s=at_s, drive_s=drive_s)
+        try:
+            if local is not None:  # the simulated drive takes it now, as one on the bus would
+                local.pump(drive_s)
+            problem = borrowed.give_back(after_s=at_s, drive_s=drive_s)
+        except Exception as exc:  # the run is over, its drive at rest: its results stand
+            problem = f"giving back what the rig set failed: {type(exc).__name__}: {one_line(exc)}"
     if lent:
         device["given_back"] = problem is None
         if problem is not None:
