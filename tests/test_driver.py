@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -40,9 +41,11 @@ def profile(**kw) -> Profile:
 class Wire:
     """Driver and drive back to back: every frame one sends, the other receives."""
 
-    def __init__(self, prof: Profile, faults: Faults | None = None, settle=None) -> None:
+    def __init__(
+        self, prof: Profile, faults: Faults | None = None, settle=None, node=DriveNode
+    ) -> None:
         cfg = LinearConfig(a=A, seed=1, faults=faults or Faults())
-        self.node = DriveNode(Plant.from_config(cfg))
+        self.node = node(Plant.from_config(cfg))
         self.driver = Driver(prof, RigCodec(), settle=settle or InlineCheck(settled_after(1.0)))
         self.sent: list[can.Message] = []
         self.received: list[can.Message] = []
@@ -176,10 +179,42 @@ def test_a_creeping_drive_is_disabled_after_the_rest_timeout_and_the_run_aborted
     assert d.motion.rest_velocity_m_s == pytest.approx(0.05, rel=0.05)  # K = 1: it creeps
 
 
+class _StuckOffNull(DriveNode):
+    """A valve whose spool sticks off its null once it has moved: at rest before the ramp,
+    creeping at 0.05 m/s after it."""
+
+    moved = False
+
+    def _accept(self, enable: bool, setpoint_m_s: float, cycle: int = 0) -> None:
+        self.moved = self.moved or setpoint_m_s != 0.0
+        super()._accept(enable, setpoint_m_s + (0.05 if self.moved else 0.0), cycle)
+
+
+def test_a_carriage_not_at_rest_before_the_ramp_is_not_ramped() -> None:
+    """The ramp starts from rest (its travel budget and its record both assume it): a drive
+    that creeps at a zero set-point is held there, then disabled, with no set-point ever
+    sent; one inside the band ramps at the end of the hold, as it always did."""
+    wire = Wire(profile(rest_timeout_s=0.5), Faults(creep_m_s=0.05))
+    wire.run()
+    d = wire.driver
+    assert d.outcome.status == "aborted"
+    assert re.fullmatch(
+        r"the carriage was not at rest before the ramp \(measured \+0\.0\d\d m/s at a "
+        r"set-point of 0, rest band 0\.005 m/s\): a valve null offset or a sensor offset; "
+        r"not ramped; the drive did not come to rest within 0\.5 s .*; disabled anyway",
+        d.outcome.reason,
+    ), d.outcome.reason
+    assert {setpoint for _, setpoint in wire.commands()} == {0.0}
+    within = Wire(profile(), Faults(creep_m_s=0.004))  # inside the 5 mm/s band
+    within.run()
+    assert max(setpoint for _, setpoint in within.commands()) == pytest.approx(0.5)
+    assert "not at rest before the ramp" not in within.driver.outcome.reason
+
+
 def test_the_rest_timeout_grows_with_a_slow_drive() -> None:
     """Twice the time the response took to settle on the way up, when that is longer."""
-    wire = Wire(profile(rest_timeout_s=0.2), Faults(creep_m_s=0.05),
-                settle=InlineCheck(settled_after(2.0)))  # fmt: skip
+    wire = Wire(profile(rest_timeout_s=0.2), settle=InlineCheck(settled_after(2.0)),
+                node=_StuckOffNull)  # fmt: skip
     rest_cycles: list[int] = []
     wire.run(hook=lambda w: rest_cycles.append(w.driver.phase is Phase.REST) or [])
     assert sum(rest_cycles) >= 2 * 1.5 / CYCLE_S  # held about 1.65 s after the ramp

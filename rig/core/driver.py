@@ -402,7 +402,7 @@ class Driver:
     def _enter(self, phase: Phase) -> None:
         self.phase = phase
         self._phase_cycle = self.cycle
-        if phase is Phase.REST:
+        if phase in (Phase.HOLD_ZERO, Phase.REST):
             self._in_band, self._band_since = 0, self.cycle
 
     def _next(self) -> None:
@@ -440,9 +440,18 @@ class Driver:
         elif phase is Phase.HOLD_ZERO:
             self._setpoint = 0.0
             if since * self.profile.cycle_s >= self.profile.hold_before_s - 1e-9:
-                self._next()
-                self._ramp_cycle = self.cycle
-                self._ramp()
+                if self._still(min(since, self._rest_cycles)):
+                    self._next()
+                    self._ramp_cycle = self.cycle
+                    self._ramp()
+                else:
+                    v = self._measured
+                    said = "no feedback" if v is None else f"measured {v:+.3f} m/s"
+                    self.abort(
+                        f"the carriage was not at rest before the ramp ({said} at a set-point "
+                        f"of 0, rest band {self.profile.rest_band_m_s:g} m/s): a valve null "
+                        "offset or a sensor offset; not ramped"
+                    )
         elif phase is Phase.RAMP_UP:
             self._ramp()
         elif phase is Phase.HOLD:
@@ -488,7 +497,7 @@ class Driver:
         if v is None:
             return
         self.motion.measured_m += v * p.cycle_s
-        if self.phase is Phase.REST and fresh:
+        if self.phase in (Phase.HOLD_ZERO, Phase.REST) and fresh:
             # A missing sample is no evidence either way; one outside the band starts over.
             if abs(v) <= p.rest_band_m_s:
                 self._in_band += 1
@@ -576,14 +585,17 @@ class Driver:
         if self._setpoint == 0.0:
             self._next()
 
+    def _still(self, cycles: int) -> bool:
+        """Inside the rest band for the last ``cycles``, with feedback in half of them."""
+        return self.cycle - self._band_since >= cycles and 2 * self._in_band >= cycles
+
     def _rest(self, since: int) -> None:
         """Setpoint zero, still enabled, until the measured speed has stayed in the band."""
         p = self.profile
         self._setpoint = 0.0
         v = self._measured
         self.motion.rest_velocity_m_s = v
-        held = self.cycle - self._band_since
-        if held >= self._rest_cycles and 2 * self._in_band >= self._rest_cycles:
+        if self._still(self._rest_cycles):
             self.motion.rest_confirmed = True
             self._next()
             return
