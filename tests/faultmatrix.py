@@ -104,6 +104,8 @@ class FaultCase:
     """'canopen': the drive serves configs/drive.eds and the rig is its CANopen master."""
     drive: dict[str, Any] = field(default_factory=dict)
     """``[drive]`` settings of the case (with ``protocol``)."""
+    ramped: bool = True
+    """False: the drive may be enabled, but no set-point other than 0 may reach it."""
     max_backward_m: float | None = None
     """How far the carriage may go against the commanded direction, from where it was at
     the first command (the simulated drive's position, cycle by cycle)."""
@@ -217,12 +219,13 @@ CASES: tuple[FaultCase, ...] = (
         max_detect_cycles=1,
     ),
     FaultCase(
-        "drive creeps at setpoint 0 (rest band not reached)",
+        "drive creeps at setpoint 0 (not ramped)",
         {"creep_m_s": 0.02},
         status="aborted",
-        reason="did not come to rest",
+        reason="not at rest before the ramp",
         identified=False,
         rest_confirmed=False,
+        ramped=False,
         campaign={"rest_timeout_s": 1.0},
     ),
     FaultCase(
@@ -667,6 +670,8 @@ def _check(
         if seen.ever_enabled or seen.peak_setpoint_m_s != 0.0:
             why.append(f"the drive was commanded: enabled {seen.ever_enabled}, peak set-point "
                        f"{seen.peak_setpoint_m_s:g} m/s")  # fmt: skip
+    elif not case.ramped and seen.peak_setpoint_m_s != 0.0:
+        why.append(f"ramped: peak set-point {seen.peak_setpoint_m_s:g} m/s")
     elif case.disabled_last and not seen.disabled_at_zero:
         why.append(f"last command on the bus {seen.last_command}, not (Enable low, 0)")
     stopped_itself = case.commands_stop_after is not None
