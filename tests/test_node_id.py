@@ -46,13 +46,14 @@ class _CanopenElsewhere(CanopenDriveNode):
             DriveConfig(),
             _DbcElsewhere,
             "no operational heartbeat from node 1 within 0.5 s; heard node 5 (Operational) "
-            "instead: if that is the drive, set [campaign] node_id = 5",
+            "instead: if that is the drive, set [campaign] node_id = 5 (or --node-id 5)",
         ),
         (
             DriveConfig(protocol="canopen"),
             _CanopenElsewhere,
             "CANopen configuration: node 1 sent no boot-up within 0.5 s of the NMT reset; "
-            "heard node 5 (boot-up) instead: if that is the drive, set [campaign] node_id = 5",
+            "heard node 5 (boot-up) instead: if that is the drive, set [campaign] node_id = 5 "
+            "(or --node-id 5)",
         ),
     ],
     ids=["dbc", "canopen"],

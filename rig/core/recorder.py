@@ -314,9 +314,10 @@ class Recorder:
             if len(self.heard) == 1:
                 (node,) = self.heard
                 return (
-                    f"; heard {said} instead: if that is the drive, set [campaign] node_id = {node}"
+                    f"; heard {said} instead: if that is the drive, set [campaign] node_id = "
+                    f"{node} (or --node-id {node})"
                 )
-            return f"; heard {said} instead: set [campaign] node_id to the drive's"
+            return f"; heard {said} instead: set [campaign] node_id (or --node-id) to the drive's"
         if self.counters.received == 0:
             return (
                 "; not a frame from any node on the bus: is the drive powered and connected, "
