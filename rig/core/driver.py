@@ -249,9 +249,10 @@ class Driver:
         self._in_band = 0
         """Fresh measurements inside the rest band since ``_band_since``."""
         self._band_since = 0
+        """The cycle after the last measurement outside the rest band (or entering
+        HOLD_ZERO or REST)."""
         self._against = 0
         """Fresh samples in a row that moved against the set-point."""
-        """The cycle after the last measurement outside the rest band (or entering REST)."""
         self.reset_drive = reset_drive
         self._heartbeat_cycle = -1
         """The cycle of the drive's newest heartbeat."""
