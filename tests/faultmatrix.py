@@ -245,6 +245,15 @@ CASES: tuple[FaultCase, ...] = (
         max_backward_m=TRAVEL_MARGIN_M,
     ),
     FaultCase(
+        "drive runs against its command at 96 m/min",
+        {"reversed_command": True},
+        status="aborted",
+        reason="moves against its command",
+        identified=False,
+        max_backward_m=TRAVEL_MARGIN_M,
+        campaign={"line_speeds_m_min": (96.0,)},  # 1.6 m/s: the fastest the limits allow
+    ),
+    FaultCase(
         "feedback with the wrong sign",
         {"reversed_feedback": True},
         status="aborted",
@@ -524,14 +533,13 @@ def bench_for(case: FaultCase, folder: Path, channel: str) -> BenchConfig:
     plant = folder / "plant.toml"
     faults = "".join(f"{k} = {_toml(v)}\n" for k, v in case.faults.items())
     plant.write_text(DEFAULT_PLANT.read_text() + ("\n[faults]\n" + faults if faults else ""))
-    campaign = dataclasses.replace(
-        base.campaign,
-        line_speeds_m_min=(LINE_SPEED_M_MIN,),
-        watchdog_cycles=WATCHDOG_CYCLES,
-        rest_band_m_s=REST_BAND_M_S,
-        rest_hold_s=REST_CYCLES * base.campaign.cycle_s,
-        **case.campaign,
-    )
+    settings = {
+        "line_speeds_m_min": (LINE_SPEED_M_MIN,),
+        "watchdog_cycles": WATCHDOG_CYCLES,
+        "rest_band_m_s": REST_BAND_M_S,
+        "rest_hold_s": REST_CYCLES * base.campaign.cycle_s,
+    }
+    campaign = dataclasses.replace(base.campaign, **(settings | case.campaign))
     return dataclasses.replace(
         base,
         bus=BusConfig(interface="virtual", channel=channel),
@@ -626,7 +634,8 @@ def run_case(case: FaultCase, folder: Path, channel: str | None = None) -> Row:
                 if hook is not None:
                     hook(driver)
 
-            run = run_one(bench, LINE_SPEED_M_MIN, 1, folder / "run", tap, local=local,
+            (speed,) = bench.campaign.line_speeds_m_min
+            run = run_one(bench, speed, 1, folder / "run", tap, local=local,
                           frame_log=frame_log, on_cycle=watched,
                           travel_m=travel_budget_m(bench))  # fmt: skip
         drive = _drive_state(local, bench.campaign.cycle_s, run)

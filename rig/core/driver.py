@@ -37,9 +37,10 @@ HEARTBEAT_TIMEOUT_PERIODS = 3
 """The heartbeat consumer gives up on a drive silent for this many producer periods."""
 AGAINST_CYCLES = 3
 """Fresh samples in a row that move against the set-point before the run is aborted."""
-AGAINST_SHARE = 0.25
-"""Against the set-point by more than this share of it (and the rest band): no lag or noise
-of a drive that follows its command reads so; one whose polarity is reversed does at once."""
+AGAINST_SHARE = 0.1
+"""Against the set-point by more than this share of it (and the rest band, the noise bound
+the rest check already needs): a drive that follows its command lags it but never reads
+against it; one whose polarity is reversed does within a few cycles of the ramp's start."""
 MIN_SETPOINT_STEPS = 10
 """A setpoint below this many steps of the frame's resolution is quantisation, not a ramp."""
 
@@ -253,6 +254,9 @@ class Driver:
         HOLD_ZERO or REST)."""
         self._against = 0
         """Fresh samples in a row that moved against the set-point."""
+        self._cut = False
+        """Stop with the set-point at 0 at once, not ramped down: a drive that moves against
+        it is driven further the wrong way by every cycle of a ramp-down."""
         self.reset_drive = reset_drive
         self._heartbeat_cycle = -1
         """The cycle of the drive's newest heartbeat."""
@@ -525,11 +529,12 @@ class Driver:
             return
         self._against += 1
         if self._against >= AGAINST_CYCLES:
+            self._cut = True
             self.abort(
                 f"the drive moves against its command: measured {v_measured:+.3f} m/s at a "
                 f"set-point of {setpoint:+.3f} m/s, {AGAINST_CYCLES} cycles in a row; its "
                 "command's or its feedback's polarity is reversed (the travel budget holds "
-                "only in the command's direction)"
+                "only in the command's direction); set-point cut to 0"
             )
 
     def _travel_left_m(self, v_measured: float) -> float:
@@ -580,7 +585,7 @@ class Driver:
         self._ramp_down()
 
     def _ramp_down(self) -> None:
-        step = self.profile.deceleration_m_s2 * self.profile.cycle_s
+        step = math.inf if self._cut else self.profile.deceleration_m_s2 * self.profile.cycle_s
         s = self._setpoint
         self._setpoint = math.copysign(max(abs(s) - step, 0.0), s)
         if self._setpoint == 0.0:
