@@ -120,3 +120,21 @@ def test_other_nodes_frames_that_are_no_heartbeat_are_not_taken_for_one() -> Non
     assert heard(0x705, b"\x05\x00") is None  # two bytes: no heartbeat
     assert heard(0x705, b"\x05", extended=True) is None
     assert heard(0x700, b"\x05") is None and heard(0x780, b"\x05") is None  # no node 0 or 128
+
+
+def test_without_a_reset_the_first_sdo_read_finds_the_node_silent(tmp_path, monkeypatch) -> None:
+    """A CANopen rig that does not reset the drive learns of a wrong id from its first SDO
+    read (the device type, 0x1000), unanswered: the same hint."""
+    monkeypatch.setattr("rig.app.embedded.CanopenDriveNode", _CanopenElsewhere)
+    cfg = bench(drive=DriveConfig(protocol="canopen", sdo_timeout_s=0.05), reset_drive=False,
+                line_speeds_m_min=(15.0, 30.0))  # fmt: skip
+    result = run_campaign(cfg, tmp_path / "out", progress=None)
+    (run,) = result.runs
+    assert run.outcome.reason.startswith(
+        "the run could not start: CANopen configuration: node 1: device type (0x1000): no SDO "
+        "answer ("
+    ), run.outcome.reason
+    assert run.outcome.reason.endswith(
+        "; heard node 5 (boot-up) instead: if that is the drive, set [campaign] node_id = 5 "
+        "(or --node-id 5)"
+    )
