@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from ramprig_configs.errors import ConfigError, one_line
@@ -116,12 +117,21 @@ def quiet_library_logs() -> None:
         logging.getLogger(name).propagate = False
 
 
-def bitrate_of(bus: Mapping[str, Any]) -> int | None:
-    """The bus's bitrate in bit/s: as configured, or for SocketCAN as the kernel has the
-    interface (``ip link set can0 type can bitrate ...``, which python-can never sees);
-    None where neither says (a virtual CAN interface has none)."""
-    if bus.get("bitrate"):
-        return int(bus["bitrate"])
+@dataclass(frozen=True)
+class CanLink:
+    """A SocketCAN interface as the kernel has it (iproute2's JSON): what python-can never
+    sees, because the interface is set up with ``ip link``, not through it."""
+
+    bitrate: int | None
+    state: str | None
+    """The controller's error state: ERROR-ACTIVE, ERROR-WARNING, ERROR-PASSIVE, BUS-OFF."""
+    restart_ms: int | None
+    """The delay of the automatic restart from bus-off; 0: never by itself."""
+
+
+def socketcan_link(bus: Mapping[str, Any]) -> CanLink | None:
+    """The SocketCAN interface of ``bus`` (python-can's arguments), or None: not SocketCAN,
+    no such interface, no ``ip``, or no CAN controller behind it (a vcan)."""
     if bus.get("interface") != "socketcan" or not bus.get("channel"):
         return None
     import json
@@ -132,15 +142,24 @@ def bitrate_of(bus: Mapping[str, Any]) -> int | None:
             ["ip", "-details", "-json", "link", "show", "dev", str(bus["channel"])],
             capture_output=True, text=True, timeout=2, check=True,
         )  # fmt: skip
-        return link_bitrate(json.loads(shown.stdout))
+        return can_link(json.loads(shown.stdout))
     except (OSError, subprocess.SubprocessError, ValueError):
         return None
 
 
-def link_bitrate(links: Any) -> int | None:
-    """The bitrate in iproute2's JSON of a CAN link (``linkinfo.info_data.bittiming``)."""
+def can_link(links: Any) -> CanLink | None:
+    """A CAN controller's link in iproute2's JSON (``linkinfo.info_data``), or None."""
     try:
-        bitrate = links[0]["linkinfo"]["info_data"]["bittiming"]["bitrate"]
+        data = links[0]["linkinfo"]["info_data"]
     except (KeyError, IndexError, TypeError):
         return None
-    return int(bitrate) if isinstance(bitrate, int) and bitrate > 0 else None
+    if not isinstance(data, dict):
+        return None
+    timing = data.get("bittiming")
+    bitrate = timing.get("bitrate") if isinstance(timing, dict) else None
+    state, restart = data.get("state"), data.get("restart_ms")
+    return CanLink(
+        bitrate=bitrate if isinstance(bitrate, int) and bitrate > 0 else None,
+        state=state if isinstance(state, str) else None,
+        restart_ms=restart if isinstance(restart, int) else None,
+    )

@@ -14,13 +14,16 @@ from pathlib import Path
 import pytest
 from conftest import bench
 
-from ramprig_configs.canbus import bitrate_of, link_bitrate
+from ramprig_configs.canbus import CanLink, can_link, socketcan_link
 from ramprig_configs.device import DriveConfig
 from ramprig_configs.tomlconfig import ConfigError
-from rig.app.campaign import bus_load, run_campaign
+from rig.app.buscheck import BusCheck, check_bus
+from rig.app.campaign import run_campaign
+from rig.app.config import BenchConfig
 from rig.app.drivelink import DriveLink
 from rig.cli import main
 from rig.core.busload import cycle_load, frame_bits
+from rig.errors import RunRefusedError
 
 
 def test_worst_case_frame_lengths_are_the_published_ones() -> None:
@@ -47,13 +50,13 @@ def _on_a_bus(bitrate: int, cycle_s: float, drive: DriveConfig | None = None):
 )
 def test_a_cycles_share_of_the_bus(drive: DriveConfig, bits: float) -> None:
     cfg = _on_a_bus(125_000, 0.005, drive)
-    load = bus_load(cfg, DriveLink.load(cfg).codec())
+    load = check_bus(cfg, DriveLink.load(cfg).codec()).load
     assert load is not None
     assert load.bits_per_cycle == pytest.approx(bits)
     assert load.share == pytest.approx(bits / 625)  # 625 bits a 5 ms cycle at 125 kbit/s
     lockstep = dataclasses.replace(cfg, campaign=dataclasses.replace(cfg.campaign,
                                                                      clock="lockstep"))  # fmt: skip
-    assert bus_load(lockstep, DriveLink.load(lockstep).codec()) is None  # it waits for each
+    assert check_bus(lockstep, DriveLink.load(lockstep).codec()).load is None  # it waits
 
 
 def test_a_cycle_the_bus_cannot_carry_is_refused_before_any_frame(tmp_path: Path) -> None:
@@ -91,17 +94,49 @@ def test_a_campaign_on_a_bus_says_its_share_first(tmp_path: Path) -> None:
     )
 
 
-def test_a_socketcan_interfaces_bitrate_is_the_kernels() -> None:
+def test_a_socketcan_interfaces_bitrate_and_state_are_the_kernels() -> None:
     """python-can's SocketCAN bus takes no bitrate: the interface has it (``ip link set can0
-    type can bitrate 500000``) and iproute2 says it; a link that is no CAN controller (lo
-    here, a vcan) has none, and an interface that does not exist gives none either."""
+    type can bitrate 500000``), and its controller's error state, and iproute2 says both; a
+    link that is no CAN controller (lo here, a vcan) has none, nor has a missing one."""
     bittiming = {"bitrate": 500000, "sample_point": "0.875", "tq": 125, "sjw": 1}
-    data = {"ctrlmode": ["ONE-SHOT"], "state": "ERROR-ACTIVE", "bittiming": bittiming}
+    data = {"ctrlmode": ["ONE-SHOT"], "state": "ERROR-ACTIVE", "restart_ms": 100,
+            "bittiming": bittiming}  # fmt: skip
     can0 = [{"ifname": "can0", "linkinfo": {"info_kind": "can", "info_data": data}}]
-    assert link_bitrate(can0) == 500_000
+    assert can_link(can0) == CanLink(500_000, "ERROR-ACTIVE", 100)
     vcan = [{"ifname": "vcan0", "link_type": "can", "linkinfo": {"info_kind": "vcan"}}]
-    assert link_bitrate(vcan) is None and link_bitrate([]) is None
-    assert bitrate_of({"interface": "socketcan", "channel": "lo"}) is None  # the real ip
-    assert bitrate_of({"interface": "socketcan", "channel": "nosuchcan7"}) is None
-    assert bitrate_of({"interface": "pcan", "bitrate": 250_000}) == 250_000
-    assert bitrate_of({"interface": "virtual"}) is None
+    assert can_link(vcan) is None and can_link([]) is None
+    assert socketcan_link({"interface": "socketcan", "channel": "lo"}) is None  # the real ip
+    assert socketcan_link({"interface": "socketcan", "channel": "nosuchcan7"}) is None
+    assert socketcan_link({"interface": "virtual", "channel": "x"}) is None
+
+
+def _socketcan(state: str, monkeypatch) -> BenchConfig:
+    """A realtime bench on can0, whose ``ip`` says ``state`` at 500 kbit/s."""
+    link = CanLink(500_000, state, 0)
+    monkeypatch.setattr("rig.app.buscheck.socketcan_link", lambda kwargs: link)
+    cfg = bench(clock="realtime", line_speeds_m_min=(30.0,))
+    return dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, interface="socketcan",
+                                                            channel="can0"))  # fmt: skip
+
+
+def test_a_controller_gone_bus_off_is_refused_before_any_frame(monkeypatch) -> None:
+    cfg = _socketcan("BUS-OFF", monkeypatch)
+    with pytest.raises(RunRefusedError, match=r"^can0 is bus-off: .* \(ip link set can0 type "
+                       r"can restart\)$"):  # fmt: skip
+        check_bus(cfg, DriveLink.load(cfg).codec())
+
+
+def test_a_controller_that_has_seen_errors_is_said_and_its_load_taken_from_the_kernel(
+    monkeypatch,
+) -> None:
+    cfg = _socketcan("ERROR-PASSIVE", monkeypatch)
+    check = check_bus(cfg, DriveLink.load(cfg).codec())
+    assert check.lines() == [
+        "bus: at 500 kbit/s a 5 ms cycle's frames take 13 % of the bus (worst case, bit "
+        "stuffing included)",
+        "bus: can0 is ERROR-PASSIVE before the rig's first frame: the bus has seen errors "
+        "already (wiring, termination, a node at another bitrate)",
+    ]
+    fine = _socketcan("ERROR-ACTIVE", monkeypatch)
+    assert len(check_bus(fine, DriveLink.load(fine).codec()).lines()) == 1
+    assert BusCheck(None, None, None).lines() == []

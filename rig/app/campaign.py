@@ -25,10 +25,10 @@ from typing import Any, TextIO
 
 import can
 
-from ramprig_configs.canbus import BusOpenError, bitrate_of, resolved
 from rig.app.autoramp import AutoRamp, next_ramp_time, ramp_try
+from rig.app.buscheck import check_bus
 from rig.app.compensation import Compensation, compensation, write_compensation
-from rig.app.config import BenchConfig, CampaignConfig, ConfigError
+from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.drivelink import Codec, DriveLink
 from rig.app.embedded import BusError, feedback_delay, open_buses, travel_budget_m
 from rig.app.history import HistoryNote, campaign_identity, record_campaign
@@ -46,7 +46,6 @@ from rig.app.run import RunResult, profile_for, run_one
 from rig.app.runfiles import add_to_result
 from rig.app.summary import summary_row, write_summary
 from rig.app.viz import CampaignRecording, require_display
-from rig.core.busload import BusLoad, cycle_load
 from rig.core.driver import Driver
 from rig.errors import RunRefusedError, StorageError, one_line
 from rig.io import signals
@@ -95,6 +94,8 @@ class Hooks:
     """Called after every cycle of every run (the driver, sans-IO, read-only)."""
     spawn: bool = False
     """Stream the recording to a live Rerun viewer too."""
+    bus_lines: list[str] = field(default_factory=list)
+    """What the console says of the bus before the first run (``rig.app.buscheck``)."""
 
 
 def run_campaign(
@@ -116,11 +117,12 @@ def run_campaign(
     )
     link = DriveLink.load(bench)
     travel = _check_profiles(bench, link)  # before any folder or frame
+    bus_check = check_bus(bench, link.codec())
     if bench.history.enabled:
         check_url(_url(bench.history, out, history_url))
     if spawn:
         require_display("--spawn (it streams to the native Rerun viewer)")
-    hooks = Hooks(progress, on_run, on_cycle, spawn)
+    hooks = Hooks(progress, on_run, on_cycle, spawn, bus_check.lines())
     with signals.guarded(), open_buses(bench, link) as buses:
         _refuse_if_bus_has_a_master(buses[0], bench, link)
         folder = new_campaign_dir(out, name)
@@ -146,11 +148,12 @@ def resume_campaign(
     bench = load_snapshot(folder)
     link = DriveLink.load(bench)
     travel = _check_profiles(bench, link)
+    bus_check = check_bus(bench, link.codec())
     if bench.history.enabled:
         check_url(_url(bench.history, folder.parent, history_url))
     if spawn:
         require_display("--spawn (it streams to the native Rerun viewer)")
-    hooks = Hooks(progress, on_run, on_cycle, spawn)
+    hooks = Hooks(progress, on_run, on_cycle, spawn, bus_check.lines())
     with campaign_lock(folder):
         speeds = bench.campaign.line_speeds_m_min
         finished = finished_runs(folder, bench)  # or a one-line error before anything changes
@@ -166,32 +169,7 @@ def _check_profiles(bench: BenchConfig, link: DriveLink) -> float:
     codec = link.codec()
     for v in bench.campaign.line_speeds_m_min:
         profile_for(bench.campaign, v, codec, travel)
-    bus_load(bench, codec)
     return travel
-
-
-def bus_load(bench: BenchConfig, codec: Codec) -> BusLoad | None:
-    """The share of the bus a cycle's frames take, where the bus's bitrate is known (the
-    config, python-can's, or a SocketCAN interface's) and the wall clock sets the cycle; a
-    cycle whose frames do not fit in it is a config error. Lockstep waits for each answer,
-    however long the wire."""
-    cfg = bench.campaign
-    if cfg.clock == "lockstep":
-        return None
-    try:
-        bitrate = bitrate_of(resolved(bench.bus.bus_kwargs()))
-    except BusOpenError:
-        return None  # said when the bus is opened
-    if bitrate is None:
-        return None
-    load = cycle_load(codec.cycle_payload_bytes, cfg.cycle_s, bitrate,
-                      codec.heartbeat_period_s)  # fmt: skip
-    if load.share > 1.0:
-        raise ConfigError(
-            f"campaign.cycle_s: {load.text()}: they need {load.wire_s * 1e3:.2g} ms of "
-            "each cycle; lengthen the cycle or raise the bus's bitrate"
-        )
-    return load
 
 
 def _run_speeds(
@@ -210,9 +188,8 @@ def _run_speeds(
     names = [run_dir_name(i, v) for i, v in enumerate(speeds, start=1)]
     result = CampaignResult(folder, [], [])
     show = Progress(hooks.progress, len(speeds))
-    load = bus_load(bench, link.codec())
-    if load is not None:
-        show.say(f"bus: {load.text()}")
+    for line in hooks.bus_lines:
+        show.say(line)
     recording = CampaignRecording(folder, folder.name, names, spawn=hooks.spawn)
 
     def on_cycle(driver: Driver) -> None:
