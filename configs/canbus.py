@@ -125,8 +125,6 @@ class CanLink:
     bitrate: int | None
     state: str | None
     """The controller's error state: ERROR-ACTIVE, ERROR-WARNING, ERROR-PASSIVE, BUS-OFF."""
-    restart_ms: int | None
-    """The delay of the automatic restart from bus-off; 0: never by itself."""
 
 
 def socketcan_link(bus: Mapping[str, Any]) -> CanLink | None:
@@ -157,9 +155,8 @@ def can_link(links: Any) -> CanLink | None:
         return None
     timing = data.get("bittiming")
     bitrate = timing.get("bitrate") if isinstance(timing, dict) else None
-    state, restart = data.get("state"), data.get("restart_ms")
+    state = data.get("state")
     return CanLink(
         bitrate=bitrate if isinstance(bitrate, int) and bitrate > 0 else None,
         state=state if isinstance(state, str) else None,
-        restart_ms=restart if isinstance(restart, int) else None,
     )

@@ -114,6 +114,16 @@ class FaultCase:
     SYNC the kernel goes on sending); the rig itself runs on, unaware."""
 
 
+REVERSED = FaultCase(
+    "drive runs against its command (polarity reversed)",
+    {"reversed_command": True},
+    status="aborted",
+    reason="moves against its command",
+    identified=False,
+    max_backward_m=TRAVEL_MARGIN_M,
+)
+"""The valve wired the wrong way round: stopped before it goes the end-stop margin back."""
+
 CASES: tuple[FaultCase, ...] = (
     FaultCase("none"),
     FaultCase("feedback dropped 1%", {"drop_probability": 0.01}),
@@ -236,30 +246,17 @@ CASES: tuple[FaultCase, ...] = (
         # The first settling check only after 2 s held: the travel runs out before it.
         campaign={"travel_m": 0.95, "settle_check_s": 2.0},
     ),
-    FaultCase(
-        "drive runs against its command (polarity reversed)",
-        {"reversed_command": True},
-        status="aborted",
-        reason="moves against its command",
-        identified=False,
-        max_backward_m=TRAVEL_MARGIN_M,
-    ),
-    FaultCase(
-        "drive runs against its command at 96 m/min",
-        {"reversed_command": True},
-        status="aborted",
-        reason="moves against its command",
-        identified=False,
-        max_backward_m=TRAVEL_MARGIN_M,
+    REVERSED,
+    dataclasses.replace(
+        REVERSED,
+        name="drive runs against its command at 96 m/min",
         campaign={"line_speeds_m_min": (96.0,)},  # 1.6 m/s: the fastest the limits allow
     ),
-    FaultCase(
-        "feedback with the wrong sign",
-        {"reversed_feedback": True},
-        status="aborted",
-        reason="moves against its command",
-        identified=False,
-        max_backward_m=0.0,
+    dataclasses.replace(
+        REVERSED,
+        name="feedback with the wrong sign",
+        faults={"reversed_feedback": True},
+        max_backward_m=0.0,  # the carriage itself moves as commanded
     ),
     FaultCase("canopen: none", protocol="canopen"),
     FaultCase(

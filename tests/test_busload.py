@@ -102,7 +102,7 @@ def test_a_socketcan_interfaces_bitrate_and_state_are_the_kernels() -> None:
     data = {"ctrlmode": ["ONE-SHOT"], "state": "ERROR-ACTIVE", "restart_ms": 100,
             "bittiming": bittiming}  # fmt: skip
     can0 = [{"ifname": "can0", "linkinfo": {"info_kind": "can", "info_data": data}}]
-    assert can_link(can0) == CanLink(500_000, "ERROR-ACTIVE", 100)
+    assert can_link(can0) == CanLink(500_000, "ERROR-ACTIVE")
     vcan = [{"ifname": "vcan0", "link_type": "can", "linkinfo": {"info_kind": "vcan"}}]
     assert can_link(vcan) is None and can_link([]) is None
     assert socketcan_link({"interface": "socketcan", "channel": "lo"}) is None  # the real ip
@@ -112,7 +112,7 @@ def test_a_socketcan_interfaces_bitrate_and_state_are_the_kernels() -> None:
 
 def _socketcan(state: str, monkeypatch) -> BenchConfig:
     """A realtime bench on can0, whose ``ip`` says ``state`` at 500 kbit/s."""
-    link = CanLink(500_000, state, 0)
+    link = CanLink(500_000, state)
     monkeypatch.setattr("rig.app.buscheck.socketcan_link", lambda kwargs: link)
     cfg = bench(clock="realtime", line_speeds_m_min=(30.0,))
     return dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, interface="socketcan",

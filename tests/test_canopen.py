@@ -543,8 +543,9 @@ def test_a_setting_the_drive_will_not_take_back_is_said_and_the_rest_given_back(
         "be transferred or stored to the application)"
     )
     assert device["give_back_problem"] == problem
+    assert device["kept"] == ["0x1400.5"]
     assert device_line(device).endswith(
-        "its own values NOT given back after the run (0x1017 = 250, 0x1400.5 = 1000)"
+        "its own values given back after the run (0x1017 = 250), NOT 0x1400.5 = 1000"
     )
     page = (result.folder / "report.html").read_text()
     assert f"60 m/min: not given back after the run: {problem}" in html.unescape(page)
@@ -603,6 +604,10 @@ def test_a_give_back_that_breaks_keeps_the_runs_results(tmp_path: Path, monkeypa
     assert [r.outcome.status for r in result.runs] == ["ok", "ok"] and result.halted is None
     device = result.runs[0].device
     assert device is not None and device["given_back"] is False
+    assert device["kept"] == ["0x1017", "0x1400.5"]
+    assert device_line(device).endswith(
+        "its own values NOT given back after the run (0x1017 = 250, 0x1400.5 = 1000)"
+    )
     assert device["give_back_problem"] == (
         "giving back what the rig set failed: RuntimeError: injected: the library broke"
     )

@@ -347,6 +347,17 @@ def _given_back(device: dict) -> str:
     borrowed = device.get("borrowed") or []
     if not borrowed:
         return ""
-    found = ", ".join(f"{b['object']} = {b['found']}" for b in borrowed)
-    given = "given back" if device.get("given_back", True) else "NOT given back"
-    return f"; its own values {given} after the run ({found})"
+    everything = [b["object"] for b in borrowed]
+    kept = [] if device.get("given_back", True) else device.get("kept", everything)
+
+    def values(objects: list[str]) -> str:
+        return ", ".join(
+            f"{b['object']} = {b['found']}" for b in borrowed if b["object"] in objects
+        )
+
+    given = [o for o in everything if o not in kept]
+    if not kept:
+        return f"; its own values given back after the run ({values(given)})"
+    if not given:
+        return f"; its own values NOT given back after the run ({values(kept)})"
+    return f"; its own values given back after the run ({values(given)}), NOT {values(kept)}"

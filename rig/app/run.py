@@ -388,8 +388,8 @@ def release(
 ) -> None:
     """The run is over and the drive disabled: NMT Pre-operational, so that its deadline
     does not fault it (EMCY 0x8250) once the commands have stopped; then what the rig set on
-    it is given back (``device["given_back"]``, and why not). A bus that refuses the frame
-    leaves the drive to that fault, which is safe."""
+    it is given back (``device["given_back"]``; else what it kept, and why). A bus that
+    refuses the frame leaves the drive to that fault, which is safe."""
     book, period_s = driver.recorder.book, driver.profile.cycle_s
     last_s = book.sent_at.get(book.latest_command, 0.0)
     # After the run's last frame, on the run's own time line (a lockstep run's runs ahead of
@@ -412,6 +412,7 @@ def release(
         device["given_back"] = problem is None
         if problem is not None:
             device["give_back_problem"] = problem
+            device["kept"] = [s.key for s in borrowed.settings]
 
 
 def emergency_stop(bus: can.BusABC, codec: Codec, driver: Driver, log: Log, loop: Loop) -> None:

@@ -46,9 +46,9 @@ from ramprig_configs.emergency import emergency_name
 from rig.core.codec import Emergency, Event, Feedback, Heartbeat, Rejected, other_heartbeat
 
 NMT_BOOT_UP, NMT_OPERATIONAL = 0, 5
+"""CiA 301 NMT states in the heartbeat."""
 HEARTBEAT_BASE_ID = 0x700
 """CiA 301: node n's heartbeat (and boot-up) is COB-ID 0x700 + n."""
-"""CiA 301 NMT states in the heartbeat."""
 
 
 class CanopenCodec:

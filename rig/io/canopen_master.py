@@ -281,7 +281,7 @@ def _read_device(remote: Any, device: Device) -> dict[str, Any]:
     od = remote.object_dictionary
     values: dict[str, Any] = {}
     for index, subindex, name in device.parameters(od):
-        key = f"0x{index:04X}" + (f".{subindex}" if subindex else "")
+        key = _key(index, subindex)
         try:
             raw = remote.sdo.upload(index, subindex)
         except (SdoAbortedError, SdoCommunicationError) as exc:
