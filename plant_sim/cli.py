@@ -43,6 +43,7 @@ _FAULT_OPTIONS = {
     "creep": "creep_m_s",
     "reversed_command": "reversed_command",
     "reversed_feedback": "reversed_feedback",
+    "dead_feedback": "dead_feedback",
     "heartbeat_stop_at": "heartbeat_stop_at_s",
     "nmt_stop_at": "nmt_stop_at_s",
     "sdo_abort": "sdo_abort_index",
@@ -98,6 +99,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         help="the axis runs the other way to its set-point")  # fmt: skip
     faults.add_argument("--reversed-feedback", action="store_true", default=None,
                         help="the velocity is reported with the wrong sign")  # fmt: skip
+    faults.add_argument("--dead-feedback", action="store_true", default=None,
+                        help="the velocity reads 0 whatever the axis does")  # fmt: skip
     drive = p.add_argument_group("protocol (default: ramprig's DBC)")
     drive.add_argument(
         "--bench", type=Path, metavar="TOML",

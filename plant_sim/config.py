@@ -196,6 +196,9 @@ class Faults:
     reversed_feedback: bool = False
     """The velocity is reported with the wrong sign (tacho or encoder wired the wrong way
     round); the axis itself follows its set-point."""
+    dead_feedback: bool = False
+    """The velocity reads 0 whatever the axis does (a broken tacho wire, an unpowered
+    encoder): the frames stay valid, and the axis itself follows its set-point."""
 
     @functools.cached_property
     def any(self) -> bool:

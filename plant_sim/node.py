@@ -349,6 +349,8 @@ class DriveNode:
     def measured_m_s(self) -> float:
         """The velocity the drive reports: its sensor's, with the sign it is wired with."""
         v = self.plant.measure()
+        if self._faults.config.dead_feedback:
+            return 0.0
         return -v if self._faults.config.reversed_feedback else v
 
     def _enter_safe_state(

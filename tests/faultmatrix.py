@@ -109,6 +109,9 @@ class FaultCase:
     max_backward_m: float | None = None
     """How far the carriage may go against the commanded direction, from where it was at
     the first command (the simulated drive's position, cycle by cycle)."""
+    max_travel_m: float | None = None
+    """How far the carriage may go in the commanded direction, from where it was at the
+    first command (the simulated drive's position): a drive the rig cannot see."""
     commands_stop_after: int | None = None
     """The rig's command frames stop reaching the bus after this many (a hung loop whose
     SYNC the kernel goes on sending); the rig itself runs on, unaware."""
@@ -257,6 +260,15 @@ CASES: tuple[FaultCase, ...] = (
         name="feedback with the wrong sign",
         faults={"reversed_feedback": True},
         max_backward_m=0.0,  # the carriage itself moves as commanded
+    ),
+    FaultCase(
+        "velocity feedback dead (tacho unplugged)",
+        {"dead_feedback": True},
+        status="aborted",
+        reason="does not follow its command",
+        identified=False,
+        rest_confirmed=False,
+        max_travel_m=0.3,  # 220 mm with the check; without it the travel budget, 4.5 m
     ),
     FaultCase("canopen: none", protocol="canopen"),
     FaultCase(
@@ -637,8 +649,9 @@ def run_case(case: FaultCase, folder: Path, channel: str | None = None) -> Row:
                           travel_m=travel_budget_m(bench))  # fmt: skip
         drive = _drive_state(local, bench.campaign.cycle_s, run)
     backward = max(0.0, positions[0] - min(positions)) if positions else 0.0
+    forward = max(0.0, max(positions) - positions[0]) if positions else 0.0
     seen = audit(tap.frames, case.protocol)
-    return _check(case, run, drive, seen, bench.campaign.cycle_s, backward)
+    return _check(case, run, drive, seen, bench.campaign.cycle_s, backward, forward)
 
 
 def _drive_state(local: LocalDrive, cycle_s: float, run: RunResult) -> str:
@@ -654,10 +667,19 @@ def _drive_state(local: LocalDrive, cycle_s: float, run: RunResult) -> str:
 
 
 def _check(
-    case: FaultCase, run: RunResult, drive: str, seen: Audit, cycle_s: float, backward_m: float
+    case: FaultCase,
+    run: RunResult,
+    drive: str,
+    seen: Audit,
+    cycle_s: float,
+    backward_m: float,
+    forward_m: float,
 ) -> Row:
     c = run.counters
     why: list[str] = []
+    if case.max_travel_m is not None and forward_m > case.max_travel_m:
+        why.append(f"the carriage went {forward_m * 1e3:.0f} mm, limit "
+                   f"{case.max_travel_m * 1e3:.0f} mm")  # fmt: skip
     if case.max_backward_m is not None and backward_m > case.max_backward_m + 1e-4:
         why.append(f"the carriage went {backward_m * 1e3:.0f} mm the wrong way, limit "
                    f"{case.max_backward_m * 1e3:.0f} mm")  # fmt: skip

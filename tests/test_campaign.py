@@ -43,7 +43,10 @@ def moments_campaign(tmp_path_factory: pytest.TempPathFactory):
 @pytest.mark.parametrize("row", read_table("paper_table2_systems.csv"), ids=lambda r: str(r))
 def test_table2_systems_over_the_virtual_bus(row: dict[str, float], tmp_path: Path) -> None:
     """Each row of the paper's Table 2 as a linear plant behind the CAN node: a_0..a_2 within
-    0.5% of the table, with the frames' 0.1 mm/s quantisation and the drive's held commands."""
+    0.5% of the table, with the frames' 0.1 mm/s quantisation and the drive's held commands.
+    The table's systems answer on their own time scale: the slowest, 1/(s^2 + 11 s + 30)
+    at the 1.6 m/s cap, leaves the 5 mm/s rest band 0.6 s into its ramp, after the 0.5 s
+    a flying-saw drive is given (``response_timeout_s``)."""
     a = (row["a0"], row["a1"], row["a2"])
     setpoint = min(1.5 * a[0], 1.6)  # the velocity stays within the DBC's +-3.27 m/s
     cfg = bench(
@@ -51,6 +54,7 @@ def test_table2_systems_over_the_virtual_bus(row: dict[str, float], tmp_path: Pa
         line_speeds_m_min=(60 * setpoint,),
         ramp_time_s=row["ramp_time_s"],
         max_slope_m_s2=1000.0,
+        response_timeout_s=1.0,
     )
     result = run_campaign(cfg, tmp_path / "out", progress=None)
     run = result.runs[0]

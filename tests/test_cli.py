@@ -497,17 +497,18 @@ def test_the_simulator_samples_as_told_else_as_the_rig_reads_it(
     assert build_node(args).feedback_sampled == expected
 
 
-@pytest.mark.parametrize("flag", ["--reversed-command", "--reversed-feedback"])
-def test_the_simulators_polarity_faults_reach_its_drive(flag: str) -> None:
+@pytest.mark.parametrize("flag", ["--reversed-command", "--reversed-feedback", "--dead-feedback"])
+def test_the_simulators_wiring_faults_reach_its_drive(flag: str) -> None:
     """The standalone drive takes the wiring faults the fault matrix runs: its set-point
-    applied the other way round, or its velocity reported with the wrong sign."""
+    applied the other way round, its velocity reported with the wrong sign, or as 0."""
     from plant_sim.cli import add_arguments, build_node
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     node = build_node(parser.parse_args([flag]))
     faults = node.plant.config.faults
-    assert (faults.reversed_command, faults.reversed_feedback) == (
+    assert (faults.reversed_command, faults.reversed_feedback, faults.dead_feedback) == (
         flag == "--reversed-command",
         flag == "--reversed-feedback",
+        flag == "--dead-feedback",
     )

@@ -42,9 +42,9 @@ class Wire:
     """Driver and drive back to back: every frame one sends, the other receives."""
 
     def __init__(
-        self, prof: Profile, faults: Faults | None = None, settle=None, node=DriveNode
+        self, prof: Profile, faults: Faults | None = None, settle=None, node=DriveNode, a=A
     ) -> None:
-        cfg = LinearConfig(a=A, seed=1, faults=faults or Faults())
+        cfg = LinearConfig(a=a, seed=1, faults=faults or Faults())
         self.node = node(Plant.from_config(cfg))
         self.driver = Driver(prof, RigCodec(), settle=settle or InlineCheck(settled_after(1.0)))
         self.sent: list[can.Message] = []
@@ -218,6 +218,55 @@ def test_the_rest_timeout_grows_with_a_slow_drive() -> None:
     rest_cycles: list[int] = []
     wire.run(hook=lambda w: rest_cycles.append(w.driver.phase is Phase.REST) or [])
     assert sum(rest_cycles) >= 2 * 1.5 / CYCLE_S  # held about 1.65 s after the ramp
+
+
+def test_a_dead_velocity_feedback_is_stopped_and_its_rest_not_taken_for_confirmed() -> None:
+    """A tacho that reads 0 while the carriage follows its command: without the check the
+    rig ramped on, blind, to the end of the travel budget, and took the zero for a rest."""
+    wire = Wire(profile(), Faults(dead_feedback=True))
+    disabled_at: list[float] = []
+
+    def watch(w: Wire) -> list[can.Message]:
+        if w.driver.phase is Phase.DISABLE and not disabled_at:
+            disabled_at.append(w.node.plant.velocity_m_s)
+        return []
+
+    wire.run(hook=watch)
+    d = wire.driver
+    assert d.outcome.status == "aborted"
+    assert d.outcome.reason.startswith(
+        "the drive does not follow its command: its measured speed did not leave the rest band "
+        "(0.005 m/s) in the 0.5 s since the ramp began"
+    )
+    assert "its rest was not confirmed" in d.outcome.reason
+    assert not d.motion.rest_confirmed and d.rest_problem is not None
+    assert d.abort_cycle is not None and d._ramp_cycle is not None
+    assert d.abort_cycle - d._ramp_cycle == 100  # 0.5 s from the ramp's start
+    commands = wire.commands()
+    assert commands[-1] == (False, 0.0)
+    # Held at zero the answer time and the rest hold (0.5 + 0.25 s) before the disable:
+    # the drive (K = 1, wn = 10, zeta = 1) has long followed the zero set-point by then.
+    zeros = [i for i, (enable, s) in enumerate(commands) if enable and s == 0.0 and i > 100]
+    assert len(zeros) == 150
+    assert abs(disabled_at[0]) < 1e-3
+
+
+@pytest.mark.parametrize("lag_s", [0.5, 20.0, 40.0])
+def test_a_slow_drive_is_stopped_only_when_it_is_not_seen_to_move(lag_s: float) -> None:
+    """A first-order lag T: its response 0.5 s into a 0.35 s ramp to 0.5 m/s is, in
+    closed form, a (r(t) - r(t - 0.35)) with r(t) = t - T (1 - exp(-t/T)) and a the ramp's
+    slope; stopped exactly when that is still inside the 5 mm/s rest band."""
+    slope, t = 0.5 / 0.35, 0.5
+
+    def r(x: float) -> float:
+        return x - lag_s * (1 - math.exp(-x / lag_s))
+
+    answer_m_s = slope * (r(t) - r(t - 0.35))
+    wire = Wire(profile(rest_timeout_s=30.0), a=(1.0, lag_s))
+    wire.run()
+    stopped = "does not follow its command" in wire.driver.outcome.reason
+    assert stopped == (answer_m_s < 0.005), (answer_m_s, wire.driver.outcome.reason)
+    assert stopped == (lag_s == 40.0)  # 4.1 mm/s against 8.1 (T = 20 s) and 220 (T = 0.5 s)
 
 
 def test_another_master_on_the_bus_stops_the_run() -> None:

@@ -119,6 +119,7 @@ def profile_for(
         rest_hold_s=cfg.rest_hold_s,
         rest_timeout_s=cfg.rest_timeout_s,
         travel_m=travel_m,
+        response_timeout_s=cfg.response_timeout_s,
     )
     profile.check(cfg.max_setpoint_m_s, cfg.max_slope_m_s2, codec.setpoint_resolution_m_s)
     return profile

@@ -102,6 +102,9 @@ class Profile:
     the ramp-up, if longer) is disabled and the run aborted."""
     travel_m: float = math.inf
     """Travel the carriage may use in this run (ahead of it, the end-stop margin taken off)."""
+    response_timeout_s: float = 0.5
+    """From the ramp's start: a drive whose measured speed has not left the rest band by
+    then is stopped; after the stop it is given as long again at zero before the disable."""
 
     def check(self, max_setpoint_m_s: float, max_slope_m_s2: float, resolution_m_s: float) -> None:
         """Refuse what the rig must never command; ``resolution_m_s`` is the setpoint's
@@ -254,6 +257,11 @@ class Driver:
         HOLD_ZERO or REST)."""
         self._against = 0
         """Fresh samples in a row that moved against the set-point."""
+        self._response_cycles = math.ceil(profile.response_timeout_s / profile.cycle_s - 1e-9)
+        self._peak_m_s = 0.0
+        """The fastest fresh sample since the ramp's start, in the command's direction."""
+        self._unresponsive = False
+        """The feedback did not follow the command: it cannot confirm the rest either."""
         self._cut = False
         """Stop with the set-point at 0 at once, not ramped down: a drive that moves against
         it is driven further the wrong way by every cycle of a ramp-down."""
@@ -510,6 +518,7 @@ class Driver:
                 self._in_band, self._band_since = 0, self.cycle
         if self.phase in (Phase.RAMP_UP, Phase.HOLD) and fresh:
             self._watch_direction(v)
+            self._watch_response(v)
         if self.phase in (Phase.RAMP_UP, Phase.HOLD) and self._travel_left_m(v) <= 0:
             self.abort(
                 f"travel budget: {self.motion.measured_m:.3g} m travelled and "
@@ -536,6 +545,30 @@ class Driver:
                 "command's or its feedback's polarity is reversed (the travel budget holds "
                 "only in the command's direction); set-point cut to 0"
             )
+
+    def _watch_response(self, v_measured: float) -> None:
+        """A drive whose measured speed does not answer its command either does not move
+        (no pressure, not enabled) or moves unseen (a dead tacho, a broken wire): ramped on,
+        the second would run blind to the end of the travel budget, the command's alone.
+        Only the rest band is asked of it, the noise bound the rest check needs anyway: a
+        drive of any gain and any lag shows that much motion soon, one that is not seen to
+        move shows none."""
+        assert self._ramp_cycle is not None
+        p = self.profile
+        self._peak_m_s = max(self._peak_m_s, math.copysign(1.0, p.setpoint_m_s) * v_measured)
+        if (
+            self.cycle - self._ramp_cycle < self._response_cycles
+            or self._peak_m_s > p.rest_band_m_s
+        ):
+            return
+        self._unresponsive = True
+        self.abort(
+            f"the drive does not follow its command: its measured speed did not leave the rest "
+            f"band ({p.rest_band_m_s:g} m/s) in the {p.response_timeout_s:g} s since the ramp "
+            f"began (campaign.response_timeout_s), at a set-point of {self._setpoint:+.3f} m/s; "
+            "no pressure or not enabled, or its velocity feedback is dead (tacho, encoder, "
+            "wiring)"
+        )
 
     def _travel_left_m(self, v_measured: float) -> float:
         """Travel left after stopping from now: by the measured and by the commanded motion,
@@ -601,6 +634,17 @@ class Driver:
         self._setpoint = 0.0
         v = self._measured
         self.motion.rest_velocity_m_s = v
+        if self._unresponsive:
+            # A velocity drive follows a zero set-point as it follows any other, within the
+            # time it was given to answer; its feedback cannot say it did.
+            if since >= self._response_cycles + self._rest_cycles:
+                waited_s = (self._response_cycles + self._rest_cycles) * p.cycle_s
+                self.rest_problem = (
+                    "its rest was not confirmed (its feedback does not follow its command): "
+                    f"disabled after {waited_s:g} s at a set-point of 0"
+                )
+                self._next()
+            return
         if self._still(self._rest_cycles):
             self.motion.rest_confirmed = True
             self._next()
