@@ -384,6 +384,27 @@ def test_guarded_signals_become_requests_and_the_handlers_come_back() -> None:
     assert signals.exit_code(signal.SIGTERM) == 143
 
 
+def test_signals_after_a_stop_carried_out_do_not_cut_the_summary_short() -> None:
+    """Under the CLI: outside a guarded block a signal raises, again and again (a start-up
+    that hangs stays interruptible); once a guarded block has ended on a request, the drive
+    is at rest and the CLI is saying so: later signals (an impatient operator, a
+    supervisor's retries) raise nothing there. Seen as a traceback in the fault matrix's
+    row of repeated SIGTERMs, once in a few runs under load."""
+    with signals.installed():
+        for _ in range(2):
+            with pytest.raises(signals.Interrupted):
+                signals._handler(signal.SIGTERM, sys._getframe())
+        with signals.guarded():
+            signals._handler(signal.SIGTERM, sys._getframe())
+        signals._handler(signal.SIGTERM, sys._getframe())  # nothing raised
+        assert signals.requested() == signal.SIGTERM
+    with signals.installed():  # a new CLI run starts afresh
+        with signals.guarded():
+            pass
+        with pytest.raises(signals.Interrupted):
+            signals._handler(signal.SIGINT, sys._getframe())
+
+
 def test_a_stop_signal_inside_a_finalizer_is_kept_not_raised() -> None:
     """A signal raised as ``Interrupted`` inside a ``__del__`` (a bus the collector closes)
     would only be printed, a traceback on the CLI's stderr: it is recorded instead. Anywhere

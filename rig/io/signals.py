@@ -6,7 +6,9 @@ enabled at speed. ``installed()`` replaces all three handlers. Outside a ``guard
 (start-up, argument parsing) a signal raises ``Interrupted``, which the CLI turns into one
 line and exit code 128 + N. Inside one (a campaign with a drive on the bus) it only records
 the request: the run loop sees ``requested()``, brings the drive to rest, writes its files,
-and the campaign stops before the next run. Further signals while stopping change nothing.
+and the campaign stops before the next run. Further signals while stopping change nothing,
+nor do they once a guarded block has ended on a request: the CLI is then saying how the
+campaign stopped, and a signal raised there cut its summary short with a traceback.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ class _State:
     signum: int | None = None
     guarded = 0
     installed = 0
+    acted = False
+    """A guarded block ended with a request: the stop was carried out."""
 
 
 _state = _State()
@@ -41,7 +45,7 @@ _state = _State()
 def _handler(signum: int, frame: FrameType | None) -> None:
     if _state.signum is None:
         _state.signum = signum
-    if not _state.guarded and not _in_finalizer(frame):
+    if not _state.guarded and not _state.acted and not _in_finalizer(frame):
         raise Interrupted(signum)
 
 
@@ -66,7 +70,7 @@ def installed() -> Iterator[None]:
     """Take over the stop signals for the block (the CLI's whole run), then put back what
     was there: outside ``guarded()`` blocks a signal raises ``Interrupted``."""
     previous = {sig: signal.signal(sig, _handler) for sig in HANDLED} if _main_thread() else {}
-    _state.signum = None
+    _state.signum, _state.acted = None, False
     _state.installed += 1
     try:
         yield
@@ -112,5 +116,7 @@ def guarded() -> Iterator[None]:
         yield
     finally:
         _state.guarded -= 1
+        if outermost and _state.installed and _state.signum is not None:
+            _state.acted = True
         for sig, handler in previous.items():
             signal.signal(sig, handler)
