@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import dataclasses
 import itertools
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +14,10 @@ import pytest
 
 from ramprig_configs.device import DriveConfig
 from rig.app.config import BenchConfig, BusConfig, PlantRef, load_bench
+
+# What a rig lends a drive on a bus is journaled in the user's state folder: the tests' own
+# (their subprocesses inherit it), never the home of whoever runs them.
+os.environ.setdefault("RAMPRIG_STATE_DIR", tempfile.mkdtemp(prefix="ramprig-state-"))
 
 DATA = Path(__file__).parent / "data"
 DEFAULT_PLANT = Path(__file__).parent.parent / "configs" / "plant" / "flying_saw.toml"

@@ -7,6 +7,7 @@ same simulated drive: the physics are the protocol's business no more than the m
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import html
 import importlib.util
@@ -554,15 +555,13 @@ def test_a_setting_the_drive_will_not_take_back_is_said_and_the_rest_given_back(
     assert said.count(f"run 2/2 at 60 m/min: not given back: {problem}") == 1
 
 
-def test_a_bus_that_takes_no_frame_after_the_run_leaves_the_rest_kept_and_says_so() -> None:
-    """The master on its own (``configure``, ``Borrowed``) against the simulated drive: the
-    values found are what the drive holds; once the bus refuses frames, nothing more is
-    tried and every value still the rig's is named, with the bus's words."""
+@contextlib.contextmanager
+def _line_drive_on_a_bus(channel: str):
+    """The line's drive on a virtual bus of its own, its node started: the master's bus,
+    the node, and the drive's side as the rig's loop would pump it."""
     from ramprig_configs.device import device_for
-    from rig.io.canopen_master import configure
     from rig.io.loop import LocalDrive
 
-    channel = "give_back_bus_refuses"
     with (
         can.Bus(interface="virtual", channel=channel) as bus,
         can.Bus(interface="virtual", channel=channel) as drive_bus,
@@ -570,6 +569,16 @@ def test_a_bus_that_takes_no_frame_after_the_run_leaves_the_rest_kept_and_says_s
         node = _LineConfigured(drive_node().plant, device_for(CANOPEN, ROOT / "configs"))
         local = LocalDrive(drive_bus, node, reset_by_rig=True)
         local.start(run=1)
+        yield bus, node, local
+
+
+def test_a_bus_that_takes_no_frame_after_the_run_leaves_the_rest_kept_and_says_so() -> None:
+    """The master on its own (``configure``, ``Borrowed``) against the simulated drive: the
+    values found are what the drive holds; once the bus refuses frames, nothing more is
+    tried and every value still the rig's is named, with the bus's words."""
+    from rig.io.canopen_master import configure
+
+    with _line_drive_on_a_bus("give_back_bus_refuses") as (bus, node, local):
         _, report, borrowed = configure(bus, node.device, 1, local=local, sent=[], received=[],
                                         command_deadline_ms=100)  # fmt: skip
         assert [(b["object"], b["found"]) for b in report["borrowed"]] == [
@@ -589,6 +598,94 @@ def test_a_bus_that_takes_no_frame_after_the_run_leaves_the_rest_kept_and_says_s
         "0x1400.5 = 1000: bus send failed: Transmit buffer full"
     )
     assert (_held(node, 0x1017, 0), _held(node, 0x1400, 5)) == (100, 100)
+
+
+def _lent_and_killed(channel: str, journal_path: Path | None, deadline_ms: tuple[int, int]):
+    """A rig configures the line's drive and is killed (nothing given back); the next, the
+    drive not reset, configures it again and gives back. The drive's values after each,
+    the second's report, and whether it gave everything back."""
+    from rig.io.canopen_master import configure
+    from rig.io.lent import Journal
+
+    with _line_drive_on_a_bus(channel) as (bus, node, local):
+        held = []
+        for reset, deadline in zip((True, False), deadline_ms, strict=True):
+            journal = None if journal_path is None else Journal(journal_path)
+            _, report, borrowed = configure(bus, node.device, 1, local=local, sent=[],
+                                            received=[], reset=reset,
+                                            command_deadline_ms=deadline,
+                                            journal=journal)  # fmt: skip
+            held.append((_held(node, 0x1017, 0), _held(node, 0x1400, 5)))
+        given_back = borrowed.give_back(after_s=0.0, drive_s=2.0) is None
+        held.append((_held(node, 0x1017, 0), _held(node, 0x1400, 5)))
+    return held, report, given_back
+
+
+def test_a_rig_killed_in_its_run_leaves_the_drives_own_values_to_the_next(
+    tmp_path: Path,
+) -> None:
+    """SIGKILL gives nothing back: the drive keeps the rig's 100 ms heartbeat and deadline.
+    Not reset before the next run (``reset_drive = false``), the next rig used to read those
+    as the drive's own and give them back as such: the line's master then found a drive
+    with a 100 ms deadline. The journal, written before each write, keeps 250 and 1000."""
+    journal = tmp_path / "state" / "lent.json"
+    held, report, given_back = _lent_and_killed("lent_killed", journal, (100, 100))
+    assert held[0] == (100, 100)  # the first rig's, when it was killed
+    assert [(b["object"], b["found"], b["set"]) for b in report["borrowed"]] == [
+        ("0x1017", 250, 100),
+        ("0x1400.5", 1000, 100),
+    ]
+    assert report["inherited"] == (
+        "node 1 still held what a rig that did not give it back had set (0x1017 = 100, "
+        "0x1400.5 = 100); its own values from that rig's journal (0x1017 = 250, 0x1400.5 = "
+        "1000) are given back"
+    )
+    assert given_back and held[-1] == (250, 1000)
+    assert not journal.exists()  # all given back: nothing lent
+    # Without the journal the second rig finds 100 and 100, sets nothing, gives nothing.
+    held, report, _ = _lent_and_killed("lent_killed_no_journal", None, (100, 100))
+    assert held[-1] == (100, 100) and report["borrowed"] == []
+
+
+def test_what_a_killed_rig_lent_and_the_next_does_not_set_is_given_back_too(
+    tmp_path: Path,
+) -> None:
+    """The next campaign runs without a command deadline (``command_deadline_ms = 0``): it
+    does not touch 0x1400.5, which still holds the killed rig's 100 ms; given back all the
+    same. A journal that cannot be read is no journal."""
+    journal = tmp_path / "lent.json"
+    held, report, given_back = _lent_and_killed("lent_not_set_again", journal, (100, 0))
+    assert [(b["object"], b["found"]) for b in report["borrowed"]] == [
+        ("0x1017", 250),
+        ("0x1400.5", 1000),
+    ]
+    assert given_back and held[-1] == (250, 1000)
+    from rig.io.lent import Journal
+
+    journal.write_text("{not json")
+    assert Journal(journal).earlier() == []
+
+
+def test_a_drive_that_held_a_killed_rigs_values_is_said_on_the_console_and_the_report(
+    tmp_path: Path,
+) -> None:
+    import types
+
+    from rig.app.htmlreport import _warnings
+    from rig.app.report import Progress
+
+    _, report, _ = _lent_and_killed("lent_said", tmp_path / "lent.json", (100, 100))
+    shown = io.StringIO()
+    progress = Progress(shown, 1)
+    progress.start(1, 30.0)
+    progress.device(types.SimpleNamespace(device=report))
+    assert f"run 1/1 at 30 m/min: {report['inherited']}" in shown.getvalue()
+    run = types.SimpleNamespace(
+        device=report, line_speed_m_min=30.0, outcome=types.SimpleNamespace(status="ok"),
+        auto_ramp=None, ident=None, saturation=None, errors=[],
+    )  # fmt: skip
+    view = types.SimpleNamespace(runs=[run], halted=None, problems=[], history=None)
+    assert f"30 m/min: {html.escape(report['inherited'])}" in _warnings(view)
 
 
 def test_a_give_back_that_breaks_keeps_the_runs_results(tmp_path: Path, monkeypatch) -> None:

@@ -184,9 +184,12 @@ def _warnings(view: CampaignView) -> str:
             items.append(f"{at}: rig campaign --auto-ramp runs it again with longer ramps")
         for error in run.errors:
             items.append(f"{at}: caught in the run loop: {error}")
-        kept = (run.device or {}).get("give_back_problem")
-        if kept is not None:
-            items.append(f"{at}: not given back after the run: {kept}")
+        device = run.device or {}
+        for key in ("inherited", "journal_problem"):
+            if device.get(key):
+                items.append(f"{at}: {device[key]}")
+        if device.get("give_back_problem") is not None:
+            items.append(f"{at}: not given back after the run: {device['give_back_problem']}")
     if not items:
         return '<p class="ok">No warnings: every run ended ok and linear.</p>'
     return '<ul class="warn">' + "".join(f"<li>{escape(i)}</li>" for i in items) + "</ul>"

@@ -246,6 +246,9 @@ class Progress:
         if not self._device_shown:
             self._device_shown = True
             self._print(f"{self._label}: {device_line(run.device)}")
+        for key in ("inherited", "journal_problem"):
+            if run.device.get(key):
+                self._print(f"{self._label}: {run.device[key]}", "yellow")
         problem = run.device.get("give_back_problem")
         if problem is not None:
             self._print(f"{self._label}: not given back: {problem}", "yellow")

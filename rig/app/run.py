@@ -28,6 +28,7 @@ import can
 
 import ident
 from ident import IdentError, IdentResult
+from ramprig_configs.canbus import resolved
 from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.drivelink import Codec, DriveLink
 from rig.app.runfiles import RESERVE_FILE, result_bytes, write_run_files
@@ -39,6 +40,7 @@ from rig.io import signals
 from rig.io.canopen_master import Borrowed, MasterError, SilentNodeError, configure
 from rig.io.framelog import FrameLog
 from rig.io.kernel_sync import KernelSync, kernel_sync_available
+from rig.io.lent import Journal
 from rig.io.loop import (
     DriverError,
     LocalDrive,
@@ -269,6 +271,7 @@ def _drive_run(
                     reset=cfg.reset_drive, sdo_timeout_s=bench.drive.sdo_timeout_s,
                     boot_timeout_s=cfg.boot_timeout_s, synchronous=cfg.clock != "free",
                     command_deadline_ms=bench.drive.command_deadline_ms,
+                    journal=_journal(bench, codec.node_id, local),
                 )  # fmt: skip
                 driver.use_codec(codec)
             halt = drive(driver, loop, bus, codec, writer, cycle_hook, errors)
@@ -378,6 +381,15 @@ def drive(
     return None
 
 
+def _journal(bench: BenchConfig, node_id: int, local: LocalDrive | None) -> Journal | None:
+    """The drive's journal of what the rig lends it; none for an in-process drive, which
+    dies with the rig: nothing of it outlives a kill."""
+    if local is not None:
+        return None
+    kwargs = resolved(bench.bus.bus_kwargs())  # the bus is open: it resolves
+    return Journal.for_drive(kwargs.get("interface"), kwargs.get("channel"), node_id)
+
+
 def release(
     bus: can.BusABC,
     codec: CanopenCodec,
@@ -409,6 +421,8 @@ def release(
             problem = borrowed.give_back(after_s=at_s, drive_s=drive_s)
         except Exception as exc:  # the run is over, its drive at rest: its results stand
             problem = f"giving back what the rig set failed: {type(exc).__name__}: {one_line(exc)}"
+    if borrowed.journal_problem is not None:
+        device["journal_problem"] = borrowed.journal_problem
     if lent:
         device["given_back"] = problem is None
         if problem is not None:

@@ -25,7 +25,6 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -35,6 +34,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from ramprig_configs.device import NMT_RESET_NODE, NMT_START, Device
 from rig.core.canopen_codec import NMT_BOOT_UP, CanopenCodec, nmt_frame
 from rig.errors import RigError, one_line
+from rig.io.lent import Journal, Setting, object_key
 from rig.io.loop import LocalDrive
 
 Log = Callable[[can.Message], None]
@@ -121,43 +121,72 @@ class _Port:
         return True
 
 
-@dataclass(frozen=True)
-class Setting:
-    """One object the rig set on the drive for its runs, and the value it found there."""
-
-    index: int
-    subindex: int
-    what: str
-    found: int
-    value: int
-
-    @property
-    def key(self) -> str:
-        return _key(self.index, self.subindex)
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"object": self.key, "what": self.what, "found": self.found, "set": self.value}
-
-
 class Borrowed:
-    """What the rig changed on the drive before a run, to give back after it."""
+    """What the rig changed on the drive before a run, to give back after it; in the
+    drive's journal before each write (``rig.io.lent``), so that a rig killed in the run
+    leaves the drive's own values to the next one."""
 
-    def __init__(self, remote: Any, port: _Port) -> None:
-        self.remote, self._port = remote, port
+    def __init__(self, remote: Any, port: _Port, journal: Journal | None = None,
+                 earlier: list[Setting] = ()) -> None:  # fmt: skip
+        self.remote, self._port, self._journal = remote, port, journal
         self.settings: list[Setting] = []
+        self._earlier = {s.key: s for s in earlier}
+        """What a rig that did not give it back set on the drive (not reset since)."""
+        self.inherited: list[Setting] = []
+        """Those the drive still held: the rig set them again, the journal's found kept."""
 
     def set(self, index: int, subindex: int, value: int, what: str) -> None:
-        """``value`` written, the value found kept first (where it differs, to give back)."""
+        """``value`` written, the value found kept first (where it differs, to give back);
+        a value an earlier rig set and never gave back is not the drive's own: the one that
+        rig found is."""
         try:
             found = int(_variable(self.remote, index, subindex).raw)
         except (SdoAbortedError, SdoCommunicationError) as exc:
             raise MasterError(
-                f"node {self.remote.id}: reading {what} ({_key(index, subindex)}) before "
-                f"setting it: {_sdo_text(exc)}"
+                f"node {self.remote.id}: reading {what} ({object_key(index, subindex)}) "
+                f"before setting it: {_sdo_text(exc)}"
             ) from None
+        earlier = self._earlier.pop(object_key(index, subindex), None)
+        if earlier is not None and found == earlier.value != earlier.found:
+            self.inherited.append(earlier)
+            found = earlier.found
+        setting = Setting(index, subindex, what, found, value)
+        if found != value:
+            self._journaled([*self.settings, setting, *self._earlier.values()])
         _write(self.remote, index, subindex, value, what)
         if found != value:
-            self.settings.append(Setting(index, subindex, what, found, value))
+            self.settings.append(setting)
+
+    def adopt_earlier(self) -> None:
+        """What an earlier rig set and this run does not set again, but the drive still
+        holds: given back after the run with the rest."""
+        for earlier in list(self._earlier.values()):
+            with contextlib.suppress(SdoAbortedError, SdoCommunicationError):
+                held = int(_variable(self.remote, earlier.index, earlier.subindex).raw)
+                if held == earlier.value:
+                    self.inherited.append(earlier)
+                    self.settings.append(earlier)
+        self._earlier.clear()
+        self._journaled(self.settings)
+
+    def inherited_text(self) -> str | None:
+        """What the drive held from a rig that did not give it back, and what it gets."""
+        if not self.inherited:
+            return None
+        held = ", ".join(f"{s.key} = {s.value}" for s in self.inherited)
+        own = ", ".join(f"{s.key} = {s.found}" for s in self.inherited)
+        return (
+            f"node {self.remote.id} still held what a rig that did not give it back had set "
+            f"({held}); its own values from that rig's journal ({own}) are given back"
+        )
+
+    @property
+    def journal_problem(self) -> str | None:
+        return None if self._journal is None else self._journal.problem
+
+    def _journaled(self, settings: list[Setting]) -> None:
+        if self._journal is not None:
+            self._journal.write(settings)
 
     def give_back(self, after_s: float, drive_s: float) -> str | None:
         """Each setting back to the value found, once the drive is released (in
@@ -194,6 +223,7 @@ class Borrowed:
                 why = str(exc) if isinstance(exc, MasterError) else _sdo_text(exc)
                 problem = problem or f"{setting.key} = {setting.found}: {why}"
         self.settings = kept[::-1]
+        self._journaled(self.settings)
         if not kept:
             return None
         what = ", ".join(f"{s.what} {s.key} = {s.value} (it had {s.found})" for s in self.settings)
@@ -213,9 +243,12 @@ def configure(
     boot_timeout_s: float = 5.0,
     synchronous: bool = True,
     command_deadline_ms: int = 0,
+    journal: Journal | None = None,
 ) -> tuple[CanopenCodec, dict[str, Any], Borrowed]:
     """The drive configured and started; its codec (PDO maps as read), what was read, and
     what was set (to give back after the run).
+    ``journal``: what is set is kept there before it is written; a drive not reset takes
+    what an earlier rig left in it for what that rig set, not for its own.
     ``synchronous`` (a SYNC-driven run): a TPDO that is not sent at every SYNC is refused.
     ``command_deadline_ms``: written to the RPDO's event timer, so that the drive stops on
     its own when the rig stops commanding; a drive that has none is refused (0: not
@@ -226,7 +259,8 @@ def configure(
     remote.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
     port = _Port(bus, network, local, sent, received)
     network.bus = port  # type: ignore[assignment]
-    borrowed = Borrowed(remote, port)
+    earlier = journal.earlier() if journal is not None and not reset else []
+    borrowed = Borrowed(remote, port, journal, earlier)
     booted: list[int] = []
     remote.nmt.add_heartbeat_callback(booted.append)
     with port.listening():
@@ -240,11 +274,16 @@ def configure(
         try:
             codec = _set_up(remote, device, borrowed, report, synchronous, command_deadline_ms)
         except MasterError as exc:  # refused before its start: what was set goes back now
+            borrowed.adopt_earlier()
             kept = borrowed.restore()
             if kept is None:
                 raise
             raise MasterError(f"{exc}; {kept}") from None
+        borrowed.adopt_earlier()
         report["borrowed"] = [s.as_dict() for s in borrowed.settings]
+        inherited = borrowed.inherited_text()
+        if inherited is not None:
+            report["inherited"] = inherited
         port.send(nmt_frame(NMT_START, node_id))
     return codec, report, borrowed
 
@@ -281,7 +320,7 @@ def _read_device(remote: Any, device: Device) -> dict[str, Any]:
     od = remote.object_dictionary
     values: dict[str, Any] = {}
     for index, subindex, name in device.parameters(od):
-        key = _key(index, subindex)
+        key = object_key(index, subindex)
         try:
             raw = remote.sdo.upload(index, subindex)
         except (SdoAbortedError, SdoCommunicationError) as exc:
@@ -323,12 +362,9 @@ def _write(remote: Any, index: int, subindex: int, value: int, what: str) -> Non
         _variable(remote, index, subindex).raw = value
     except (SdoAbortedError, SdoCommunicationError) as exc:
         raise MasterError(
-            f"node {remote.id} refused {what} ({_key(index, subindex)} = {value}): {_sdo_text(exc)}"
+            f"node {remote.id} refused {what} ({object_key(index, subindex)} = {value}): "
+            + _sdo_text(exc)
         ) from None
-
-
-def _key(index: int, subindex: int) -> str:
-    return f"0x{index:04X}" + (f".{subindex}" if subindex else "")
 
 
 def _sdo_text(exc: Exception) -> str:
