@@ -242,6 +242,11 @@ class HydraulicConfig:
         """Stroke left in the positive direction from the start position to the end stop."""
         return self.cylinder.stroke_m / 2 - self.cylinder.initial_position_m
 
+    @property
+    def travel_behind_m(self) -> float:
+        """Stroke behind the start position, to the rear end stop."""
+        return self.cylinder.stroke_m / 2 + self.cylinder.initial_position_m
+
 
 @dataclass(frozen=True)
 class LinearConfig:
@@ -258,6 +263,10 @@ class LinearConfig:
     @property
     def travel_ahead_m(self) -> float:
         """A transfer function has no end stops."""
+        return math.inf
+
+    @property
+    def travel_behind_m(self) -> float:
         return math.inf
 
 

@@ -107,11 +107,11 @@ class FaultCase:
     ramped: bool = True
     """False: the drive may be enabled, but no set-point other than 0 may reach it."""
     max_backward_m: float | None = None
-    """How far the carriage may go against the commanded direction, from where it was at
-    the first command (the simulated drive's position, cycle by cycle)."""
+    """How far the carriage may go against the commanded direction, from where it was when
+    it was first enabled (the simulated drive's position, cycle by cycle)."""
     max_travel_m: float | None = None
-    """How far the carriage may go in the commanded direction, from where it was at the
-    first command (the simulated drive's position): a drive the rig cannot see."""
+    """How far the carriage may go in the commanded direction, from where it was when it
+    was first enabled (the simulated drive's position): a drive the rig cannot see."""
     commands_stop_after: int | None = None
     """The rig's command frames stop reaching the bus after this many (a hung loop whose
     SYNC the kernel goes on sending); the rig itself runs on, unaware."""
@@ -240,6 +240,18 @@ CASES: tuple[FaultCase, ...] = (
         rest_confirmed=False,
         ramped=False,
         campaign={"rest_timeout_s": 1.0},
+    ),
+    FaultCase(
+        "drive creeps back at setpoint 0 (rear travel)",
+        {"creep_m_s": -0.05},
+        status="aborted",
+        reason="rear travel: the carriage went 0.1",
+        identified=False,
+        rest_confirmed=False,
+        ramped=False,
+        # The rear end stop is 0.3 m behind the start, 0.1 m once the margin is kept: 0.25 m
+        # back by the rest timeout without the check, 52 mm short of the end stop.
+        max_backward_m=0.11,
     ),
     FaultCase(
         "travel budget runs out in the hold",
@@ -638,7 +650,7 @@ def run_case(case: FaultCase, folder: Path, channel: str | None = None) -> Row:
         with _injected(case, local, channel) as hook:
 
             def watched(driver: Any) -> None:
-                if driver.setpoint_m_s != 0.0 or positions:
+                if driver.enabled or positions:
                     positions.append(local.node.plant.position_m)
                 if hook is not None:
                     hook(driver)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import itertools
 import json
+import math
 import os
 import signal
 from collections.abc import Callable
@@ -61,6 +62,26 @@ def test_table2_systems_over_the_virtual_bus(row: dict[str, float], tmp_path: Pa
     assert run.outcome.status == "ok", run.outcome.reason
     assert run.ident is not None
     np.testing.assert_allclose(run.ident.model.a[:3], a, rtol=5e-3)
+
+
+def test_the_travel_either_side_comes_from_the_stroke_and_the_start_position() -> None:
+    """The budgets a run gets: ahead, the stroke's half less the start position; behind,
+    the stroke's half plus it; each less the 0.2 m end-stop margin. On the virtual bus the
+    simulated drive's own (a 5 m stroke, started 2.2 m behind mid-stroke); ``travel_m``
+    alone says nothing of the rear. A carriage started inside the rear margin is refused."""
+    from rig.app.config import ConfigError
+    from rig.app.embedded import rear_budget_m, travel_budget_m
+
+    on_a_bench = bench(stroke_m=3.0, start_position_m=-1.0)
+    assert travel_budget_m(on_a_bench) == pytest.approx(3.0 / 2 + 1.0 - 0.2)
+    assert rear_budget_m(on_a_bench) == pytest.approx(3.0 / 2 - 1.0 - 0.2)
+    simulated = bench()
+    assert travel_budget_m(simulated) == pytest.approx(2.5 + 2.2 - 0.2)
+    assert rear_budget_m(simulated) == pytest.approx(2.5 - 2.2 - 0.2)
+    assert rear_budget_m(bench(travel_m=2.0)) == math.inf
+    with pytest.raises(ConfigError, match=r"starts 0\.1 m from the rear end stop, inside the "
+                       r"0\.2 m kept clear of it"):  # fmt: skip
+        bench(stroke_m=3.0, start_position_m=-1.4)
 
 
 def test_default_drive_small_signal_and_slew_limited(moments_campaign) -> None:

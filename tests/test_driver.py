@@ -269,6 +269,44 @@ def test_a_slow_drive_is_stopped_only_when_it_is_not_seen_to_move(lag_s: float) 
     assert stopped == (lag_s == 40.0)  # 4.1 mm/s against 8.1 (T = 20 s) and 220 (T = 0.5 s)
 
 
+class _BackOffNull(_StuckOffNull):
+    """The spool sticks the other way: after the ramp it creeps back at 0.05 m/s."""
+
+    def _accept(self, enable: bool, setpoint_m_s: float, cycle: int = 0) -> None:
+        self.moved = self.moved or setpoint_m_s != 0.0
+        DriveNode._accept(self, enable, setpoint_m_s - (0.05 if self.moved else 0.0), cycle)
+
+
+def test_a_carriage_creeping_back_is_disabled_at_the_rear_travel_limit() -> None:
+    """At a zero set-point only Enable low stops a valve's null offset: with a long rest
+    timeout the carriage crept back past where its run began toward the rear end stop,
+    watched only ahead. Now it is disabled once 0.05 m behind the start (the drive's true
+    position, integrated here from its velocity, not from the rig's feedback)."""
+    wire = Wire(profile(rest_timeout_s=60.0, travel_behind_m=0.05), node=_BackOffNull)
+    position_m = [0.0]
+
+    def watch(w: Wire) -> list[can.Message]:
+        if w.driver.enabled:
+            position_m.append(position_m[-1] + w.node.plant.velocity_m_s * CYCLE_S)
+        return []
+
+    wire.run(hook=watch)
+    d = wire.driver
+    assert d.outcome.status == "aborted"
+    assert re.fullmatch(
+        r"rear travel: the carriage went 0\.05\d* m back from where the run began, of the "
+        r"0\.05 m behind it \(campaign\.travel_margin_m taken off\); set-point cut to 0 and "
+        r"disabled at once, its rest not confirmed",
+        d.outcome.reason,
+    ), d.outcome.reason
+    assert wire.commands()[-1] == (False, 0.0)
+    assert max(position_m) > 0.3  # it ran forward first (0.33 m), then crept back
+    assert -0.06 < min(position_m) < -0.05  # stopped within a cycle or two of the limit
+    unbounded = Wire(profile(rest_timeout_s=60.0), node=_BackOffNull)
+    unbounded.run()
+    assert "did not come to rest within 60 s" in unbounded.driver.outcome.reason
+
+
 def test_another_master_on_the_bus_stops_the_run() -> None:
     wire = Wire(profile())
     foreign = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)  # is_rx True

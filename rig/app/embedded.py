@@ -24,7 +24,7 @@ from rig.app.drivelink import DriveLink
 from rig.errors import RigError
 from rig.io.loop import LocalDrive
 
-__all__ = ["BusError", "feedback_delay", "open_buses", "travel_budget_m"]
+__all__ = ["BusError", "feedback_delay", "open_buses", "rear_budget_m", "travel_budget_m"]
 
 
 class BusError(RigError):
@@ -46,6 +46,19 @@ def travel_budget_m(bench: BenchConfig) -> float:
             )
         travel = load_config(bench.plant_path).travel_ahead_m
     return travel - cfg.travel_margin_m if math.isfinite(travel) else travel
+
+
+def rear_budget_m(bench: BenchConfig) -> float:
+    """How far back from a run's start the carriage may go: the travel behind it, the
+    config's or the simulated drive's, less the end-stop margin; unbounded where neither
+    says (``travel_m`` alone gives only the travel ahead)."""
+    cfg = bench.campaign
+    behind = cfg.travel_behind_m
+    if behind is None and bench.embedded and cfg.travel_ahead_m is None:
+        behind = load_config(bench.plant_path).travel_behind_m
+    if behind is None or not math.isfinite(behind):
+        return math.inf
+    return max(behind - cfg.travel_margin_m, 0.0)
 
 
 def feedback_delay(bench: BenchConfig) -> tuple[float, str]:

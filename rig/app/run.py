@@ -31,6 +31,7 @@ from ident import IdentError, IdentResult
 from ramprig_configs.canbus import resolved
 from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.drivelink import Codec, DriveLink
+from rig.app.embedded import rear_budget_m
 from rig.app.runfiles import RESERVE_FILE, result_bytes, write_run_files
 from rig.core.canopen_codec import CanopenCodec
 from rig.core.driver import DISABLE_CYCLES, Driver, Outcome, Profile
@@ -104,6 +105,7 @@ def profile_for(
     codec: Codec,
     travel_m: float = math.inf,
     ramp_time_s: float | None = None,
+    travel_behind_m: float = math.inf,
 ) -> Profile:
     """The run's profile, checked against the limits and the frame's setpoint resolution;
     ``ramp_time_s`` instead of the config's (an auto-ramp try)."""
@@ -121,6 +123,7 @@ def profile_for(
         rest_hold_s=cfg.rest_hold_s,
         rest_timeout_s=cfg.rest_timeout_s,
         travel_m=travel_m,
+        travel_behind_m=travel_behind_m,
         response_timeout_s=cfg.response_timeout_s,
     )
     profile.check(cfg.max_setpoint_m_s, cfg.max_slope_m_s2, codec.setpoint_resolution_m_s)
@@ -163,7 +166,8 @@ def run_one(
 ) -> RunResult:
     cfg = bench.campaign
     codec = codec if codec is not None else DriveLink.load(bench).codec()
-    profile = profile_for(cfg, line_speed_m_min, codec, travel_m, ramp_time_s)  # before frames
+    behind_m = rear_budget_m(bench)  # refused, like the profile, before any frame
+    profile = profile_for(cfg, line_speed_m_min, codec, travel_m, ramp_time_s, behind_m)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

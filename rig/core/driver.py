@@ -102,6 +102,9 @@ class Profile:
     the ramp-up, if longer) is disabled and the run aborted."""
     travel_m: float = math.inf
     """Travel the carriage may use in this run (ahead of it, the end-stop margin taken off)."""
+    travel_behind_m: float = math.inf
+    """How far back from where the run began the carriage may go (the travel behind it,
+    the end-stop margin taken off): a carriage past it is stopped and disabled at once."""
     response_timeout_s: float = 0.5
     """From the ramp's start: a drive whose measured speed has not left the rest band by
     then is stopped; after the stop it is given as long again at zero before the disable."""
@@ -262,6 +265,8 @@ class Driver:
         """The fastest fresh sample since the ramp's start, in the command's direction."""
         self._unresponsive = False
         """The feedback did not follow the command: it cannot confirm the rest either."""
+        self._behind: str | None = None
+        """Why the carriage went back past ``travel_behind_m``: disabled as soon as it can be."""
         self._cut = False
         """Stop with the set-point at 0 at once, not ramped down: a drive that moves against
         it is driven further the wrong way by every cycle of a ramp-down."""
@@ -519,6 +524,17 @@ class Driver:
         if self.phase in (Phase.RAMP_UP, Phase.HOLD) and fresh:
             self._watch_direction(v)
             self._watch_response(v)
+        if self.motion.measured_m < -p.travel_behind_m and self._behind is None:
+            # Only Enable low stops a carriage that creeps back at a zero set-point (a valve
+            # null offset), and one going back at speed is better stopped by its valve
+            # than by the end stop.
+            self._behind = (
+                f"rear travel: the carriage went {-self.motion.measured_m:.3g} m back from "
+                f"where the run began, of the {p.travel_behind_m:.3g} m behind it "
+                "(campaign.travel_margin_m taken off)"
+            )
+            self._cut = True
+            self.abort(self._behind)
         if self.phase in (Phase.RAMP_UP, Phase.HOLD) and self._travel_left_m(v) <= 0:
             self.abort(
                 f"travel budget: {self.motion.measured_m:.3g} m travelled and "
@@ -634,6 +650,13 @@ class Driver:
         self._setpoint = 0.0
         v = self._measured
         self.motion.rest_velocity_m_s = v
+        if self._behind:
+            said = "" if self.abort_reason == self._behind else f"{self._behind}: "
+            self.rest_problem = (
+                f"{said}set-point cut to 0 and disabled at once, its rest not confirmed"
+            )
+            self._next()
+            return
         if self._unresponsive:
             # A velocity drive follows a zero set-point as it follows any other, within the
             # time it was given to answer; its feedback cannot say it did.
