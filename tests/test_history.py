@@ -492,7 +492,7 @@ def test_the_schema_before_the_feedback_rule_is_upgraded(tmp_path) -> None:
     campaign reads as read after the cycle (as every campaign then was)."""
     import sqlalchemy as sa
 
-    from rig.app.history import feedback_read
+    from rig.app.history import stored_feedback_read
 
     url = f"sqlite:///{tmp_path / 'v2.sqlite'}"
     engine = sa.create_engine(url)
@@ -516,4 +516,4 @@ def test_the_schema_before_the_feedback_rule_is_upgraded(tmp_path) -> None:
     with HistoryDB(url) as db:
         assert db.version == 3
         (old,) = db.campaigns()
-    assert old.feedback_read is None and feedback_read(old) == "after_cycle"
+    assert old.feedback_read is None and stored_feedback_read(old) == "after_cycle"

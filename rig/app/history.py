@@ -254,7 +254,7 @@ def against_baseline(
     rule's, not the drive's, and would raise the alarm on an unchanged drive."""
     if baseline is None or baseline.uid == campaign.uid:
         return None
-    ours, theirs = feedback_read(campaign), feedback_read(baseline)
+    ours, theirs = stored_feedback_read(campaign), stored_feedback_read(baseline)
     if ours != theirs:
         note = (f"its feedback {SAMPLING_WORDS[ours]}, the baseline's "
                 f"{SAMPLING_WORDS[theirs]} (feedback_sampled): a cycle of T_eq is the rule's, "
@@ -267,7 +267,7 @@ def against_baseline(
                  cut_after_sync_s=cfg.cut_after_sync_s)  # fmt: skip
 
 
-def feedback_read(campaign: StoredCampaign) -> str:
+def stored_feedback_read(campaign: StoredCampaign) -> str:
     """Its rule; a campaign stored before the history kept it was read after the cycle."""
     return campaign.feedback_read or "after_cycle"
 

@@ -19,7 +19,7 @@ from rig.app import plots
 from rig.app.config import HistoryConfig
 from rig.app.drift import DriftReport, usable
 from rig.app.figures import PANELS
-from rig.app.history import against_baseline, feedback_read
+from rig.app.history import against_baseline, stored_feedback_read
 from rig.app.history_view import when
 from rig.app.htmlreport import escape, grid, page, svg_block
 from rig.io.history_db import StoredCampaign
@@ -123,7 +123,7 @@ def _page(
                     when(c.started_utc),
                     c.uid,
                     c.status,
-                    SAMPLING_WORDS[feedback_read(c)],
+                    SAMPLING_WORDS[stored_feedback_read(c)],
                     c.host,
                     c.folder,
                 ]
