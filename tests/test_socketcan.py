@@ -462,3 +462,41 @@ def test_a_canopen_only_master_drives_the_plant_process(canopen_plant: PlantProc
     assert out["name"] == "ramprig flying-saw drive" and out["vendor"] == 0x0A17
     assert out["status"] & 0x000F == 0x000F
     assert 0.08 < out["velocities"][-1] < 0.105
+
+
+def _deadline_ms() -> int:
+    """The drive process's RPDO deadline (0x1400.5) as any master reads it: a CiA 301
+    expedited upload with cansend, its 2-byte answer (0x4B) read with candump."""
+    answer = _candump("-n", "1", f"{CHANNEL},581:7FF")
+    subprocess.run(["cansend", CHANNEL, "601#4000140500000000"], check=True)
+    line = _first_line(answer)[1:]
+    assert line[:6] == ["581", "[8]", "4B", "00", "14", "05"], line
+    return int(line[7] + line[6], 16)
+
+
+def test_a_rig_killed_with_the_drive_configured_leaves_the_next_its_own_values(
+    canopen_plant: PlantProcess, tmp_path: Path
+) -> None:
+    """A rig that configured the drive process and died before giving anything back (here
+    it configures and walks away: a second interpreter to SIGKILL costs a minute in the
+    emulated VM) leaves the drive with its 3000 ms deadline. A campaign that does not reset
+    the drive (``reset_drive = false``) reads 3000, finds the dead rig's journal, and gives
+    back the EDS's 0 that the dead rig found."""
+    from ramprig_configs.device import device_for
+    from rig.io.canopen_master import configure
+    from rig.io.lent import Journal
+
+    journal = Journal.for_drive("socketcan", CHANNEL, 1)
+    with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
+        configure(bus, device_for(CANOPEN, ROOT / "configs"), 1, sent=[], received=[],
+                  sdo_timeout_s=5.0, command_deadline_ms=3000, journal=journal)  # fmt: skip
+    assert journal.path.exists() and _deadline_ms() == 3000
+    bench = socketcan_bench(line_speeds_m_min=(30.0,), reset_drive=False)
+    run = run_campaign(dataclasses.replace(bench, drive=CANOPEN), tmp_path, progress=None).runs[0]
+    device = json.loads((run.folder / "result.json").read_text())["device"]
+    assert device["inherited"].startswith("node 1 still held what a rig that did not give it")
+    assert [(b["object"], b["found"], b["set"]) for b in device["borrowed"]] == [
+        ("0x1400.5", 0, 3000)
+    ]
+    assert device["given_back"] is True and _deadline_ms() == 0
+    assert not journal.path.exists()
