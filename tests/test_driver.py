@@ -238,7 +238,7 @@ def test_a_dead_velocity_feedback_is_stopped_and_its_rest_not_taken_for_confirme
         "the drive does not follow its command: its measured speed did not leave the rest band "
         "(0.005 m/s) in the 0.5 s since the ramp began"
     )
-    assert "its rest was not confirmed" in d.outcome.reason
+    assert "; the drive's rest was not confirmed (its feedback does not follow" in d.outcome.reason
     assert not d.motion.rest_confirmed and d.rest_problem is not None
     assert d.abort_cycle is not None and d._ramp_cycle is not None
     assert d.abort_cycle - d._ramp_cycle == 100  # 0.5 s from the ramp's start
@@ -295,8 +295,8 @@ def test_a_carriage_creeping_back_is_disabled_at_the_rear_travel_limit() -> None
     assert d.outcome.status == "aborted"
     assert re.fullmatch(
         r"rear travel: the carriage went 0\.05\d* m back from where the run began, of the "
-        r"0\.05 m behind it \(campaign\.travel_margin_m taken off\); set-point cut to 0 and "
-        r"disabled at once, its rest not confirmed",
+        r"0\.05 m behind it \(campaign\.travel_margin_m taken off\); the drive was disabled at "
+        r"once, its set-point cut to 0; its rest was not confirmed",
         d.outcome.reason,
     ), d.outcome.reason
     assert wire.commands()[-1] == (False, 0.0)

@@ -653,7 +653,8 @@ class Driver:
         if self._behind:
             said = "" if self.abort_reason == self._behind else f"{self._behind}: "
             self.rest_problem = (
-                f"{said}set-point cut to 0 and disabled at once, its rest not confirmed"
+                f"{said}the drive was disabled at once, its set-point cut to 0; its rest was "
+                "not confirmed"
             )
             self._next()
             return
@@ -663,7 +664,8 @@ class Driver:
             if since >= self._response_cycles + self._rest_cycles:
                 waited_s = (self._response_cycles + self._rest_cycles) * p.cycle_s
                 self.rest_problem = (
-                    "its rest was not confirmed (its feedback does not follow its command): "
+                    "the drive's rest was not confirmed (its feedback does not follow its "
+                    "command): "
                     f"disabled after {waited_s:g} s at a set-point of 0"
                 )
                 self._next()
