@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from plant_sim import LinearConfig, Plant
-from plant_sim.config import Faults
+from plant_sim.config import Faults, Sensor
 from plant_sim.node import DriveNode
 from rig.core.codec import RigCodec
 from rig.core.driver import Driver, Phase, Profile, ProfileError, stop_distance_m
@@ -42,9 +42,15 @@ class Wire:
     """Driver and drive back to back: every frame one sends, the other receives."""
 
     def __init__(
-        self, prof: Profile, faults: Faults | None = None, settle=None, node=DriveNode, a=A
+        self,
+        prof: Profile,
+        faults: Faults | None = None,
+        settle=None,
+        node=DriveNode,
+        a=A,
+        sensor: Sensor | None = None,
     ) -> None:
-        cfg = LinearConfig(a=a, seed=1, faults=faults or Faults())
+        cfg = LinearConfig(a=a, seed=1, faults=faults or Faults(), sensor=sensor or Sensor())
         self.node = node(Plant.from_config(cfg))
         self.driver = Driver(prof, RigCodec(), settle=settle or InlineCheck(settled_after(1.0)))
         self.sent: list[can.Message] = []
@@ -199,9 +205,10 @@ def test_a_carriage_not_at_rest_before_the_ramp_is_not_ramped() -> None:
     d = wire.driver
     assert d.outcome.status == "aborted"
     assert re.fullmatch(
-        r"the carriage was not at rest before the ramp \(measured \+0\.0\d\d m/s at a "
-        r"set-point of 0, rest band 0\.005 m/s\): a valve null offset or a sensor offset; "
-        r"not ramped; the drive did not come to rest within 0\.5 s .*; disabled anyway",
+        r"the carriage was not at rest before the ramp \(mean \+0\.0\d+ m/s, scatter "
+        r"0\.0\d+ m/s over 40 samples at a set-point of 0, rest band 0\.005 m/s\): a valve "
+        r"null offset or a sensor offset; not ramped; the drive did not come to rest within "
+        r"0\.5 s .*; disabled anyway",
         d.outcome.reason,
     ), d.outcome.reason
     assert {setpoint for _, setpoint in wire.commands()} == {0.0}
@@ -209,6 +216,28 @@ def test_a_carriage_not_at_rest_before_the_ramp_is_not_ramped() -> None:
     within.run()
     assert max(setpoint for _, setpoint in within.commands()) == pytest.approx(0.5)
     assert "not at rest before the ramp" not in within.driver.outcome.reason
+
+
+def test_a_feedback_noisier_than_the_rest_band_is_told_from_an_offset() -> None:
+    """A tacho whose noise (here 0.06 V on 6 V per m/s: 0.01 m/s) scatters wider than the
+    5 mm/s band about a carriage at rest is not a valve to adjust: the reason says its
+    scatter, not its mean, leaves the band, and the band to widen; the carriage is not
+    ramped. A tenth of that noise stays inside the band and ramps as always."""
+    wire = Wire(profile(rest_timeout_s=0.5), sensor=Sensor(noise_v=0.06))
+    wire.run()
+    reason = wire.driver.outcome.reason
+    found = re.match(
+        r"the measured speed was not still before the ramp \(mean ([-+]0\.\d+) m/s, scatter "
+        r"(0\.\d+) m/s over 40 samples at a set-point of 0, rest band 0\.005 m/s\): its "
+        r"scatter, not its mean, leaves the band .* widen campaign\.rest_band_m_s",
+        reason,
+    )
+    assert found, reason
+    assert abs(float(found[1])) < 0.005 and float(found[2]) == pytest.approx(0.01, rel=0.3)
+    assert {setpoint for _, setpoint in wire.commands()} == {0.0}
+    quiet = Wire(profile(), sensor=Sensor(noise_v=0.006))
+    quiet.run()
+    assert quiet.driver.outcome.status == "ok"
 
 
 def test_the_rest_timeout_grows_with_a_slow_drive() -> None:

@@ -20,6 +20,7 @@ The record and the frame bookkeeping are the ``Recorder``'s, the same rule offli
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass
 from enum import Enum
 from typing import Protocol
@@ -253,6 +254,9 @@ class Driver:
         """The rig cycle in which it arrived."""
         self._checked_cycle = -1
         """Last cycle whose measurement went into the travel and rest bookkeeping."""
+        self._held_at_zero: list[float] = []
+        """Fresh samples of the hold at zero: what the carriage at rest reads (the last
+        ``rest_hold_s`` of them are judged, as the rest check judges them)."""
         self._in_band = 0
         """Fresh measurements inside the rest band since ``_band_since``."""
         self._band_since = 0
@@ -463,13 +467,7 @@ class Driver:
                     self._ramp_cycle = self.cycle
                     self._ramp()
                 else:
-                    v = self._measured
-                    said = "no feedback" if v is None else f"measured {v:+.3f} m/s"
-                    self.abort(
-                        f"the carriage was not at rest before the ramp ({said} at a set-point "
-                        f"of 0, rest band {self.profile.rest_band_m_s:g} m/s): a valve null "
-                        "offset or a sensor offset; not ramped"
-                    )
+                    self.abort(self._not_at_rest())
         elif phase is Phase.RAMP_UP:
             self._ramp()
         elif phase is Phase.HOLD:
@@ -482,6 +480,34 @@ class Driver:
             self._setpoint = 0.0
             if since >= DISABLE_CYCLES:
                 self._finish_run()
+
+    def _not_at_rest(self) -> str:
+        """Why the hold at zero found no rest: motion (a mean outside the band: a valve's
+        or a sensor's offset), or a feedback scattered wider than the band about a rest (its
+        noise, or a carriage hunting): the band is the rig's noise bound, and the second
+        needs a wider one, not a valve adjusted."""
+        band, samples = self.profile.rest_band_m_s, self._held_at_zero[-self._rest_cycles :]
+        if not samples:
+            return (
+                "the carriage was not at rest before the ramp (no feedback at a set-point of "
+                f"0, rest band {band:g} m/s); not ramped"
+            )
+        mean, scatter = statistics.fmean(samples), statistics.pstdev(samples)
+        seen = (
+            f"mean {mean:+.4f} m/s, scatter {scatter:.4f} m/s over {len(samples)} samples at a "
+            f"set-point of 0, rest band {band:g} m/s"
+        )
+        if abs(mean) > band:
+            return (
+                f"the carriage was not at rest before the ramp ({seen}): a valve null offset "
+                "or a sensor offset; not ramped"
+            )
+        return (
+            f"the measured speed was not still before the ramp ({seen}): its scatter, not "
+            "its mean, leaves the band (feedback noise, or a carriage hunting about its "
+            "rest); widen campaign.rest_band_m_s to some 3 times the scatter, or filter the "
+            "feedback; not ramped"
+        )
 
     def _unreset_emergency(self) -> str:
         """What the drive reported before the run and has not reset (one is standing)."""
@@ -515,6 +541,8 @@ class Driver:
         if v is None:
             return
         self.motion.measured_m += v * p.cycle_s
+        if self.phase is Phase.HOLD_ZERO and fresh:
+            self._held_at_zero.append(v)
         if self.phase in (Phase.HOLD_ZERO, Phase.REST) and fresh:
             # A missing sample is no evidence either way; one outside the band starts over.
             if abs(v) <= p.rest_band_m_s:
