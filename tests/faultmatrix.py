@@ -280,7 +280,7 @@ CASES: tuple[FaultCase, ...] = (
         reason="does not follow its command",
         identified=False,
         rest_confirmed=False,
-        max_travel_m=0.3,  # 220 mm with the check; without it the travel budget, 4.5 m
+        max_travel_m=0.3,  # 227 mm with the check; without it the travel budget, 4.5 m
     ),
     FaultCase("canopen: none", protocol="canopen"),
     FaultCase(

@@ -265,12 +265,14 @@ def test_a_dead_velocity_feedback_is_stopped_and_its_rest_not_taken_for_confirme
     assert d.outcome.status == "aborted"
     assert d.outcome.reason.startswith(
         "the drive does not follow its command: its measured speed did not leave the rest band "
-        "(0.005 m/s) in the 0.5 s since the ramp began"
+        "(0.005 m/s) in the 0.5 s since its set-point passed twice the band"
     )
     assert "; the drive's rest was not confirmed (its feedback does not follow" in d.outcome.reason
     assert not d.motion.rest_confirmed and d.rest_problem is not None
     assert d.abort_cycle is not None and d._ramp_cycle is not None
-    assert d.abort_cycle - d._ramp_cycle == 100  # 0.5 s from the ramp's start
+    # The ramp's set-points go up by 0.5 / 70 m/s a cycle from 0: its third, 0.0143 m/s, is
+    # the first beyond 0.01, the drive's from the cycle after; then 0.5 s (100 cycles).
+    assert d.abort_cycle - d._ramp_cycle == 3 + 100
     commands = wire.commands()
     assert commands[-1] == (False, 0.0)
     # Held at zero the answer time and the rest hold (0.5 + 0.25 s) before the disable:
@@ -278,6 +280,15 @@ def test_a_dead_velocity_feedback_is_stopped_and_its_rest_not_taken_for_confirme
     zeros = [i for i, (enable, s) in enumerate(commands) if enable and s == 0.0 and i > 100]
     assert len(zeros) == 150
     assert abs(disabled_at[0]) < 1e-3
+
+
+def test_a_slow_ramp_is_not_taken_for_a_drive_that_does_not_answer() -> None:
+    """0.01 m/s^2 (a 10 s ramp to 0.1 m/s): 0.5 s into it the set-point is 5 mm/s and this
+    drive (T_eq = 0.2 s) reads 3 mm/s, inside the band; the clock starts once the set-point
+    is beyond twice the band (1 s in), and by 1.5 s the drive reads 13 mm/s."""
+    wire = Wire(profile(setpoint_m_s=0.1, ramp_time_s=10.0))
+    wire.run()
+    assert wire.driver.outcome.status == "ok", wire.driver.outcome.reason
 
 
 @pytest.mark.parametrize("lag_s", [0.5, 20.0, 40.0])

@@ -112,9 +112,9 @@ class CampaignConfig:
     rest_timeout_s: float = bounded(5.0, min=0.1, max=600.0)
     """A drive not at rest this long after the ramp-down is disabled; the run is aborted."""
     response_timeout_s: float = bounded(0.5, min=0.05, max=30.0)
-    """From the ramp's start: a drive whose measured speed has not left the rest band by
-    then is stopped (no pressure, or a dead velocity feedback, which would otherwise ramp it
-    blind to the end of the travel budget)."""
+    """From the first set-point beyond twice the rest band: a drive whose measured speed has
+    not left the band by then is stopped (no pressure, or a dead velocity feedback, which
+    would otherwise ramp it blind to the end of the travel budget)."""
     travel_m: float | None = bounded(None, min=0.01, max=1e4)
     """Travel ahead of the carriage at each run's start; or ``stroke_m`` and
     ``start_position_m``; on the virtual bus the simulated drive's own by default."""

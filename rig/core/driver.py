@@ -107,8 +107,9 @@ class Profile:
     """How far back from where the run began the carriage may go (the travel behind it,
     the end-stop margin taken off): a carriage past it is stopped and disabled at once."""
     response_timeout_s: float = 0.5
-    """From the ramp's start: a drive whose measured speed has not left the rest band by
-    then is stopped; after the stop it is given as long again at zero before the disable."""
+    """From the first set-point beyond twice the rest band: a drive whose measured speed has
+    not left the band by then is stopped; after the stop it is given as long again at zero
+    before the disable."""
 
     def check(self, max_setpoint_m_s: float, max_slope_m_s2: float, resolution_m_s: float) -> None:
         """Refuse what the rig must never command; ``resolution_m_s`` is the setpoint's
@@ -266,6 +267,9 @@ class Driver:
         """Fresh samples in a row that moved against the set-point."""
         self._response_cycles = math.ceil(profile.response_timeout_s / profile.cycle_s - 1e-9)
         self._peak_m_s = 0.0
+        self._commanded_cycle: int | None = None
+        """The first cycle whose set-point (the drive's) was beyond twice the rest band:
+        a slow ramp's first cycles ask for less motion than the band can show."""
         """The fastest fresh sample since the ramp's start, in the command's direction."""
         self._unresponsive = False
         """The feedback did not follow the command: it cannot confirm the rest either."""
@@ -549,7 +553,11 @@ class Driver:
                 self._in_band += 1
             else:
                 self._in_band, self._band_since = 0, self.cycle
-        if self.phase in (Phase.RAMP_UP, Phase.HOLD) and fresh:
+        commanded = self.phase in (Phase.RAMP_UP, Phase.HOLD)
+        answerable = abs(self._setpoint) > 2 * p.rest_band_m_s  # the drive must be seen to move
+        if commanded and answerable and self._commanded_cycle is None:
+            self._commanded_cycle = self.cycle
+        if commanded and fresh:
             self._watch_direction(v)
             self._watch_response(v)
         if self.motion.measured_m < -p.travel_behind_m and self._behind is None:
@@ -597,21 +605,22 @@ class Driver:
         Only the rest band is asked of it, the noise bound the rest check needs anyway: a
         drive of any gain and any lag shows that much motion soon, one that is not seen to
         move shows none."""
-        assert self._ramp_cycle is not None
         p = self.profile
         self._peak_m_s = max(self._peak_m_s, math.copysign(1.0, p.setpoint_m_s) * v_measured)
+        since = self._commanded_cycle
         if (
-            self.cycle - self._ramp_cycle < self._response_cycles
+            since is None
+            or self.cycle - since < self._response_cycles
             or self._peak_m_s > p.rest_band_m_s
         ):
             return
         self._unresponsive = True
         self.abort(
             f"the drive does not follow its command: its measured speed did not leave the rest "
-            f"band ({p.rest_band_m_s:g} m/s) in the {p.response_timeout_s:g} s since the ramp "
-            f"began (campaign.response_timeout_s), at a set-point of {self._setpoint:+.3f} m/s; "
-            "no pressure or not enabled, or its velocity feedback is dead (tacho, encoder, "
-            "wiring)"
+            f"band ({p.rest_band_m_s:g} m/s) in the {p.response_timeout_s:g} s since its "
+            f"set-point passed twice the band (campaign.response_timeout_s), at a set-point of "
+            f"{self._setpoint:+.3f} m/s; no pressure or not enabled, or its velocity feedback "
+            "is dead (tacho, encoder, wiring)"
         )
 
     def _travel_left_m(self, v_measured: float) -> float:
