@@ -660,10 +660,17 @@ def test_what_a_killed_rig_lent_and_the_next_does_not_set_is_given_back_too(
         ("0x1400.5", 1000),
     ]
     assert given_back and held[-1] == (250, 1000)
-    from rig.io.lent import Journal
+    from rig.io.lent import Journal, Setting
 
     journal.write_text("{not json")
     assert Journal(journal).earlier() == []
+    # A state folder that cannot be written (here its parent is a file) stops no run: the
+    # journal says why, and the run's device record carries it.
+    (tmp_path / "a_file").write_text("")
+    unwritable = Journal(tmp_path / "a_file" / "lent" / "x.json")
+    unwritable.write([Setting(0x1017, 0, "the heartbeat", 250, 100)])
+    assert unwritable.problem is not None
+    assert unwritable.problem.endswith("were this rig killed, the drive's own values would be lost")
 
 
 def test_a_drive_that_held_a_killed_rigs_values_is_said_on_the_console_and_the_report(
