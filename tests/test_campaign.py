@@ -64,7 +64,9 @@ def test_table2_systems_over_the_virtual_bus(row: dict[str, float], tmp_path: Pa
     np.testing.assert_allclose(run.ident.model.a[:3], a, rtol=5e-3)
 
 
-def test_the_travel_either_side_comes_from_the_stroke_and_the_start_position() -> None:
+def test_the_travel_either_side_comes_from_the_stroke_and_the_start_position(
+    tmp_path: Path,
+) -> None:
     """The budgets a run gets: ahead, the stroke's half less the start position; behind,
     the stroke's half plus it; each less the 0.2 m end-stop margin. On the virtual bus the
     simulated drive's own (a 5 m stroke, started 2.2 m behind mid-stroke); ``travel_m``
@@ -79,9 +81,14 @@ def test_the_travel_either_side_comes_from_the_stroke_and_the_start_position() -
     assert travel_budget_m(simulated) == pytest.approx(2.5 + 2.2 - 0.2)
     assert rear_budget_m(simulated) == pytest.approx(2.5 - 2.2 - 0.2)
     assert rear_budget_m(bench(travel_m=2.0)) == math.inf
-    with pytest.raises(ConfigError, match=r"starts 0\.1 m from the rear end stop, inside the "
-                       r"0\.2 m kept clear of it"):  # fmt: skip
-        bench(stroke_m=3.0, start_position_m=-1.4)
+    with pytest.raises(ConfigError, match=r"^campaign\.start_position_m: the carriage starts "
+                       r"0\.1 m from the rear end stop, inside the 0\.2 m kept clear"):  # fmt: skip
+        rear_budget_m(bench(stroke_m=3.0, start_position_m=-1.4))
+    near_the_rear = tmp_path / "plant.toml"
+    near_the_rear.write_text(DEFAULT_PLANT.read_text().replace(
+        "initial_position_m = -2.2", "initial_position_m = -2.4"))  # fmt: skip
+    with pytest.raises(ConfigError, match=r"^the simulated drive: the carriage starts 0\.1 m"):
+        rear_budget_m(bench(near_the_rear))
 
 
 def test_default_drive_small_signal_and_slew_limited(moments_campaign) -> None:

@@ -30,7 +30,13 @@ from rig.app.buscheck import check_bus
 from rig.app.compensation import Compensation, compensation, write_compensation
 from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.drivelink import Codec, DriveLink
-from rig.app.embedded import BusError, feedback_delay, open_buses, travel_budget_m
+from rig.app.embedded import (
+    BusError,
+    feedback_delay,
+    open_buses,
+    rear_budget_m,
+    travel_budget_m,
+)
 from rig.app.history import HistoryNote, campaign_identity, record_campaign
 from rig.app.history import history_url as _url
 from rig.app.htmlreport import REPORT_FILE, CampaignView, write_report
@@ -166,6 +172,7 @@ def resume_campaign(
 
 def _check_profiles(bench: BenchConfig, link: DriveLink) -> float:
     travel = travel_budget_m(bench)
+    rear_budget_m(bench)  # a carriage started inside the rear margin: refused here
     codec = link.codec()
     for v in bench.campaign.line_speeds_m_min:
         profile_for(bench.campaign, v, codec, travel)

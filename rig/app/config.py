@@ -176,14 +176,6 @@ class CampaignConfig:
                 f"campaign.start_position_m: {start} is outside the stroke "
                 f"(+-{stroke / 2:g} m from mid-stroke)"
             )
-        behind = self.travel_behind_m
-        if behind is not None and behind <= self.travel_margin_m:
-            raise ConfigError(
-                f"campaign.start_position_m: the carriage starts {behind:.3g} m from the rear "
-                f"end stop, inside the {self.travel_margin_m:g} m kept clear of it "
-                "(campaign.travel_margin_m): a carriage that runs back would reach it before "
-                "the rig could stop it; home it further forward"
-            )
 
     @property
     def travel_behind_m(self) -> float | None:

@@ -53,12 +53,19 @@ def rear_budget_m(bench: BenchConfig) -> float:
     config's or the simulated drive's, less the end-stop margin; unbounded where neither
     says (``travel_m`` alone gives only the travel ahead)."""
     cfg = bench.campaign
-    behind = cfg.travel_behind_m
+    behind, whose = cfg.travel_behind_m, "campaign.start_position_m"
     if behind is None and bench.embedded and cfg.travel_ahead_m is None:
-        behind = load_config(bench.plant_path).travel_behind_m
+        behind, whose = load_config(bench.plant_path).travel_behind_m, "the simulated drive"
     if behind is None or not math.isfinite(behind):
         return math.inf
-    return max(behind - cfg.travel_margin_m, 0.0)
+    if behind <= cfg.travel_margin_m:
+        raise ConfigError(
+            f"{whose}: the carriage starts {behind:.3g} m from the rear end stop, inside the "
+            f"{cfg.travel_margin_m:g} m kept clear of it (campaign.travel_margin_m): a carriage "
+            "that runs back would reach it before the rig could stop it; home it further "
+            "forward"
+        )
+    return behind - cfg.travel_margin_m
 
 
 def feedback_delay(bench: BenchConfig) -> tuple[float, str]:

@@ -166,7 +166,7 @@ def run_one(
 ) -> RunResult:
     cfg = bench.campaign
     codec = codec if codec is not None else DriveLink.load(bench).codec()
-    behind_m = rear_budget_m(bench)  # refused, like the profile, before any frame
+    behind_m = rear_budget_m(bench)  # both checked before any frame
     profile = profile_for(cfg, line_speed_m_min, codec, travel_m, ramp_time_s, behind_m)
     try:
         folder.mkdir(parents=True, exist_ok=True)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import can
@@ -126,8 +126,13 @@ class Borrowed:
     drive's journal before each write (``rig.io.lent``), so that a rig killed in the run
     leaves the drive's own values to the next one."""
 
-    def __init__(self, remote: Any, port: _Port, journal: Journal | None = None,
-                 earlier: list[Setting] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        remote: Any,
+        port: _Port,
+        journal: Journal | None = None,
+        earlier: Sequence[Setting] = (),
+    ) -> None:
         self.remote, self._port, self._journal = remote, port, journal
         self.settings: list[Setting] = []
         self._earlier = {s.key: s for s in earlier}
