@@ -512,3 +512,36 @@ def test_the_simulators_wiring_faults_reach_its_drive(flag: str) -> None:
         flag == "--reversed-feedback",
         flag == "--dead-feedback",
     )
+
+
+def test_a_campaigns_plan_is_what_it_will_command_and_sends_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``rig campaign --plan``: a row per line speed from the config alone (configs/
+    bench.toml: ramps of 0.35 s, held 1 s at least and 60 s at most, ramp-down at 2 m/s^2,
+    the simulated drive's 4.7 m ahead less 0.2 m of margin); no bus, no folder."""
+    from rig.app.config import load_bench
+
+    cfg = load_bench().campaign
+    out = tmp_path / "out"
+    assert main(["campaign", "--plan", "--out", str(out)]) == 0
+    assert not out.exists()
+    text = capsys.readouterr().out
+    rows = [ln.split() for ln in text.splitlines() if re.match(r"^\s*\d", ln)]
+    assert [float(r[0]) for r in rows] == list(cfg.line_speeds_m_min)
+    travel = 4.7 - 0.2
+    for r, v_line in zip(rows, cfg.line_speeds_m_min, strict=True):
+        v = v_line / 60
+        stop = v * v / (2 * cfg.deceleration_m_s2)
+        hold = min(cfg.max_record_s, (travel - v * 0.35 / 2 - stop) / v)
+        least = v * (0.35 / 2 + cfg.min_record_s) + stop
+        most = v * (0.35 / 2 + hold) + stop
+        expected = [v, 0.35, v / 0.35, cfg.min_record_s, hold, least, most, stop]
+        got = [float(x) for x in (r[1], r[2], r[3], r[4], r[6], r[7], r[9], r[10])]
+        np.testing.assert_allclose(got, expected, rtol=5e-3)
+    assert "travel budget: 4.5 m ahead of each run's start, 0.1 m behind it" in text
+    # What the campaign refuses, the plan refuses: one line, exit 2.
+    assert main(["campaign", "--plan", "--line-speeds", "120", "--out", str(out)]) == 2
+    assert "exceeds the limit max_setpoint_m_s" in capsys.readouterr().err
+    assert main(["campaign", "--plan", "--resume", str(tmp_path)]) == 2
+    assert "drop --plan" in capsys.readouterr().err

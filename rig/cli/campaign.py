@@ -56,6 +56,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="history database over the config's [history] url (default "
                    "<out>/history.sqlite)")  # fmt: skip
     p.add_argument("--no-history", action="store_true", help="do not append to the history")
+    p.add_argument("--plan", action="store_true",
+                   help="print what each run will command and the travel it takes, checked "
+                   "as the campaign checks it, and send nothing")  # fmt: skip
     p.add_argument(
         "--auto-ramp",
         action="store_true",
@@ -150,6 +153,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
                 ("--bitrate", args.bitrate),
                 ("--node-id", args.node_id),
                 ("--no-history", args.no_history),
+                ("--plan", args.plan),
             )
             if v
         ]
@@ -177,6 +181,8 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
     if speeds is not None:
         campaign = dataclasses.replace(bench.campaign, line_speeds_m_min=speeds)
         bench = dataclasses.replace(bench, campaign=campaign)
+    if args.plan:
+        return _plan(bench)
     result = run_campaign(
         bench,
         args.out,
@@ -186,6 +192,17 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
         history_url=args.history,
     )
     return _report(result, bench)
+
+
+def _plan(bench: BenchConfig) -> int:
+    from rig.app.console import show
+    from rig.app.plan import make_plan, plan_view
+
+    bus = ", ".join(f"{k} {v}" for k, v in bench.bus.bus_kwargs().items())
+    drive = f"the simulated drive {bench.plant_path.name}" if bench.embedded else "the drive"
+    where = f"{drive} (node {bench.campaign.node_id}) on {bus or 'the configured bus'}"
+    show(sys.stdout, plan_view(make_plan(bench), where))
+    return EXIT_OK
 
 
 def _report(result: CampaignResult, bench: BenchConfig) -> int:
