@@ -3,6 +3,7 @@ the safe way out of every run, the travel budget, a second master, the settling 
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import re
@@ -10,10 +11,13 @@ import signal
 import sys
 import threading
 import time
+from typing import ClassVar
 
 import can
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from plant_sim import LinearConfig, Plant
 from plant_sim.config import Faults, Sensor
@@ -507,3 +511,79 @@ def test_a_stop_signal_inside_a_finalizer_is_kept_not_raised() -> None:
         assert signals.requested() == signal.SIGTERM
         with pytest.raises(signals.Interrupted):
             signals._handler(signal.SIGTERM, sys._getframe())
+
+
+# -- whatever the drive says: the command stays within the profile and ends disabled -------
+
+
+class _Scripted(DriveNode):
+    """A drive whose every answer is the test's: the velocity it reports each cycle (None:
+    no frame that cycle), the last value held once the script runs out."""
+
+    script: ClassVar[list[float | None]] = []
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._answers = 0
+        self._reported = 0.0
+
+    def measured_m_s(self) -> float:
+        return self._reported
+
+    def _feedback(self, u: float) -> can.Message | None:
+        script = self.script or [0.0]
+        v = script[min(self._answers, len(script) - 1)]
+        self._answers += 1
+        if v is None:
+            return None
+        self._reported = v
+        return super()._feedback(u)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    at_rest=st.integers(0, 120),
+    script=st.lists(
+        st.one_of(st.none(), st.floats(-2.0, 2.0), st.sampled_from([0.0, 0.001, -0.001])),
+        min_size=1,
+        max_size=400,
+    ),
+    abort_at=st.one_of(st.none(), st.integers(0, 500)),
+    behind_m=st.sampled_from([math.inf, 0.05, 0.3]),
+)
+def test_whatever_the_drive_reports_the_command_stays_in_the_profile_and_ends_disabled(
+    at_rest: int, script: list[float | None], abort_at: int | None, behind_m: float
+) -> None:
+    """Any stream of reported velocities (wild, missing, against the command, stuck) and an
+    outside stop at any cycle: every run ends, disabled at 0; no set-point beyond the
+    target or below 0; no step up steeper than the ramp, none down steeper than the
+    deceleration but a cut to 0; after a stop no set-point rises; once disabled after
+    being enabled the drive is never enabled again; a disabled command is always at 0."""
+    prof = profile(travel_m=1.0, travel_behind_m=behind_m, rest_timeout_s=0.5, max_record_s=2.0)
+    _Scripted.script = [0.0] * at_rest + script  # mostly past the hold at zero: ramped
+    wire = Wire(prof, node=_Scripted, settle=InlineCheck(settled_after(1.5)))
+
+    def stop(w: Wire) -> list[can.Message]:
+        if abort_at is not None and w.driver.cycle == abort_at:
+            w.driver.abort("an outside stop")
+        return []
+
+    wire.run(max_cycles=5_000, hook=stop)
+    d = wire.driver
+    commands = wire.commands()
+    q = d.codec.setpoint_resolution_m_s
+    up = prof.setpoint_m_s / prof.ramp_time_s * prof.cycle_s + q
+    down = prof.deceleration_m_s2 * prof.cycle_s + q
+    assert d.done and d.outcome is not None
+    if any(enable for enable, _ in commands):
+        assert commands[-1] == (False, 0.0), commands[-5:]
+        first_off = max(i for i, (enable, _) in enumerate(commands) if enable) + 1
+        assert not any(enable for enable, _ in commands[first_off:])
+    for (_, before), (enable, after) in itertools.pairwise(commands):
+        assert -1e-12 <= after <= prof.setpoint_m_s + q
+        assert enable or after == 0.0
+        assert after - before <= up, (before, after)
+        assert before - after <= down or after == 0.0, (before, after)
+    if d.abort_cycle is not None:
+        after_stop = [s for _, s in commands[d.abort_cycle + 2 :]]
+        assert all(b <= a + 1e-12 for a, b in itertools.pairwise(after_stop)), after_stop[:10]
