@@ -550,12 +550,22 @@ class _Scripted(DriveNode):
     ),
     abort_at=st.one_of(st.none(), st.integers(0, 500)),
     behind_m=st.sampled_from([math.inf, 0.05, 0.3]),
+    events=st.dictionaries(
+        st.integers(0, 500),
+        st.sampled_from(["emcy", "emcy reset", "boot-up", "pre-operational", "master"]),
+        max_size=4,
+    ),
 )
 def test_whatever_the_drive_reports_the_command_stays_in_the_profile_and_ends_disabled(
-    at_rest: int, script: list[float | None], abort_at: int | None, behind_m: float
+    at_rest: int,
+    script: list[float | None],
+    abort_at: int | None,
+    behind_m: float,
+    events: dict[int, str],
 ) -> None:
-    """Any stream of reported velocities (wild, missing, against the command, stuck) and an
-    outside stop at any cycle: every run ends, disabled at 0; no set-point beyond the
+    """Any stream of reported velocities (wild, missing, against the command, stuck), its
+    emergencies and heartbeats in any state, another master, and an outside stop, at any
+    cycle: every run ends, disabled at 0; no set-point beyond the
     target or below 0; no step up steeper than the ramp, none down steeper than the
     deceleration but a cut to 0; after a stop no set-point rises; once disabled after
     being enabled the drive is never enabled again; a disabled command is always at 0."""
@@ -566,6 +576,17 @@ def test_whatever_the_drive_reports_the_command_stays_in_the_profile_and_ends_di
     def stop(w: Wire) -> list[can.Message]:
         if abort_at is not None and w.driver.cycle == abort_at:
             w.driver.abort("an outside stop")
+        event = events.get(w.driver.cycle)
+        codec = w.node.codec
+        if event == "emcy":
+            return [_emergency(w.node, 0x5000)]
+        if event == "emcy reset":
+            return [_emergency(w.node, 0)]
+        if event in ("boot-up", "pre-operational"):
+            state = {"boot-up": 0x00, "pre-operational": 0x7F}[event]
+            return [codec.encode("heartbeat", {"NmtState": state})]
+        if event == "master":
+            return [can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)]
         return []
 
     wire.run(max_cycles=5_000, hook=stop)
