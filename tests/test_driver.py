@@ -23,7 +23,8 @@ from plant_sim import LinearConfig, Plant
 from plant_sim.config import Faults, Sensor
 from plant_sim.node import DriveNode
 from rig.core.codec import RigCodec
-from rig.core.driver import Driver, Phase, Profile, ProfileError, stop_distance_m
+from rig.core.driver import Driver, Phase
+from rig.core.profile import Profile, ProfileError, stop_distance_m
 from rig.core.recorder import RunRecord
 from rig.io import signals
 from rig.io.settle import InlineCheck, ThreadedCheck

@@ -18,7 +18,8 @@ from plant_sim import LinearConfig, Plant
 from plant_sim.node import DriveNode
 from plant_sim.runner import serve
 from rig.core.codec import RigCodec
-from rig.core.driver import Driver, Phase, Profile
+from rig.core.driver import Driver, Phase
+from rig.core.profile import Profile
 from rig.io.kernel_sync import KernelSync
 from rig.io.loop import Lockstep
 from rig.io.settle import InlineCheck

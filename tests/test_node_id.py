@@ -21,7 +21,8 @@ from plant_sim.protocol import Codec
 from ramprig_configs.device import DriveConfig
 from rig.app.campaign import run_campaign
 from rig.core.codec import RigCodec
-from rig.core.driver import Driver, Profile
+from rig.core.driver import Driver
+from rig.core.profile import Profile
 from rig.io.settle import InlineCheck
 
 ELSEWHERE = 5

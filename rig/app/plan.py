@@ -20,7 +20,7 @@ from rig.app.console import table
 from rig.app.drivelink import DriveLink
 from rig.app.embedded import rear_budget_m, travel_budget_m
 from rig.app.run import profile_for
-from rig.core.driver import Profile, stop_distance_m
+from rig.core.profile import Profile, stop_distance_m
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,8 @@ from rig.app.drivelink import Codec, DriveLink
 from rig.app.embedded import rear_budget_m
 from rig.app.runfiles import RESERVE_FILE, result_bytes, write_run_files
 from rig.core.canopen_codec import CanopenCodec
-from rig.core.driver import DISABLE_CYCLES, Driver, Outcome, Profile
+from rig.core.driver import DISABLE_CYCLES, Driver, Outcome
+from rig.core.profile import Profile
 from rig.core.recorder import RunRecord, Saturation
 from rig.errors import StorageError, one_line
 from rig.io import signals

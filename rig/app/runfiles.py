@@ -15,7 +15,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rig.app.config import BenchConfig, drive_table
-from rig.core.driver import Driver, Outcome, Profile
+from rig.core.driver import Driver, Outcome
+from rig.core.profile import Profile
 from rig.errors import StorageError, one_line
 from rig.io import signals
 from rig.io.recordfile import write_run_record

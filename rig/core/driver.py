@@ -8,11 +8,13 @@ the maximum record length and by the travel left), ramp down at the configured
 deceleration, wait until the measured velocity stays inside the rest band, disable.
 
 Whatever goes wrong after arming (watchdog, drive fault, reboot, another master on the bus,
-a failed settling check, the travel budget, an outside ``abort``) takes the same way out
-(``_STOPPING``): ramp down, wait for rest, disable. "At rest" is measured, never assumed: a
-drive that does not come to rest in time is disabled anyway and the run says so. "In time"
-is ``rest_timeout_s``, or twice as long as the response took to settle after the ramp-up
-when that is longer: a slow drive comes to rest as slowly as it came up to speed.
+a failed settling check, what the motion watch finds (``rig.core.watch``: the travel ahead
+and behind, a carriage against its command or not answering it), an outside ``abort``)
+takes the same way out (``_STOPPING``): ramp down, wait for rest, disable. "At rest" is
+measured, never assumed: a drive that does not come to rest in time is disabled anyway and
+the run says so. "In time" is ``rest_timeout_s``, or twice as long as the response took to
+settle after the ramp-up when that is longer: a slow drive comes to rest as slowly as it
+came up to speed.
 
 The record and the frame bookkeeping are the ``Recorder``'s, the same rule offline.
 """
@@ -29,25 +31,15 @@ import can
 
 from ramprig_configs.device import FeedbackSampling
 from rig.core.codec import Emergency, Feedback, Heartbeat, RigCodec
+from rig.core.profile import Profile
 from rig.core.recorder import FrameCounters, Recorder, RunRecord
-from rig.errors import RigError, one_line
+from rig.core.watch import MotionWatch
+from rig.errors import one_line
 
 ARM_CYCLES = 3
 DISABLE_CYCLES = 3
 HEARTBEAT_TIMEOUT_PERIODS = 3
 """The heartbeat consumer gives up on a drive silent for this many producer periods."""
-AGAINST_CYCLES = 3
-"""Fresh samples in a row that move against the set-point before the run is aborted."""
-AGAINST_SHARE = 0.1
-"""Against the set-point by more than this share of it (and the rest band, the noise bound
-the rest check already needs): a drive that follows its command lags it but never reads
-against it; one whose polarity is reversed does within a few cycles of the ramp's start."""
-MIN_SETPOINT_STEPS = 10
-"""A setpoint below this many steps of the frame's resolution is quantisation, not a ramp."""
-
-
-class ProfileError(RigError):
-    """A ramp profile that breaks the command limits: refused before any frame is sent."""
 
 
 class Phase(Enum):
@@ -82,94 +74,6 @@ _STOPPING = {
 }
 _ENABLED = {Phase.HOLD_ZERO, Phase.RAMP_UP, Phase.HOLD, Phase.RAMP_DOWN, Phase.REST}
 _MOVING = {Phase.RAMP_UP, Phase.HOLD, Phase.RAMP_DOWN, Phase.REST}
-
-
-@dataclass(frozen=True)
-class Profile:
-    setpoint_m_s: float
-    ramp_time_s: float
-    cycle_s: float = 0.005
-    hold_before_s: float = 0.5
-    min_record_s: float = 1.0
-    max_record_s: float = 60.0
-    deceleration_m_s2: float = 2.0
-    settle_check_s: float = 0.25
-    rest_band_m_s: float = 0.005
-    """The drive is at rest when its measured speed stays inside this band ..."""
-    rest_hold_s: float = 0.25
-    """... for this long, before it is disabled."""
-    rest_timeout_s: float = 5.0
-    """After the ramp-down: a drive not at rest by then (or by twice its settling time after
-    the ramp-up, if longer) is disabled and the run aborted."""
-    travel_m: float = math.inf
-    """Travel the carriage may use in this run (ahead of it, the end-stop margin taken off)."""
-    travel_behind_m: float = math.inf
-    """How far back from where the run began the carriage may go (the travel behind it,
-    the end-stop margin taken off): a carriage past it is stopped and disabled at once."""
-    response_timeout_s: float = 0.5
-    """From the first set-point beyond twice the rest band: a drive whose measured speed has
-    not left the band by then is stopped; after the stop it is given as long again at zero
-    before the disable."""
-
-    def check(self, max_setpoint_m_s: float, max_slope_m_s2: float, resolution_m_s: float) -> None:
-        """Refuse what the rig must never command; ``resolution_m_s`` is the setpoint's
-        step in the command frame (the contract's)."""
-        if not self.setpoint_m_s > 0:
-            raise ProfileError(
-                f"setpoint {self.setpoint_m_s:.4g} m/s: line speeds must be positive (the "
-                "carriage runs forward from its start position)"
-            )
-        least = MIN_SETPOINT_STEPS * resolution_m_s
-        if self.setpoint_m_s < least:
-            raise ProfileError(
-                f"setpoint {self.setpoint_m_s:.4g} m/s is below {least:g} m/s "
-                f"({MIN_SETPOINT_STEPS} steps of the frame's {resolution_m_s:g} m/s "
-                f"resolution, {60 * least:g} m/min)"
-            )
-        if self.setpoint_m_s > max_setpoint_m_s:
-            raise ProfileError(
-                f"setpoint {self.setpoint_m_s:.4g} m/s exceeds the limit "
-                f"max_setpoint_m_s = {max_setpoint_m_s:g}"
-            )
-        ramp = max(self.ramp_time_s, self.cycle_s)
-        slope = self.setpoint_m_s / ramp
-        if slope > max_slope_m_s2 * (1 + 1e-9):
-            raise ProfileError(
-                f"ramp of {self.setpoint_m_s:.4g} m/s in {self.ramp_time_s:g} s is "
-                f"{slope:.4g} m/s^2, steeper than max_slope_m_s2 = {max_slope_m_s2:g}"
-            )
-        if self.deceleration_m_s2 > max_slope_m_s2 * (1 + 1e-9):
-            raise ProfileError(
-                f"deceleration {self.deceleration_m_s2:g} m/s^2 is steeper than "
-                f"max_slope_m_s2 = {max_slope_m_s2:g}"
-            )
-        need = self.least_travel_m
-        if need > self.travel_m:
-            raise ProfileError(
-                f"a run at {self.setpoint_m_s:.4g} m/s needs at least {need:.3g} m of travel "
-                f"(ramp {self.ramp_time_s:g} s, min_record_s = {self.min_record_s:g} s held, "
-                f"ramp-down at {self.deceleration_m_s2:g} m/s^2); the bench leaves "
-                f"{self.travel_m:.3g} m: lower the line speed or the hold, or home the carriage "
-                "further back"
-            )
-
-    @property
-    def least_travel_m(self) -> float:
-        """The command's distance for the shortest run: ramp, min_record_s held, ramp-down.
-        A stable drive travels its DC gain times the command's integral from rest to rest."""
-        v = self.setpoint_m_s
-        return v * (0.5 * self.ramp_time_s + self.min_record_s) + stop_distance_m(
-            v, self.deceleration_m_s2
-        )
-
-    def setpoint_at(self, t_since_ramp_s: float) -> float:
-        if self.ramp_time_s <= 0:
-            return self.setpoint_m_s
-        return self.setpoint_m_s * min(max(t_since_ramp_s / self.ramp_time_s, 0.0), 1.0)
-
-
-def stop_distance_m(velocity_m_s: float, deceleration_m_s2: float) -> float:
-    return velocity_m_s * velocity_m_s / (2 * deceleration_m_s2)
 
 
 class SettleCheck(Protocol):
@@ -263,18 +167,11 @@ class Driver:
         self._band_since = 0
         """The cycle after the last measurement outside the rest band (or entering
         HOLD_ZERO or REST)."""
-        self._against = 0
-        """Fresh samples in a row that moved against the set-point."""
-        self._response_cycles = math.ceil(profile.response_timeout_s / profile.cycle_s - 1e-9)
-        self._peak_m_s = 0.0
-        self._commanded_cycle: int | None = None
-        """The first cycle whose set-point (the drive's) was beyond twice the rest band:
-        a slow ramp's first cycles ask for less motion than the band can show."""
-        """The fastest fresh sample since the ramp's start, in the command's direction."""
+        self._motion_watch = MotionWatch(profile)
         self._unresponsive = False
         """The feedback did not follow the command: it cannot confirm the rest either."""
         self._behind: str | None = None
-        """Why the carriage went back past ``travel_behind_m``: disabled as soon as it can be."""
+        """Why the carriage must be disabled without waiting for a rest (the rear travel)."""
         self._cut = False
         """Stop with the set-point at 0 at once, not ramped down: a drive that moves against
         it is driven further the wrong way by every cycle of a ramp-down."""
@@ -554,82 +451,14 @@ class Driver:
             else:
                 self._in_band, self._band_since = 0, self.cycle
         commanded = self.phase in (Phase.RAMP_UP, Phase.HOLD)
-        answerable = abs(self._setpoint) > 2 * p.rest_band_m_s  # the drive must be seen to move
-        if commanded and answerable and self._commanded_cycle is None:
-            self._commanded_cycle = self.cycle
-        if commanded and fresh:
-            self._watch_direction(v)
-            self._watch_response(v)
-        if self.motion.measured_m < -p.travel_behind_m and self._behind is None:
-            # Only Enable low stops a carriage that creeps back at a zero set-point (a valve
-            # null offset), and one going back at speed is better stopped by its valve
-            # than by the end stop.
-            self._behind = (
-                f"rear travel: the carriage went {-self.motion.measured_m:.3g} m back from "
-                f"where the run began, of the {p.travel_behind_m:.3g} m behind it "
-                "(campaign.travel_margin_m taken off)"
-            )
-            self._cut = True
-            self.abort(self._behind)
-        if self.phase in (Phase.RAMP_UP, Phase.HOLD) and self._travel_left_m(v) <= 0:
-            self.abort(
-                f"travel budget: {self.motion.measured_m:.3g} m travelled and "
-                f"{stop_distance_m(max(abs(v), self._setpoint), p.deceleration_m_s2):.3g} m "
-                f"needed to stop, of the {p.travel_m:.3g} m allowed; ramped down before the "
-                "end of the stroke"
-            )
-
-    def _watch_direction(self, v_measured: float) -> None:
-        """A carriage that moves against its command has its command's or its feedback's
-        polarity reversed. Either way the travel budget, kept in the command's direction,
-        does not hold: the carriage may be heading for the end stop behind it."""
-        setpoint, band = self._setpoint, self.profile.rest_band_m_s
-        against = -v_measured if setpoint > 0 else v_measured
-        if abs(setpoint) <= band or against <= max(band, AGAINST_SHARE * abs(setpoint)):
-            self._against = 0
-            return
-        self._against += 1
-        if self._against >= AGAINST_CYCLES:
-            self._cut = True
-            self.abort(
-                f"the drive moves against its command: measured {v_measured:+.3f} m/s at a "
-                f"set-point of {setpoint:+.3f} m/s, {AGAINST_CYCLES} cycles in a row; its "
-                "command's or its feedback's polarity is reversed (the travel budget holds "
-                "only in the command's direction); set-point cut to 0"
-            )
-
-    def _watch_response(self, v_measured: float) -> None:
-        """A drive whose measured speed does not answer its command either does not move
-        (no pressure, not enabled) or moves unseen (a dead tacho, a broken wire): ramped on,
-        the second would run blind to the end of the travel budget, the command's alone.
-        Only the rest band is asked of it, the noise bound the rest check needs anyway: a
-        drive of any gain and any lag shows that much motion soon, one that is not seen to
-        move shows none."""
-        p = self.profile
-        self._peak_m_s = max(self._peak_m_s, math.copysign(1.0, p.setpoint_m_s) * v_measured)
-        since = self._commanded_cycle
-        if (
-            since is None
-            or self.cycle - since < self._response_cycles
-            or self._peak_m_s > p.rest_band_m_s
-        ):
-            return
-        self._unresponsive = True
-        self.abort(
-            f"the drive does not follow its command: its measured speed did not leave the rest "
-            f"band ({p.rest_band_m_s:g} m/s) in the {p.response_timeout_s:g} s since its "
-            f"set-point passed twice the band (campaign.response_timeout_s), at a set-point of "
-            f"{self._setpoint:+.3f} m/s; no pressure or not enabled, or its velocity feedback "
-            "is dead (tacho, encoder, wiring)"
-        )
-
-    def _travel_left_m(self, v_measured: float) -> float:
-        """Travel left after stopping from now: by the measured and by the commanded motion,
-        whichever is further along."""
-        p, m = self.profile, self.motion
-        by_measured = m.measured_m + stop_distance_m(v_measured, p.deceleration_m_s2)
-        by_command = m.commanded_m + stop_distance_m(self._setpoint, p.deceleration_m_s2)
-        return p.travel_m - max(by_measured, by_command)
+        m = self.motion
+        for stop in self._motion_watch.check(self.cycle, commanded, self._setpoint, v, fresh,
+                                             m.measured_m, m.commanded_m):  # fmt: skip
+            self._cut = self._cut or stop.cut
+            self._unresponsive = self._unresponsive or stop.unconfirmed
+            if stop.disable and self._behind is None:
+                self._behind = stop.reason
+            self.abort(stop.reason)
 
     def _ramp(self) -> None:
         p = self.profile
@@ -698,8 +527,8 @@ class Driver:
         if self._unresponsive:
             # A velocity drive follows a zero set-point as it follows any other, within the
             # time it was given to answer; its feedback cannot say it did.
-            if since >= self._response_cycles + self._rest_cycles:
-                waited_s = (self._response_cycles + self._rest_cycles) * p.cycle_s
+            if since >= self._motion_watch.response_cycles + self._rest_cycles:
+                waited_s = (self._motion_watch.response_cycles + self._rest_cycles) * p.cycle_s
                 self.rest_problem = (
                     "the drive's rest was not confirmed (its feedback does not follow its "
                     "command): "

@@ -1,0 +1,150 @@
+"""The carriage's motion against its command, every enabled cycle: sans-IO, as h11's
+protocol logic is, and the driver's phases apart from it.
+
+The driver hands over each cycle's set-point (the one the drive has), whether it is ramping
+or holding, the newest measured velocity and the distances so far; ``check`` returns each
+reason the run must stop for, first found first, with what the stop must do beyond the
+driver's ramp-down: cut the set-point to 0 at once, disable without waiting for a rest, or
+not take the feedback's word for the rest.
+
+- Rear travel: more than ``travel_behind_m`` back from where the run began, in any phase.
+- Direction: fresh samples against the set-point, ``AGAINST_CYCLES`` in a row.
+- Response: the measured speed has not left the rest band ``response_timeout_s`` after the
+  set-point first passed twice the band.
+- Travel budget: stopping from now, by the measured or by the commanded motion, would need
+  more than the travel left ahead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from rig.core.profile import Profile, stop_distance_m
+
+AGAINST_CYCLES = 3
+"""Fresh samples in a row that move against the set-point before the run is aborted."""
+AGAINST_SHARE = 0.1
+"""Against the set-point by more than this share of it (and the rest band, the noise bound
+the rest check already needs): a drive that follows its command lags it but never reads
+against it; one whose polarity is reversed does within a few cycles of the ramp's start."""
+
+
+@dataclass(frozen=True)
+class Stop:
+    reason: str
+    cut: bool = False
+    """The set-point to 0 at once, not ramped down: a ramp-down would drive further."""
+    disable: bool = False
+    """Disabled as soon as the set-point is 0, its rest not waited for."""
+    unconfirmed: bool = False
+    """The feedback cannot confirm the rest (it did not answer the command either)."""
+
+
+class MotionWatch:
+    def __init__(self, profile: Profile) -> None:
+        self.profile = profile
+        self.response_cycles = math.ceil(profile.response_timeout_s / profile.cycle_s - 1e-9)
+        """The cycles a drive is given to be seen to move; after a stop for not moving, as
+        many at zero before the disable."""
+        self._against = 0
+        """Fresh samples in a row that moved against the set-point."""
+        self._peak_m_s = 0.0
+        """The fastest fresh sample while ramping or holding, in the command's direction."""
+        self._commanded_cycle: int | None = None
+        """The first cycle whose set-point (the drive's) was beyond twice the rest band:
+        a slow ramp's first cycles ask for less motion than the band can show."""
+        self._behind = False
+
+    def check(
+        self,
+        cycle: int,
+        commanded: bool,
+        setpoint_m_s: float,
+        v_measured: float,
+        fresh: bool,
+        measured_m: float,
+        commanded_m: float,
+    ) -> list[Stop]:
+        """``commanded``: ramping up or holding; ``fresh``: ``v_measured`` came in since the
+        last cycle; the distances since the drive was enabled."""
+        p = self.profile
+        stops: list[Stop] = []
+        answerable = abs(setpoint_m_s) > 2 * p.rest_band_m_s  # the drive must be seen to move
+        if commanded and answerable and self._commanded_cycle is None:
+            self._commanded_cycle = cycle
+        if commanded and fresh:
+            stops += self._direction(setpoint_m_s, v_measured)
+            stops += self._response(cycle, setpoint_m_s, v_measured)
+        if measured_m < -p.travel_behind_m and not self._behind:
+            # Only Enable low stops a carriage that creeps back at a zero set-point (a valve
+            # null offset), and one going back at speed is better stopped by its valve
+            # than by the end stop.
+            self._behind = True
+            stops.append(Stop(
+                f"rear travel: the carriage went {-measured_m:.3g} m back from where the run "
+                f"began, of the {p.travel_behind_m:.3g} m behind it (campaign.travel_margin_m "
+                "taken off)",
+                cut=True,
+                disable=True,
+            ))  # fmt: skip
+        if commanded and self._travel_left_m(setpoint_m_s, v_measured, measured_m,
+                                             commanded_m) <= 0:  # fmt: skip
+            need = stop_distance_m(max(abs(v_measured), setpoint_m_s), p.deceleration_m_s2)
+            stops.append(Stop(
+                f"travel budget: {measured_m:.3g} m travelled and {need:.3g} m needed to stop, "
+                f"of the {p.travel_m:.3g} m allowed; ramped down before the end of the stroke"
+            ))  # fmt: skip
+        return stops
+
+    def _direction(self, setpoint_m_s: float, v_measured: float) -> list[Stop]:
+        """A carriage that moves against its command has its command's or its feedback's
+        polarity reversed. Either way the travel budget, kept in the command's direction,
+        does not hold: the carriage may be heading for the end stop behind it."""
+        band = self.profile.rest_band_m_s
+        against = -v_measured if setpoint_m_s > 0 else v_measured
+        if abs(setpoint_m_s) <= band or against <= max(band, AGAINST_SHARE * abs(setpoint_m_s)):
+            self._against = 0
+            return []
+        self._against += 1
+        if self._against < AGAINST_CYCLES:
+            return []
+        return [Stop(
+            f"the drive moves against its command: measured {v_measured:+.3f} m/s at a "
+            f"set-point of {setpoint_m_s:+.3f} m/s, {AGAINST_CYCLES} cycles in a row; its "
+            "command's or its feedback's polarity is reversed (the travel budget holds only "
+            "in the command's direction); set-point cut to 0",
+            cut=True,
+        )]  # fmt: skip
+
+    def _response(self, cycle: int, setpoint_m_s: float, v_measured: float) -> list[Stop]:
+        """A drive whose measured speed does not answer its command either does not move
+        (no pressure, not enabled) or moves unseen (a dead tacho, a broken wire): ramped on,
+        the second would run blind to the end of the travel budget, the command's alone.
+        Only the rest band is asked of it, the noise bound the rest check needs anyway: a
+        drive of any gain and any lag shows that much motion soon, one that is not seen to
+        move shows none."""
+        p = self.profile
+        self._peak_m_s = max(self._peak_m_s, math.copysign(1.0, p.setpoint_m_s) * v_measured)
+        since = self._commanded_cycle
+        if since is None or cycle - since < self.response_cycles:
+            return []
+        if self._peak_m_s > p.rest_band_m_s:
+            return []
+        return [Stop(
+            f"the drive does not follow its command: its measured speed did not leave the rest "
+            f"band ({p.rest_band_m_s:g} m/s) in the {p.response_timeout_s:g} s since its "
+            f"set-point passed twice the band (campaign.response_timeout_s), at a set-point of "
+            f"{setpoint_m_s:+.3f} m/s; no pressure or not enabled, or its velocity feedback is "
+            "dead (tacho, encoder, wiring)",
+            unconfirmed=True,
+        )]  # fmt: skip
+
+    def _travel_left_m(self, setpoint_m_s: float, v_measured: float, measured_m: float,
+                       commanded_m: float) -> float:  # fmt: skip
+        """Travel left after stopping from now: by the measured and by the commanded motion,
+        whichever is further along."""
+        p = self.profile
+        by_measured = measured_m + stop_distance_m(v_measured, p.deceleration_m_s2)
+        by_command = commanded_m + stop_distance_m(setpoint_m_s, p.deceleration_m_s2)
+        return p.travel_m - max(by_measured, by_command)
