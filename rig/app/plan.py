@@ -9,6 +9,7 @@ checks refuse what the campaign would refuse. Nothing here opens the bus or writ
 from __future__ import annotations
 
 import math
+import textwrap
 from dataclasses import dataclass
 
 from rich.console import Group
@@ -110,24 +111,20 @@ def plan_view(plan: Plan, where: str) -> Group:
         )
     ahead = "unbounded" if math.isinf(plan.travel_m) else f"{plan.travel_m:.3g} m"
     behind = "not given" if math.isinf(plan.behind_m) else f"{plan.behind_m:.3g} m"
-    lines = [
-        f"plan: {len(plan.runs)} run(s) on {where}; nothing sent",
-        "",
-        t,
-        "",
-        Text(
-            "hold: until the response has settled, at least min_record_s, at most max_record_s "
-            "or as long as the travel allows; travel: the least run (the shortest hold) .. the "
-            "longest; stop: the ramp-down from full speed, also an aborted run's; longest: "
-            "from the hold at zero to the disable."
-        ),
+    notes = [
+        "hold: until the response has settled, at least min_record_s, at most max_record_s "
+        "or as long as the travel allows. travel: the least run (the shortest hold) .. the "
+        "longest. stop: the ramp-down from full speed, also an aborted run's. longest: from "
+        "the hold at zero to the disable.",
         f"travel budget: {ahead} ahead of each run's start, {behind} behind it (the end-stop "
         "margin taken off)",
         *plan.bus_lines,
     ]
     if plan.auto_ramp_longest_s is not None:
-        lines.append(
+        notes.append(
             "auto-ramp: a run that saturates the drive is run again with longer ramps, up to "
             f"{plan.auto_ramp_longest_s:.3g} s (each try checked against the limits first)"
         )
-    return Group(*lines)
+    wrapped = [textwrap.fill(n, width=100, subsequent_indent="  ") for n in notes]
+    return Group(f"plan: {len(plan.runs)} run(s) on {where}; nothing sent", "", t, "",
+                 *(Text(n) for n in wrapped))  # fmt: skip
