@@ -609,3 +609,40 @@ def test_whatever_the_drive_reports_the_command_stays_in_the_profile_and_ends_di
     if d.abort_cycle is not None:
         after_stop = [s for _, s in commands[d.abort_cycle + 2 :]]
         assert all(b <= a + 1e-12 for a, b in itertools.pairwise(after_stop)), after_stop[:10]
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    frames=st.dictionaries(
+        st.integers(0, 400),
+        st.lists(
+            st.tuples(
+                st.one_of(st.integers(0, 0x7FF), st.sampled_from([0x081, 0x181, 0x701, 0x0])),
+                st.booleans(),
+                st.binary(max_size=8),
+            ),
+            min_size=1,
+            max_size=3,
+        ),
+        max_size=20,
+    )
+)
+def test_any_frame_on_the_bus_is_read_without_an_error_and_the_run_still_ends_disabled(
+    frames: dict[int, list[tuple[int, bool, bytes]]],
+) -> None:
+    """Frames of any id, length and content from the bus (noise, another node, a broken
+    drive) in any cycle: the driver takes each without raising, and whatever they make it
+    do (an emergency, another master, a reboot all stop the run), it ends disabled at 0."""
+    wire = Wire(profile(rest_timeout_s=0.5, max_record_s=2.0))
+
+    def inject(w: Wire) -> list[can.Message]:
+        return [
+            can.Message(arbitration_id=i, is_extended_id=ext, data=data)
+            for i, ext, data in frames.get(w.driver.cycle, [])
+        ]
+
+    wire.run(max_cycles=5_000, hook=inject)
+    commands = wire.commands()
+    assert wire.driver.done
+    if any(enable for enable, _ in commands):
+        assert commands[-1] == (False, 0.0)
