@@ -37,6 +37,7 @@ _FAULT_OPTIONS = {
     "stop_after": "stop_after_s",
     "reboot_at": "reboot_at_s",
     "emergency_at": "emergency_at_s",
+    "enable_lost_at": "enable_lost_at_s",
     "emergency_code": "emergency_code",
     "boot_emergency": "boot_emergency_code",
     "foreign": "foreign_frames_per_cycle",
@@ -80,6 +81,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     faults.add_argument("--stop-after", type=float, metavar="S", help="fall silent after S s")
     faults.add_argument("--reboot-at", type=float, metavar="S", help="reboot at S s")
     faults.add_argument("--emergency-at", type=float, metavar="S", help="report a fault at S s")
+    faults.add_argument("--enable-lost-at", type=float, metavar="S",
+                        help="disable itself at S s, no fault, no EMCY (an E-stop)")  # fmt: skip
     faults.add_argument("--heartbeat-stop-at", type=float, metavar="S",
                         help="heartbeat falls silent at S s, PDOs go on (CANopen)")  # fmt: skip
     faults.add_argument("--nmt-stop-at", type=float, metavar="S",

@@ -196,6 +196,10 @@ class Faults:
     reversed_feedback: bool = False
     """The velocity is reported with the wrong sign (tacho or encoder wired the wrong way
     round); the axis itself follows its set-point."""
+    enable_lost_at_s: float | None = bounded(None, min=0.0)
+    """The drive's enable chain opens (an E-stop, a safety relay) and stays open for the
+    run: from this time on it is not enabled, whatever it is commanded, with no fault bit
+    and no EMCY; its status says so (Enabled 0)."""
     dead_feedback: bool = False
     """The velocity reads 0 whatever the axis does (a broken tacho wire, an unpowered
     encoder): the frames stay valid, and the axis itself follows its set-point."""
@@ -213,6 +217,7 @@ class Faults:
                 self.stop_after_s is not None,
                 self.reboot_at_s is not None,
                 self.emergency_at_s is not None,
+                self.enable_lost_at_s is not None,
                 self.boot_emergency_code is not None,
                 self.foreign_frames_per_cycle,
                 self.heartbeat_stop_at_s is not None,

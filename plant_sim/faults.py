@@ -41,6 +41,7 @@ class FaultInjector:
         self._held: list[tuple[float, can.Message]] = []
         self._rebooted = False
         self._emergency_sent = False
+        self._enable_lost = False
         self._last_counter: int | None = None
         self.injected: dict[str, int] = {}
 
@@ -62,6 +63,21 @@ class FaultInjector:
             return False
         self._emergency_sent = True
         self.count("emergency")
+        return True
+
+    @property
+    def enable_chain_opened(self) -> bool:
+        """The enable chain has opened in this run (``enable_chain_open`` said so)."""
+        return self._enable_lost
+
+    def enable_chain_open(self, clock_s: float) -> bool:
+        """Whether the drive's enable chain is open by now (it stays open for the run)."""
+        at = self.config.enable_lost_at_s
+        if at is None or clock_s < at:
+            return False
+        if not self._enable_lost:
+            self._enable_lost = True
+            self.count("enable_lost")
         return True
 
     def boot_emergency(self) -> int | None:

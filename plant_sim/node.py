@@ -222,7 +222,10 @@ class DriveNode:
             if self.fault and not self._fault_held:
                 self.fault = False
                 self._pending.append(self._emcy(EMCY_NO_ERROR, 0))
-        self.enabled = enable and self._enable_seen_low and not self.fault
+        self.enabled = (
+            enable and self._enable_seen_low and not self.fault
+            and not self._faults.enable_chain_opened
+        )  # fmt: skip
         creep = self._faults.config.creep_m_s
         self.setpoint_m_s = setpoint_m_s + creep if self.enabled else 0.0
 
@@ -245,6 +248,9 @@ class DriveNode:
             self._enable_seen_low = False
             self.setpoint_m_s = 0.0
             out.append(self._emcy(self._faults.config.emergency_code, 0))
+        if self.enabled and self._faults.enable_chain_open(clock):
+            self.enabled = False
+            self.setpoint_m_s = 0.0
         if self.config.mode == "sync":
             out += self._without_sync(now_s)
         out += self._nmt_due(clock)

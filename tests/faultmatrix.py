@@ -127,6 +127,18 @@ REVERSED = FaultCase(
 )
 """The valve wired the wrong way round: stopped before it goes the end-stop margin back."""
 
+ESTOP = FaultCase(
+    "its enable chain opens mid-hold (an E-stop)",
+    {"enable_lost_at_s": MID_RAMP_S + 0.4},
+    status="aborted",
+    reason="reports itself not enabled while commanded enabled",
+    identified=False,
+    onset_s=MID_RAMP_S + 0.4,
+    max_detect_cycles=3,
+)
+"""No fault, no EMCY: only the drive's status says it dropped out. The rig used to hold its
+set-point against it until the commanded travel ran out (4.5 m of command, 9 s)."""
+
 CASES: tuple[FaultCase, ...] = (
     FaultCase("none"),
     FaultCase("feedback dropped 1%", {"drop_probability": 0.01}),
@@ -273,6 +285,8 @@ CASES: tuple[FaultCase, ...] = (
         faults={"reversed_feedback": True},
         max_backward_m=0.0,  # the carriage itself moves as commanded
     ),
+    ESTOP,
+    dataclasses.replace(ESTOP, name="canopen: its enable chain opens mid-hold", protocol="canopen"),
     FaultCase(
         "velocity feedback dead (tacho unplugged)",
         {"dead_feedback": True},

@@ -545,3 +545,12 @@ def test_a_campaigns_plan_is_what_it_will_command_and_sends_nothing(
     assert "exceeds the limit max_setpoint_m_s" in capsys.readouterr().err
     assert main(["campaign", "--plan", "--resume", str(tmp_path)]) == 2
     assert "drop --plan" in capsys.readouterr().err
+
+
+def test_the_simulators_enable_chain_opens_when_told() -> None:
+    from plant_sim.cli import add_arguments, build_node
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    node = build_node(parser.parse_args(["--enable-lost-at", "1.5"]))
+    assert node.plant.config.faults.enable_lost_at_s == 1.5

@@ -352,6 +352,29 @@ def test_a_carriage_creeping_back_is_disabled_at_the_rear_travel_limit() -> None
     assert "did not come to rest within 60 s" in unbounded.driver.outcome.reason
 
 
+def test_a_drive_whose_enable_drops_out_has_its_set_point_cut_at_once() -> None:
+    """An E-stop mid-hold opens the drive's enable chain: no fault, no EMCY, only its status
+    (Enabled 0). The rig used to hold 0.5 m/s against it until the commanded travel ran
+    out; now two samples say so and the set-point goes to 0 in one step, so that a drive
+    which comes back by itself finds none. One that never says it is enabled is not
+    ramped."""
+    wire = Wire(profile(), Faults(enable_lost_at_s=1.0))
+    wire.run()
+    d = wire.driver
+    assert d.outcome.status == "aborted"
+    assert d.outcome.reason.startswith(
+        "the drive reports itself not enabled while commanded enabled (2 samples in a row"
+    )
+    setpoints = [s for enable, s in wire.commands() if enable]
+    cut = next(i for i in range(1, len(setpoints)) if setpoints[i] < setpoints[i - 1])
+    assert setpoints[cut - 1] == pytest.approx(0.5) and setpoints[cut] == 0.0
+    assert wire.commands()[-1] == (False, 0.0) and d.motion.rest_confirmed
+    never = Wire(profile(), Faults(enable_lost_at_s=0.0))
+    never.run()
+    assert "not enabled while commanded enabled" in never.driver.outcome.reason
+    assert {s for _, s in never.commands()} == {0.0}
+
+
 def test_another_master_on_the_bus_stops_the_run() -> None:
     wire = Wire(profile())
     foreign = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)  # is_rx True

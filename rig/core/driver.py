@@ -38,6 +38,10 @@ from rig.errors import one_line
 
 ARM_CYCLES = 3
 DISABLE_CYCLES = 3
+ENABLE_ANSWER_CYCLES = 10
+"""Cycles a drive is given, from the first command with Enable high, to say it is enabled."""
+NOT_ENABLED_SAMPLES = 2
+"""Fresh samples in a row that say the drive is not enabled while commanded so."""
 HEARTBEAT_TIMEOUT_PERIODS = 3
 """The heartbeat consumer gives up on a drive silent for this many producer periods."""
 
@@ -170,6 +174,10 @@ class Driver:
         self._motion_watch = MotionWatch(profile)
         self._unresponsive = False
         """The feedback did not follow the command: it cannot confirm the rest either."""
+        self._enable_cycle = 0
+        """The cycle of the first command with Enable high."""
+        self._not_enabled = 0
+        """Fresh samples in a row in which the drive said it was not enabled."""
         self._behind: str | None = None
         """Why the carriage must be disabled without waiting for a rest (the rear travel)."""
         self._cut = False
@@ -315,6 +323,27 @@ class Driver:
                 )
             ):
                 self.abort("the drive reports a fault")
+            elif verdict in ("ok", "late"):
+                self._watch_enabled(event.enabled)
+
+    def _watch_enabled(self, enabled: bool) -> None:
+        """The drive's own word that it is enabled, while the rig commands it so. One that
+        drops out with no fault and no emergency had its enable chain opened (an E-stop, a
+        safety relay) or its own logic took it out: a rig that ramped or held on kept a
+        live set-point against it, which a drive that comes back by itself would run at."""
+        commanding = self.phase in (Phase.HOLD_ZERO, Phase.RAMP_UP, Phase.HOLD)
+        if enabled or not commanding or self.cycle - self._enable_cycle < ENABLE_ANSWER_CYCLES:
+            self._not_enabled = 0
+            return
+        self._not_enabled += 1
+        if self._not_enabled >= NOT_ENABLED_SAMPLES:
+            self._cut = True
+            self.abort(
+                "the drive reports itself not enabled while commanded enabled "
+                f"({self._not_enabled} samples in a row, no fault, no emergency): its enable "
+                "chain opened (an E-stop, a safety relay, a missing hardware enable) or its own "
+                "logic took it out; set-point cut to 0, so that it finds none if it comes back"
+            )
 
     # -- the phases -----------------------------------------------------------------------
 
@@ -327,6 +356,8 @@ class Driver:
         self._phase_cycle = self.cycle
         if phase in (Phase.HOLD_ZERO, Phase.REST):
             self._in_band, self._band_since = 0, self.cycle
+        if phase is Phase.HOLD_ZERO:
+            self._enable_cycle = self.cycle
 
     def _next(self) -> None:
         self._enter(_NEXT[self.phase])
