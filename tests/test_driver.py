@@ -372,6 +372,7 @@ def test_a_drive_whose_enable_drops_out_has_its_set_point_cut_at_once() -> None:
     never = Wire(profile(), Faults(enable_lost_at_s=0.0))
     never.run()
     assert "not enabled while commanded enabled" in never.driver.outcome.reason
+    assert "its enable chain opened" in never.driver.outcome.reason
     assert {s for _, s in never.commands()} == {0.0}
 
 

@@ -336,14 +336,17 @@ class Driver:
             self._not_enabled = 0
             return
         self._not_enabled += 1
-        if self._not_enabled >= NOT_ENABLED_SAMPLES:
-            self._cut = True
-            self.abort(
-                "the drive reports itself not enabled while commanded enabled "
-                f"({self._not_enabled} samples in a row, no fault, no emergency): its enable "
-                "chain opened (an E-stop, a safety relay, a missing hardware enable) or its own "
-                "logic took it out; set-point cut to 0, so that it finds none if it comes back"
-            )
+        if self._not_enabled < NOT_ENABLED_SAMPLES:
+            return
+        # A drive that took none of the commands echoes none of their cycles: its feedback
+        # is not valid, and the watchdog, not this, stops the run.
+        self._cut = True
+        self.abort(
+            "the drive reports itself not enabled while commanded enabled "
+            f"({self._not_enabled} samples in a row, no fault, no emergency): its enable chain "
+            "opened (an E-stop, a safety relay, a missing hardware enable) or its own logic "
+            "took it out; set-point cut to 0, so that it finds none if it comes back"
+        )
 
     # -- the phases -----------------------------------------------------------------------
 
