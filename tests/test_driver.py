@@ -352,6 +352,23 @@ def test_a_carriage_creeping_back_is_disabled_at_the_rear_travel_limit() -> None
     assert "did not come to rest within 60 s" in unbounded.driver.outcome.reason
 
 
+class _EnablesLate(DriveNode):
+    """A drive that says it is enabled only 30 cycles after it is first enabled (of the
+    hold's 40): a pump or a brake that takes its time."""
+
+    def __init__(self, plant: Plant) -> None:
+        super().__init__(plant)
+        self._enabled_cycles = 0
+
+    def _feedback(self, u: float) -> can.Message | None:
+        self._enabled_cycles = self._enabled_cycles + 1 if self.enabled else 0
+        shown, self.enabled = self.enabled, self.enabled and self._enabled_cycles > 30
+        try:
+            return super()._feedback(u)
+        finally:
+            self.enabled = shown
+
+
 def test_a_drive_whose_enable_drops_out_has_its_set_point_cut_at_once() -> None:
     """An E-stop mid-hold opens the drive's enable chain: no fault, no EMCY, only its status
     (Enabled 0). The rig used to hold 0.5 m/s against it until the commanded travel ran
@@ -371,9 +388,15 @@ def test_a_drive_whose_enable_drops_out_has_its_set_point_cut_at_once() -> None:
     assert wire.commands()[-1] == (False, 0.0) and d.motion.rest_confirmed
     never = Wire(profile(), Faults(enable_lost_at_s=0.0))
     never.run()
-    assert "not enabled while commanded enabled" in never.driver.outcome.reason
-    assert "its enable chain opened" in never.driver.outcome.reason
+    assert never.driver.outcome.reason.startswith(
+        "the drive did not say it is enabled (its status) by the end of the hold at zero "
+        "(hold_before_s = 0.2 s)"
+    )
     assert {s for _, s in never.commands()} == {0.0}
+    # A drive that takes most of the hold to enable (a pump starting) ramps as always.
+    slow = Wire(profile(), node=_EnablesLate)
+    slow.run()
+    assert slow.driver.outcome.status == "ok", slow.driver.outcome.reason
 
 
 def test_another_master_on_the_bus_stops_the_run() -> None:

@@ -38,8 +38,6 @@ from rig.errors import one_line
 
 ARM_CYCLES = 3
 DISABLE_CYCLES = 3
-ENABLE_ANSWER_CYCLES = 10
-"""Cycles a drive is given, from the first command with Enable high, to say it is enabled."""
 NOT_ENABLED_SAMPLES = 2
 """Fresh samples in a row that say the drive is not enabled while commanded so."""
 HEARTBEAT_TIMEOUT_PERIODS = 3
@@ -174,8 +172,8 @@ class Driver:
         self._motion_watch = MotionWatch(profile)
         self._unresponsive = False
         """The feedback did not follow the command: it cannot confirm the rest either."""
-        self._enable_cycle = 0
-        """The cycle of the first command with Enable high."""
+        self._said_enabled = False
+        """The drive has said it is enabled (its status) since the rig enabled it."""
         self._not_enabled = 0
         """Fresh samples in a row in which the drive said it was not enabled."""
         self._behind: str | None = None
@@ -330,13 +328,17 @@ class Driver:
         """The drive's own word that it is enabled, while the rig commands it so. One that
         drops out with no fault and no emergency had its enable chain opened (an E-stop, a
         safety relay) or its own logic took it out: a rig that ramped or held on kept a
-        live set-point against it, which a drive that comes back by itself would run at."""
+        live set-point against it, which a drive that comes back by itself would run at.
+        The drive has the whole hold at zero to say it is enabled first (a pump or a brake
+        may take that long); it is not ramped before it has."""
         commanding = self.phase in (Phase.HOLD_ZERO, Phase.RAMP_UP, Phase.HOLD)
-        if enabled or not commanding or self.cycle - self._enable_cycle < ENABLE_ANSWER_CYCLES:
-            self._not_enabled = 0
+        if not commanding:
+            return
+        if enabled:
+            self._said_enabled, self._not_enabled = True, 0
             return
         self._not_enabled += 1
-        if self._not_enabled < NOT_ENABLED_SAMPLES:
+        if not self._said_enabled or self._not_enabled < NOT_ENABLED_SAMPLES:
             return
         # A drive that took none of the commands echoes none of their cycles: its feedback
         # is not valid, and the watchdog, not this, stops the run.
@@ -344,8 +346,8 @@ class Driver:
         self.abort(
             "the drive reports itself not enabled while commanded enabled "
             f"({self._not_enabled} samples in a row, no fault, no emergency): its enable chain "
-            "opened (an E-stop, a safety relay, a missing hardware enable) or its own logic "
-            "took it out; set-point cut to 0, so that it finds none if it comes back"
+            "opened (an E-stop, a safety relay) or its own logic took it out; set-point cut "
+            "to 0, so that it finds none if it comes back"
         )
 
     # -- the phases -----------------------------------------------------------------------
@@ -359,8 +361,6 @@ class Driver:
         self._phase_cycle = self.cycle
         if phase in (Phase.HOLD_ZERO, Phase.REST):
             self._in_band, self._band_since = 0, self.cycle
-        if phase is Phase.HOLD_ZERO:
-            self._enable_cycle = self.cycle
 
     def _next(self) -> None:
         self._enter(_NEXT[self.phase])
@@ -397,7 +397,15 @@ class Driver:
         elif phase is Phase.HOLD_ZERO:
             self._setpoint = 0.0
             if since * self.profile.cycle_s >= self.profile.hold_before_s - 1e-9:
-                if self._still(min(since, self._rest_cycles)):
+                if not self._said_enabled or self._not_enabled:
+                    self.abort(
+                        "the drive did not say it is enabled (its status) by the end of the "
+                        f"hold at zero (hold_before_s = {self.profile.hold_before_s:g} s): its "
+                        "enable chain is open (an E-stop, a safety relay, a missing hardware "
+                        "enable), or it takes longer to enable (raise campaign.hold_before_s); "
+                        "not ramped"
+                    )
+                elif self._still(min(since, self._rest_cycles)):
                     self._next()
                     self._ramp_cycle = self.cycle
                     self._ramp()
