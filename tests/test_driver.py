@@ -566,9 +566,11 @@ def test_a_stop_signal_inside_a_finalizer_is_kept_not_raised() -> None:
 
 class _Scripted(DriveNode):
     """A drive whose every answer is the test's: the velocity it reports each cycle (None:
-    no frame that cycle), the last value held once the script runs out."""
+    no frame that cycle), the last value held once the script runs out; and, from
+    ``disabled_from`` answers on, a status that says it is not enabled."""
 
     script: ClassVar[list[float | None]] = []
+    disabled_from: ClassVar[int | None] = None
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -585,7 +587,12 @@ class _Scripted(DriveNode):
         if v is None:
             return None
         self._reported = v
-        return super()._feedback(u)
+        off = self.disabled_from is not None and self._answers > self.disabled_from
+        shown, self.enabled = self.enabled, self.enabled and not off
+        try:
+            return super()._feedback(u)
+        finally:
+            self.enabled = shown
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -598,6 +605,7 @@ class _Scripted(DriveNode):
     ),
     abort_at=st.one_of(st.none(), st.integers(0, 500)),
     behind_m=st.sampled_from([math.inf, 0.05, 0.3]),
+    disabled_from=st.one_of(st.none(), st.integers(0, 500)),
     events=st.dictionaries(
         st.integers(0, 500),
         st.sampled_from(["emcy", "emcy reset", "boot-up", "pre-operational", "master"]),
@@ -609,16 +617,19 @@ def test_whatever_the_drive_reports_the_command_stays_in_the_profile_and_ends_di
     script: list[float | None],
     abort_at: int | None,
     behind_m: float,
+    disabled_from: int | None,
     events: dict[int, str],
 ) -> None:
-    """Any stream of reported velocities (wild, missing, against the command, stuck), its
-    emergencies and heartbeats in any state, another master, and an outside stop, at any
-    cycle: every run ends, disabled at 0; no set-point beyond the
-    target or below 0; no step up steeper than the ramp, none down steeper than the
-    deceleration but a cut to 0; after a stop no set-point rises; once disabled after
-    being enabled the drive is never enabled again; a disabled command is always at 0."""
+    """Any stream of reported velocities (wild, missing, against the command, stuck), a
+    status that stops saying it is enabled, its emergencies and heartbeats in any state,
+    another master, and an outside stop, at any cycle: every run ends, disabled at 0; no
+    set-point beyond the target or below 0; no step up steeper than the ramp, none down
+    steeper than the deceleration but a cut to 0; after a stop no set-point rises; once
+    disabled after being enabled the drive is never enabled again; a disabled command is
+    always at 0."""
     prof = profile(travel_m=1.0, travel_behind_m=behind_m, rest_timeout_s=0.5, max_record_s=2.0)
     _Scripted.script = [0.0] * at_rest + script  # mostly past the hold at zero: ramped
+    _Scripted.disabled_from = disabled_from
     wire = Wire(prof, node=_Scripted, settle=InlineCheck(settled_after(1.5)))
 
     def stop(w: Wire) -> list[can.Message]:
