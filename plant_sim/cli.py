@@ -42,6 +42,7 @@ _FAULT_OPTIONS = {
     "boot_emergency": "boot_emergency_code",
     "foreign": "foreign_frames_per_cycle",
     "creep": "creep_m_s",
+    "setpoint_limit": "setpoint_limit_m_s",
     "reversed_command": "reversed_command",
     "reversed_feedback": "reversed_feedback",
     "dead_feedback": "dead_feedback",
@@ -98,6 +99,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     faults.add_argument(
         "--creep", type=float, metavar="V", help="valve null offset in m/s while enabled"
     )
+    faults.add_argument("--setpoint-limit", type=float, metavar="V",
+                        help="its own speed limit: no set-point beyond V m/s")  # fmt: skip
     faults.add_argument("--reversed-command", action="store_true", default=None,
                         help="the axis runs the other way to its set-point")  # fmt: skip
     faults.add_argument("--reversed-feedback", action="store_true", default=None,

@@ -188,8 +188,12 @@ class Faults:
     sdo_abort_index: int | None = bounded(None, min=0x1000, max=0xFFFF)
     """SDO writes to this object are refused (abort 0x08000020, data cannot be stored)."""
     creep_m_s: float = bounded(0.0, min=-1.0, max=1.0)
-    """An uncompensated valve null offset: while enabled the drive adds this to every
-    setpoint, so it creeps at a zero setpoint and only Enable low stops it."""
+    """An uncompensated valve null offset: while enabled the valve adds this to every
+    setpoint, so it creeps at a zero setpoint and only Enable low stops it (the set-point
+    echo does not show it)."""
+    setpoint_limit_m_s: float | None = bounded(None, min=0.0, max=10.0)
+    """The drive's own speed limit (a parameter the line set): it applies, and echoes, no
+    set-point beyond it, whatever it is commanded."""
     reversed_command: bool = False
     """The axis runs the other way to its set-point (valve wired or parametrised the wrong
     way round); its feedback is true to the motion, so it reads against the command too."""

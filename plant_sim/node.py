@@ -226,8 +226,10 @@ class DriveNode:
             enable and self._enable_seen_low and not self.fault
             and not self._faults.enable_chain_opened
         )  # fmt: skip
-        creep = self._faults.config.creep_m_s
-        self.setpoint_m_s = setpoint_m_s + creep if self.enabled else 0.0
+        limit = self._faults.config.setpoint_limit_m_s
+        if limit is not None:
+            setpoint_m_s = min(max(setpoint_m_s, -limit), limit)
+        self.setpoint_m_s = setpoint_m_s if self.enabled else 0.0
 
     # -- time -----------------------------------------------------------------------------
 
@@ -319,10 +321,16 @@ class DriveNode:
                 self._enter_safe_state()
         u = self.setpoint_m_s
         frames = self._sample(u) if self._sampled_first else []
-        applied = -u if self._faults.config.reversed_command else u
+        applied = (-u if self._faults.config.reversed_command else u) + self._valve_offset_m_s()
         self.plant.advance(applied, applied, self.config.cycle_s)
         self.status.cycles += 1
         return frames if self._sampled_first else self._sample(u)
+
+    def _valve_offset_m_s(self) -> float:
+        """An uncompensated valve null offset, in m/s of the set-point it amounts to: the
+        hydraulics add it while the valve is powered (enabled); the set-point the drive
+        applied, and echoes, has none of it."""
+        return self._faults.config.creep_m_s if self.enabled else 0.0
 
     def _sample(self, u: float) -> list[can.Message]:
         """The feedback frame now, unless a fault keeps the drive silent."""

@@ -288,6 +288,13 @@ CASES: tuple[FaultCase, ...] = (
     ESTOP,
     dataclasses.replace(ESTOP, name="canopen: its enable chain opens mid-hold", protocol="canopen"),
     FaultCase(
+        "its own speed limit below the set-point",
+        {"setpoint_limit_m_s": 0.4},
+        status="aborted",
+        reason="the drive applies +0.4000 m/s of the",
+        identified=False,
+    ),
+    FaultCase(
         "velocity feedback dead (tacho unplugged)",
         {"dead_feedback": True},
         status="aborted",

@@ -547,10 +547,11 @@ def test_a_campaigns_plan_is_what_it_will_command_and_sends_nothing(
     assert "drop --plan" in capsys.readouterr().err
 
 
-def test_the_simulators_enable_chain_opens_when_told() -> None:
+def test_the_simulators_enable_chain_and_speed_limit_come_from_its_options() -> None:
     from plant_sim.cli import add_arguments, build_node
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    node = build_node(parser.parse_args(["--enable-lost-at", "1.5"]))
+    node = build_node(parser.parse_args(["--enable-lost-at", "1.5", "--setpoint-limit", "0.4"]))
     assert node.plant.config.faults.enable_lost_at_s == 1.5
+    assert node.plant.config.faults.setpoint_limit_m_s == 0.4

@@ -195,10 +195,14 @@ class _StuckOffNull(DriveNode):
     creeping at 0.05 m/s after it."""
 
     moved = False
+    offset_m_s = 0.05
 
     def _accept(self, enable: bool, setpoint_m_s: float, cycle: int = 0) -> None:
         self.moved = self.moved or setpoint_m_s != 0.0
-        super()._accept(enable, setpoint_m_s + (0.05 if self.moved else 0.0), cycle)
+        super()._accept(enable, setpoint_m_s, cycle)
+
+    def _valve_offset_m_s(self) -> float:
+        return self.offset_m_s if self.moved and self.enabled else 0.0
 
 
 def test_a_carriage_not_at_rest_before_the_ramp_is_not_ramped() -> None:
@@ -317,9 +321,7 @@ def test_a_slow_drive_is_stopped_only_when_it_is_not_seen_to_move(lag_s: float) 
 class _BackOffNull(_StuckOffNull):
     """The spool sticks the other way: after the ramp it creeps back at 0.05 m/s."""
 
-    def _accept(self, enable: bool, setpoint_m_s: float, cycle: int = 0) -> None:
-        self.moved = self.moved or setpoint_m_s != 0.0
-        DriveNode._accept(self, enable, setpoint_m_s - (0.05 if self.moved else 0.0), cycle)
+    offset_m_s = -0.05
 
 
 def test_a_carriage_creeping_back_is_disabled_at_the_rear_travel_limit() -> None:
@@ -397,6 +399,24 @@ def test_a_drive_whose_enable_drops_out_has_its_set_point_cut_at_once() -> None:
     slow = Wire(profile(), node=_EnablesLate)
     slow.run()
     assert slow.driver.outcome.status == "ok", slow.driver.outcome.reason
+
+
+def test_a_drive_that_limits_its_set_point_is_stopped_by_its_echo() -> None:
+    """The drive's own speed limit (0.4 m/s) below the run's 0.5: it applies, and echoes,
+    0.4. On the default drive at 30 m/min that run was identified (K = 0.785 and T_eq 97 ms
+    where the drive has 0.98 and 131 ms), and the compensation commanded 1.27 v, which the
+    limit cuts off again. The echo stops it once the ramp passes the limit by more than a
+    cycle of ramp."""
+    wire = Wire(profile(), Faults(setpoint_limit_m_s=0.4))
+    wire.run()
+    reason = wire.driver.outcome.reason
+    assert reason.startswith("the drive applies +0.4000 m/s of the +0.4"), reason
+    assert "its own speed limit or another scaling" in reason
+    setpoints = [s for _, s in wire.commands()]
+    assert max(setpoints) < 0.45  # stopped on the ramp, 3 samples past the limit
+    below = Wire(profile(), Faults(setpoint_limit_m_s=0.6))  # a limit the run never meets
+    below.run()
+    assert below.driver.outcome.status == "ok"
 
 
 def test_another_master_on_the_bus_stops_the_run() -> None:

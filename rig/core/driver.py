@@ -38,6 +38,11 @@ from rig.errors import one_line
 
 ARM_CYCLES = 3
 DISABLE_CYCLES = 3
+ECHO_SAMPLES = 3
+"""Fresh samples in a row whose set-point echo is not the command of their cycle."""
+ECHO_SHARE = 0.02
+"""The echo may differ from the command by this share of it (or ten steps of the frame, or a
+cycle of the ramp) before it counts."""
 NOT_ENABLED_SAMPLES = 2
 """Fresh samples in a row that say the drive is not enabled while commanded so."""
 HEARTBEAT_TIMEOUT_PERIODS = 3
@@ -172,6 +177,8 @@ class Driver:
         self._motion_watch = MotionWatch(profile)
         self._unresponsive = False
         """The feedback did not follow the command: it cannot confirm the rest either."""
+        self._echo_off = 0
+        """Fresh samples in a row whose set-point echo was not the command."""
         self._said_enabled = False
         """The drive has said it is enabled (its status) since the rig enabled it."""
         self._not_enabled = 0
@@ -323,6 +330,7 @@ class Driver:
                 self.abort("the drive reports a fault")
             elif verdict in ("ok", "late"):
                 self._watch_enabled(event.enabled)
+                self._watch_echo(event)
 
     def _watch_enabled(self, enabled: bool) -> None:
         """The drive's own word that it is enabled, while the rig commands it so. One that
@@ -349,6 +357,33 @@ class Driver:
             "opened (an E-stop, a safety relay) or its own logic took it out; set-point cut "
             "to 0, so that it finds none if it comes back"
         )
+
+    def _watch_echo(self, fb: Feedback) -> None:
+        """The set-point the drive says it applied (the DBC's SetpointEcho) against the one
+        the rig sent in that cycle. A drive that clamps it (its own speed limit) or scales
+        it otherwise follows a command the record does not hold: its model, and the
+        compensation, would be of that, silently (a gain of 0.8 where the drive limits
+        0.5 m/s to 0.4, and 1/K that no command can make good)."""
+        book, p = self.recorder.book, self.profile
+        echo = fb.setpoint_echo_m_s
+        if self.phase not in (Phase.RAMP_UP, Phase.HOLD) or book.timestamped or math.isnan(echo):
+            return  # NaN: a protocol without an echo (a CANopen PDO)
+        cycle = book.unwrap(fb.cycle)
+        commanded = None if cycle is None else book.commands.get(cycle)
+        if commanded is None:
+            return
+        step = p.setpoint_m_s / max(p.ramp_time_s, p.cycle_s) * p.cycle_s  # a cycle of ramp
+        allowed = max(10 * self.codec.setpoint_resolution_m_s, ECHO_SHARE * abs(commanded), step)
+        if abs(echo - commanded) <= allowed:
+            self._echo_off = 0
+            return
+        self._echo_off += 1
+        if self._echo_off == ECHO_SAMPLES:
+            self.abort(
+                f"the drive applies {echo:+.4f} m/s of the {commanded:+.4f} m/s commanded (its "
+                f"set-point echo, {ECHO_SAMPLES} samples in a row): its own speed limit or "
+                "another scaling of the set-point; the run would identify that, not the drive"
+            )
 
     # -- the phases -----------------------------------------------------------------------
 
