@@ -30,16 +30,11 @@ from rig.app.buscheck import check_bus
 from rig.app.compensation import Compensation, compensation, write_compensation
 from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.drivelink import Codec, DriveLink
-from rig.app.embedded import (
-    BusError,
-    feedback_delay,
-    open_buses,
-    rear_budget_m,
-    travel_budget_m,
-)
+from rig.app.embedded import BusError, feedback_delay, open_buses
 from rig.app.history import HistoryNote, campaign_identity, record_campaign
 from rig.app.history import history_url as _url
 from rig.app.htmlreport import REPORT_FILE, CampaignView, write_report
+from rig.app.plan import planned_runs
 from rig.app.report import Progress
 from rig.app.resume import (
     CAMPAIGN_FILE,
@@ -48,7 +43,7 @@ from rig.app.resume import (
     set_aside,
     snapshot,
 )
-from rig.app.run import RunResult, profile_for, run_one
+from rig.app.run import RunResult, run_one
 from rig.app.runfiles import add_to_result
 from rig.app.summary import summary_row, write_summary
 from rig.app.viz import CampaignRecording, require_display
@@ -171,11 +166,7 @@ def resume_campaign(
 
 
 def _check_profiles(bench: BenchConfig, link: DriveLink) -> float:
-    travel = travel_budget_m(bench)
-    rear_budget_m(bench)  # a carriage started inside the rear margin: refused here
-    codec = link.codec()
-    for v in bench.campaign.line_speeds_m_min:
-        profile_for(bench.campaign, v, codec, travel)
+    _, travel, _ = planned_runs(bench, link.codec())
     return travel
 
 

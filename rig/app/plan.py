@@ -18,7 +18,7 @@ from rich.text import Text
 from rig.app.buscheck import check_bus
 from rig.app.config import BenchConfig
 from rig.app.console import table
-from rig.app.drivelink import DriveLink
+from rig.app.drivelink import Codec, DriveLink
 from rig.app.embedded import rear_budget_m, travel_budget_m
 from rig.app.run import profile_for
 from rig.core.profile import Profile, stop_distance_m
@@ -74,17 +74,24 @@ class Plan:
     try after the first), if the campaign lengthens saturating ramps."""
 
 
-def make_plan(bench: BenchConfig) -> Plan:
-    """The campaign's runs as it would check them before its first frame (a profile the
-    limits refuse raises as it would there)."""
+def planned_runs(bench: BenchConfig, codec: Codec) -> tuple[list[PlannedRun], float, float]:
+    """Each line speed's profile as the campaign checks it before any folder or frame (a
+    profile the limits refuse, or a carriage started inside the rear margin, raises), with
+    the travel budgets ahead and behind."""
     cfg = bench.campaign
-    link = DriveLink.load(bench)
-    codec = link.codec()
     travel, behind = travel_budget_m(bench), rear_budget_m(bench)
     runs = [
         PlannedRun(v, profile_for(cfg, v, codec, travel, travel_behind_m=behind))
         for v in cfg.line_speeds_m_min
     ]
+    return runs, travel, behind
+
+
+def make_plan(bench: BenchConfig) -> Plan:
+    """The campaign's runs as it would check them before its first frame, and its bus."""
+    cfg = bench.campaign
+    codec = DriveLink.load(bench).codec()
+    runs, travel, behind = planned_runs(bench, codec)
     longest = None
     if cfg.auto_ramp:
         longest = max(r.profile.ramp_time_s for r in runs) * cfg.auto_ramp_factor ** (

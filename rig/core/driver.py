@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import statistics
+from collections import deque
 from dataclasses import dataclass
 from enum import Enum
 from typing import Protocol
@@ -166,9 +167,9 @@ class Driver:
         """The rig cycle in which it arrived."""
         self._checked_cycle = -1
         """Last cycle whose measurement went into the travel and rest bookkeeping."""
-        self._held_at_zero: list[float] = []
-        """Fresh samples of the hold at zero: what the carriage at rest reads (the last
-        ``rest_hold_s`` of them are judged, as the rest check judges them)."""
+        self._held_at_zero: deque[float] = deque(maxlen=self._rest_cycles)
+        """The hold at zero's last ``rest_hold_s`` of fresh samples: what the carriage at
+        rest reads, judged as the rest check judges it."""
         self._in_band = 0
         """Fresh measurements inside the rest band since ``_band_since``."""
         self._band_since = 0
@@ -464,7 +465,7 @@ class Driver:
         or a sensor's offset), or a feedback scattered wider than the band about a rest (its
         noise, or a carriage hunting): the band is the rig's noise bound, and the second
         needs a wider one, not a valve adjusted."""
-        band, samples = self.profile.rest_band_m_s, self._held_at_zero[-self._rest_cycles :]
+        band, samples = self.profile.rest_band_m_s, self._held_at_zero
         if not samples:
             return (
                 "the carriage was not at rest before the ramp (no feedback at a set-point of "
@@ -608,8 +609,7 @@ class Driver:
                 waited_s = (self._motion_watch.response_cycles + self._rest_cycles) * p.cycle_s
                 self.rest_problem = (
                     "the drive's rest was not confirmed (its feedback does not follow its "
-                    "command): "
-                    f"disabled after {waited_s:g} s at a set-point of 0"
+                    f"command): disabled after {waited_s:g} s at a set-point of 0"
                 )
                 self._next()
             return
