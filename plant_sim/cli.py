@@ -46,6 +46,7 @@ _FAULT_OPTIONS = {
     "reversed_command": "reversed_command",
     "reversed_feedback": "reversed_feedback",
     "dead_feedback": "dead_feedback",
+    "frozen_feedback_at": "frozen_feedback_at_s",
     "heartbeat_stop_at": "heartbeat_stop_at_s",
     "nmt_stop_at": "nmt_stop_at_s",
     "sdo_abort": "sdo_abort_index",
@@ -107,6 +108,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         help="the velocity is reported with the wrong sign")  # fmt: skip
     faults.add_argument("--dead-feedback", action="store_true", default=None,
                         help="the velocity reads 0 whatever the axis does")  # fmt: skip
+    faults.add_argument("--frozen-feedback-at", type=float, metavar="S",
+                        help="the velocity reads from S s on what it read then")  # fmt: skip
     drive = p.add_argument_group("protocol (default: ramprig's DBC)")
     drive.add_argument(
         "--bench", type=Path, metavar="TOML",

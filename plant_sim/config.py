@@ -207,6 +207,10 @@ class Faults:
     dead_feedback: bool = False
     """The velocity reads 0 whatever the axis does (a broken tacho wire, an unpowered
     encoder): the frames stay valid, and the axis itself follows its set-point."""
+    frozen_feedback_at_s: float | None = bounded(None, min=0.0)
+    """From this time on the velocity reads what it read then, whatever the axis does (a
+    hung sensor interface, a frozen encoder count): the frames stay valid, and the axis
+    itself follows its set-point."""
 
     @functools.cached_property
     def any(self) -> bool:

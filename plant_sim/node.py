@@ -83,6 +83,8 @@ class DriveNode:
         self._started = False
         self._setup_protocol(codec)
         self._faults = self._fault_injector()
+        self._frozen_m_s: float | None = None
+        """What a frozen velocity feedback reads (``frozen_feedback_at_s``)."""
         self._boot(0.0)
 
     def _setup_protocol(self, codec: Codec | None) -> None:
@@ -363,9 +365,15 @@ class DriveNode:
     def measured_m_s(self) -> float:
         """The velocity the drive reports: its sensor's, with the sign it is wired with."""
         v = self.plant.measure()
-        if self._faults.config.dead_feedback:
+        faults = self._faults.config
+        if faults.dead_feedback:
             return 0.0
-        return -v if self._faults.config.reversed_feedback else v
+        frozen_at_s = faults.frozen_feedback_at_s
+        if frozen_at_s is not None and self.plant.time_s >= frozen_at_s:
+            if self._frozen_m_s is None:
+                self._frozen_m_s = v
+            v = self._frozen_m_s
+        return -v if faults.reversed_feedback else v
 
     def _enter_safe_state(
         self, code: int = EMCY_COMMAND_TIMEOUT, detail: int | None = None

@@ -127,6 +127,20 @@ REVERSED = FaultCase(
 )
 """The valve wired the wrong way round: stopped before it goes the end-stop margin back."""
 
+CREEP_BACK = FaultCase(
+    "drive creeps back at setpoint 0 (not slowing down)",
+    {"creep_m_s": -0.05},
+    status="aborted",
+    reason="does not follow its stop",
+    identified=False,
+    rest_confirmed=False,
+    ramped=False,
+    # The hold at zero (0.25 s) and one window of the stop check (0.5 s) at 0.05 m/s; 0.25 m
+    # back by the rest timeout without either check.
+    max_backward_m=0.05,
+)
+"""A valve's null offset the hold at zero finds: at a zero set-point only Enable low stops it."""
+
 ESTOP = FaultCase(
     "its enable chain opens mid-hold (an E-stop)",
     {"enable_lost_at_s": MID_RAMP_S + 0.4},
@@ -253,16 +267,15 @@ CASES: tuple[FaultCase, ...] = (
         ramped=False,
         campaign={"rest_timeout_s": 1.0},
     ),
-    FaultCase(
-        "drive creeps back at setpoint 0 (rear travel)",
-        {"creep_m_s": -0.05},
-        status="aborted",
+    CREEP_BACK,
+    dataclasses.replace(
+        CREEP_BACK,
+        name="drive creeps back at setpoint 0 (rear travel)",
         reason="rear travel: the carriage went 0.1",
-        identified=False,
-        rest_confirmed=False,
-        ramped=False,
-        # The rear end stop is 0.3 m behind the start, 0.1 m once the margin is kept: 0.25 m
-        # back by the rest timeout without the check, 52 mm short of the end stop.
+        # A response time that leaves the rear travel alone to stop it: the rear end stop is
+        # 0.3 m behind the start, 0.1 m once the margin is kept; 0.25 m back by the rest
+        # timeout without the check, 52 mm short of the end stop.
+        campaign={"response_timeout_s": 30.0},
         max_backward_m=0.11,
     ),
     FaultCase(
@@ -302,6 +315,14 @@ CASES: tuple[FaultCase, ...] = (
         identified=False,
         rest_confirmed=False,
         max_travel_m=0.3,  # 227 mm with the check; without it the travel budget, 4.5 m
+    ),
+    FaultCase(
+        "velocity feedback frozen mid-hold",
+        {"frozen_feedback_at_s": MID_RAMP_S + 0.4},
+        status="aborted",
+        reason="does not follow its stop",
+        identified=False,
+        rest_confirmed=False,
     ),
     FaultCase("canopen: none", protocol="canopen"),
     FaultCase(

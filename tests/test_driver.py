@@ -250,9 +250,11 @@ def test_a_feedback_noisier_than_the_rest_band_is_told_from_an_offset() -> None:
 
 
 def test_the_rest_timeout_grows_with_a_slow_drive() -> None:
-    """Twice the time the response took to settle on the way up, when that is longer."""
+    """Twice the time the response took to settle on the way up, when that is longer: a
+    first-order lag of 5 s, which slows down as it should (the stop check lets it be) but
+    takes some 13 s to come from 0.06 m/s into the band."""
     wire = Wire(profile(rest_timeout_s=0.2), settle=InlineCheck(settled_after(2.0)),
-                node=_StuckOffNull)  # fmt: skip
+                a=(1.0, 5.0))  # fmt: skip
     rest_cycles: list[int] = []
     wire.run(hook=lambda w: rest_cycles.append(w.driver.phase is Phase.REST) or [])
     assert sum(rest_cycles) >= 2 * 1.5 / CYCLE_S  # held about 1.65 s after the ramp
@@ -316,6 +318,8 @@ def test_a_slow_drive_is_stopped_only_when_it_is_not_seen_to_move(lag_s: float) 
     stopped = "does not follow its command" in wire.driver.outcome.reason
     assert stopped == (answer_m_s < 0.005), (answer_m_s, wire.driver.outcome.reason)
     assert stopped == (lag_s == 40.0)  # 4.1 mm/s against 8.1 (T = 20 s) and 220 (T = 0.5 s)
+    if not stopped:  # and on the way down the stop check gives the slow drive its time
+        assert wire.driver.outcome.status == "ok", wire.driver.outcome.reason
 
 
 class _BackOffNull(_StuckOffNull):
@@ -329,7 +333,10 @@ def test_a_carriage_creeping_back_is_disabled_at_the_rear_travel_limit() -> None
     timeout the carriage crept back past where its run began toward the rear end stop,
     watched only ahead. Now it is disabled once 0.05 m behind the start (the drive's true
     position, integrated here from its velocity, not from the rig's feedback)."""
-    wire = Wire(profile(rest_timeout_s=60.0, travel_behind_m=0.05), node=_BackOffNull)
+    # A response time long enough that the stop check (which disables such a carriage
+    # 0.5 s after it fails to slow down) leaves the rear travel to be seen alone.
+    patient = dict(rest_timeout_s=60.0, response_timeout_s=60.0)
+    wire = Wire(profile(travel_behind_m=0.05, **patient), node=_BackOffNull)
     position_m = [0.0]
 
     def watch(w: Wire) -> list[can.Message]:
@@ -349,9 +356,45 @@ def test_a_carriage_creeping_back_is_disabled_at_the_rear_travel_limit() -> None
     assert wire.commands()[-1] == (False, 0.0)
     assert max(position_m) > 0.3  # it ran forward first (0.33 m), then crept back
     assert -0.06 < min(position_m) < -0.05  # stopped within a cycle or two of the limit
-    unbounded = Wire(profile(rest_timeout_s=60.0), node=_BackOffNull)
+    unbounded = Wire(profile(**patient), node=_BackOffNull)
     unbounded.run()
     assert "did not come to rest within 60 s" in unbounded.driver.outcome.reason
+
+
+@pytest.mark.parametrize("node", [_StuckOffNull, _BackOffNull])
+def test_a_carriage_that_does_not_slow_down_when_stopped_is_disabled(node: type) -> None:
+    """A spool stuck off its null after the ramp: at a zero set-point the carriage goes on
+    at 0.05 m/s, ahead or back. The rig held it enabled for the whole rest timeout (5 s,
+    0.25 m); now the stop check disables it once its speed, twice the band above the
+    set-point, has not fallen by the band within 0.5 s (this drive answered its ramp
+    within 0.06 s, so the window is not stretched)."""
+    wire = Wire(profile(), node=node)
+    enabled_at_zero = [0]
+
+    def watch(w: Wire) -> list[can.Message]:
+        if w.driver.phase is Phase.REST:
+            enabled_at_zero[0] += 1
+        return []
+
+    wire.run(hook=watch)
+    d = wire.driver
+    assert d.outcome.status == "aborted"
+    assert d.outcome.reason.startswith("the drive does not follow its stop: its measured speed")
+    assert d.outcome.reason.endswith(
+        "a valve stuck open or off its null, or its velocity feedback frozen; the drive was "
+        "disabled at once, its set-point cut to 0; its rest was not confirmed"
+    )
+    assert not d.motion.rest_confirmed
+    assert wire.commands()[-1] == (False, 0.0)
+    # Ahead, the speed falls by the band every few cycles from the ramp-down (this drive,
+    # wn = 10 rad/s, takes some 0.6 s to come down to the creep), then one 0.5 s window at
+    # 0.05 m/s. Back, it passes through zero, and the window opens at 0.01 m/s on its way
+    # back up. Either way well inside the 5 s rest timeout that used to hold it.
+    assert 0.5 < enabled_at_zero[0] * CYCLE_S < 0.6 + 0.5 + 0.1
+    # A drive that does slow down is not stopped for it (the default drive, noise-free):
+    healthy = Wire(profile())
+    healthy.run()
+    assert healthy.driver.outcome.status == "ok" and healthy.driver.motion.rest_confirmed
 
 
 class _EnablesLate(DriveNode):

@@ -51,3 +51,57 @@ def test_the_rear_travel_disables_once_and_the_travel_ahead_ramps_down() -> None
     unbounded = Profile(setpoint_m_s=0.5, ramp_time_s=0.35)
     assert math.isinf(unbounded.travel_behind_m)
     assert _run(MotionWatch(unbounded), back, commanded=False) == {}
+
+
+def _stopping(watch: MotionWatch, samples: list[tuple[float, float]], first: int = 0):
+    """(set-point, measured velocity) per cycle while stopping; every stop, by cycle."""
+    out = {}
+    for cycle, (setpoint, v) in enumerate(samples, start=first):
+        stops = watch.check(cycle, False, setpoint, v, True, 0.0, 0.0, stopping=True)
+        if stops:
+            out[cycle] = stops
+    return out
+
+
+def test_a_speed_that_does_not_fall_when_stopped_is_cut_and_disabled() -> None:
+    watch = MotionWatch(PROFILE)
+    # A ramp-down of 0.01 m/s a cycle from 0.5 under a feedback frozen at 0.46 m/s: the
+    # set-point is first more than 0.01 below it at 0.44, the 6th cycle (cycle 5).
+    ramp_down = [(max(0.5 - 0.01 * (k + 1), 0.0), 0.46) for k in range(200)]
+    stops = _stopping(watch, ramp_down)
+    (cycle,) = stops  # said once
+    assert cycle == 5 + watch.response_cycles
+    (stop,) = stops[cycle]
+    assert stop.cut and stop.disable
+    assert stop.reason.startswith("the drive does not follow its stop: its measured speed went "
+                                  "from 0.460 to 0.460 m/s in 0.5 s")  # fmt: skip
+
+
+def test_a_speed_that_falls_to_rest_is_not_stopped_and_one_that_stalls_is() -> None:
+    """A first-order lag of 0.2 s at a zero set-point falls by the band within a window at
+    every speed above twice the band (0.2 s x 0.005 / 0.01 = 0.1 s at the slowest); the
+    same decay stalling at 0.05 m/s is caught one window after its last fall."""
+    decay = [(0.0, 0.5 * math.exp(-k * 0.005 / 0.2)) for k in range(400)]
+    assert _stopping(MotionWatch(PROFILE), decay) == {}
+    stalled = [(0.0, max(v, 0.05)) for _, v in decay]
+    stops = _stopping(MotionWatch(PROFILE), stalled)
+    (cycle,) = stops
+    first_at_floor = next(k for k, (_, v) in enumerate(stalled) if v == 0.05)
+    assert first_at_floor < cycle <= first_at_floor + MotionWatch(PROFILE).response_cycles
+
+
+def test_the_stop_window_stretches_for_a_drive_slow_on_the_way_up() -> None:
+    """A drive that left the band only 0.4 s into its ramp (0.5 m/s in 0.35 s) is, as a
+    first-order lag, T = a t_b^2 / (2 band) = 1.43 x 0.16 / 0.01 = 22.9 s; from 0.1 m/s it
+    falls by the band in T x 0.005 / 0.1 = 1.14 s, and its window is three times that."""
+    watch = MotionWatch(PROFILE)
+    slope = PROFILE.setpoint_m_s / PROFILE.ramp_time_s
+    answer_cycles = 80
+    for cycle in range(answer_cycles + 1):  # the clock starts at cycle 0 (0.5 > 0.01)
+        v = 0.0 if cycle < answer_cycles else 0.006
+        assert watch.check(cycle, True, 0.5, v, True, 0.0, 0.0) == []
+    lag_s = slope * (answer_cycles * PROFILE.cycle_s) ** 2 / (2 * PROFILE.rest_band_m_s)
+    window = math.ceil(3 * lag_s * PROFILE.rest_band_m_s / 0.1 / PROFILE.cycle_s)
+    assert window > 3 * watch.response_cycles
+    stops = _stopping(watch, [(0.0, 0.1)] * (window + 10), first=1000)
+    assert list(stops) == [1000 + window]

@@ -114,7 +114,9 @@ class CampaignConfig:
     response_timeout_s: float = bounded(0.5, min=0.05, max=30.0)
     """From the first set-point beyond twice the rest band: a drive whose measured speed has
     not left the band by then is stopped (no pressure, or a dead velocity feedback, which
-    would otherwise ramp it blind to the end of the travel budget)."""
+    would otherwise ramp it blind to the end of the travel budget); and once stopping, a
+    speed that does not fall by the band in as long is disabled at once (a valve stuck
+    open, a frozen feedback, which the rest timeout would hold enabled)."""
     travel_m: float | None = bounded(None, min=0.01, max=1e4)
     """Travel ahead of the carriage at each run's start; or ``stroke_m`` and
     ``start_position_m``; on the virtual bus the simulated drive's own by default."""

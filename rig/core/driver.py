@@ -184,8 +184,9 @@ class Driver:
         """The drive has said it is enabled (its status) since the rig enabled it."""
         self._not_enabled = 0
         """Fresh samples in a row in which the drive said it was not enabled."""
-        self._behind: str | None = None
-        """Why the carriage must be disabled without waiting for a rest (the rear travel)."""
+        self._disable_at_once: str | None = None
+        """Why the carriage must be disabled without waiting for a rest (the rear travel, a
+        carriage that does not slow down when stopped)."""
         self._cut = False
         """Stop with the set-point at 0 at once, not ramped down: a drive that moves against
         it is driven further the wrong way by every cycle of a ramp-down."""
@@ -529,13 +530,14 @@ class Driver:
             else:
                 self._in_band, self._band_since = 0, self.cycle
         commanded = self.phase in (Phase.RAMP_UP, Phase.HOLD)
+        stopping = self.phase in (Phase.RAMP_DOWN, Phase.REST)
         m = self.motion
         for stop in self._motion_watch.check(self.cycle, commanded, self._setpoint, v, fresh,
-                                             m.measured_m, m.commanded_m):  # fmt: skip
+                                             m.measured_m, m.commanded_m, stopping):  # fmt: skip
             self._cut = self._cut or stop.cut
             self._unresponsive = self._unresponsive or stop.unconfirmed
-            if stop.disable and self._behind is None:
-                self._behind = stop.reason
+            if stop.disable and self._disable_at_once is None:
+                self._disable_at_once = stop.reason
             self.abort(stop.reason)
 
     def _ramp(self) -> None:
@@ -594,8 +596,10 @@ class Driver:
         self._setpoint = 0.0
         v = self._measured
         self.motion.rest_velocity_m_s = v
-        if self._behind:
-            said = "" if self.abort_reason == self._behind else f"{self._behind}: "
+        if self._disable_at_once:
+            said = (
+                "" if self.abort_reason == self._disable_at_once else f"{self._disable_at_once}: "
+            )
             self.rest_problem = (
                 f"{said}the drive was disabled at once, its set-point cut to 0; its rest was "
                 "not confirmed"

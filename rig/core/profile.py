@@ -44,7 +44,9 @@ class Profile:
     response_timeout_s: float = 0.5
     """From the first set-point beyond twice the rest band: a drive whose measured speed has
     not left the band by then is stopped; after the stop it is given as long again at zero
-    before the disable."""
+    before the disable. Once stopping, a speed twice the band above its set-point must fall
+    by the band in as long (longer for a drive slow on the way up), or the drive is
+    disabled at once."""
 
     def check(self, max_setpoint_m_s: float, max_slope_m_s2: float, resolution_m_s: float) -> None:
         """Refuse what the rig must never command; ``resolution_m_s`` is the setpoint's

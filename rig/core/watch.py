@@ -13,6 +13,8 @@ not take the feedback's word for the rest.
   set-point first passed twice the band.
 - Travel budget: stopping from now, by the measured or by the commanded motion, would need
   more than the travel left ahead.
+- Stop response: once stopping, the measured speed has not fallen by the rest band
+  ``response_timeout_s`` after the set-point first fell twice the band below it.
 """
 
 from __future__ import annotations
@@ -55,6 +57,19 @@ class MotionWatch:
         """The first cycle whose set-point (the drive's) was beyond twice the rest band:
         a slow ramp's first cycles ask for less motion than the band can show."""
         self._behind = False
+        self._unseen = False
+        """The measured speed did not answer the command: it cannot answer the stop either."""
+        self._answer_s: float | None = None
+        """How long after the clock started the measured speed left the rest band."""
+        self._stop_from_m_s = 0.0
+        """The speed the current stop window was opened at."""
+        self._stop_opened: int | None = None
+        """The cycle the current stop window opened: the set-point twice the band below the
+        speed, which must then fall by the band within the window."""
+        self._stop_cycles = 0
+        self._stop_low_m_s = math.inf
+        """The slowest fresh sample in the window."""
+        self._stop_found = False
 
     def check(
         self,
@@ -65,11 +80,15 @@ class MotionWatch:
         fresh: bool,
         measured_m: float,
         commanded_m: float,
+        stopping: bool = False,
     ) -> list[Stop]:
-        """``commanded``: ramping up or holding; ``fresh``: ``v_measured`` came in since the
-        last cycle; the distances since the drive was enabled."""
+        """``commanded``: ramping up or holding; ``stopping``: ramping down or waiting for
+        the rest; ``fresh``: ``v_measured`` came in since the last cycle; the distances
+        since the drive was enabled."""
         p = self.profile
         stops: list[Stop] = []
+        if stopping and fresh:
+            stops += self._stop_response(cycle, setpoint_m_s, v_measured)
         answerable = abs(setpoint_m_s) > 2 * p.rest_band_m_s  # the drive must be seen to move
         if commanded and answerable and self._commanded_cycle is None:
             self._commanded_cycle = cycle
@@ -127,10 +146,13 @@ class MotionWatch:
         p = self.profile
         self._peak_m_s = max(self._peak_m_s, math.copysign(1.0, p.setpoint_m_s) * v_measured)
         since = self._commanded_cycle
+        if self._peak_m_s > p.rest_band_m_s:
+            if self._answer_s is None:
+                self._answer_s = 0.0 if since is None else (cycle - since) * p.cycle_s
+            return []
         if since is None or cycle - since < self.response_cycles:
             return []
-        if self._peak_m_s > p.rest_band_m_s:
-            return []
+        self._unseen = True
         return [Stop(
             f"the drive does not follow its command: its measured speed did not leave the rest "
             f"band ({p.rest_band_m_s:g} m/s) in the {p.response_timeout_s:g} s since its "
@@ -139,6 +161,64 @@ class MotionWatch:
             "dead (tacho, encoder, wiring)",
             unconfirmed=True,
         )]  # fmt: skip
+
+    def _stop_response(self, cycle: int, setpoint_m_s: float, v_measured: float) -> list[Stop]:
+        """A carriage that does not slow down once its set-point is below its speed is
+        running away (a valve stuck open, a spool off its null) or read by a frozen
+        feedback: held enabled for the rest timeout, the first goes on at speed, and only
+        Enable low stops it. So, mirroring the response check, whenever the set-point is
+        twice the rest band below the measured speed, that speed must fall by the band
+        within a window; each fall opens the next window, until the speed is within twice
+        the band of its set-point.
+
+        The window is ``response_timeout_s``, or longer for a drive that answered slowly on
+        the way up: a first-order lag T on a ramp of slope a leaves the band t_b after it
+        starts, with T = a t_b^2 / (2 band), and at a zero set-point falls by the band from
+        a speed v in T band / v; the window is three times that. A creep found at the hold
+        at zero was never ramped: its window is ``response_timeout_s``."""
+        if self._unseen or self._stop_found:
+            return []
+        p = self.profile
+        band, speed = p.rest_band_m_s, abs(v_measured)
+        opened = self._stop_opened
+        if opened is not None:
+            self._stop_low_m_s = min(self._stop_low_m_s, speed)
+            if speed > self._stop_from_m_s + band:  # faster: as long as its new speed gives
+                self._stop_cycles = min(self._stop_cycles, self._window_cycles(speed))
+            if self._stop_low_m_s < self._stop_from_m_s - band:
+                opened = self._stop_opened = None  # it slows down: the next window
+            elif cycle - opened >= self._stop_cycles:
+                self._stop_found = True
+                return [self._not_stopping(speed, setpoint_m_s, cycle - opened)]
+        if opened is None and abs(setpoint_m_s) < speed - 2 * band:
+            self._stop_opened, self._stop_from_m_s, self._stop_low_m_s = cycle, speed, speed
+            self._stop_cycles = self._window_cycles(speed)
+        return []
+
+    def _window_cycles(self, speed_m_s: float) -> int:
+        """``response_cycles``, or three times the cycles a first-order lag of the time
+        constant the ramp-up showed takes to fall by the rest band from ``speed_m_s`` at a
+        zero set-point, whichever is longer."""
+        p = self.profile
+        if not self._answer_s or p.ramp_time_s <= 0:
+            return self.response_cycles
+        slope = abs(p.setpoint_m_s) / p.ramp_time_s
+        lag_s = slope * self._answer_s**2 / (2 * p.rest_band_m_s)
+        fall_cycles = math.ceil(3 * lag_s * p.rest_band_m_s / speed_m_s / p.cycle_s)
+        return max(self.response_cycles, fall_cycles)
+
+    def _not_stopping(self, speed_m_s: float, setpoint_m_s: float, cycles: int) -> Stop:
+        p = self.profile
+        return Stop(
+            f"the drive does not follow its stop: its measured speed went from "
+            f"{self._stop_from_m_s:.3f} to {speed_m_s:.3f} m/s in {cycles * p.cycle_s:g} s at a "
+            f"set-point of {setpoint_m_s:+.3f} m/s, without falling by the rest band "
+            f"({p.rest_band_m_s:g} m/s) in the time campaign.response_timeout_s gives (longer "
+            "for a drive that answered slowly on the way up): a valve stuck open or off its "
+            "null, or its velocity feedback frozen",
+            cut=True,
+            disable=True,
+        )
 
     def _travel_left_m(self, setpoint_m_s: float, v_measured: float, measured_m: float,
                        commanded_m: float) -> float:  # fmt: skip
