@@ -43,6 +43,7 @@ _FAULT_OPTIONS = {
     "foreign": "foreign_frames_per_cycle",
     "creep": "creep_m_s",
     "setpoint_limit": "setpoint_limit_m_s",
+    "setpoint_gain": "setpoint_gain",
     "reversed_command": "reversed_command",
     "reversed_feedback": "reversed_feedback",
     "dead_feedback": "dead_feedback",
@@ -102,6 +103,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     faults.add_argument("--setpoint-limit", type=float, metavar="V",
                         help="its own speed limit: no set-point beyond V m/s")  # fmt: skip
+    faults.add_argument("--setpoint-gain", type=float, metavar="G",
+                        help="its axis runs at G times its set-point")  # fmt: skip
     faults.add_argument("--reversed-command", action="store_true", default=None,
                         help="the axis runs the other way to its set-point")  # fmt: skip
     faults.add_argument("--reversed-feedback", action="store_true", default=None,

@@ -194,6 +194,10 @@ class Faults:
     setpoint_limit_m_s: float | None = bounded(None, min=0.0, max=10.0)
     """The drive's own speed limit (a parameter the line set): it applies, and echoes, no
     set-point beyond it, whatever it is commanded."""
+    setpoint_gain: float = bounded(1.0, min=0.0, max=10.0)
+    """What the drive makes of a set-point (a velocity scaling parameter wrong, the
+    set-point's unit another): it applies, and echoes, the set-point commanded, and its
+    axis runs at this many times it."""
     reversed_command: bool = False
     """The axis runs the other way to its set-point (valve wired or parametrised the wrong
     way round); its feedback is true to the motion, so it reads against the command too."""

@@ -323,7 +323,9 @@ class DriveNode:
                 self._enter_safe_state()
         u = self.setpoint_m_s
         frames = self._sample(u) if self._sampled_first else []
-        applied = (-u if self._faults.config.reversed_command else u) + self._valve_offset_m_s()
+        faults = self._faults.config
+        applied = (-u if faults.reversed_command else u) * faults.setpoint_gain
+        applied += self._valve_offset_m_s()
         self.plant.advance(applied, applied, self.config.cycle_s)
         self.status.cycles += 1
         return frames if self._sampled_first else self._sample(u)

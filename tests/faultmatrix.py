@@ -308,6 +308,13 @@ CASES: tuple[FaultCase, ...] = (
         identified=False,
     ),
     FaultCase(
+        "its axis runs at 3 times its set-point (a scaling wrong)",
+        {"setpoint_gain": 3.0},
+        status="aborted",
+        reason="overspeed: the drive runs at",
+        identified=False,
+    ),
+    FaultCase(
         "velocity feedback dead (tacho unplugged)",
         {"dead_feedback": True},
         status="aborted",

@@ -547,13 +547,15 @@ def test_a_campaigns_plan_is_what_it_will_command_and_sends_nothing(
     assert "drop --plan" in capsys.readouterr().err
 
 
-def test_the_simulators_enable_chain_speed_limit_and_frozen_feedback_come_from_options() -> None:
+def test_the_simulators_enable_speed_gain_and_feedback_faults_come_from_its_options() -> None:
     from plant_sim.cli import add_arguments, build_node
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     node = build_node(parser.parse_args(["--enable-lost-at", "1.5", "--setpoint-limit", "0.4",
-                                         "--frozen-feedback-at", "2.5"]))  # fmt: skip
+                                         "--frozen-feedback-at", "2.5",
+                                         "--setpoint-gain", "3"]))  # fmt: skip
     assert node.plant.config.faults.enable_lost_at_s == 1.5
     assert node.plant.config.faults.frozen_feedback_at_s == 2.5
+    assert node.plant.config.faults.setpoint_gain == 3.0
     assert node.plant.config.faults.setpoint_limit_m_s == 0.4

@@ -14,6 +14,7 @@ import time
 from typing import ClassVar
 
 import can
+import control
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -460,6 +461,30 @@ def test_a_drive_that_limits_its_set_point_is_stopped_by_its_echo() -> None:
     below = Wire(profile(), Faults(setpoint_limit_m_s=0.6))  # a limit the run never meets
     below.run()
     assert below.driver.outcome.status == "ok"
+
+
+def test_a_drive_that_runs_at_three_times_its_set_point_is_not_identified() -> None:
+    """A velocity scaling wrong by 3 (K = 3): the run was identified, and the campaign would
+    have gone on to ask three times each higher speed. Now it ramps down once the drive runs
+    at more than twice its set-point; one with K = 1.5 (a gain, not an error the rig can
+    tell) runs as always."""
+    wire = Wire(profile(), Faults(setpoint_gain=3.0))
+    wire.run()
+    d = wire.driver
+    assert d.outcome.status == "aborted"
+    assert d.outcome.reason.startswith("overspeed: the drive runs at +")
+    assert d.motion.rest_confirmed and wire.commands()[-1] == (False, 0.0)
+    # Stopped at the third sample beyond 2 x 0.5 + 0.01 m/s: python-control's response of
+    # 3 / (0.01 s^2 + 0.2 s + 1) to the ramp passes it 87 cycles into it (0.435 s); the
+    # sample of a cycle reaches the driver in the next.
+    t = np.arange(200) * CYCLE_S
+    y = control.forced_response(control.tf([3.0], list(A[::-1])), t,
+                                0.5 * np.clip(t / 0.35, 0.0, 1.0)).outputs  # fmt: skip
+    crossing = int(np.argmax(y > 2 * 0.5 + 2 * 0.005))
+    assert d.abort_cycle - d._ramp_cycle in range(crossing + 2, crossing + 5)
+    gain = Wire(profile(), Faults(setpoint_gain=1.5))
+    gain.run()
+    assert gain.driver.outcome.status == "ok", gain.driver.outcome.reason
 
 
 def test_another_master_on_the_bus_stops_the_run() -> None:

@@ -105,3 +105,18 @@ def test_the_stop_window_stretches_for_a_drive_slow_on_the_way_up() -> None:
     assert window > 3 * watch.response_cycles
     stops = _stopping(watch, [(0.0, 0.1)] * (window + 10), first=1000)
     assert list(stops) == [1000 + window]
+
+
+def test_a_carriage_twice_as_fast_as_its_set_point_is_ramped_down() -> None:
+    """Three samples in a row beyond twice the set-point and twice the band: not cut (the
+    drive follows its set-point, too far), so the ramp-down brings it down."""
+    fast = [(0.2, 0.2), (0.2, 0.45), (0.2, 0.45), (0.2, 0.40), (0.2, 0.45)]
+    fast += [(0.2, 0.45)] * AGAINST_CYCLES
+    stops = _run(MotionWatch(PROFILE), [(s, v, 0.0) for s, v in fast])
+    (cycle,) = stops  # the two before the sample at 0.40 (inside 2 x 0.2 + 0.01) do not count
+    assert cycle == 4 + AGAINST_CYCLES - 1
+    (stop,) = stops[cycle]
+    assert stop.reason.startswith("overspeed: the drive runs at +0.450 m/s at a set-point of")
+    assert not (stop.cut or stop.disable)
+    # At tiny set-points the band covers the noise: 0.014 m/s at 0.002 is not overspeed.
+    assert _run(MotionWatch(PROFILE), [(0.002, 0.014, 0.0)] * 10) == {}

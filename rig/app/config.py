@@ -117,6 +117,11 @@ class CampaignConfig:
     would otherwise ramp it blind to the end of the travel budget); and once stopping, a
     speed that does not fall by the band in as long is disabled at once (a valve stuck
     open, a frozen feedback, which the rest timeout would hold enabled)."""
+    overspeed_ratio: float = bounded(2.0, min=0.0, max=100.0)
+    """A drive measured faster than this many times its set-point (and twice the rest band),
+    three samples in a row, is ramped down: a velocity drive's static gain is about 1, so
+    its scaling is wrong or it runs away. 0 switches the check off (a plant whose static
+    gain is not a velocity drive's, such as the paper's Table 2 systems)."""
     travel_m: float | None = bounded(None, min=0.01, max=1e4)
     """Travel ahead of the carriage at each run's start; or ``stroke_m`` and
     ``start_position_m``; on the virtual bus the simulated drive's own by default."""

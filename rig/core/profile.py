@@ -48,6 +48,10 @@ class Profile:
     by the band in as long (longer for a drive slow on the way up), or the drive is
     disabled at once."""
 
+    overspeed_ratio: float = 2.0
+    """Measured faster than this many times the set-point (and twice the rest band), three
+    samples in a row: the run is stopped (``MotionWatch`` says why); 0: never."""
+
     def check(self, max_setpoint_m_s: float, max_slope_m_s2: float, resolution_m_s: float) -> None:
         """Refuse what the rig must never command; ``resolution_m_s`` is the setpoint's
         step in the command frame (the contract's)."""

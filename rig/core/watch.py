@@ -9,6 +9,8 @@ not take the feedback's word for the rest.
 
 - Rear travel: more than ``travel_behind_m`` back from where the run began, in any phase.
 - Direction: fresh samples against the set-point, ``AGAINST_CYCLES`` in a row.
+- Overspeed: fresh samples faster than the profile's ``overspeed_ratio`` times the
+  set-point, ``AGAINST_CYCLES`` in a row.
 - Response: the measured speed has not left the rest band ``response_timeout_s`` after the
   set-point first passed twice the band.
 - Travel budget: stopping from now, by the measured or by the commanded motion, would need
@@ -51,6 +53,8 @@ class MotionWatch:
         many at zero before the disable."""
         self._against = 0
         """Fresh samples in a row that moved against the set-point."""
+        self._over = 0
+        """Fresh samples in a row faster than ``overspeed_ratio`` times the set-point."""
         self._peak_m_s = 0.0
         """The fastest fresh sample while ramping or holding, in the command's direction."""
         self._commanded_cycle: int | None = None
@@ -94,6 +98,7 @@ class MotionWatch:
             self._commanded_cycle = cycle
         if commanded and fresh:
             stops += self._direction(setpoint_m_s, v_measured)
+            stops += self._overspeed(setpoint_m_s, v_measured)
             stops += self._response(cycle, setpoint_m_s, v_measured)
         if measured_m < -p.travel_behind_m and not self._behind:
             # Only Enable low stops a carriage that creeps back at a zero set-point (a valve
@@ -134,6 +139,28 @@ class MotionWatch:
             "command's or its feedback's polarity is reversed (the travel budget holds only "
             "in the command's direction); set-point cut to 0",
             cut=True,
+        )]  # fmt: skip
+
+    def _overspeed(self, setpoint_m_s: float, v_measured: float) -> list[Stop]:
+        """A velocity drive's static gain is about 1 (m/s per m/s), and a stable one
+        overshoots a ramp by less than the whole of it: one that runs at twice its
+        set-point has a scaling wrong (a parameter, the set-point's unit) or runs away, and
+        at the campaign's higher speeds would run at twice what the bench allows. It is
+        ramped down before it reaches twice the run's target; the stop check then watches
+        that it slows down."""
+        ratio = self.profile.overspeed_ratio
+        limit = ratio * abs(setpoint_m_s) + 2 * self.profile.rest_band_m_s
+        if not ratio or abs(v_measured) <= limit or v_measured * setpoint_m_s <= 0:
+            self._over = 0
+            return []
+        self._over += 1
+        if self._over != AGAINST_CYCLES:
+            return []
+        return [Stop(
+            f"overspeed: the drive runs at {v_measured:+.3f} m/s at a set-point of "
+            f"{setpoint_m_s:+.3f} m/s, more than {ratio:g} times it, {AGAINST_CYCLES} samples in "
+            "a row: its velocity scaling is wrong (a drive parameter, the set-point's unit) "
+            "or it runs away (campaign.overspeed_ratio)"
         )]  # fmt: skip
 
     def _response(self, cycle: int, setpoint_m_s: float, v_measured: float) -> list[Stop]:
