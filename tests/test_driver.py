@@ -17,6 +17,7 @@ import can
 import control
 import numpy as np
 import pytest
+from conftest import read_table
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -323,6 +324,33 @@ def test_a_slow_drive_is_stopped_only_when_it_is_not_seen_to_move(lag_s: float) 
         assert wire.driver.outcome.status == "ok", wire.driver.outcome.reason
 
 
+@pytest.mark.parametrize("row", read_table("paper_table2_systems.csv"), ids=lambda r: str(r))
+def test_the_papers_systems_stopped_mid_ramp_come_to_rest_unhindered(row: dict) -> None:
+    """Stopped half-way up their ramp, the paper's Table 2 systems (T_eq = a_1 / a_0 up to
+    4.5 s, 30 times the flying saw's) go on gathering speed for seconds, and then turn
+    slowly. With the response time their own time scale asks (3 s; the flying saw's 0.5 s
+    is some four times its T_eq) the stop check does not take that for a carriage that
+    does not slow down: each comes to rest, and its rest is seen."""
+    a = (row["a0"], row["a1"], row["a2"])
+    prof = profile(setpoint_m_s=min(1.5 * a[0], 1.6), ramp_time_s=row["ramp_time_s"],
+                   response_timeout_s=3.0, overspeed_ratio=0.0, rest_timeout_s=60.0)  # fmt: skip
+    wire = Wire(prof, a=a, settle=InlineCheck(settled_after(30.0)))
+
+    def stop_half_way_up(w: Wire) -> list[can.Message]:
+        d = w.driver
+        if (
+            d._ramp_cycle is not None
+            and (d.cycle - d._ramp_cycle) * CYCLE_S >= 0.5 * prof.ramp_time_s
+        ):
+            d.abort("an outside stop")
+        return []
+
+    wire.run(max_cycles=40_000, hook=stop_half_way_up)
+    d = wire.driver
+    assert (d.outcome.status, d.outcome.reason) == ("aborted", "an outside stop")
+    assert d.motion.rest_confirmed and wire.commands()[-1] == (False, 0.0)
+
+
 class _BackOffNull(_StuckOffNull):
     """The spool sticks the other way: after the ramp it creeps back at 0.05 m/s."""
 
@@ -380,7 +408,11 @@ def test_a_carriage_that_does_not_slow_down_when_stopped_is_disabled(node: type)
     wire.run(hook=watch)
     d = wire.driver
     assert d.outcome.status == "aborted"
-    assert d.outcome.reason.startswith("the drive does not follow its stop: its measured speed")
+    assert re.match(
+        r"the drive does not follow its stop: at a set-point of \+0\.000 m/s its measured speed "
+        r"(rose from 0\.0\d+ m/s in [\d.]+ s and then )?ran flat at 0\.0[45]\d m/s for",
+        d.outcome.reason,
+    ), d.outcome.reason
     assert d.outcome.reason.endswith(
         "a valve stuck open or off its null, or its velocity feedback frozen; the drive was "
         "disabled at once, its set-point cut to 0; its rest was not confirmed"
@@ -389,9 +421,10 @@ def test_a_carriage_that_does_not_slow_down_when_stopped_is_disabled(node: type)
     assert wire.commands()[-1] == (False, 0.0)
     # Ahead, the speed falls by the band every few cycles from the ramp-down (this drive,
     # wn = 10 rad/s, takes some 0.6 s to come down to the creep), then one 0.5 s window at
-    # 0.05 m/s. Back, it passes through zero, and the window opens at 0.01 m/s on its way
-    # back up. Either way well inside the 5 s rest timeout that used to hold it.
-    assert 0.5 < enabled_at_zero[0] * CYCLE_S < 0.6 + 0.5 + 0.1
+    # 0.05 m/s. Back, it passes through zero, and a window opens at 0.01 m/s on its way back
+    # up, again at each tenth it gains, until it runs flat at 0.05 m/s for a window (twice
+    # as long as it gathered speed). Either way well inside the 5 s rest timeout.
+    assert 0.5 < enabled_at_zero[0] * CYCLE_S < 2.0
     # A drive that does slow down is not stopped for it (the default drive, noise-free):
     healthy = Wire(profile())
     healthy.run()

@@ -115,8 +115,9 @@ class CampaignConfig:
     """From the first set-point beyond twice the rest band: a drive whose measured speed has
     not left the band by then is stopped (no pressure, or a dead velocity feedback, which
     would otherwise ramp it blind to the end of the travel budget); and once stopping, a
-    speed that does not fall by the band in as long is disabled at once (a valve stuck
-    open, a frozen feedback, which the rest timeout would hold enabled)."""
+    speed that runs flat as long is disabled at once (a valve stuck open, a frozen feedback,
+    which the rest timeout would hold enabled). Some four times T_eq: a drive much slower
+    than the flying saw needs more."""
     overspeed_ratio: float = bounded(2.0, min=0.0, max=100.0)
     """A drive measured faster than this many times its set-point (and twice the rest band),
     three samples in a row, is ramped down: a velocity drive's static gain is about 1, so

@@ -44,9 +44,8 @@ class Profile:
     response_timeout_s: float = 0.5
     """From the first set-point beyond twice the rest band: a drive whose measured speed has
     not left the band by then is stopped; after the stop it is given as long again at zero
-    before the disable. Once stopping, a speed twice the band above its set-point must fall
-    by the band in as long (longer for a drive slow on the way up), or the drive is
-    disabled at once."""
+    before the disable. Once stopping, a speed twice the band above its set-point that runs
+    flat as long (longer for a drive slow on the way up) has the drive disabled at once."""
 
     overspeed_ratio: float = 2.0
     """Measured faster than this many times the set-point (and twice the rest band), three

@@ -15,8 +15,8 @@ not take the feedback's word for the rest.
   set-point first passed twice the band.
 - Travel budget: stopping from now, by the measured or by the commanded motion, would need
   more than the travel left ahead.
-- Stop response: once stopping, the measured speed has not fallen by the rest band
-  ``response_timeout_s`` after the set-point first fell twice the band below it.
+- Stop response: once stopping, the measured speed twice the band above its set-point has
+  run flat for a window (``response_timeout_s``, or longer).
 """
 
 from __future__ import annotations
@@ -32,6 +32,14 @@ AGAINST_SHARE = 0.1
 """Against the set-point by more than this share of it (and the rest band, the noise bound
 the rest check already needs): a drive that follows its command lags it but never reads
 against it; one whose polarity is reversed does within a few cycles of the ramp's start."""
+
+
+STOP_STEP_SHARE = 0.1
+"""Once stopping, how far the speed must move, down or up, for a window not to find it
+flat: the rest band, or this share of the speed where that is less (below ten bands,
+0.05 m/s by default). A frozen feedback or a carriage running on at speed does not move at
+all; a slow drive near rest moves by the band only in seconds, and a carriage that slow
+is a creep the rest timeout bounds."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +79,10 @@ class MotionWatch:
         """The cycle the current stop window opened: the set-point twice the band below the
         speed, which must then fall by the band within the window."""
         self._stop_cycles = 0
+        self._rise_began = 0
+        self._rise_from_m_s = 0.0
+        """The cycle and the speed the window first opened at, before any rise opened it
+        again."""
         self._stop_low_m_s = math.inf
         """The slowest fresh sample in the window."""
         self._stop_found = False
@@ -194,15 +206,18 @@ class MotionWatch:
         running away (a valve stuck open, a spool off its null) or read by a frozen
         feedback: held enabled for the rest timeout, the first goes on at speed, and only
         Enable low stops it. So, mirroring the response check, whenever the set-point is
-        twice the rest band below the measured speed, that speed must fall by the band
-        within a window; each fall opens the next window, until the speed is within twice
-        the band of its set-point.
+        twice the rest band below the measured speed, that speed must not run flat (within
+        a step: the band, or ``STOP_STEP_SHARE`` of itself) for a window; each fall opens
+        the next window, until the speed is within twice the band of its set-point.
 
-        The window is ``response_timeout_s``, or longer for a drive that answered slowly on
-        the way up: a first-order lag T on a ramp of slope a leaves the band t_b after it
-        starts, with T = a t_b^2 / (2 band), and at a zero set-point falls by the band from
-        a speed v in T band / v; the window is three times that. A creep found at the hold
-        at zero was never ramped: its window is ``response_timeout_s``."""
+        A drive stopped while it gathers speed goes on gathering it for a while (its
+        momentum, a second order's overshoot): each rise by a step opens the window again
+        from there, and the window is then at least twice as long as the rise has lasted, as
+        long as the drive takes to turn. It is also at least ``response_timeout_s``, and for
+        a drive that answered slowly on the way up three times the fall of a first-order lag
+        of its time: one that leaves the band t_b into a ramp of slope a has
+        T = a t_b^2 / (2 band), and at a zero set-point falls by the band from a speed v in
+        T band / v."""
         if self._unseen or self._stop_found:
             return []
         p = self.profile
@@ -210,15 +225,20 @@ class MotionWatch:
         opened = self._stop_opened
         if opened is not None:
             self._stop_low_m_s = min(self._stop_low_m_s, speed)
-            if speed > self._stop_from_m_s + band:  # faster: as long as its new speed gives
-                self._stop_cycles = min(self._stop_cycles, self._window_cycles(speed))
-            if self._stop_low_m_s < self._stop_from_m_s - band:
+            step = min(band, STOP_STEP_SHARE * self._stop_from_m_s)
+            if speed > self._stop_from_m_s + step:  # still gathering speed: again from here
+                rise = cycle - self._rise_began
+                self._stop_opened, self._stop_from_m_s, self._stop_low_m_s = cycle, speed, speed
+                self._stop_cycles = max(self._window_cycles(speed), 2 * rise)
+                return []
+            if self._stop_low_m_s < self._stop_from_m_s - step:
                 opened = self._stop_opened = None  # it slows down: the next window
             elif cycle - opened >= self._stop_cycles:
                 self._stop_found = True
-                return [self._not_stopping(speed, setpoint_m_s, cycle - opened)]
+                return [self._not_stopping(speed, setpoint_m_s, opened - self._rise_began)]
         if opened is None and abs(setpoint_m_s) < speed - 2 * band:
             self._stop_opened, self._stop_from_m_s, self._stop_low_m_s = cycle, speed, speed
+            self._rise_began, self._rise_from_m_s = cycle, speed
             self._stop_cycles = self._window_cycles(speed)
         return []
 
@@ -234,15 +254,20 @@ class MotionWatch:
         fall_cycles = math.ceil(3 * lag_s * p.rest_band_m_s / speed_m_s / p.cycle_s)
         return max(self.response_cycles, fall_cycles)
 
-    def _not_stopping(self, speed_m_s: float, setpoint_m_s: float, cycles: int) -> Stop:
+    def _not_stopping(self, speed_m_s: float, setpoint_m_s: float, rise_cycles: int) -> Stop:
         p = self.profile
+        flat = f"ran flat at {speed_m_s:.3f} m/s for {self._stop_cycles * p.cycle_s:g} s"
+        if rise_cycles:
+            flat = (
+                f"rose from {self._rise_from_m_s:.3f} m/s in {rise_cycles * p.cycle_s:g} s and "
+                f"then {flat}"
+            )
         return Stop(
-            f"the drive does not follow its stop: its measured speed went from "
-            f"{self._stop_from_m_s:.3f} to {speed_m_s:.3f} m/s in {cycles * p.cycle_s:g} s at a "
-            f"set-point of {setpoint_m_s:+.3f} m/s, without falling by the rest band "
-            f"({p.rest_band_m_s:g} m/s) in the time campaign.response_timeout_s gives (longer "
-            "for a drive that answered slowly on the way up): a valve stuck open or off its "
-            "null, or its velocity feedback frozen",
+            f"the drive does not follow its stop: at a set-point of {setpoint_m_s:+.3f} m/s its "
+            f"measured speed {flat} (within the rest band, {p.rest_band_m_s:g} m/s, or a tenth "
+            "of itself; the window is campaign.response_timeout_s, longer for a drive slow on "
+            "the way up or still gathering speed): a valve stuck open or off its null, or its "
+            "velocity feedback frozen",
             cut=True,
             disable=True,
         )
