@@ -141,6 +141,27 @@ CREEP_BACK = FaultCase(
 )
 """A valve's null offset the hold at zero finds: at a zero set-point only Enable low stops it."""
 
+SCALING = FaultCase(
+    "its axis runs at 3 times its set-point (a scaling wrong)",
+    {"setpoint_gain": 3.0},
+    status="aborted",
+    reason="overspeed: the drive runs at",
+    identified=False,
+)
+"""Identified as K = 3 before the overspeed check, and every higher speed run at 3 times."""
+
+FROZEN = FaultCase(
+    "velocity feedback frozen mid-hold",
+    {"frozen_feedback_at_s": MID_RAMP_S + 0.4},
+    status="aborted",
+    reason="does not follow its stop",
+    identified=False,
+    rest_confirmed=False,
+)
+"""The response reads flat, so the hold settles; at the ramp-down it does not fall. Held
+enabled for the whole rest timeout (5 s) before the stop check; disabled 0.5 s after its
+set-point fell."""
+
 ESTOP = FaultCase(
     "its enable chain opens mid-hold (an E-stop)",
     {"enable_lost_at_s": MID_RAMP_S + 0.4},
@@ -307,12 +328,9 @@ CASES: tuple[FaultCase, ...] = (
         reason="the drive applies +0.4000 m/s of the",
         identified=False,
     ),
-    FaultCase(
-        "its axis runs at 3 times its set-point (a scaling wrong)",
-        {"setpoint_gain": 3.0},
-        status="aborted",
-        reason="overspeed: the drive runs at",
-        identified=False,
+    SCALING,
+    dataclasses.replace(
+        SCALING, name="canopen: its axis runs at 3 times its set-point", protocol="canopen"
     ),
     FaultCase(
         "velocity feedback dead (tacho unplugged)",
@@ -323,13 +341,9 @@ CASES: tuple[FaultCase, ...] = (
         rest_confirmed=False,
         max_travel_m=0.3,  # 227 mm with the check; without it the travel budget, 4.5 m
     ),
-    FaultCase(
-        "velocity feedback frozen mid-hold",
-        {"frozen_feedback_at_s": MID_RAMP_S + 0.4},
-        status="aborted",
-        reason="does not follow its stop",
-        identified=False,
-        rest_confirmed=False,
+    FROZEN,
+    dataclasses.replace(
+        FROZEN, name="canopen: velocity feedback frozen mid-hold", protocol="canopen"
     ),
     FaultCase("canopen: none", protocol="canopen"),
     FaultCase(
