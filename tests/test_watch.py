@@ -75,7 +75,7 @@ def test_a_speed_that_does_not_fall_when_stopped_is_cut_and_disabled() -> None:
     assert stop.cut and stop.disable
     assert stop.reason.startswith("the drive does not follow its stop: at a set-point of "
                                   "+0.000 m/s its measured speed ran flat at 0.460 m/s for "
-                                  "0.5 s (within the rest band")  # fmt: skip
+                                  "0.5 s (campaign.response_timeout_s)")  # fmt: skip
 
 
 def test_a_speed_that_falls_to_rest_is_not_stopped_and_one_that_stalls_is() -> None:

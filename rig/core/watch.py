@@ -77,8 +77,9 @@ class MotionWatch:
         """The speed the current stop window was opened at."""
         self._stop_opened: int | None = None
         """The cycle the current stop window opened: the set-point twice the band below the
-        speed, which must then fall by the band within the window."""
+        speed, which must then not run flat for the window."""
         self._stop_cycles = 0
+        """The current window's length."""
         self._rise_began = 0
         self._rise_from_m_s = 0.0
         """The cycle and the speed the window first opened at, before any rise opened it
@@ -264,10 +265,8 @@ class MotionWatch:
             )
         return Stop(
             f"the drive does not follow its stop: at a set-point of {setpoint_m_s:+.3f} m/s its "
-            f"measured speed {flat} (within the rest band, {p.rest_band_m_s:g} m/s, or a tenth "
-            "of itself; the window is campaign.response_timeout_s, longer for a drive slow on "
-            "the way up or still gathering speed): a valve stuck open or off its null, or its "
-            "velocity feedback frozen",
+            f"measured speed {flat} (campaign.response_timeout_s): a valve stuck open or off "
+            "its null, or its velocity feedback frozen",
             cut=True,
             disable=True,
         )
