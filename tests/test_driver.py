@@ -244,11 +244,21 @@ def test_a_feedback_noisier_than_the_rest_band_is_told_from_an_offset() -> None:
         reason,
     )
     assert found, reason
-    assert abs(float(found[1])) < 0.005 and float(found[2]) == pytest.approx(0.01, rel=0.3)
+    assert abs(float(found[1])) < 0.0025 and float(found[2]) == pytest.approx(0.01, rel=0.3)
     assert {setpoint for _, setpoint in wire.commands()} == {0.0}
     quiet = Wire(profile(), sensor=Sensor(noise_v=0.006))
     quiet.run()
     assert quiet.driver.outcome.status == "ok"
+    # An offset just inside the band (4.7 mm/s) that a little noise (0.5 mm/s) takes out of
+    # it is an offset: a band of three times that scatter would be narrower than 5 mm/s.
+    # (Held at zero for 1 s: this drive takes half a second to creep up to its offset.)
+    edge = Wire(profile(rest_timeout_s=0.5, hold_before_s=1.0), Faults(creep_m_s=0.0047),
+                sensor=Sensor(noise_v=0.003))  # fmt: skip
+    edge.run()
+    assert edge.driver.outcome.reason.startswith(
+        "the carriage was not at rest before the ramp (mean +0.004"
+    ), edge.driver.outcome.reason
+    assert "a valve null offset or a sensor offset; not ramped" in edge.driver.outcome.reason
 
 
 def test_the_rest_timeout_grows_with_a_slow_drive() -> None:

@@ -462,10 +462,12 @@ class Driver:
                 self._finish_run()
 
     def _not_at_rest(self) -> str:
-        """Why the hold at zero found no rest: motion (a mean outside the band: a valve's
-        or a sensor's offset), or a feedback scattered wider than the band about a rest (its
-        noise, or a carriage hunting): the band is the rig's noise bound, and the second
-        needs a wider one, not a valve adjusted."""
+        """Why the hold at zero found no rest: motion (a mean that takes more than half the
+        band: a valve's or a sensor's offset), or a feedback scattered wider than the band
+        about a rest (its noise, or a carriage hunting): the band is the rig's noise bound,
+        and the second needs a wider one, not a valve adjusted. A mean just inside the band
+        with a small scatter is an offset too: a band of three times that scatter would be
+        narrower than the one it left."""
         band, samples = self.profile.rest_band_m_s, self._held_at_zero
         if not samples:
             return (
@@ -477,7 +479,7 @@ class Driver:
             f"mean {mean:+.4f} m/s, scatter {scatter:.4f} m/s over {len(samples)} samples at a "
             f"set-point of 0, rest band {band:g} m/s"
         )
-        if abs(mean) > band:
+        if abs(mean) > band / 2:
             return (
                 f"the carriage was not at rest before the ramp ({seen}): a valve null offset "
                 "or a sensor offset; not ramped"
