@@ -142,6 +142,9 @@ class DriveNode:
         self._cycles_since_command = 0
         self._boot_done_s = now_s + self.config.boot_time_s
         self._last_sync_s: float | None = None
+        self._synced = False
+        """A SYNC came since the boot: the command timeout's safe state is for a drive that
+        was commanded."""
         self._next_heartbeat_s = now_s
         self._next_cycle_s = now_s
 
@@ -181,6 +184,7 @@ class DriveNode:
         if frame.arbitration_id == self._sync_id and not frame.is_extended_id:
             if self.config.mode == "sync":
                 self._last_sync_s = now_s
+                self._synced = True
                 answer = self._cycle()
         else:
             self._on_command(frame, now_s)
@@ -294,10 +298,16 @@ class DriveNode:
         to its safe state and runs on its own clock to rest, instead of holding the last
         setpoint for ever."""
         timeout = self.config.sync_timeout_s
-        if self._last_sync_s is None or now_s - self._last_sync_s <= timeout:
+        if self._last_sync_s is None:
+            # No SYNC since the boot. An axis a reboot caught moving goes on moving, on the
+            # drive's own clock from here, its valve unpowered; one at rest waits as it is.
+            if abs(self.plant.velocity_m_s) > 1e-6:
+                self._last_sync_s = now_s
+            return []
+        if now_s - self._last_sync_s <= timeout:
             return []
         out: list[can.Message] = []
-        if not self.fault and self.nmt is NmtState.OPERATIONAL:
+        if self._synced and not self.fault and self.nmt is NmtState.OPERATIONAL:
             self._enter_safe_state()
             out, self._pending[:] = list(self._pending), []
         while now_s - self._last_sync_s > timeout + self.config.cycle_s:

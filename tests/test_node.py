@@ -303,6 +303,30 @@ def test_stop_answering_and_reboot() -> None:
     assert node.status.reboots == 1
 
 
+def test_an_axis_a_reboot_catches_moving_comes_to_rest_on_the_drives_own_clock() -> None:
+    """A reboot mid-ramp, and then no SYNC (the rig stopped): the drive's physics ran only on
+    SYNC, or on its own clock once it had lost one, and a reboot forgot the last. The
+    carriage hung at 0.1 m/s for ever. Now it runs on unpowered (this plant: K = 1, wn = 10
+    rad/s, zeta = 1, so at rest within a second), without the command timeout's EMCY of a
+    drive that was commanded since its boot; and one at rest before any SYNC still waits
+    as it is, its clock where it was."""
+    node, rig = make_node(faults=Faults(reboot_at_s=0.5)), Rig()
+    boot(node, rig)
+    while not node.status.reboots:
+        rig.step(node, 0.1)
+    assert abs(node.plant.velocity_m_s) > 0.05
+    out = []
+    for k in range(1, 601):  # 3 s of the drive's own clock, no frame from the rig
+        out += node.poll(k * CYCLE_S)
+    assert abs(node.plant.velocity_m_s) < 1e-3
+    assert not node.fault and not [f for f in out if f.arbitration_id == 0x81]
+    idle = make_node()
+    idle.start()
+    for k in range(1, 601):
+        idle.poll(k * CYCLE_S)
+    assert idle.plant.time_s == 0.0
+
+
 def test_over_the_virtual_bus() -> None:
     """The same exchange through python-can: the node served by ``serve`` in a thread."""
     channel = "test_node_virtual"
