@@ -13,6 +13,7 @@ import can
 import numpy as np
 import pytest
 from conftest import DEFAULT_PLANT, bench
+from faultfuzz import BLIND, draw, fuzz
 from faultmatrix import (
     CASES,
     DISK_SIZES_KIB,
@@ -44,6 +45,32 @@ def test_fault_matrix(case: FaultCase, tmp_path: Path) -> None:
     assert row.held, row.why
     assert row.drive.startswith("at rest, disabled")
     assert row.frames_kept == row.frames_logged
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_random_fault_combinations_keep_every_rule(seed: int, tmp_path: Path) -> None:
+    """A short draw of ``bench/fault_fuzz.py`` (its long one: 1500 runs): 1 to 3 faults at a
+    time, any speed, either protocol; every run ends with the drive at rest and disabled,
+    Enable low at 0 last on the bus, its log whole, both end stops clear."""
+    result = fuzz(tmp_path, 25, seed)
+    assert not result.broken, "\n".join(result.broken)
+    assert sum(result.tally.values()) == 25
+
+
+def test_the_fuzz_draws_combinations_and_leaves_out_the_blind_ones() -> None:
+    """What the draw gives: sometimes several faults and every protocol and speed, never a
+    pair the bus cannot show (the draw is what the rules are asked of)."""
+    import random
+
+    rng = random.Random(5)
+    cases = [draw(rng, k) for k in range(300)]
+    assert {c.protocol for c in cases} == {"dbc", "canopen"}
+    assert {c.campaign["line_speeds_m_min"] for c in cases} == {(6.0,), (30.0,), (96.0,)}
+    sizes = {c.name.count(",") + 1 for c in cases}
+    assert sizes == {1, 2, 3}
+    for c in cases:
+        names = set(c.name.split(": ", 1)[1].split(", "))
+        assert not all(side & names for side in BLIND), c.name
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=lambda s: s.name)
