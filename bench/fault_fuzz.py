@@ -3,13 +3,16 @@
 The fault matrix (``bench/faults.py``) runs every fault the simulated drive offers, one at a
 time, and checks each against what the rig must then do. A real drive fails in more than
 one way at once: a frozen feedback on a bus that drops frames, an E-stop on a drive that
-runs at the wrong scale. This bench draws 1 to 3 faults at a time (seeded), a line speed
-(6, 30 or 96 m/min) and a protocol (ramprig's DBC or CANopen), runs them as a fault-matrix
+runs at the wrong scale. This bench draws 1 to 3 faults at a time (seeded): the drive's,
+and in a third of the runs one around the rig (a refused send, a bus-off and back, a full
+disk, a simulation or a settling check that raises, a second master); a line speed (6, 30
+or 96 m/min) and a protocol (ramprig's DBC or CANopen). It runs them as a fault-matrix
 row (``tests/faultmatrix.py``: the rig's run on the virtual bus, a tap decoding every frame
 from the DBC or the EDS), and holds each run to what must be true whatever the faults:
 
 - the simulated drive at rest and disabled at the end, with its own clock run on 2 s;
-- the last command on the bus Enable low at set-point 0;
+- the last command on the bus Enable low at set-point 0 (where one was sent and the bus
+  took frames);
 - the frame log whole: every frame logged reads back;
 - the carriage short of both end stops (the drive's stroke: 4.7 m ahead, 0.3 m behind);
 - no exception out of the run.

@@ -21,6 +21,7 @@ from plant_sim import load_config
 LINE_SPEEDS_M_MIN = (6.0, 30.0, 96.0)
 RULES = ("drive ", "last command on the bus", "frames logged", "the carriage went")
 """The fault-matrix checks that hold whatever the faults (their texts begin so)."""
+NEVER_COMMANDED = "last command on the bus None"
 
 Draw = Callable[[random.Random], dict[str, Any]]
 FAULTS: dict[str, Draw] = {
@@ -53,14 +54,31 @@ overtravel switches in the drive's enable chain stop it (README, "When things go
 Not drawn."""
 
 
+AROUND: dict[str, Callable[[random.Random], dict[str, Any]]] = {
+    "bus send fails": lambda r: {"send_fails_after": r.randint(50, 1200), "disabled_last": False},
+    "bus-off and back": lambda r: {"recv_fails": range(k := r.randint(50, 1200), k + 3)},
+    "disk full": lambda r: {"log_fails_after": r.randint(50, 2000)},
+    "simulation raises": lambda r: {"inject": "simulation raises"},
+    "settling check raises": lambda r: {"inject": "settling check raises"},
+    "second master": lambda r: {"inject": "second master"},
+}
+"""Failures around the rig (the fault matrix's): at most one a run, beside the drive's. A
+refused send leaves no last command to see: the drive's own timeout stops it."""
+
+
 def draw(rng: random.Random, index: int) -> FaultCase:
+    """1 to 3 faults: the drive's, and at most one around the rig."""
+    outside = rng.choice(sorted(AROUND)) if rng.random() < 1 / 3 else None
+    count = rng.choice((1, 2, 3)) - (outside is not None)
     while True:
-        names = rng.sample(sorted(FAULTS), rng.choice((1, 2, 3)))
+        names = rng.sample(sorted(FAULTS), count)
         if not all(side & set(names) for side in BLIND):
             break
     faults: dict[str, Any] = {}
     for name in names:
         faults |= FAULTS[name](rng)
+    around = {} if outside is None else AROUND[outside](rng)
+    names += [] if outside is None else [outside]
     speed = rng.choice(LINE_SPEEDS_M_MIN)
     protocol = rng.choice(("dbc", "canopen"))
     plant = load_config(DEFAULT_PLANT)
@@ -72,6 +90,7 @@ def draw(rng: random.Random, index: int) -> FaultCase:
         protocol=protocol,
         max_travel_m=plant.travel_ahead_m,  # the end stops, not the budgets short of them
         max_backward_m=plant.travel_behind_m,
+        **around,
     )
 
 
@@ -94,7 +113,9 @@ def fuzz(out: Path, runs: int, seed: int) -> Fuzz:
             result.broken.append(f"{case.name}: raised {type(exc).__name__}: {exc}")
             continue
         result.tally[row.status] += 1
-        why = [w for w in row.why if w.startswith(RULES)]
+        # "None": no command ever reached the bus (the run could not start), so none was
+        # left standing either.
+        why = [w for w in row.why if w.startswith(RULES) and not w.startswith(NEVER_COMMANDED)]
         if why:
             result.broken.append(f"{case.name} ({case.faults}): {row.status}: {'; '.join(why)}")
     return result

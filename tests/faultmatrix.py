@@ -648,7 +648,10 @@ def _injected(case: FaultCase, local: LocalDrive, channel: str) -> Iterator[Call
             pump(now_s)
 
         local.pump = raising_pump  # type: ignore[method-assign]
-        yield None
+        try:
+            yield None
+        finally:  # the drive's own clock after the run is the drive's, not the injection's
+            local.pump = pump  # type: ignore[method-assign]
     elif case.inject == "settling check raises":
         identify = rig.app.run.identify_record
 
