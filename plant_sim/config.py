@@ -213,7 +213,7 @@ class Faults:
     encoder): the frames stay valid, and the axis itself follows its set-point."""
     frozen_feedback_at_s: float | None = bounded(None, min=0.0)
     """From this time on the velocity reads what it read then, whatever the axis does (a
-    hung sensor interface, a frozen encoder count): the frames stay valid, and the axis
+    hung sensor interface that repeats its last value): the frames stay valid, and the axis
     itself follows its set-point."""
 
     @functools.cached_property
