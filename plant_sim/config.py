@@ -63,6 +63,10 @@ class Cylinder:
     """Flow gain of the relief and make-up valves once open."""
     initial_position_m: float = -2.2
     """From mid-stroke; the load mode's frequency depends on it through the chamber volumes."""
+    overtravel_switch_m: float | None = bounded(None, min=0.0, max=100.0)
+    """Overtravel limit switches this far before each end stop, wired into the drive's
+    enable chain: past one, the drive is not enabled (no fault, no EMCY; its status says
+    so), whatever it is commanded. None: no switches."""
 
 
 @dataclass(frozen=True)

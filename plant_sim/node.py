@@ -85,6 +85,10 @@ class DriveNode:
         self._faults = self._fault_injector()
         self._frozen_m_s: float | None = None
         """What a frozen velocity feedback reads (``frozen_feedback_at_s``)."""
+        cylinder = getattr(plant.config, "cylinder", None)
+        switch = None if cylinder is None else cylinder.overtravel_switch_m
+        self._overtravel_m = None if switch is None else cylinder.stroke_m / 2 - switch
+        """How far from mid-stroke an overtravel switch opens the enable chain, if any."""
         self._boot(0.0)
 
     def _setup_protocol(self, codec: Codec | None) -> None:
@@ -230,7 +234,7 @@ class DriveNode:
                 self._pending.append(self._emcy(EMCY_NO_ERROR, 0))
         self.enabled = (
             enable and self._enable_seen_low and not self.fault
-            and not self._faults.enable_chain_opened
+            and not self._faults.enable_chain_opened and not self._past_overtravel()
         )  # fmt: skip
         limit = self._faults.config.setpoint_limit_m_s
         if limit is not None:
@@ -256,7 +260,7 @@ class DriveNode:
             self._enable_seen_low = False
             self.setpoint_m_s = 0.0
             out.append(self._emcy(self._faults.config.emergency_code, 0))
-        if self.enabled and self._faults.enable_chain_open(clock):
+        if self.enabled and (self._faults.enable_chain_open(clock) or self._past_overtravel()):
             self.enabled = False
             self.setpoint_m_s = 0.0
         if self.config.mode == "sync":
@@ -292,6 +296,12 @@ class DriveNode:
             return []
         self.fault = self._fault_held = True
         return [self._emcy(code, 0)]
+
+    def _past_overtravel(self) -> bool:
+        """The carriage is past an overtravel switch: the enable chain is open while it is
+        (an unpowered valve does not bring it back)."""
+        limit = self._overtravel_m
+        return limit is not None and abs(self.plant.position_m) > limit
 
     def _without_sync(self, now_s: float) -> list[can.Message]:
         """SYNC lost (the rig died, the bus broke): after the command timeout the drive goes

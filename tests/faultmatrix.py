@@ -67,6 +67,9 @@ that the row shows the deadline's EMCY (0x8250)."""
 TRAVEL_MARGIN_M = 0.2
 """The rig's default end-stop margin (campaign.travel_margin_m): a carriage that goes no
 further than this the wrong way reaches no end stop the budget kept it clear of."""
+OVERTRAVEL_SWITCH_M = 0.2
+TRAVEL_BEHIND_M = 0.3
+"""The simulated drive's stroke behind its start position, to the rear end stop."""
 REST_BAND_M_S = 0.005
 REST_CYCLES = 50
 PROCESS_TIMEOUT_S = 180.0
@@ -112,6 +115,8 @@ class FaultCase:
     max_travel_m: float | None = None
     """How far the carriage may go in the commanded direction, from where it was when it
     was first enabled (the simulated drive's position): a drive the rig cannot see."""
+    plant: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Settings of the simulated drive's other sections, by section (``{"cylinder": ...}``)."""
     commands_stop_after: int | None = None
     """The rig's command frames stop reaching the bus after this many (a hung loop whose
     SYNC the kernel goes on sending); the rig itself runs on, unaware."""
@@ -318,6 +323,19 @@ CASES: tuple[FaultCase, ...] = (
         name="feedback with the wrong sign",
         faults={"reversed_feedback": True},
         max_backward_m=0.0,  # the carriage itself moves as commanded
+    ),
+    FaultCase(
+        "valve and feedback both reversed, overtravel switches",
+        {"reversed_command": True, "reversed_feedback": True},
+        status="aborted",
+        reason="reports itself not enabled while commanded enabled",
+        identified=False,
+        # Every frame says the carriage goes ahead while it goes back: no rig can see it.
+        # The switch 0.2 m before the rear end stop (0.1 m behind the start) opens the
+        # enable chain, the drive says so, and the rig cuts the set-point: the carriage
+        # stops 202 mm back, 98 mm short of the end stop. Without the switches it hits it.
+        plant={"cylinder": {"overtravel_switch_m": OVERTRAVEL_SWITCH_M}},
+        max_backward_m=TRAVEL_BEHIND_M - 0.05,
     ),
     ESTOP,
     dataclasses.replace(ESTOP, name="canopen: its enable chain opens mid-hold", protocol="canopen"),
@@ -616,7 +634,13 @@ def bench_for(case: FaultCase, folder: Path, channel: str) -> BenchConfig:
     base = load_bench()
     plant = folder / "plant.toml"
     faults = "".join(f"{k} = {_toml(v)}\n" for k, v in case.faults.items())
-    plant.write_text(DEFAULT_PLANT.read_text() + ("\n[faults]\n" + faults if faults else ""))
+    text = DEFAULT_PLANT.read_text()
+    for section, values in case.plant.items():
+        header = f"[{section}]\n"
+        assert header in text, f"the default plant has no {header}"
+        text = text.replace(header, header + "".join(f"{k} = {_toml(v)}\n"
+                                                     for k, v in values.items()))  # fmt: skip
+    plant.write_text(text + ("\n[faults]\n" + faults if faults else ""))
     settings = {
         "line_speeds_m_min": (LINE_SPEED_M_MIN,),
         "watchdog_cycles": WATCHDOG_CYCLES,
