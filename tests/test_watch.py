@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import math
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from rig.core.profile import Profile
 from rig.core.watch import AGAINST_CYCLES, MotionWatch
 
@@ -121,3 +124,62 @@ def test_a_carriage_twice_as_fast_as_its_set_point_is_ramped_down() -> None:
     assert not (stop.cut or stop.disable)
     # At tiny set-points the band covers the noise: 0.014 m/s at 0.002 is not overspeed.
     assert _run(MotionWatch(PROFILE), [(0.002, 0.014, 0.0)] * 10) == {}
+
+
+def _ramp_then_stop(lag_s: float, stop_after_s: float, flat_from_s: float | None):
+    """A first-order lag of ``lag_s`` (K = 1) on PROFILE's ramp, in closed form, then the
+    set-point cut to 0 after ``stop_after_s``: its speed decays by exp(-t / lag), or, from
+    ``flat_from_s`` into the stop, stays where it is (a spool that sticks). Every stop the
+    watch finds while stopping, by the stop's cycle."""
+    watch = MotionWatch(PROFILE)
+    a, ramp_s, dt = PROFILE.setpoint_m_s / PROFILE.ramp_time_s, PROFILE.ramp_time_s, 0.005
+
+    def response(
+        t: float,
+    ) -> float:  # the ramp response: a (r(t) - r(t - ramp)), r = t - T(1 - e^(-t/T))
+        def r(x: float) -> float:
+            return 0.0 if x <= 0 else x - lag_s * (1 - math.exp(-x / lag_s))
+
+        return a * (r(t) - r(t - ramp_s))
+
+    up = round(stop_after_s / dt)
+    for k in range(up):
+        t = k * dt
+        watch.check(k, True, min(a * t, PROFILE.setpoint_m_s), response(t), True, 0.0, 0.0)
+    v0 = response(up * dt)
+    found = {}
+    for j in range(2000):
+        t = j * dt
+        held = flat_from_s is not None and t >= flat_from_s
+        v = v0 * math.exp(-(flat_from_s if held else t) / lag_s)
+        if stops := watch.check(up + j, False, 0.0, v, True, 0.0, 0.0, stopping=True):
+            found[j] = stops
+    return found, v0, watch
+
+
+@settings(max_examples=150, deadline=None)
+@given(lag_s=st.floats(0.01, 1.0), stop_after_s=st.floats(0.1, 3.0))
+def test_a_first_order_drive_that_comes_to_rest_is_never_stopped_for_it(lag_s, stop_after_s):
+    """Whatever its lag (10 ms to 1 s) and wherever the stop finds it on its way up, a drive
+    that decays to rest at a zero set-point is left to the rest check."""
+    found, _, _ = _ramp_then_stop(lag_s, stop_after_s, None)
+    assert found == {}
+
+
+@settings(max_examples=150, deadline=None)
+@given(lag_s=st.floats(0.01, 1.0), stop_after_s=st.floats(0.5, 3.0), flat_s=st.floats(0, 0.5))
+def test_one_that_sticks_above_twice_the_band_is_stopped_within_its_window(
+    lag_s, stop_after_s, flat_s
+):
+    """The same drive whose speed sticks ``flat_s`` into the stop, above twice the band: found
+    once, cut and disabled, no later than its window after it stuck (the window: at least
+    0.5 s, three first-order falls by the band at most)."""
+    found, v0, watch = _ramp_then_stop(lag_s, stop_after_s, flat_s)
+    stuck_m_s = v0 * math.exp(-flat_s / lag_s)
+    if stuck_m_s <= 2 * PROFILE.rest_band_m_s + 1e-9:
+        return  # at rest as far as the band can tell: the rest check's, not this one's
+    (cycle,) = found
+    (stop,) = found[cycle]
+    assert stop.cut and stop.disable
+    window = watch._window_cycles(stuck_m_s)
+    assert cycle * 0.005 <= flat_s + (window + 2) * 0.005
