@@ -260,7 +260,7 @@ class DriveNode:
             self._enable_seen_low = False
             self.setpoint_m_s = 0.0
             out.append(self._emcy(self._faults.config.emergency_code, 0))
-        if self.enabled and (self._faults.enable_chain_open(clock) or self._past_overtravel()):
+        if self.enabled and self._faults.enable_chain_open(clock):
             self.enabled = False
             self.setpoint_m_s = 0.0
         if self.config.mode == "sync":
@@ -347,6 +347,9 @@ class DriveNode:
         applied = (-u if faults.reversed_command else u) * faults.setpoint_gain
         applied += self._valve_offset_m_s()
         self.plant.advance(applied, applied, self.config.cycle_s)
+        if self.enabled and self._past_overtravel():  # the axis moves only here
+            self.enabled = False
+            self.setpoint_m_s = 0.0
         self.status.cycles += 1
         return frames if self._sampled_first else self._sample(u)
 

@@ -405,8 +405,8 @@ def test_a_carriage_that_does_not_slow_down_when_stopped_is_disabled(node: type)
     """A spool stuck off its null after the ramp: at a zero set-point the carriage goes on
     at 0.05 m/s, ahead or back. The rig held it enabled for the whole rest timeout (5 s,
     0.25 m); now the stop check disables it once its speed, twice the band above the
-    set-point, has not fallen by the band within 0.5 s (this drive answered its ramp
-    within 0.06 s, so the window is not stretched)."""
+    set-point, has run flat for a window (0.5 s: this drive answered its ramp within
+    0.06 s, so the window is not stretched for its lag)."""
     wire = Wire(profile(), node=node)
     enabled_at_zero = [0]
 

@@ -84,8 +84,6 @@ class MotionWatch:
         self._rise_from_m_s = 0.0
         """The cycle and the speed the window first opened at, before any rise opened it
         again."""
-        self._stop_low_m_s = math.inf
-        """The slowest fresh sample in the window."""
         self._stop_found = False
 
     def check(
@@ -225,20 +223,19 @@ class MotionWatch:
         band, speed = p.rest_band_m_s, abs(v_measured)
         opened = self._stop_opened
         if opened is not None:
-            self._stop_low_m_s = min(self._stop_low_m_s, speed)
             step = min(band, STOP_STEP_SHARE * self._stop_from_m_s)
             if speed > self._stop_from_m_s + step:  # still gathering speed: again from here
                 rise = cycle - self._rise_began
-                self._stop_opened, self._stop_from_m_s, self._stop_low_m_s = cycle, speed, speed
+                self._stop_opened, self._stop_from_m_s = cycle, speed
                 self._stop_cycles = max(self._window_cycles(speed), 2 * rise)
                 return []
-            if self._stop_low_m_s < self._stop_from_m_s - step:
+            if speed < self._stop_from_m_s - step:
                 opened = self._stop_opened = None  # it slows down: the next window
             elif cycle - opened >= self._stop_cycles:
                 self._stop_found = True
                 return [self._not_stopping(speed, setpoint_m_s, opened - self._rise_began)]
         if opened is None and abs(setpoint_m_s) < speed - 2 * band:
-            self._stop_opened, self._stop_from_m_s, self._stop_low_m_s = cycle, speed, speed
+            self._stop_opened, self._stop_from_m_s = cycle, speed
             self._rise_began, self._rise_from_m_s = cycle, speed
             self._stop_cycles = self._window_cycles(speed)
         return []
