@@ -14,29 +14,52 @@ not an estimate:
 - physics: the default drive's ``advance`` over the cycle and its tacho's ``measure``;
 - the run's ends: the identification of the run's own record (``ident.identify``, the
   default method and settings) and the files a run must leave to be read again (its BLF
-  log closed, its ``result.json`` written and fsynced).
+  log closed, its ``result.json`` written and fsynced);
+- the campaign's record: the run's command, response, model and residual as Rerun columns
+  (``send_columns``, no blueprint, no styles) read out of a binary stream, and the
+  recording, a ``summary.json`` and a ``summary.csv`` written and fsynced.
 
 The record identified is the physics' own response to the default 30 m/min ramp, so the
 identification works on what a real run gives it. Beside the floor, in the same run, the
 rig's own default run (``bench/hil_loop.py``'s, DBC) and its split.
 
-Measured at 19f74a8 (2 shared cores):
+What is left of 100x's 30 ms beyond the floor (the slack, a cycle's share of it) is all the
+rig's own logic may cost. The rig's cycle loop is split by owner, each timed around its
+calls: the driver (its phases and checks, the codec and the recorder: ``Driver.tick``,
+``on_frame`` and ``sent``), the simulated drive (``LocalDrive.pump``: its protocol, faults,
+status and physics, and its frames onto the bus), the frame log, and the loop itself (the
+rig's own sends and receives). The timers cost some 0.3 us a call.
+
+Measured at 541e38f (2 shared cores):
 
 | what | ms a run | us a cycle |
 |---|---|---|
-| frames | 9.7 | 16.2 |
-| physics | 4.1 | 6.8 |
-| ends | 6.3 | 10.5 |
-| floor | 20.1 (149x real time) | 33.5 |
-| the rig's run | 85.3 (35x) | 142 |
-| its cycle loop | 59.2 | 98.7 |
-| its conclusion | 7.7 | 12.8 |
-| the campaign around | 18.8 | 31.3 |
+| frames | 10.0 | 16.7 |
+| physics | 4.1 | 6.9 |
+| ends | 6.1 | 10.2 |
+| record | 2.8 | 4.6 |
+| floor | 23.1 (130x real time) | 38.4 |
+| slack at 100x | 6.9 | 11.6 |
+| the rig's run | 83.9 (36x) | 140 |
+| its cycle loop | 62.1 | 104 |
+| of which the driver | 22.4 | 37.4 |
+| of which the simulated drive | 24.8 | 41.3 |
+| of which the frame log | 7.6 | 12.7 |
+| of which the loop's sends and receives | 7.3 | 12.2 |
+| its conclusion | 7.3 | 12.2 |
+| the campaign around | 18.7 | 31.2 |
 
-So python-can and CPython leave room for 100x; the rest of the rig's run is its own work
-(the driver's phases and checks, the recorder and the settling checks, the simulated
-drive's protocol, faults and status, the Rerun recording and the campaign's files), spread
-over some twenty modules, none above a tenth of the run.
+So python-can and CPython leave room for 100x, the campaign's record included; but what
+100x leaves the rig's own logic, 11.6 us a cycle, is a third of what the driver alone
+takes (its phases, five motion checks and the recorder, and an E2E codec the floor's frames
+count in part), before the
+simulated drive's protocol (its 41 us less the floor's physics and frames) or the settling
+checks and the campaign's files. The work is spread over some twenty modules, none above a
+tenth of the run. Two ways round it that leave the code as it is were measured on the
+same run and do not reach it: CPython 3.13.0 instead of 3.11.7 (33.4x against 34.6x), and
+four of the hot modules compiled with mypyc (the layout codec, the E2E CRC, the hydraulic
+physics and the tacho: 37.3x, the loop 50 ms against 61; and mypyc's run-time type checks
+raised on a NumPy bool the interpreted code takes, a new way for a run to fail).
 
 Run: ``.venv/bin/python bench/floor.py`` (``--repeat N``, median of N; default 7).
 """
@@ -60,12 +83,16 @@ from pathlib import Path
 import can
 import hil_loop
 import numpy as np
+import rerun as rr
 
 from ident import Record, identify
 from plant_sim import Plant
 from ramprig_configs.e2e import crc8_autosar
 from ramprig_configs.virtualbus import VirtualBus
 from rig.app.config import load_bench
+from rig.core.driver import Driver
+from rig.io.framelog import FrameLog
+from rig.io.loop import LocalDrive
 
 TOML = Path(__file__).resolve().parent.parent / "configs" / "plant" / "flying_saw.toml"
 CYCLE_S = 0.005
@@ -146,6 +173,32 @@ def ends_s(u: list[float], measured: np.ndarray, log_dir: Path) -> float:
     return time.perf_counter() - start
 
 
+def record_s(u: list[float], measured: np.ndarray, log_dir: Path) -> float:
+    """The campaign's record of the run, at the least: four Rerun columns and three files."""
+    t = np.arange(CYCLES) * CYCLE_S
+    command, model = np.asarray(u), 0.98 * np.asarray(u)
+    start = time.perf_counter()
+    rec = rr.RecordingStream("floor", recording_id="floor")
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    stream = rec.binary_stream()
+    rec.set_sinks(stream)
+    times = rr.TimeColumn("time", duration=t)
+    for name, values in (("command", command), ("measured", measured), ("model", model),
+                         ("residual", measured - model)):  # fmt: skip
+        rec.send_columns(f"runs/floor/{name}", [times], rr.Scalars.columns(scalars=values))
+    recording = stream.read(flush=True, flush_timeout_sec=5.0) or b""
+    summary = json.dumps({"runs": [{"line_speed_m_min": 30, "a": [1.0, 0.1, 0.006]}]})
+    for name, data in (("campaign.rrd", recording), ("summary.json", summary.encode()),
+                       ("summary.csv", b"line_speed_m_min,K\n30,0.98\n")):  # fmt: skip
+        with open(log_dir / name, "wb") as file:
+            file.write(data)
+            file.flush()
+            os.fsync(file.fileno())
+    rec.disconnect()
+    return time.perf_counter() - start
+
+
 def median_ms(fn: Callable[[], float], repeat: int) -> float:
     return 1e3 * statistics.median(fn() for _ in range(repeat))
 
@@ -156,18 +209,36 @@ def rig_run_ms(out: Path, repeat: int) -> dict[str, float]:
     campaign around them."""
     wall = statistics.median(hil_loop.one_run("lockstep", out, "dbc")[0] for _ in range(repeat))
     spent: dict[str, float] = {}
-    with hil_loop.timed_phases(spent):
+    with hil_loop.timed_phases(spent), hil_loop.timed_calls(spent, _TIMED):
         one = hil_loop.one_run("lockstep", out, "dbc")[0]
+    loop = spent["drive"]
+    owners = {name: 1e3 * spent[key] for name, key in _OWNERS.items()}
     return {
         "run": 1e3 * wall,
-        "cycle loop": 1e3 * spent["drive"],
+        "cycle loop": 1e3 * loop,
+        **{f"  {name}": ms for name, ms in owners.items()},
+        "  the loop's own sends and receives": 1e3 * loop - sum(owners.values()),
         "conclusion": 1e3 * spent["_conclude"],
-        "campaign around": 1e3 * (one - spent["drive"] - spent["_conclude"]),
+        "campaign around": 1e3 * (one - loop - spent["_conclude"]),
     }
 
 
+_OWNERS = {
+    "the driver: phases, checks, codec, recorder": "owner: driver",
+    "the simulated drive, its frames sent": "owner: simulated drive",
+    "the frame log (BLF)": "owner: frame log",
+}
+_TIMED = [
+    (Driver, "tick", "owner: driver"),
+    (Driver, "on_frame", "owner: driver"),
+    (Driver, "sent", "owner: driver"),
+    (LocalDrive, "pump", "owner: simulated drive"),
+    (FrameLog, "__call__", "owner: frame log"),
+]
+
+
 def row(name: str, ms: float) -> str:
-    return f"{name:<40}{ms:>10.1f}{ms / CYCLES * 1e3:>12.1f}{ms / (BUDGET_S * 1e3):>14.0%}"
+    return f"{name:<50}{ms:>10.1f}{ms / CYCLES * 1e3:>12.1f}{ms / (BUDGET_S * 1e3):>14.0%}"
 
 
 def main() -> None:
@@ -183,6 +254,7 @@ def main() -> None:
             "frames: 3 a cycle, packed, bus, BLF": lambda: frames_s(u, out),
             "physics: advance + measure": lambda: physics_s(plant, u)[0],
             "ends: identify + result.json": lambda: ends_s(u, measured, out),
+            "record: Rerun columns + 3 files": lambda: record_s(u, measured, out),
         }
         floor = {name: median_ms(fn, args.repeat) for name, fn in pieces.items()}
         rig = rig_run_ms(out, args.repeat)
@@ -190,14 +262,16 @@ def main() -> None:
         f"the default run: {CYCLES} cycles of {CYCLE_S * 1e3:g} ms, {SETPOINT_M_S} m/s in "
         f"{RAMP_S} s; median of {args.repeat}; 100x real time leaves {BUDGET_S * 1e3:.0f} ms"
     )
-    print(f"{'what':<40}{'ms a run':>10}{'us a cycle':>12}{'share of 100x':>15}")
+    print(f"{'what':<50}{'ms a run':>10}{'us a cycle':>12}{'share of 100x':>15}")
     for name, ms in floor.items():
         print(row(name, ms))
     total = sum(floor.values())
     print(row("floor", total))
+    print(row("slack: what 100x leaves the rig's logic", BUDGET_S * 1e3 - total))
     print(row("the rig's run (hil_loop.py, DBC)", rig["run"]))
-    for name in ("cycle loop", "conclusion", "campaign around"):
-        print(row(f"  {name}", rig[name]))
+    for name, ms in rig.items():
+        if name != "run":
+            print(row(f"  {name}", ms))
     print(
         f"real time: {CYCLES * CYCLE_S / (total * 1e-3):.0f}x at the floor, "
         f"{CYCLES * CYCLE_S / (rig['run'] * 1e-3):.0f}x the rig"

@@ -69,28 +69,35 @@ def one_run(clock: str, out: Path, protocol: str) -> tuple[float, int, list[floa
 
 
 @contextlib.contextmanager
-def timed_phases(spent: dict[str, float]):
-    """The wall time inside the run's cycle loop and its conclusion, added to ``spent``."""
-    originals = {name: getattr(run_module, name) for name in ("drive", "_conclude")}
+def timed_calls(spent: dict[str, float], calls: list[tuple[object, str, str]]):
+    """Each (owner, attribute, key) of ``calls`` timed: the wall time inside the calls of
+    ``owner.attribute`` added to ``spent[key]``, the attribute put back afterwards."""
+    originals = [(owner, name, getattr(owner, name)) for owner, name, _ in calls]
 
-    def timer(name: str, fn):
+    def timer(key: str, fn):
         @functools.wraps(fn)
         def wrapped(*args, **kwargs):
             start = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
-                spent[name] = spent.get(name, 0.0) + time.perf_counter() - start
+                spent[key] = spent.get(key, 0.0) + time.perf_counter() - start
 
         return wrapped
 
-    for name, fn in originals.items():
-        setattr(run_module, name, timer(name, fn))
+    for (owner, name, fn), (_, _, key) in zip(originals, calls, strict=True):
+        setattr(owner, name, timer(key, fn))
     try:
         yield
     finally:
-        for name, fn in originals.items():
-            setattr(run_module, name, fn)
+        for owner, name, fn in originals:
+            setattr(owner, name, fn)
+
+
+def timed_phases(spent: dict[str, float]):
+    """The wall time inside the run's cycle loop and its conclusion, added to ``spent``."""
+    return timed_calls(spent, [(run_module, "drive", "drive"),
+                               (run_module, "_conclude", "_conclude")])  # fmt: skip
 
 
 def split(out: Path, protocol: str, cycle_s: float) -> str:
