@@ -167,6 +167,20 @@ FROZEN = FaultCase(
 enabled for the whole rest timeout (5 s) before the stop check; disabled 0.5 s after its
 set-point fell."""
 
+FROZEN_ON_RAMP = FaultCase(
+    "velocity feedback frozen on the ramp, out of the band",
+    {"frozen_feedback_at_s": MID_RAMP_S},
+    status="aborted",
+    reason="underspeed: the drive's measured speed ran flat at",
+    identified=False,
+    rest_confirmed=False,
+    max_travel_m=0.4,  # 264 mm (CANopen: 313) with the check; 4.4 m without it
+)
+"""Frozen at 8 mm/s (CANopen, its own timing: 79 mm/s), out of the rest band: the response
+check had seen it answer. Without the underspeed check the rig held the set-point until the
+travel budget ran out by the command alone, the carriage running on unseen, 4.4 m of the
+4.5 allowed; now it is ramped down 0.5 s after the freeze."""
+
 ESTOP = FaultCase(
     "its enable chain opens mid-hold (an E-stop)",
     {"enable_lost_at_s": MID_RAMP_S + 0.4},
@@ -360,6 +374,10 @@ CASES: tuple[FaultCase, ...] = (
         max_travel_m=0.3,  # 227 mm with the check; without it the travel budget, 4.5 m
     ),
     FROZEN,
+    FROZEN_ON_RAMP,
+    dataclasses.replace(
+        FROZEN_ON_RAMP, name="canopen: velocity feedback frozen on the ramp", protocol="canopen"
+    ),
     dataclasses.replace(
         FROZEN, name="canopen: velocity feedback frozen mid-hold", protocol="canopen"
     ),

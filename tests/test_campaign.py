@@ -48,7 +48,8 @@ def test_table2_systems_over_the_virtual_bus(row: dict[str, float], tmp_path: Pa
     The table's systems answer on their own time scale: the slowest, 1/(s^2 + 11 s + 30)
     at the 1.6 m/s cap, leaves the 5 mm/s rest band 0.6 s into its ramp, after the 0.5 s
     a flying-saw drive is given (``response_timeout_s``); and their static gains (1/a_0, up
-    to 5) are no velocity drive's (``overspeed_ratio`` off)."""
+    to 5, down to 1/30) are no velocity drive's (``overspeed_ratio`` and
+    ``underspeed_ratio`` off)."""
     a = (row["a0"], row["a1"], row["a2"])
     setpoint = min(1.5 * a[0], 1.6)  # the velocity stays within the DBC's +-3.27 m/s
     cfg = bench(
@@ -58,6 +59,7 @@ def test_table2_systems_over_the_virtual_bus(row: dict[str, float], tmp_path: Pa
         max_slope_m_s2=1000.0,
         response_timeout_s=1.0,
         overspeed_ratio=0.0,
+        underspeed_ratio=0.0,
     )
     result = run_campaign(cfg, tmp_path / "out", progress=None)
     run = result.runs[0]

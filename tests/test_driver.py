@@ -343,7 +343,8 @@ def test_the_papers_systems_stopped_mid_ramp_come_to_rest_unhindered(row: dict) 
     does not slow down: each comes to rest, and its rest is seen."""
     a = (row["a0"], row["a1"], row["a2"])
     prof = profile(setpoint_m_s=min(1.5 * a[0], 1.6), ramp_time_s=row["ramp_time_s"],
-                   response_timeout_s=3.0, overspeed_ratio=0.0, rest_timeout_s=60.0)  # fmt: skip
+                   response_timeout_s=3.0, overspeed_ratio=0.0, underspeed_ratio=0.0,
+                   rest_timeout_s=60.0)  # fmt: skip
     wire = Wire(prof, a=a, settle=InlineCheck(settled_after(30.0)))
 
     def stop_half_way_up(w: Wire) -> list[can.Message]:

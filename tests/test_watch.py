@@ -39,7 +39,8 @@ def test_a_drive_not_seen_to_move_is_stopped_with_its_rest_unconfirmed() -> None
     # The clock starts at the first set-point beyond 0.01 m/s (cycle 10), not before.
     assert min(stops) == 10 + watch.response_cycles
     assert all(s.unconfirmed and not s.cut for s in stops[min(stops)])
-    moving = [(0.5, 0.006, 0.0)] * (watch.response_cycles + 5)  # out of the 5 mm/s band
+    # Out of the 5 mm/s band and on its way up (a flat reading is the underspeed check's).
+    moving = [(0.5, 0.006 + 0.002 * k, 0.0) for k in range(watch.response_cycles + 5)]
     assert _run(MotionWatch(PROFILE), moving) == {}
 
 
@@ -50,7 +51,13 @@ def test_the_rear_travel_disables_once_and_the_travel_ahead_ramps_down() -> None
     assert cycle == 11 and stops[cycle][0].disable and stops[cycle][0].cut
     # Ahead: 0.95 m gone at 0.5 m/s needs 0.0625 m more to stop, past the 1 m allowed.
     (stop,) = MotionWatch(PROFILE).check(0, True, 0.5, 0.5, True, 0.95, 0.95)
-    assert stop.reason.startswith("travel budget") and not (stop.cut or stop.disable)
+    assert stop.reason.startswith("travel budget: 0.95 m travelled and 0.0625 m needed")
+    assert not (stop.cut or stop.disable)
+    # A feedback that reads too little does not let the carriage run on: the command's
+    # motion decides, and the reason says so.
+    (stop,) = MotionWatch(PROFILE).check(0, True, 0.5, 0.01, True, 0.07, 0.95)
+    assert stop.reason.startswith("travel budget: 0.95 m commanded (measured: 0.07 m) and "
+                                  "0.0625 m needed")  # fmt: skip
     unbounded = Profile(setpoint_m_s=0.5, ramp_time_s=0.35)
     assert math.isinf(unbounded.travel_behind_m)
     assert _run(MotionWatch(unbounded), back, commanded=False) == {}
@@ -183,3 +190,99 @@ def test_one_that_sticks_above_twice_the_band_is_stopped_within_its_window(
     assert stop.cut and stop.disable
     window = watch._window_cycles(stuck_m_s)
     assert cycle * 0.005 <= flat_s + (window + 2) * 0.005
+
+
+def test_a_feedback_frozen_just_out_of_the_band_on_the_way_up_is_ramped_down() -> None:
+    """It answered the command (0.008 m/s, out of the band) and then read the same while the
+    set-point ramped to 0.5 m/s and held: found once, a window (0.5 s) after it froze,
+    ramped down (not cut: the carriage follows its command), its rest unconfirmed."""
+    watch = MotionWatch(PROFILE)
+    up = [(min(0.5, 0.007 * k), min(0.0002 * k * k, 0.008), 0.0) for k in range(300)]
+    frozen_at = next(k for k, (_, v, _) in enumerate(up) if v == 0.008)
+    stops = _run(watch, up)
+    (cycle,) = stops
+    assert cycle == frozen_at + watch.response_cycles
+    (stop,) = stops[cycle]
+    assert stop.unconfirmed and not (stop.cut or stop.disable)
+    assert stop.reason.startswith(
+        "underspeed: the drive's measured speed ran flat at +0.008 m/s for 0.5 s at a "
+        "set-point of +0.500 m/s, less than 1/2"
+    )
+    # Once found, the feedback is not trusted to show the stop either.
+    assert watch.check(400, False, 0.3, 0.008, True, 0.0, 0.0, stopping=True) == []
+    off = Profile(setpoint_m_s=0.5, ramp_time_s=0.35, underspeed_ratio=0.0)
+    assert _run(MotionWatch(off), up) == {}
+
+
+def test_a_drive_that_stalls_after_answering_is_ramped_down() -> None:
+    """Up to 0.2 m/s, then its speed falls to 0 (its pressure lost) and stays there."""
+    up = [(min(0.5, 0.007 * k), min(0.004 * k, 0.2), 0.0) for k in range(60)]
+    down = [(0.5, max(0.2 - 0.02 * k, 0.0), 0.0) for k in range(200)]
+    stops = _run(MotionWatch(PROFILE), up + down)
+    at_zero = len(up) + 10
+    (cycle,) = stops
+    assert cycle == at_zero + MotionWatch(PROFILE).response_cycles
+    assert stops[cycle][0].reason.startswith("underspeed: the drive's measured speed ran flat "
+                                             "at +0.000 m/s")  # fmt: skip
+
+
+def _ramp_and_hold(gain: float, lag_s: float, frozen_from_s: float | None = None):
+    """A first-order lag K / (T s + 1) on PROFILE's ramp, held for 3 s, in closed form;
+    from ``frozen_from_s`` its reading stays where it was. Every stop found, by cycle, and
+    the (set-point, reading) of every cycle."""
+    watch = MotionWatch(PROFILE)
+    a, ramp_s, dt = PROFILE.setpoint_m_s / PROFILE.ramp_time_s, PROFILE.ramp_time_s, 0.005
+
+    def r(x: float) -> float:
+        return 0.0 if x <= 0 else x - lag_s * (1 - math.exp(-x / lag_s))
+
+    found, frozen, cycles = {}, None, []
+    for k in range(round((ramp_s + 3.0) / dt)):
+        t = k * dt
+        v = gain * a * (r(t) - r(t - ramp_s))
+        if frozen_from_s is not None and t >= frozen_from_s:
+            frozen = v if frozen is None else frozen
+            v = frozen
+        setpoint = min(a * t, PROFILE.setpoint_m_s)
+        cycles.append((setpoint, v))
+        if stops := watch.check(k, True, setpoint, v, True, 0.0, 0.0):
+            found[k] = stops
+    return found, watch, cycles
+
+
+@settings(max_examples=150, deadline=None)
+@given(gain=st.floats(0.5, 2.0), lag_s=st.floats(0.01, 1.0))
+def test_a_first_order_drive_of_a_velocity_drives_gain_is_never_stopped_for_underspeed(gain, lag_s):
+    """Whatever its gain (1/2 to 2) and lag (10 ms to 1 s), a drive that follows its ramp
+    and hold is never taken for one that falls behind."""
+    found, _, _ = _ramp_and_hold(gain, lag_s)
+    assert found == {}
+
+
+@settings(max_examples=150, deadline=None)
+@given(lag_s=st.floats(0.01, 1.0), frozen_s=st.floats(0.05, 1.0))
+def test_the_same_drive_read_by_a_frozen_feedback_is_stopped_within_its_window(lag_s, frozen_s):
+    """The same drive (K = 1) whose feedback freezes ``frozen_s`` into the ramp after it has
+    answered: found once, ramped down, one window after its reading first fell below half
+    the set-point (and twice the band), or never if it never does."""
+    found, watch, cycles = _ramp_and_hold(1.0, lag_s, frozen_s)
+    band = PROFILE.rest_band_m_s
+    stuck = cycles[-1][1]
+    frozen = math.ceil(frozen_s / 0.005 - 1e-9)
+    below = [k for k in range(frozen, len(cycles)) if stuck < cycles[k][0] / 2 - 2 * band]
+    if stuck <= band or not below:
+        # Never answered (the response check's), or fast enough for a velocity drive.
+        assert all(not s.reason.startswith("underspeed") for v in found.values() for s in v)
+        return
+    (cycle,) = found
+    (stop,) = found[cycle]
+    assert stop.reason.startswith("underspeed") and stop.unconfirmed
+    # Its window opens, at the earliest, at the first reading below the bound already within
+    # a step (the band, or a tenth of it) of the frozen one (the drive rises slowly); at the
+    # latest, at the first frozen reading below the bound.
+    earliest = next(
+        k for k, (sp, v) in enumerate(cycles)
+        if band < v < sp / 2 - 2 * band and stuck - v <= min(band, 0.1 * v)
+    )  # fmt: skip
+    latest = below[0] + watch._window_cycles(cycles[below[0]][0] - stuck)
+    assert earliest + watch.response_cycles <= cycle <= latest

@@ -127,6 +127,7 @@ def profile_for(
         travel_behind_m=travel_behind_m,
         response_timeout_s=cfg.response_timeout_s,
         overspeed_ratio=cfg.overspeed_ratio,
+        underspeed_ratio=cfg.underspeed_ratio,
     )
     profile.check(cfg.max_setpoint_m_s, cfg.max_slope_m_s2, codec.setpoint_resolution_m_s)
     return profile

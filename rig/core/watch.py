@@ -13,6 +13,8 @@ not take the feedback's word for the rest.
   set-point, ``AGAINST_CYCLES`` in a row.
 - Response: the measured speed has not left the rest band ``response_timeout_s`` after the
   set-point first passed twice the band.
+- Underspeed: once it has, the measured speed below the set-point over the profile's
+  ``underspeed_ratio`` has run flat for a window (``response_timeout_s``, or longer).
 - Travel budget: stopping from now, by the measured or by the commanded motion, would need
   more than the travel left ahead.
 - Stop response: once stopping, the measured speed twice the band above its set-point has
@@ -85,6 +87,11 @@ class MotionWatch:
         """The cycle and the speed the window first opened at, before any rise opened it
         again."""
         self._stop_found = False
+        self._under_opened: int | None = None
+        """The cycle the current underspeed window opened, and the speed it opened at."""
+        self._under_from_m_s = 0.0
+        self._under_cycles = 0
+        self._under_found = False
 
     def check(
         self,
@@ -111,6 +118,7 @@ class MotionWatch:
             stops += self._direction(setpoint_m_s, v_measured)
             stops += self._overspeed(setpoint_m_s, v_measured)
             stops += self._response(cycle, setpoint_m_s, v_measured)
+            stops += self._underspeed(cycle, setpoint_m_s, v_measured)
         if measured_m < -p.travel_behind_m and not self._behind:
             # Only Enable low stops a carriage that creeps back at a zero set-point (a valve
             # null offset), and one going back at speed is better stopped by its valve
@@ -123,13 +131,8 @@ class MotionWatch:
                 cut=True,
                 disable=True,
             ))  # fmt: skip
-        if commanded and self._travel_left_m(setpoint_m_s, v_measured, measured_m,
-                                             commanded_m) <= 0:  # fmt: skip
-            need = stop_distance_m(max(abs(v_measured), setpoint_m_s), p.deceleration_m_s2)
-            stops.append(Stop(
-                f"travel budget: {measured_m:.3g} m travelled and {need:.3g} m needed to stop, "
-                f"of the {p.travel_m:.3g} m allowed; ramped down before the end of the stroke"
-            ))  # fmt: skip
+        if commanded:
+            stops += self._travel_budget(setpoint_m_s, v_measured, measured_m, commanded_m)
         return stops
 
     def _direction(self, setpoint_m_s: float, v_measured: float) -> list[Stop]:
@@ -200,6 +203,44 @@ class MotionWatch:
             unconfirmed=True,
         )]  # fmt: skip
 
+    def _underspeed(self, cycle: int, setpoint_m_s: float, v_measured: float) -> list[Stop]:
+        """A speed that answered the command and then stays flat far below it: the feedback
+        froze (then the carriage runs on unseen, to the end of the travel budget, the
+        command's alone) or the drive stalls (its pressure lost, a mechanical block).
+
+        Mirrors the stop check: while the measured speed is below the set-point over
+        ``underspeed_ratio`` (and twice the band), it must not run flat for a window. A
+        velocity drive's static gain is about 1, so a healthy one below half its set-point
+        is still on its way up, gathering speed, and every rise by a step (the band, or
+        ``STOP_STEP_SHARE`` of its speed) opens the window again. The window is the stop
+        check's: ``response_timeout_s``, longer for a drive slow on the way up."""
+        ratio = self.profile.underspeed_ratio
+        if not ratio or self._answer_s is None or self._unseen or self._under_found:
+            return []
+        band = self.profile.rest_band_m_s
+        along = math.copysign(1.0, setpoint_m_s) * v_measured
+        if along >= abs(setpoint_m_s) / ratio - 2 * band:
+            self._under_opened = None
+            return []
+        opened = self._under_opened
+        step = min(band, STOP_STEP_SHARE * abs(self._under_from_m_s))
+        if opened is None or abs(along - self._under_from_m_s) > step:
+            self._under_opened, self._under_from_m_s = cycle, along
+            self._under_cycles = self._window_cycles(abs(setpoint_m_s) - along)
+            return []
+        if cycle - opened < self._under_cycles:
+            return []
+        self._under_found = self._unseen = True
+        return [Stop(
+            f"underspeed: the drive's measured speed ran flat at {v_measured:+.3f} m/s for "
+            f"{self._under_cycles * self.profile.cycle_s:g} s at a set-point of "
+            f"{setpoint_m_s:+.3f} m/s, less than 1/{ratio:g} of it, after it had answered the "
+            "command: its velocity feedback froze, or it stalls (pressure lost, a mechanical "
+            "block); ramped down, its rest unconfirmed (campaign.underspeed_ratio, "
+            "campaign.response_timeout_s)",
+            unconfirmed=True,
+        )]  # fmt: skip
+
     def _stop_response(self, cycle: int, setpoint_m_s: float, v_measured: float) -> list[Stop]:
         """A carriage that does not slow down once its set-point is below its speed is
         running away (a valve stuck open, a spool off its null) or read by a frozen
@@ -242,8 +283,9 @@ class MotionWatch:
 
     def _window_cycles(self, speed_m_s: float) -> int:
         """``response_cycles``, or three times the cycles a first-order lag of the time
-        constant the ramp-up showed takes to fall by the rest band from ``speed_m_s`` at a
-        zero set-point, whichever is longer."""
+        constant the ramp-up showed takes to move by the rest band when ``speed_m_s`` away
+        from its set-point (at a zero set-point: to fall by it from ``speed_m_s``), whichever
+        is longer."""
         p = self.profile
         if not self._answer_s or p.ramp_time_s <= 0:
             return self.response_cycles
@@ -268,11 +310,23 @@ class MotionWatch:
             disable=True,
         )
 
-    def _travel_left_m(self, setpoint_m_s: float, v_measured: float, measured_m: float,
-                       commanded_m: float) -> float:  # fmt: skip
-        """Travel left after stopping from now: by the measured and by the commanded motion,
-        whichever is further along."""
+    def _travel_budget(self, setpoint_m_s: float, v_measured: float, measured_m: float,
+                       commanded_m: float) -> list[Stop]:  # fmt: skip
+        """Stopping from now must leave the carriage inside the travel: by the measured and
+        by the commanded motion, whichever is further along (a feedback that reads too
+        little must not let the carriage run on)."""
         p = self.profile
         by_measured = measured_m + stop_distance_m(v_measured, p.deceleration_m_s2)
         by_command = commanded_m + stop_distance_m(setpoint_m_s, p.deceleration_m_s2)
-        return p.travel_m - max(by_measured, by_command)
+        if max(by_measured, by_command) < p.travel_m:
+            return []
+        if by_measured >= by_command:
+            gone, need = measured_m, by_measured - measured_m
+            how = "travelled"
+        else:
+            gone, need = commanded_m, by_command - commanded_m
+            how = f"commanded (measured: {measured_m:.3g} m)"
+        return [Stop(
+            f"travel budget: {gone:.3g} m {how} and {need:.3g} m needed to stop, of the "
+            f"{p.travel_m:.3g} m allowed; ramped down before the end of the stroke"
+        )]  # fmt: skip
