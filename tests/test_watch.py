@@ -268,7 +268,7 @@ def test_the_same_drive_read_by_a_frozen_feedback_is_stopped_within_its_window(l
     found, watch, cycles = _ramp_and_hold(1.0, lag_s, frozen_s)
     band = PROFILE.rest_band_m_s
     stuck = cycles[-1][1]
-    frozen = math.ceil(frozen_s / 0.005 - 1e-9)
+    frozen = next(k for k in range(len(cycles)) if k * 0.005 >= frozen_s)  # as it froze
     below = [k for k in range(frozen, len(cycles)) if stuck < cycles[k][0] / 2 - 2 * band]
     if stuck <= band or not below:
         # Never answered (the response check's), or fast enough for a velocity drive.
