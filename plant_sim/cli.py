@@ -48,6 +48,7 @@ _FAULT_OPTIONS = {
     "reversed_feedback": "reversed_feedback",
     "dead_feedback": "dead_feedback",
     "frozen_feedback_at": "frozen_feedback_at_s",
+    "pump_lost_at": "pump_lost_at_s",
     "heartbeat_stop_at": "heartbeat_stop_at_s",
     "nmt_stop_at": "nmt_stop_at_s",
     "sdo_abort": "sdo_abort_index",
@@ -113,6 +114,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         help="the velocity reads 0 whatever the axis does")  # fmt: skip
     faults.add_argument("--frozen-feedback-at", type=float, metavar="S",
                         help="the velocity reads from S s on what it read then")  # fmt: skip
+    faults.add_argument("--pump-lost-at", type=float, metavar="S",
+                        help="no flow reaches the cylinder from S s on")  # fmt: skip
     drive = p.add_argument_group("protocol (default: ramprig's DBC)")
     drive.add_argument(
         "--bench", type=Path, metavar="TOML",

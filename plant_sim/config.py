@@ -219,6 +219,12 @@ class Faults:
     """From this time on the velocity reads what it read then, whatever the axis does (a
     hung sensor interface that repeats its last value): the frames stay valid, and the axis
     itself follows its set-point."""
+    pump_lost_at_s: float | None = bounded(None, min=0.0)
+    """From this time on no flow reaches the cylinder (the pump's motor tripped: its
+    contactor, its thermal protection), modelled as the valve's input held at 0, so that the
+    swash plate (or a linear plant's input) goes to zero stroke on its own dynamics; the
+    drive's electronics go on as before: enabled, its set-point echoed, no fault, no EMCY.
+    The carriage stops, and stays stopped, whatever it is commanded."""
 
     @functools.cached_property
     def any(self) -> bool:

@@ -346,6 +346,9 @@ class DriveNode:
         faults = self._faults.config
         applied = (-u if faults.reversed_command else u) * faults.setpoint_gain
         applied += self._valve_offset_m_s()
+        lost_at_s = faults.pump_lost_at_s
+        if lost_at_s is not None and self.plant.time_s >= lost_at_s:
+            applied = 0.0  # no flow, whatever the valve is told: the set-point echo is u
         self.plant.advance(applied, applied, self.config.cycle_s)
         if self.enabled and self._past_overtravel():  # the axis moves only here
             self.enabled = False

@@ -41,6 +41,7 @@ FAULTS: dict[str, Draw] = {
     "enable lost": lambda r: {"enable_lost_at_s": r.uniform(0.3, 3.0)},
     "dead feedback": lambda r: {"dead_feedback": True},
     "frozen feedback": lambda r: {"frozen_feedback_at_s": r.uniform(0.3, 3.0)},
+    "pump lost": lambda r: {"pump_lost_at_s": r.uniform(0.3, 3.0)},
     "foreign": lambda r: {"foreign_frames_per_cycle": 3},
 }
 

@@ -171,7 +171,7 @@ FROZEN_ON_RAMP = FaultCase(
     "velocity feedback frozen on the ramp, out of the band",
     {"frozen_feedback_at_s": MID_RAMP_S},
     status="aborted",
-    reason="underspeed: the drive's measured speed ran flat at",
+    reason="underspeed: the drive's measured speed has not risen for 0.5 s",
     identified=False,
     rest_confirmed=False,
     max_travel_m=0.4,  # 264 mm (CANopen: 313) with the check; 4.4 m without it
@@ -180,6 +180,20 @@ FROZEN_ON_RAMP = FaultCase(
 check had seen it answer. Without the underspeed check the rig held the set-point until the
 travel budget ran out by the command alone, the carriage running on unseen, 4.4 m of the
 4.5 allowed; now it is ramped down 0.5 s after the freeze."""
+
+PUMP_LOST = FaultCase(
+    "its pump stops mid-hold (no flow, the drive still enabled)",
+    {"pump_lost_at_s": MID_RAMP_S + 0.4},
+    status="aborted",
+    reason="underspeed: the drive's measured speed has not risen for 0.5 s",
+    identified=False,
+    rest_confirmed=False,
+    onset_s=MID_RAMP_S + 0.4,
+    max_detect_cycles=160,  # 144: its fall below half the set-point, then one window
+)
+"""The carriage stops, the drive says it is enabled and echoes its set-point: the rig used
+to hold that set-point until the travel budget ran out by the command alone (9 s more, 4.4
+m commanded of a carriage standing 0.19 m along)."""
 
 ESTOP = FaultCase(
     "its enable chain opens mid-hold (an E-stop)",
@@ -375,6 +389,8 @@ CASES: tuple[FaultCase, ...] = (
     ),
     FROZEN,
     FROZEN_ON_RAMP,
+    PUMP_LOST,
+    dataclasses.replace(PUMP_LOST, name="canopen: its pump stops mid-hold", protocol="canopen"),
     dataclasses.replace(
         FROZEN_ON_RAMP, name="canopen: velocity feedback frozen on the ramp", protocol="canopen"
     ),

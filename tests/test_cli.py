@@ -553,9 +553,10 @@ def test_the_simulators_enable_speed_gain_and_feedback_faults_come_from_its_opti
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     node = build_node(parser.parse_args(["--enable-lost-at", "1.5", "--setpoint-limit", "0.4",
-                                         "--frozen-feedback-at", "2.5",
+                                         "--frozen-feedback-at", "2.5", "--pump-lost-at", "0.9",
                                          "--setpoint-gain", "3"]))  # fmt: skip
     assert node.plant.config.faults.enable_lost_at_s == 1.5
     assert node.plant.config.faults.frozen_feedback_at_s == 2.5
+    assert node.plant.config.faults.pump_lost_at_s == 0.9
     assert node.plant.config.faults.setpoint_gain == 3.0
     assert node.plant.config.faults.setpoint_limit_m_s == 0.4

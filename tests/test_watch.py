@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import random
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -193,20 +194,21 @@ def test_one_that_sticks_above_twice_the_band_is_stopped_within_its_window(
 
 
 def test_a_feedback_frozen_just_out_of_the_band_on_the_way_up_is_ramped_down() -> None:
-    """It answered the command (0.008 m/s, out of the band) and then read the same while the
-    set-point ramped to 0.5 m/s and held: found once, a window (0.5 s) after it froze,
-    ramped down (not cut: the carriage follows its command), its rest unconfirmed."""
+    """It answered the command (0.0072 m/s, out of the band), froze at 0.008 and then read
+    the same while the set-point ramped to 0.5 m/s and held: found once, a window (0.5 s)
+    after its last rise by the band (its answer: the freeze was less), ramped down (not cut:
+    the carriage follows its command), its rest unconfirmed."""
     watch = MotionWatch(PROFILE)
     up = [(min(0.5, 0.007 * k), min(0.0002 * k * k, 0.008), 0.0) for k in range(300)]
-    frozen_at = next(k for k, (_, v, _) in enumerate(up) if v == 0.008)
+    answered = next(k for k, (_, v, _) in enumerate(up) if v > 0.005)
     stops = _run(watch, up)
     (cycle,) = stops
-    assert cycle == frozen_at + watch.response_cycles
+    assert cycle == answered + watch.response_cycles
     (stop,) = stops[cycle]
     assert stop.unconfirmed and not (stop.cut or stop.disable)
     assert stop.reason.startswith(
-        "underspeed: the drive's measured speed ran flat at +0.008 m/s for 0.5 s at a "
-        "set-point of +0.500 m/s, less than 1/2"
+        "underspeed: the drive's measured speed has not risen for 0.5 s at less than 1/2 of "
+        "its set-point, after it had answered the command: it reads +0.008 m/s at +0.500 m/s"
     )
     # Once found, the feedback is not trusted to show the stop either.
     assert watch.check(400, False, 0.3, 0.008, True, 0.0, 0.0, stopping=True) == []
@@ -214,16 +216,25 @@ def test_a_feedback_frozen_just_out_of_the_band_on_the_way_up_is_ramped_down() -
     assert _run(MotionWatch(off), up) == {}
 
 
-def test_a_drive_that_stalls_after_answering_is_ramped_down() -> None:
-    """Up to 0.2 m/s, then its speed falls to 0 (its pressure lost) and stays there."""
+def test_a_drive_that_stalls_after_answering_is_ramped_down_whatever_its_noise() -> None:
+    """Up to 0.2 m/s, then it slows to 0 (no flow) and its reading scatters about zero with
+    the band's third (seeded): found once, a window after it last rose, however its
+    samples scatter; a fall never opens the window again."""
+    rng = random.Random(7)
     up = [(min(0.5, 0.007 * k), min(0.004 * k, 0.2), 0.0) for k in range(60)]
-    down = [(0.5, max(0.2 - 0.02 * k, 0.0), 0.0) for k in range(200)]
-    stops = _run(MotionWatch(PROFILE), up + down)
-    at_zero = len(up) + 10
+    down = [(0.5, max(0.2 - 0.02 * j, 0.0) + rng.gauss(0, 0.005 / 3), 0.0) for j in range(300)]
+    samples = up + down
+    stops = _run(MotionWatch(PROFILE), samples)
     (cycle,) = stops
-    assert cycle == at_zero + MotionWatch(PROFILE).response_cycles
-    assert stops[cycle][0].reason.startswith("underspeed: the drive's measured speed ran flat "
-                                             "at +0.000 m/s")  # fmt: skip
+    assert stops[cycle][0].reason.startswith("underspeed: the drive's measured speed has not")
+    # The window opens at the first sample below the bound and again at each rise by the
+    # band above its mark; the last such opening is a window before the stop.
+    mark, opened = None, None
+    for k, (sp, v, _) in enumerate(samples[:cycle]):
+        if v < sp / 2 - 2 * PROFILE.rest_band_m_s and (mark is None or v > mark + 0.005):
+            mark, opened = v, k
+    assert opened is not None and opened >= len(up)
+    assert cycle == opened + MotionWatch(PROFILE).response_cycles
 
 
 def _ramp_and_hold(gain: float, lag_s: float, frozen_from_s: float | None = None):
@@ -278,11 +289,10 @@ def test_the_same_drive_read_by_a_frozen_feedback_is_stopped_within_its_window(l
     (stop,) = found[cycle]
     assert stop.reason.startswith("underspeed") and stop.unconfirmed
     # Its window opens, at the earliest, at the first reading below the bound already within
-    # a step (the band, or a tenth of it) of the frozen one (the drive rises slowly); at the
-    # latest, at the first frozen reading below the bound.
+    # the band of the frozen one (a drive rising slowly); at the latest, at the first frozen
+    # reading below the bound.
     earliest = next(
-        k for k, (sp, v) in enumerate(cycles)
-        if band < v < sp / 2 - 2 * band and stuck - v <= min(band, 0.1 * v)
+        k for k, (sp, v) in enumerate(cycles) if band < v < sp / 2 - 2 * band and stuck - v <= band
     )  # fmt: skip
     latest = below[0] + watch._window_cycles(cycles[below[0]][0] - stuck)
     assert earliest + watch.response_cycles <= cycle <= latest

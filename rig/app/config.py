@@ -124,11 +124,12 @@ class CampaignConfig:
     its scaling is wrong or it runs away. 0 switches the check off (a plant whose static
     gain is not a velocity drive's, such as the paper's Table 2 systems)."""
     underspeed_ratio: float = bounded(2.0, min=0.0, max=100.0)
-    """A drive whose measured speed, once it has answered its command, runs flat below its
-    set-point over this (and twice the rest band) for ``response_timeout_s`` (longer for a
-    drive slow on the way up) is ramped down, its rest unconfirmed: its feedback froze, and
-    the carriage would run on unseen to the end of the travel budget, or it stalls. 0
-    switches the check off (a plant whose static gain is not a velocity drive's)."""
+    """A drive whose measured speed, once it has answered its command, stays below its
+    set-point over this (and twice the rest band) without rising by the band for
+    ``response_timeout_s`` (longer for a drive slow on the way up) is ramped down, its rest
+    unconfirmed: its feedback froze, and the carriage would run on unseen to the end of the
+    travel budget, or it stalls (no flow). 0 switches the check off (a plant whose static
+    gain is not a velocity drive's)."""
     travel_m: float | None = bounded(None, min=0.01, max=1e4)
     """Travel ahead of the carriage at each run's start; or ``stroke_m`` and
     ``start_position_m``; on the virtual bus the simulated drive's own by default."""

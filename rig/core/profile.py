@@ -51,8 +51,9 @@ class Profile:
     """Measured faster than this many times the set-point (and twice the rest band), three
     samples in a row: the run is stopped (``MotionWatch`` says why); 0: never."""
     underspeed_ratio: float = 2.0
-    """Measured slower than the set-point over this (and twice the rest band), flat for a
-    window, once the drive has answered its command: the run is stopped; 0: never."""
+    """Measured slower than the set-point over this (and twice the rest band), not rising by
+    the band for a window, once the drive has answered its command: the run is stopped; 0:
+    never."""
 
     def check(self, max_setpoint_m_s: float, max_slope_m_s2: float, resolution_m_s: float) -> None:
         """Refuse what the rig must never command; ``resolution_m_s`` is the setpoint's

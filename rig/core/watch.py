@@ -14,7 +14,8 @@ not take the feedback's word for the rest.
 - Response: the measured speed has not left the rest band ``response_timeout_s`` after the
   set-point first passed twice the band.
 - Underspeed: once it has, the measured speed below the set-point over the profile's
-  ``underspeed_ratio`` has run flat for a window (``response_timeout_s``, or longer).
+  ``underspeed_ratio`` has not risen by the band for a window (``response_timeout_s``, or
+  longer).
 - Travel budget: stopping from now, by the measured or by the commanded motion, would need
   more than the travel left ahead.
 - Stop response: once stopping, the measured speed twice the band above its set-point has
@@ -204,16 +205,18 @@ class MotionWatch:
         )]  # fmt: skip
 
     def _underspeed(self, cycle: int, setpoint_m_s: float, v_measured: float) -> list[Stop]:
-        """A speed that answered the command and then stays flat far below it: the feedback
-        froze (then the carriage runs on unseen, to the end of the travel budget, the
-        command's alone) or the drive stalls (its pressure lost, a mechanical block).
+        """A speed that answered the command and then does not gather speed, far below it:
+        the feedback froze (then the carriage runs on unseen, to the end of the travel
+        budget, the command's alone) or the drive stalls (no flow, a mechanical block).
 
-        Mirrors the stop check: while the measured speed is below the set-point over
-        ``underspeed_ratio`` (and twice the band), it must not run flat for a window. A
-        velocity drive's static gain is about 1, so a healthy one below half its set-point
-        is still on its way up, gathering speed, and every rise by a step (the band, or
-        ``STOP_STEP_SHARE`` of its speed) opens the window again. The window is the stop
-        check's: ``response_timeout_s``, longer for a drive slow on the way up."""
+        The stop check's mirror: while the measured speed is below the set-point over
+        ``underspeed_ratio`` (and twice the band), it must rise by the band within a window.
+        A velocity drive's static gain is about 1, so a healthy one below half its set-point
+        is still on its way up, and each rise by the band opens the window again; a fall
+        does not (a stall slows down). The band is the noise bound: a stalled carriage's
+        noisy zero does not rise by it for long, since each sample that does raises the
+        mark. The window is the stop check's: ``response_timeout_s``, longer for a drive
+        slow on the way up."""
         ratio = self.profile.underspeed_ratio
         if not ratio or self._answer_s is None or self._unseen or self._under_found:
             return []
@@ -223,8 +226,7 @@ class MotionWatch:
             self._under_opened = None
             return []
         opened = self._under_opened
-        step = min(band, STOP_STEP_SHARE * abs(self._under_from_m_s))
-        if opened is None or abs(along - self._under_from_m_s) > step:
+        if opened is None or along > self._under_from_m_s + band:
             self._under_opened, self._under_from_m_s = cycle, along
             self._under_cycles = self._window_cycles(abs(setpoint_m_s) - along)
             return []
@@ -232,12 +234,11 @@ class MotionWatch:
             return []
         self._under_found = self._unseen = True
         return [Stop(
-            f"underspeed: the drive's measured speed ran flat at {v_measured:+.3f} m/s for "
-            f"{self._under_cycles * self.profile.cycle_s:g} s at a set-point of "
-            f"{setpoint_m_s:+.3f} m/s, less than 1/{ratio:g} of it, after it had answered the "
-            "command: its velocity feedback froze, or it stalls (pressure lost, a mechanical "
-            "block); ramped down, its rest unconfirmed (campaign.underspeed_ratio, "
-            "campaign.response_timeout_s)",
+            f"underspeed: the drive's measured speed has not risen for "
+            f"{self._under_cycles * self.profile.cycle_s:g} s at less than 1/{ratio:g} of its "
+            f"set-point, after it had answered the command: it reads {v_measured:+.3f} m/s at "
+            f"{setpoint_m_s:+.3f} m/s; its velocity feedback froze, or it stalls (no flow, a "
+            "mechanical block; campaign.underspeed_ratio)",
             unconfirmed=True,
         )]  # fmt: skip
 
