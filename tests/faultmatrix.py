@@ -954,18 +954,34 @@ def _start_campaign(folder: Path, channel: str, extra: str = "") -> tuple[subpro
     return proc, out
 
 
+SIGNAL_DELAYS_S = (0.9, 1.3, 1.8)
+"""After the run's frame log appears: boot 0.2 s, arm, hold 0.5 s, into the ramp. A loaded
+machine's realtime loop runs late and may not be ramping yet: the row is tried again later
+(still inside the first run's hold), and only for that (every other check of each try
+counts)."""
+NOT_MOVING = "the drive was not moving when the signal came"
+
+
 def run_signal(folder: Path, sig: signal.Signals, every_s: float | None = None) -> Row:
     """SIGTERM or SIGHUP mid-ramp of a realtime campaign: the rig brings the drive to rest,
     writes the run, and exits 128 + N; the frame log shows the rest and the disable.
     ``every_s``: the signal again at that interval until the rig exits (an impatient
     operator, a supervisor's retries): each one lands in some wait of the stop's ramp-down,
     its files or its exit, and none may hang it or change how it ends."""
-    proc, out = _start_campaign(folder, f"signal_{sig.name}_{every_s}")
+    for attempt, delay_s in enumerate(SIGNAL_DELAYS_S):
+        row = _signal_once(folder / f"try{attempt}", sig, every_s, delay_s)
+        if row.why != [NOT_MOVING]:
+            return row
+    return row
+
+
+def _signal_once(folder: Path, sig: signal.Signals, every_s: float | None, delay_s: float) -> Row:
+    proc, out = _start_campaign(folder, f"signal_{sig.name}_{every_s}_{delay_s}")
     why: list[str] = []
     run = out / "c" / "01_30mpm"
     repeating = threading.Event()
     if _wait_for(run / "frames.blf", proc):
-        time.sleep(0.9)  # boot 0.2 s, arm, hold 0.5 s: into the ramp
+        time.sleep(delay_s)
         proc.send_signal(sig)
         if every_s is not None:
             threading.Thread(target=_signal_until_exit, args=(proc, sig, every_s, repeating),
@@ -997,7 +1013,7 @@ def run_signal(folder: Path, sig: signal.Signals, every_s: float | None = None) 
     frames = log_frames(run / "frames.blf") if (run / "frames.blf").exists() else []
     seen = audit(frames)
     if seen.peak_setpoint_m_s <= 0:
-        why.append("the drive was not moving when the signal came")
+        why.append(NOT_MOVING)
     if not seen.disabled_at_zero:
         why.append(f"last command {seen.last_command}")
     if not seen.rested():
