@@ -155,6 +155,19 @@ SCALING = FaultCase(
 )
 """Identified as K = 3 before the overspeed check, and every higher speed run at 3 times."""
 
+SCALING_SATURATED = dataclasses.replace(
+    SCALING,
+    name="its axis runs at 3 times its set-point, saturated (96 m/min)",
+    reason="flat at 1.538 m/s for 0.5 s (campaign.response_timeout_s): the drive reports "
+    "itself saturated",
+    campaign={"line_speeds_m_min": (96.0,)},
+    rest_confirmed=False,
+)
+"""At its pump's stroke limit (1.54 m/s) below twice its set-point: no overspeed. At the
+ramp-down its scaled command stays above the limit until the set-point is down to 0.52 m/s,
+and the stop check finds it flat: disabled at once. The reason used to blame a stuck valve
+or a frozen feedback; the drive's Saturated flag, set for most of the window, says why."""
+
 FROZEN = FaultCase(
     "velocity feedback frozen mid-hold",
     {"frozen_feedback_at_s": MID_RAMP_S + 0.4},
@@ -377,6 +390,10 @@ CASES: tuple[FaultCase, ...] = (
     SCALING,
     dataclasses.replace(
         SCALING, name="canopen: its axis runs at 3 times its set-point", protocol="canopen"
+    ),
+    SCALING_SATURATED,
+    dataclasses.replace(
+        SCALING_SATURATED, name="canopen: 3 times its set-point, saturated", protocol="canopen"
     ),
     FaultCase(
         "velocity feedback dead (tacho unplugged)",

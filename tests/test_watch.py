@@ -89,6 +89,22 @@ def test_a_speed_that_does_not_fall_when_stopped_is_cut_and_disabled() -> None:
                                   "0.5 s (campaign.response_timeout_s)")  # fmt: skip
 
 
+def test_a_drive_saturated_for_most_of_its_stop_window_is_said_to_be() -> None:
+    """The same frozen speed; a drive that reports itself saturated in most of the window's
+    samples is named so, one saturated in fewer is not."""
+    ramp_down = [(max(0.5 - 0.01 * (k + 1), 0.0), 0.46) for k in range(200)]
+    for every, named in ((1, True), (2, True), (3, False)):
+        watch = MotionWatch(PROFILE)
+        found = {}
+        for cycle, (setpoint, v) in enumerate(ramp_down):
+            saturated = cycle % every == 0
+            if stops := watch.check(cycle, False, setpoint, v, True, 0.0, 0.0, True, saturated):
+                found[cycle] = stops
+        ((stop,),) = found.values()
+        assert ("the drive reports itself saturated" in stop.reason) is named, every
+        assert ("a valve stuck open or off its null" in stop.reason) is not named
+
+
 def test_a_speed_that_falls_to_rest_is_not_stopped_and_one_that_stalls_is() -> None:
     """A first-order lag of 0.2 s at a zero set-point falls by the band within a window at
     every speed above twice the band (0.2 s x 0.005 / 0.01 = 0.1 s at the slowest); the

@@ -165,6 +165,8 @@ class Driver:
         not (a drive that has just rebooted echoes no cycle but still measures)."""
         self._measured_cycle = -1
         """The rig cycle in which it arrived."""
+        self._saturated = False
+        """The newest sample's Saturated flag: the drive at its own limit."""
         self._checked_cycle = -1
         """Last cycle whose measurement went into the travel and rest bookkeeping."""
         self._held_at_zero: deque[float] = deque(maxlen=self._rest_cycles)
@@ -319,6 +321,7 @@ class Driver:
         if isinstance(event, Feedback) and verdict is not None:
             if verdict != "counter":  # fresh, whatever cycle it echoes
                 self._measured, self._measured_cycle = event.velocity_m_s, self.cycle
+                self._saturated = event.saturated
             if (
                 verdict in ("ok", "late")
                 and event.fault
@@ -535,7 +538,8 @@ class Driver:
         stopping = self.phase in (Phase.RAMP_DOWN, Phase.REST)
         m = self.motion
         for stop in self._motion_watch.check(self.cycle, commanded, self._setpoint, v, fresh,
-                                             m.measured_m, m.commanded_m, stopping):  # fmt: skip
+                                             m.measured_m, m.commanded_m, stopping,
+                                             self._saturated):  # fmt: skip
             self._cut = self._cut or stop.cut
             self._unresponsive = self._unresponsive or stop.unconfirmed
             if stop.disable and self._disable_at_once is None:

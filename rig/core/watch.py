@@ -88,6 +88,8 @@ class MotionWatch:
         """The cycle and the speed the window first opened at, before any rise opened it
         again."""
         self._stop_found = False
+        self._stop_saturated = 0
+        """Samples of the current stop window whose drive said it was saturated."""
         self._under_opened: int | None = None
         """The cycle the current underspeed window opened, and the speed it opened at."""
         self._under_from_m_s = 0.0
@@ -104,14 +106,16 @@ class MotionWatch:
         measured_m: float,
         commanded_m: float,
         stopping: bool = False,
+        saturated: bool = False,
     ) -> list[Stop]:
         """``commanded``: ramping up or holding; ``stopping``: ramping down or waiting for
         the rest; ``fresh``: ``v_measured`` came in since the last cycle; the distances
-        since the drive was enabled."""
+        since the drive was enabled; ``saturated``: the drive's own word, with the sample,
+        that it is at a limit (its pump's stroke or rate)."""
         p = self.profile
         stops: list[Stop] = []
         if stopping and fresh:
-            stops += self._stop_response(cycle, setpoint_m_s, v_measured)
+            stops += self._stop_response(cycle, setpoint_m_s, v_measured, saturated)
         answerable = abs(setpoint_m_s) > 2 * p.rest_band_m_s  # the drive must be seen to move
         if commanded and answerable and self._commanded_cycle is None:
             self._commanded_cycle = cycle
@@ -242,7 +246,9 @@ class MotionWatch:
             unconfirmed=True,
         )]  # fmt: skip
 
-    def _stop_response(self, cycle: int, setpoint_m_s: float, v_measured: float) -> list[Stop]:
+    def _stop_response(
+        self, cycle: int, setpoint_m_s: float, v_measured: float, saturated: bool = False
+    ) -> list[Stop]:
         """A carriage that does not slow down once its set-point is below its speed is
         running away (a valve stuck open, a spool off its null) or read by a frozen
         feedback: held enabled for the rest timeout, the first goes on at speed, and only
@@ -265,21 +271,26 @@ class MotionWatch:
         band, speed = p.rest_band_m_s, abs(v_measured)
         opened = self._stop_opened
         if opened is not None:
+            self._stop_saturated += saturated
             step = min(band, STOP_STEP_SHARE * self._stop_from_m_s)
             if speed > self._stop_from_m_s + step:  # still gathering speed: again from here
                 rise = cycle - self._rise_began
                 self._stop_opened, self._stop_from_m_s = cycle, speed
                 self._stop_cycles = max(self._window_cycles(speed), 2 * rise)
+                self._stop_saturated = 0
                 return []
             if speed < self._stop_from_m_s - step:
                 opened = self._stop_opened = None  # it slows down: the next window
             elif cycle - opened >= self._stop_cycles:
                 self._stop_found = True
-                return [self._not_stopping(speed, setpoint_m_s, opened - self._rise_began)]
+                mostly = 2 * self._stop_saturated >= cycle - opened
+                return [self._not_stopping(speed, setpoint_m_s, opened - self._rise_began,
+                                           mostly)]  # fmt: skip
         if opened is None and abs(setpoint_m_s) < speed - 2 * band:
             self._stop_opened, self._stop_from_m_s = cycle, speed
             self._rise_began, self._rise_from_m_s = cycle, speed
             self._stop_cycles = self._window_cycles(speed)
+            self._stop_saturated = 0
         return []
 
     def _window_cycles(self, speed_m_s: float) -> int:
@@ -295,7 +306,13 @@ class MotionWatch:
         fall_cycles = math.ceil(3 * lag_s * p.rest_band_m_s / speed_m_s / p.cycle_s)
         return max(self.response_cycles, fall_cycles)
 
-    def _not_stopping(self, speed_m_s: float, setpoint_m_s: float, rise_cycles: int) -> Stop:
+    def _not_stopping(
+        self, speed_m_s: float, setpoint_m_s: float, rise_cycles: int, saturated: bool
+    ) -> Stop:
+        """Why, as far as the frames tell: a drive that said it was saturated for most of
+        the window is still asked, by its own reckoning, for more than it can do (its
+        velocity scaling wrong, or its set-point's unit); otherwise its valve or its
+        feedback is stuck."""
         p = self.profile
         flat = f"ran flat at {speed_m_s:.3f} m/s for {self._stop_cycles * p.cycle_s:g} s"
         if rise_cycles:
@@ -303,10 +320,16 @@ class MotionWatch:
                 f"rose from {self._rise_from_m_s:.3f} m/s in {rise_cycles * p.cycle_s:g} s and "
                 f"then {flat}"
             )
+        cause = (
+            "the drive reports itself saturated: by its own scaling it is still asked for more "
+            "than its limit (a velocity scaling wrong, the set-point's unit), or a valve stuck "
+            "open"
+            if saturated
+            else "a valve stuck open or off its null, or its velocity feedback frozen"
+        )
         return Stop(
             f"the drive does not follow its stop: at a set-point of {setpoint_m_s:+.3f} m/s its "
-            f"measured speed {flat} (campaign.response_timeout_s): a valve stuck open or off "
-            "its null, or its velocity feedback frozen",
+            f"measured speed {flat} (campaign.response_timeout_s): {cause}",
             cut=True,
             disable=True,
         )
