@@ -205,8 +205,8 @@ def median_ms(fn: Callable[[], float], repeat: int) -> float:
 
 def rig_run_ms(out: Path, repeat: int) -> dict[str, float]:
     """The rig's own default run (``bench/hil_loop.py``'s lockstep, DBC): the median wall
-    time of ``repeat`` runs, and one more split into its cycle loop, its conclusion and the
-    campaign around them."""
+    time of ``repeat`` runs, and one more split into its cycle loop (and that by owner, the
+    timers' own cost in the loop's remainder), its conclusion and the campaign around."""
     wall = statistics.median(hil_loop.one_run("lockstep", out, "dbc")[0] for _ in range(repeat))
     spent: dict[str, float] = {}
     with hil_loop.timed_phases(spent), hil_loop.timed_calls(spent, _TIMED):
