@@ -68,6 +68,32 @@ def test_a_saturated_run_is_flagged_everywhere(tmp_path: Path, capsys) -> None:
     assert comp["speeds"][0]["usable"] is False
 
 
+def test_a_run_stopped_for_a_fault_is_not_sent_to_auto_ramp(tmp_path: Path, capsys) -> None:
+    """Its pump stopped mid-hold: the record saturates as the oil brakes the carriage, but
+    the run is aborted with no model, which a longer ramp would not change (auto-ramp runs
+    only an identified run again). Neither the console, the summary nor report.html calls it
+    rate-limited or sends the user to --auto-ramp; the saturation itself stays in the
+    record and the summary's count."""
+    plant = tmp_path / "plant.toml"
+    plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\npump_lost_at_s = 1.2\n")
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text(
+        f'[bus]\ninterface = "virtual"\nchannel = "pump_{tmp_path.name}"\n'
+        f'[plant]\npath = "{plant}"\n[campaign]\nline_speeds_m_min = [30.0]\n'
+    )
+    assert main(["campaign", str(cfg), "--out", str(tmp_path), "--name", "c", "--quiet",
+                 "--no-history"]) == 1  # fmt: skip
+    out = capsys.readouterr().out
+    assert "30 m/min: underspeed" in out and "  aborted  " in out  # no "aborted*"
+    assert "--auto-ramp" not in out
+    row = json.loads((tmp_path / "c" / "summary.json").read_text())["runs"][0]
+    assert row["status"] == "aborted" and row["saturated_samples"] > 0
+    assert not row["rate_limited"]
+    html = (tmp_path / "c" / "report.html").read_text()
+    assert "--auto-ramp" not in html and "aborted (rate-limited)" not in html
+    assert "the model describes" not in html  # its saturation, without a model to warn of
+
+
 def test_auto_ramp_lengthens_the_ramp_until_linear(auto_campaign) -> None:
     run60, run90 = auto_campaign.runs
     assert run60.auto_ramp is not None and len(run60.auto_ramp.tries) == 1

@@ -180,7 +180,8 @@ def _warnings(view: CampaignView) -> str:
             items.append(f"{at}: auto-ramp: {run.auto_ramp.text()}")
         for w in run.ident.warnings if run.ident else ():
             items.append(f"{at}: {w}")
-        if run.saturation is not None and run.auto_ramp is None:
+        if run.saturation is not None and run.auto_ramp is None and run.outcome.status == "ok":
+            # What auto-ramp runs again (a run stopped or failed is not a ramp too steep).
             items.append(f"{at}: rig campaign --auto-ramp runs it again with longer ramps")
         for error in run.errors:
             items.append(f"{at}: caught in the run loop: {error}")
@@ -271,7 +272,7 @@ def _run(run: RunResult) -> str:
         facts.append(("model", f"order {m.order}, K {m.gain:.4f}, fit {fit:.2f} %, T_eq "
                                f"{1e3 * run.ident.t_eq_s:.1f} ms"))  # fmt: skip
     if run.saturation is not None:
-        facts.append(("saturated", run.saturation.text()))
+        facts.append(("saturated", run.saturation.text(run.ident is not None)))
     if run.auto_ramp is not None and len(run.auto_ramp.tries) > 1:
         tries = ", ".join(
             f"{t.ramp_time_s:.3g} s: {t.saturated_samples} saturated"

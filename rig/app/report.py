@@ -261,7 +261,7 @@ class Progress:
             else (f"order {model.order}" if model else run.outcome.reason)
         )
         if run.saturation is not None:
-            what += f"; {run.saturation.text()}"
+            what += f"; {run.saturation.text(run.ident is not None)}"
         style = _STATUS_STYLE.get(run.outcome.status, "")
         self._print(f"{self._label}: {run.outcome.status} ({what}) -> {run.folder}", style)
         self._advance()

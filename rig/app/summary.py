@@ -34,7 +34,7 @@ def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
         "method": run.ident.method if run.ident else None,
         "ramp_time_s": run.ramp_time_s,
         "saturated_samples": run.saturation.samples if run.saturation else 0,
-        "rate_limited": run.saturation is not None,
+        "rate_limited": run.saturation is not None and run.ident is not None,
         "ramp_runs": len(run.auto_ramp.tries) if run.auto_ramp else 1,
     }
     limit = run.auto_ramp.rate_limit() if run.auto_ramp else None

@@ -53,12 +53,11 @@ class Saturation:
     span_s: tuple[float, float]
     """First and last saturated sample, on the record's time axis."""
 
-    def text(self) -> str:
+    def text(self, modelled: bool = True) -> str:
+        """``modelled``: the run was identified (a run that was not has no model to warn of)."""
         a, b = self.span_s
-        return (
-            f"saturated in {self.samples} of {self.of} samples ({a:.2f}-{b:.2f} s): the model "
-            "describes a rate-limited response"
-        )
+        said = f"saturated in {self.samples} of {self.of} samples ({a:.2f}-{b:.2f} s)"
+        return f"{said}: the model describes a rate-limited response" if modelled else said
 
 
 @dataclass(frozen=True)
