@@ -624,6 +624,8 @@ def test_a_threaded_check_gives_the_same_run_a_little_later() -> None:
         ({"setpoint_m_s": 0.0}, "line speeds must be positive"),
         ({"setpoint_m_s": 5e-4}, "below 0.001 m/s"),
         ({"travel_m": 0.3}, "needs at least 0.4 m of travel"),
+        ({"overspeed_ratio": 0.5}, r"campaign.overspeed_ratio = 0.5: a drive at its set-point"),
+        ({"underspeed_ratio": 0.9}, r"campaign.underspeed_ratio = 0.9: .* give 0 \(off\)"),
     ],
 )
 def test_profiles_refused_before_any_frame(kw: dict, message: str) -> None:

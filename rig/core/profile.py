@@ -58,6 +58,15 @@ class Profile:
     def check(self, max_setpoint_m_s: float, max_slope_m_s2: float, resolution_m_s: float) -> None:
         """Refuse what the rig must never command; ``resolution_m_s`` is the setpoint's
         step in the command frame (the contract's)."""
+        for name in ("overspeed_ratio", "underspeed_ratio"):
+            ratio = getattr(self, name)
+            if 0 < ratio < 1:
+                # Below 1 a healthy drive at its set-point is over (or under) the bound, and
+                # the underspeed window would be sized from a zero or negative distance.
+                raise ProfileError(
+                    f"campaign.{name} = {ratio:g}: a drive at its set-point would be stopped "
+                    "for it; give 0 (off) or at least 1"
+                )
         if not self.setpoint_m_s > 0:
             raise ProfileError(
                 f"setpoint {self.setpoint_m_s:.4g} m/s: line speeds must be positive (the "

@@ -91,8 +91,9 @@ class MotionWatch:
         self._stop_saturated = 0
         """Samples of the current stop window whose drive said it was saturated."""
         self._under_opened: int | None = None
-        """The cycle the current underspeed window opened, and the speed it opened at."""
+        """The cycle the current underspeed window opened (at a rise by the band)."""
         self._under_from_m_s = 0.0
+        """The speed it opened at: the mark the next rise must pass."""
         self._under_cycles = 0
         self._under_found = False
 
