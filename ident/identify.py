@@ -19,8 +19,15 @@ import numpy as np
 
 from ident import moments as mom
 from ident.errors import IdentError, ModelError, RecordError
-from ident.ladder import build_rungs, choose, noise_floor, refine_ladder
-from ident.model import AllPoleModel, simulate_with_end_state
+from ident.ladder import (
+    build_rungs,
+    choose,
+    noise_floor,
+    reached_order,
+    refine_ladder,
+    rung_response,
+)
+from ident.model import AllPoleModel
 from ident.preprocess import Prepared, deficit_moments, prepare
 from ident.record import Record
 from ident.results import Facts, IdentResult, Rung, Uncertainty
@@ -80,6 +87,8 @@ def identify(record: Record, settings: Settings | None = None) -> IdentResult:
     noise = noise_floor(prep.noise_rms, prep.n_pre, prep.ys)
     chosen = _choose_moment_order(rungs, settings, noise, warnings)
     model = AllPoleModel(chosen.a)
+    if chosen.order not in responses:  # a fixed order whose top pole is out of reach
+        responses[chosen.order] = rung_response(chosen.a, prep)
     y_model, end_state = responses[chosen.order]
     remainder = _check_settled(prep, rungs, chosen, model, y_model, end_state, m, p, settings,
                                noise, warnings)  # fmt: skip
@@ -132,14 +141,17 @@ def _check_settled(
 ) -> float:
     """The truncation condition (16): the remainder, or ``NotSettledError`` with how long
     to record. Whether the record has settled is the record's property: for the refined
-    method it is judged on the rule's moment model, whatever order is asked for."""
+    method it is judged on the rule's moment model, whatever order is asked for; for either,
+    on the order a fixed order's model is at the sampling's reach (its round-off top
+    coefficients, whose relative change by the tail means nothing, left out)."""
     judge, y_judge = model, y_model
+    ruled = chosen
     if settings.method == "refined" and settings.order is not None:
         ruled = choose(rungs, None, settings.order_threshold, [], noise)
-        if ruled.order != chosen.order:
-            judge = AllPoleModel(ruled.a)
-            y, end_state = simulate_with_end_state(judge.a, prep.h, prep.u_model, prep.hold)
-            y_judge = y[prep.first :]
+    ruled = rungs[reached_order(ruled.a, prep.h) - 1]
+    if ruled.order != chosen.order:
+        judge = AllPoleModel(ruled.a)
+        y_judge, end_state = rung_response(judge.a, prep)
     tail_ts = slice(prep.tail.start - prep.j0, None)
     noise_std = tail_noise(prep.y, prep.t, prep.tail, prep.noise_rms)
     remainder, by_noise, a_uncut = tail_remainder(judge, m, p, prep.x_final, prep.y_final,

@@ -237,37 +237,61 @@ def _pad(a: tuple[float, ...] | None, h: float) -> tuple[float, ...] | None:
     return (*a, a[-1] * h)
 
 
+UNREACHED_POLE = 1e-6
+"""A rung whose added pole's time constant a_n / a_(n-1) is under this share of a sample
+is the order below's model: its response lags that one's by less than a millionth of a
+sample, far below the round-off of simulating so stiff a pole (1e-8 of the response on a
+clean second-order record, where the exact difference is 1e-11)."""
+
+
 def build_rungs(
     a_all: np.ndarray, prep: Prepared, max_order: int
 ) -> tuple[list[Rung], dict[int, tuple[np.ndarray, np.ndarray]]]:
     """Orders 1..max_order + 1 (one beyond, for the rule to judge the top order), and each
-    stable rung's response from sample j0 on and its state at the record's end (the chosen
-    one's are the moment fit's, and what its truncation check extrapolates from)."""
+    simulated rung's response from sample j0 on and its state at the record's end (the
+    chosen one's are the moment fit's, and what its truncation check extrapolates from;
+    ``rung_response`` gives a rung left out). A rung whose added pole is beyond the
+    sampling's reach (``UNREACHED_POLE``) takes the fit of the order below, unsimulated."""
     rungs: list[Rung] = []
     responses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for n in range(1, max_order + 2):
-        rung, simulated = _rung(a_all, n, prep)
+        rung = _rung(a_all, n, prep, rungs[-1] if rungs else None)
+        if rung.stable and rung.fit is None:
+            responses[n] = rung_response(rung.a, prep)
+            rung = replace(rung, fit=fit_metrics(prep.ys, responses[n][0]))
         rungs.append(rung)
-        if simulated is not None:
-            responses[n] = simulated
     return rungs, responses
 
 
-def _rung(
-    a_all: np.ndarray, n: int, prep: Prepared
-) -> tuple[Rung, tuple[np.ndarray, np.ndarray] | None]:
+def rung_response(a: tuple[float, ...], prep: Prepared) -> tuple[np.ndarray, np.ndarray]:
+    """A stable rung's response from sample j0 on, and its companion state at the end."""
+    y, end_state = simulate_with_end_state(a, prep.h, prep.u_model, prep.hold)
+    return y[prep.first :], end_state
+
+
+def _rung(a_all: np.ndarray, n: int, prep: Prepared, below: Rung | None) -> Rung:
+    """The rung's coefficients, significance and stability; its fit only where it is the
+    order below's (``reached_order``), else for ``build_rungs`` to simulate."""
     a = tuple(float(v) for v in a_all[: n + 1])
     r = significance(a_all, n) if n + 1 < a_all.size and a[n] != 0 else None
     try:
         model = AllPoleModel(a)
     except ModelError:
-        return Rung(n, a, r, False, None), None
+        return Rung(n, a, r, False, None)
     stable = all(v > 0 for v in a) and model.is_stable()
-    if not stable:
-        return Rung(n, a, r, stable, None), None
-    y, end_state = simulate_with_end_state(model.a, prep.h, prep.u_model, prep.hold)
-    y_model = y[prep.first :]
-    return Rung(n, a, r, stable, fit_metrics(prep.ys, y_model)), (y_model, end_state)
+    if stable and below is not None and below.fit is not None and reached_order(a, prep.h) < n:
+        return Rung(n, a, r, stable, below.fit)
+    return Rung(n, a, r, stable, None)
+
+
+def reached_order(a: tuple[float, ...], h: float) -> int:
+    """The order of the model ``a`` is at the sampling's reach: its top poles dropped while
+    each one's time constant a_n / a_(n-1) is under ``UNREACHED_POLE`` of the step h (all
+    coefficients positive: a stable model)."""
+    n = len(a) - 1
+    while n > 1 and a[n] < UNREACHED_POLE * h * a[n - 1]:
+        n -= 1
+    return n
 
 
 def noise_floor(noise_rms: float | None, n_pre: int, ys: np.ndarray) -> NoiseFloor:

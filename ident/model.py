@@ -79,12 +79,20 @@ class AllPoleModel:
         return np.roots(self.a[::-1])
 
     def is_stable(self) -> bool:
-        """All poles in the open left half-plane. Up to order 2 that is all coefficients of
-        one sign (exact, where the computed roots of a marginal a_1 = 0 sit at +-1e-17)."""
-        a = self.a
-        if len(a) <= 3:
-            return all(v > 0 for v in a) or all(v < 0 for v in a)
-        return bool(np.all(self.poles().real < 0))
+        """All poles in the open left half-plane. Up to order 4 by the Hurwitz conditions:
+        all coefficients of one sign, and from order 3 a_1 a_2 > a_0 a_3, at order 4
+        a_1 a_2 a_3 > a_0 a_3^2 + a_1^2 a_4 (exact, where the computed roots of a marginal
+        model sit at +-1e-17, and a tenth of their time); above, by the roots."""
+        a = self.a if self.a[-1] > 0 else tuple(-v for v in self.a)
+        if len(a) > 5:
+            return bool(np.all(self.poles().real < 0))
+        if not all(v > 0 for v in a):
+            return False
+        if len(a) == 4:
+            return a[1] * a[2] > a[0] * a[3]
+        if len(a) == 5:
+            return a[1] * a[2] * a[3] > a[0] * a[3] ** 2 + a[1] ** 2 * a[4]
+        return True
 
     def slowest_time_constant_s(self) -> float:
         """1 / (smallest decay rate of the poles): how long the tail takes to fade."""

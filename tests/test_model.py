@@ -113,12 +113,25 @@ def test_a_model_beyond_double_precision_is_refused_without_lapack_on_stderr(cap
     assert capfd.readouterr() == ("", "")
 
 
-def test_stability_up_to_order_2_is_the_sign_rule_and_agrees_with_the_roots() -> None:
+def test_stability_up_to_order_4_is_hurwitz_and_agrees_with_the_roots() -> None:
+    """numpy's roots judge every draw whose poles are clear of the imaginary axis; the
+    marginal ones, where computed roots sit at +-1e-17, by construction."""
     rng = np.random.default_rng(3)
-    for _ in range(2000):
-        k = int(rng.integers(2, 4))  # orders 1 and 2
-        a = tuple(rng.choice([-1.0, 1.0], size=k) * 10 ** rng.uniform(-3, 3, size=k))
-        roots_say = bool(np.all(np.roots(a[::-1]).real < 0))
-        assert AllPoleModel(a).is_stable() is roots_say, a
+    judged = 0
+    for _ in range(6000):
+        k = int(rng.integers(2, 6))  # orders 1 to 4
+        signs = rng.choice([-1.0, 1.0], size=k) if rng.random() < 0.5 else np.ones(k)
+        a = tuple(signs * 10 ** rng.uniform(-3, 3, size=k))
+        roots = np.roots(a[::-1])
+        if np.max(roots.real) > -1e-9 * np.max(np.abs(roots)) and np.all(roots.real < 0):
+            continue  # too close to the axis for the roots to be the judge
+        judged += 1
+        assert AllPoleModel(a).is_stable() is bool(np.all(roots.real < 0)), a
+    assert judged > 5000
     assert not AllPoleModel((1.0, 0.0, 1.0)).is_stable()  # poles at +-j: marginal, not stable
     assert AllPoleModel((-2.0, -3.0, -1.0)).is_stable()  # -(s + 1)(s + 2)
+    assert not AllPoleModel((1.0, 1.0, 1.0, 1.0)).is_stable()  # (s + 1)(s^2 + 1)
+    assert not AllPoleModel((4.0, 1.0, 5.0, 1.0, 1.0)).is_stable()  # (s^2 + s + 4)(s^2 + 1)
+    assert AllPoleModel((4.0, 1.000001, 5.0, 1.0, 1.0)).is_stable() is bool(
+        np.all(np.roots([1.0, 1.0, 5.0, 1.000001, 4.0]).real < 0)
+    )

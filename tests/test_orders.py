@@ -87,3 +87,34 @@ def test_max_order_too_low_warns() -> None:
     result = identify_moments(ident.Record.with_ramp_input(t, y, 0.5, 1.0), max_order=3)
     assert result.order == 3
     assert any("larger max_order" in w for w in result.warnings)
+
+
+def test_a_rung_whose_added_pole_is_out_of_reach_is_the_order_below() -> None:
+    """On a clean second-order record the moments give a_3 at round-off (1e-13): a pole at
+    4e10 rad/s, sampled at 1 kHz. That rung is the order-2 model, its fit order 2's; asked
+    for by a fixed order, its response is still python-control's of the true system."""
+    a_true = (1.0, 2 * 0.7 / 12.55, 1 / 12.55**2)
+    t = np.arange(10_001) * 1e-3
+    u = ramp(t, 0.35, 1.0)
+    y = control_response(a_true, t, u)
+    result = identify_moments(ident.Record(t, u, y))
+    two, three = result.ladder[1], result.ladder[2]
+    assert result.order == 2
+    assert three.stable and three.a[3] < 1e-6 * 1e-3 * three.a[2]
+    assert three.fit == two.fit and two.fit.rmse < 1e-10
+    fixed = identify_moments(ident.Record(t, u, y), order=3)
+    assert fixed.model.a == three.a
+    np.testing.assert_allclose(fixed.y_model, y, rtol=0, atol=1e-7)
+
+
+def test_a_rung_whose_added_pole_is_in_reach_is_simulated() -> None:
+    """A third pole at 50 rad/s, well inside a 1 kHz sampling's reach: order 3 gets its
+    own fit, far better than order 2's."""
+    wn, zeta, p = 12.55, 0.7, 50.0
+    a_true = tuple(np.polymul([1 / p, 1.0], [1 / wn**2, 2 * zeta / wn, 1.0])[::-1])
+    t = np.arange(10_001) * 1e-3
+    u = ramp(t, 0.35, 1.0)
+    y = control_response(a_true, t, u)
+    result = identify_moments(ident.Record(t, u, y))
+    assert result.order == 3
+    assert result.ladder[2].fit.rmse < 1e-3 * result.ladder[1].fit.rmse
