@@ -179,7 +179,7 @@ def test_rig_history_lists_trends_and_exits_3_on_drift(history, capsys) -> None:
     # The worn drive, re-commissioned: its campaign is the baseline, and no alarm stands.
     assert main(["history", "--out", str(out), "--baseline", str(runs["worn"].folder)]) == 0
     assert main(["history", "--out", str(out), "--drift"]) == 0
-    assert "its latest campaign is its baseline" in capsys.readouterr().out
+    assert "its latest campaign is the drive's baseline" in capsys.readouterr().out
     assert main(["history", "--out", str(out), "--baseline", str(runs["base"].folder)]) == 0
     assert main(["history", "--out", str(out), "--drift"]) == 3
 
@@ -297,6 +297,30 @@ def test_a_campaign_prints_the_drift_and_exits_3(history, tmp_path, capsys) -> N
     report = (out / "worn-again" / "report.html").read_text()
     assert "History of this drive (4 campaigns)" in report and "Drift alarm" in report
     assert report.count("DRIFT") >= 2  # the worn campaigns, against the baseline
+
+
+def test_a_drive_never_identified_has_no_baseline_until_it_is(tmp_path, capsys) -> None:
+    """A first campaign that halts (the feedback frozen on the ramp) is stored but is no
+    commissioning: the console says there is no baseline yet, not that it is one; the next
+    campaign with an identified line speed is the baseline, and says so."""
+    frozen = tmp_path / "frozen.toml"
+    frozen.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nfrozen_feedback_at_s = 0.8\n")
+    out = tmp_path / "logs"
+    args = ["campaign", "--out", str(out), "--line-speeds", "30", "--quiet"]
+    assert main([*args, "--plant", str(frozen), "--name", "halted"]) == 1
+    text = capsys.readouterr().out
+    assert "history: no baseline yet: no campaign of this drive has an identified" in text
+    assert "its baseline" not in text
+    assert main(["history", "--out", str(out), "--drift"]) == 0
+    assert ": no baseline yet" in capsys.readouterr().out
+    assert main([*args, "--plant", str(DEFAULT_PLANT), "--name", "healthy"]) == 0
+    assert "history: this campaign is the drive's baseline" in capsys.readouterr().out
+    report = (out / "healthy" / "report.html").read_text()
+    assert "History of this drive (2 campaigns)" in report
+    assert "This campaign is the drive&#x27;s baseline" in report
+    assert main(["history", "--out", str(out)]) == 0
+    listing = capsys.readouterr().out
+    assert listing.count("(baseline)") == 1 and "halted" in listing
 
 
 # -- many writers -------------------------------------------------------------------------

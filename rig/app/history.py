@@ -246,6 +246,18 @@ def baseline_of(campaigns: Sequence[StoredCampaign]) -> StoredCampaign | None:
     return marked or next((c for c in campaigns if any(usable(s) is None for s in c.speeds)), None)
 
 
+def uncompared(baseline: StoredCampaign | None, campaign_words: str) -> str:
+    """Why a campaign is not compared (``against_baseline`` gave None): it is the baseline,
+    or there is none yet, its drive never identified at any line speed (every campaign
+    halted or failed), which is no drive's commissioning."""
+    if baseline is None:
+        return (
+            "no baseline yet: no campaign of this drive has an identified line speed; the "
+            "first that has becomes it"
+        )
+    return f"{campaign_words} is the drive's baseline; later campaigns are compared with it"
+
+
 def against_baseline(
     campaign: StoredCampaign, baseline: StoredCampaign | None, cfg: HistoryConfig
 ) -> DriftReport | None:

@@ -146,10 +146,12 @@ def _history(view: CampaignView) -> list[str]:
     note = view.history
     if note is None or len(note.campaigns) < 2:
         return []
+    from rig.app.history import uncompared
     from rig.app.trend import drifts_against, history_section  # it builds on this module
 
     drifts = drifts_against(note.campaigns, note.baseline, lambda _: view.bench.history)
-    verdict = ""
+    why = uncompared(note.baseline, "this campaign")
+    verdict = f"<p>{escape(why[0].upper() + why[1:])}.</p>"
     if note.drift is not None:
         verdict = (
             '<ul class="warn"><li>Drift alarm: this campaign is off its baseline by more than '

@@ -244,7 +244,9 @@ def _history(result: CampaignResult) -> bool:
         return False
     print(note.message)
     if note.drift is None:
-        print("history: the first campaign of this drive, its baseline")
+        from rig.app.history import uncompared
+
+        print(f"history: {uncompared(note.baseline, 'this campaign')}")
         return False
     from rig.app.history_view import drift_view
 

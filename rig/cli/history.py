@@ -162,7 +162,7 @@ def _mark(db: HistoryDB, args: argparse.Namespace) -> None:
 
 def _drift(db: HistoryDB, drive_ids: list[str]) -> int:
     from rig.app.console import show
-    from rig.app.history import against_baseline, baseline_of
+    from rig.app.history import against_baseline, baseline_of, uncompared
     from rig.app.history_view import drift_view
 
     alarm = False
@@ -172,8 +172,8 @@ def _drift(db: HistoryDB, drive_ids: list[str]) -> int:
         latest = campaigns[-1]
         base = baseline_of(campaigns)
         report = against_baseline(latest, base, _cfg_for(latest))
-        if report is None or base is None:
-            parts.append(f"{drive_id}: its latest campaign is its baseline; nothing to compare")
+        if report is None:
+            parts.append(f"{drive_id}: {uncompared(base, 'its latest campaign')}")
             continue
         alarm |= report.alarm
         parts += [drift_view(report, base, latest), ""]
