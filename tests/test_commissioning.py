@@ -92,6 +92,15 @@ def test_a_run_stopped_for_a_fault_is_not_sent_to_auto_ramp(tmp_path: Path, caps
     html = (tmp_path / "c" / "report.html").read_text()
     assert "--auto-ramp" not in html and "aborted (rate-limited)" not in html
     assert "the model describes" not in html  # its saturation, without a model to warn of
+    # Made again from the folder, the page is the same: why the campaign stopped included
+    # (its summary's; the runs alone tell only that one stopped).
+    assert "The campaign stopped early: the drive&#x27;s rest was not confirmed" in html
+    (tmp_path / "c" / "report.html").unlink()
+    assert main(["report", str(tmp_path / "c")]) == 0
+    again = (tmp_path / "c" / "report.html").read_text()
+    assert [line for line in again.splitlines() if "report made" not in line] == [
+        line for line in html.splitlines() if "report made" not in line
+    ]
 
 
 def test_auto_ramp_lengthens_the_ramp_until_linear(auto_campaign) -> None:

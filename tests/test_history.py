@@ -313,6 +313,9 @@ def test_a_drive_never_identified_has_no_baseline_until_it_is(tmp_path, capsys) 
     assert "its baseline" not in text
     assert main(["history", "--out", str(out), "--drift"]) == 0
     assert ": no baseline yet" in capsys.readouterr().out
+    assert main(["history", "--out", str(out), "--trend"]) == 0
+    trend = next(out.glob("trend-*.html")).read_text()
+    assert "no figures to plot" in trend and "<svg" not in trend  # no empty axes
     assert main([*args, "--plant", str(DEFAULT_PLANT), "--name", "healthy"]) == 0
     assert "history: this campaign is the drive's baseline" in capsys.readouterr().out
     report = (out / "healthy" / "report.html").read_text()

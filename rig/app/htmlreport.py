@@ -26,7 +26,7 @@ from rig.app.embedded import feedback_delay
 from rig.app.report import device_line, interval
 from rig.app.resume import finished_runs, load_snapshot
 from rig.app.run import RunResult
-from rig.app.summary import summary_row
+from rig.app.summary import read_halted, summary_row
 from rig.io.storage import atomic_write_text, versions
 
 if TYPE_CHECKING:
@@ -59,8 +59,12 @@ def load_view(folder: Path) -> CampaignView:
     runs = [run for _, run in sorted(finished_runs(folder, bench).items())]
     rows = [summary_row(run, bench) for run in runs]
     comp = compensation(rows, bench.campaign.design_t_eq_s, *feedback_delay(bench))
-    missing = len(bench.campaign.line_speeds_m_min) - len(runs)
-    halted = f"{missing} of the campaign's line speeds have no finished run" if missing else None
+    total = len(bench.campaign.line_speeds_m_min)
+    missing = total - len(runs)
+    halted = read_halted(folder)
+    if halted is None and missing:  # killed before its summary: what the runs tell
+        halted = (f"{missing} of the campaign's {total} line speeds "
+                  f"{'has' if missing == 1 else 'have'} no finished run")  # fmt: skip
     return CampaignView(folder, bench, runs, rows, comp, halted)
 
 

@@ -3,6 +3,7 @@ as ``summary.json`` and ``summary.csv``."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -58,3 +59,13 @@ def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
 def write_summary(folder: Path, rows: list[dict[str, Any]], halted: str | None = None) -> None:
     write_json(folder / SUMMARY_JSON, {"runs": rows, "halted": halted})
     write_table_csv(folder / SUMMARY_CSV, rows)
+
+
+def read_halted(folder: Path) -> str | None:
+    """Why the campaign stopped early, as its summary says (None: it did not, or there is
+    no readable summary)."""
+    try:
+        halted = json.loads((folder / SUMMARY_JSON).read_text(encoding="utf-8")).get("halted")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return halted if isinstance(halted, str) and halted else None

@@ -71,9 +71,14 @@ def history_section(
 ) -> list[str]:
     """The figures against campaign time and every campaign's cut-length error against the
     baseline (HTML parts): the trend page's body, and report.html's history section."""
-    with plots.quiet():
-        figure = svg_block(plots.trend_figure(_points(campaigns),
-                                              _time(baseline) if baseline else None))  # fmt: skip
+    points = _points(campaigns)
+    figure = (
+        '<p class="note">No campaign has identified the drive at any line speed yet: no '
+        "figures to plot.</p>"
+    )
+    if points:
+        with plots.quiet():
+            figure = svg_block(plots.trend_figure(points, _time(baseline) if baseline else None))
     speeds = sorted({s["line_speed_m_min"] for c in campaigns for s in c.speeds})
     rows = []
     for c in campaigns:
