@@ -321,6 +321,19 @@ def test_a_drive_never_identified_has_no_baseline_until_it_is(tmp_path, capsys) 
     report = (out / "healthy" / "report.html").read_text()
     assert "History of this drive (2 campaigns)" in report
     assert "This campaign is the drive&#x27;s baseline" in report
+    # Made again from the folder: the history as the campaign's end found it, not as now.
+    assert main([*args, "--plant", str(DEFAULT_PLANT), "--name", "later"]) == 0
+    (out / "healthy" / "report.html").unlink()
+    assert main(["report", str(out / "healthy")]) == 0
+    again = (out / "healthy" / "report.html").read_text()
+    assert [line for line in again.splitlines() if "report made" not in line] == [
+        line for line in report.splitlines() if "report made" not in line
+    ]
+    down = "postgresql://rig:secret@127.0.0.1:1/ramprig"
+    assert main(["report", str(out / "healthy"), "--history", down]) == 0
+    without = (out / "healthy" / "report.html").read_text()
+    assert "History of this drive" not in without and "secret" not in without
+    assert "the report has no history section" in without
     assert main(["history", "--out", str(out)]) == 0
     listing = capsys.readouterr().out
     assert listing.count("(baseline)") == 1 and "halted" in listing

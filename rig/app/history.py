@@ -199,6 +199,33 @@ def record_campaign(folder: Path, bench: BenchConfig, url: str) -> HistoryNote:
                        tuple(campaigns))  # fmt: skip
 
 
+def history_at(folder: Path, bench: BenchConfig, url: str | None = None) -> HistoryNote | None:
+    """The drive's history as the campaign's end found it (its campaigns up to this one,
+    their baseline among them), for its report made again; None when the history is off,
+    not there, or does not hold the campaign. ``RigError`` when it cannot be read: the
+    report says so and goes without it, as a campaign's does when its database is down."""
+    if not bench.history.enabled:
+        return None
+    url = history_url(bench.history, folder.parent, url)
+    if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).is_file():
+        return None  # no history beside the campaign: reading one must not start one
+    try:
+        row, _ = entry(folder)
+        with open_history(url, bench.history) as db:
+            campaigns = db.campaigns(row["drive_id"])
+    except RigError:
+        raise
+    except Exception as exc:
+        raise RigError(f"the history at {shown(url)} could not be read: {one_line(exc)}") from None
+    uids = [c.uid for c in campaigns]
+    if row["uid"] not in uids:
+        return None
+    upto = campaigns[: uids.index(row["uid"]) + 1]
+    campaign, base = upto[-1], baseline_of(upto)
+    report = against_baseline(campaign, base, bench.history)
+    return HistoryNote(True, "", campaign, base, report, tuple(upto))
+
+
 def _not_written(folder: Path, exc: Exception) -> HistoryNote:
     """The warning, and the mark the next campaign here (or rig history sync) uploads by."""
     reason = one_line(exc)

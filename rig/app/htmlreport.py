@@ -23,16 +23,16 @@ from rig.app import plots
 from rig.app.compensation import Compensation, compensation
 from rig.app.config import BenchConfig
 from rig.app.embedded import feedback_delay
+from rig.app.history import HistoryNote, history_at
 from rig.app.report import device_line, interval
 from rig.app.resume import finished_runs, load_snapshot
 from rig.app.run import RunResult
 from rig.app.summary import read_halted, summary_row
+from rig.errors import RigError
 from rig.io.storage import atomic_write_text, versions
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
-
-    from rig.app.history import HistoryNote
 
 REPORT_FILE = "report.html"
 
@@ -52,9 +52,10 @@ class CampaignView:
     """The drive's history as the campaign's end found it (a section once it holds two)."""
 
 
-def load_view(folder: Path) -> CampaignView:
+def load_view(folder: Path, history_url: str | None = None) -> CampaignView:
     """A campaign folder read back: its snapshot and finished runs (the frames re-identified
-    as ``--resume`` does), the rows and the compensation made anew."""
+    as ``--resume`` does), the rows and the compensation made anew, and the drive's history
+    as the campaign's end found it (``history_url`` over the snapshot's)."""
     bench = load_snapshot(folder)
     runs = [run for _, run in sorted(finished_runs(folder, bench).items())]
     rows = [summary_row(run, bench) for run in runs]
@@ -65,7 +66,13 @@ def load_view(folder: Path) -> CampaignView:
     if halted is None and missing:  # killed before its summary: what the runs tell
         halted = (f"{missing} of the campaign's {total} line speeds "
                   f"{'has' if missing == 1 else 'have'} no finished run")  # fmt: skip
-    return CampaignView(folder, bench, runs, rows, comp, halted)
+    problems: list[str] = []
+    try:
+        history = history_at(folder, bench, history_url)
+    except RigError as exc:
+        history = None
+        problems.append(f"{exc}; the report has no history section")
+    return CampaignView(folder, bench, runs, rows, comp, halted, problems, history)
 
 
 def write_report(view: CampaignView) -> Path:
