@@ -172,6 +172,27 @@ def test_an_unexpected_exception_is_still_one_line(monkeypatch, capsys) -> None:
     assert err.startswith("error: internal error KeyError") and err.count("\n") == 1
 
 
+def test_a_reader_that_went_away_is_no_internal_error(tmp_path: Path) -> None:
+    """``rig ... | head``: the pipe's reader closed before the table came. The command
+    ends quietly (exit 1, the output lost), neither "internal error" nor the interpreter's
+    own traceback when it flushes at exit."""
+    import subprocess
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # closed before the first line: every write fails, deterministically
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())",
+             "campaign", "--plan"],
+            stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=120,
+            cwd=Path(__file__).parents[1],
+        )  # fmt: skip
+    finally:
+        os.close(write_end)
+    assert done.returncode == 1
+    assert done.stderr == ""
+
+
 # -- bad numbers and bad files ---------------------------------------------------------------
 
 

@@ -314,6 +314,11 @@ def test_a_drive_never_identified_has_no_baseline_until_it_is(tmp_path, capsys) 
     assert main(["history", "--out", str(out), "--drift"]) == 0
     assert ": no baseline yet" in capsys.readouterr().out
     assert main(["history", "--out", str(out), "--trend"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    row = next(line for line in table if line.startswith("20"))  # the date whole, then "-"s
+    assert row.split()[2:] == ["-"] * 5 + ["aborted"], row
+    assert any(line.endswith("aborted: underspeed: the drive's measured speed has not risen "
+                             "for 0.5 s at less") for line in table)  # fmt: skip
     trend = next(out.glob("trend-*.html")).read_text()
     assert "no figures to plot" in trend and "<svg" not in trend  # no empty axes
     assert main([*args, "--plant", str(DEFAULT_PLANT), "--name", "healthy"]) == 0

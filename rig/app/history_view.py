@@ -3,6 +3,7 @@ line speed, the drift verdict (rich tables, plain text when piped)."""
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 
 from rich.console import Group
@@ -52,6 +53,7 @@ def trend_view(campaigns: Sequence[StoredCampaign]) -> Group:
     for v in speeds:
         t = table(("started (UTC)", "left"), *(f.label for f in TREND_FIGURES),
                   ("note", "left"), title=f"{v:g} m/min")  # fmt: skip
+        reasons: list[str] = []  # under the table, as the campaign's: they are sentences
         for c in campaigns:
             row = next((s for s in c.speeds if s["line_speed_m_min"] == v), None)
             if row is None:
@@ -63,11 +65,14 @@ def trend_view(campaigns: Sequence[StoredCampaign]) -> Group:
                     value = None  # no dead time in the model: '-', as the campaign's table
                 shown = None if value is None else scale * value
                 cells.append(interval(shown, None if std is None else scale * std, digits, " +-"))
-            note = "" if row["status"] == "ok" else f"{row['status']}: {row['reason']}"
+            note = "" if row["status"] == "ok" else row["status"]
             if row.get("rate_limited"):
                 note = "rate-limited"
+            elif note and row.get("reason"):
+                reasons.append(textwrap.fill(f"{when(c.started_utc)}: {note}: {row['reason']}",
+                                             width=100, subsequent_indent="    "))  # fmt: skip
             t.add_row(when(c.started_utc), *cells, note)
-        parts += [t, Text("")]
+        parts += [t, *(Text(r) for r in reasons), Text("")]
     parts.append(Text("+-: 95% intervals"))
     return Group(*parts)
 

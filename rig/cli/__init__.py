@@ -13,6 +13,8 @@ numpy, scipy and Rerun load ends in one line too.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -65,6 +67,16 @@ def _user_errors() -> tuple[type[Exception], ...]:
     return (RigError, ConfigError, IdentError)
 
 
+def _to_devnull() -> None:
+    """stdout and stderr to /dev/null: the interpreter flushes them at exit, and into a
+    closed pipe that is one more BrokenPipeError, printed as a traceback."""
+    with contextlib.suppress(OSError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                os.dup2(devnull, stream.fileno())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     with signals.installed():
         return _main(argv)
@@ -83,6 +95,9 @@ def _main(argv: Sequence[str] | None) -> int:
 
             quiet_library_logs()
         return int(args.func(args))
+    except BrokenPipeError:  # its reader went away (rig history | head): nothing to tell it
+        _to_devnull()
+        return EXIT_RUN_FAILED
     except KeyboardInterrupt as exc:  # signals.Interrupted, or a Ctrl-C before installed()
         if debug:
             raise
