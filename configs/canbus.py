@@ -11,6 +11,7 @@ assorted exceptions into one sentence naming what to change; its virtual bus is
 from __future__ import annotations
 
 import contextlib
+import errno
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -104,7 +105,28 @@ def open_bus(kwargs: Mapping[str, Any], options: Mapping[str, Any] | None = None
     except (can.CanError, ValueError, OSError, ImportError) as exc:
         raise BusOpenError(
             f"cannot open the CAN bus ({describe(kwargs)}): {one_line(exc)}"
+            + _socketcan_hint(interface, config.get("channel"), exc)
         ) from None
+
+
+def _socketcan_hint(interface: Any, channel: Any, exc: BaseException) -> str:
+    """What to do about the kernel's three answers a SocketCAN bench meets first."""
+    if interface != "socketcan":
+        return ""
+    number = getattr(exc, "errno", None) or getattr(exc.__cause__, "errno", None)
+    if number == errno.EAFNOSUPPORT:
+        return (
+            "; this kernel has no SocketCAN: load it (modprobe can_raw, and vcan for a "
+            "virtual bus), or run the rig on a machine with CAN"
+        )
+    if number == errno.ENODEV:
+        return (
+            f"; there is no CAN interface {channel} here (ip -details link show lists them; "
+            f"a virtual one: ip link add dev {channel} type vcan && ip link set up {channel})"
+        )
+    if number == errno.ENETDOWN:
+        return f"; {channel} is down: ip link set {channel} up type can bitrate <bit/s>"
+    return ""
 
 
 def quiet_library_logs() -> None:

@@ -172,6 +172,20 @@ def test_an_unexpected_exception_is_still_one_line(monkeypatch, capsys) -> None:
     assert err.startswith("error: internal error KeyError") and err.count("\n") == 1
 
 
+def test_a_socketcan_bus_that_cannot_open_says_what_to_do(tmp_path: Path, capsys) -> None:
+    """The kernel's own answer, with what to run: here (no CAN in the kernel) that it has
+    none; in the CI's VM (vcan loaded) that there is no such interface."""
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text('[bus]\ninterface = "socketcan"\nchannel = "nosuch7"\n'
+                   "[campaign]\ntravel_m = 3.0\n")  # fmt: skip
+    assert main(["campaign", str(cfg), "--out", str(tmp_path), "--no-history"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: cannot open the CAN bus") and err.count("\n") == 1
+    assert ("this kernel has no SocketCAN" in err
+            or "there is no CAN interface nosuch7 here" in err), err  # fmt: skip
+    assert not (tmp_path / "history.sqlite").exists() and not list(tmp_path.glob("2*"))
+
+
 def test_a_reader_that_went_away_is_no_internal_error(tmp_path: Path) -> None:
     """``rig ... | head``: the pipe's reader closed before the table came. The command
     ends quietly (exit 1, the output lost), neither "internal error" nor the interpreter's

@@ -500,3 +500,14 @@ def test_a_rig_killed_with_the_drive_configured_leaves_the_next_its_own_values(
     ]
     assert device["given_back"] is True and _deadline_ms() == 0
     assert not journal.path.exists()
+
+
+def test_a_missing_can_interface_says_how_to_make_one() -> None:
+    """With SocketCAN in the kernel, a channel that is not there is the kernel's ENODEV:
+    the one line says how to list the interfaces and make a virtual one."""
+    from ramprig_configs.canbus import BusOpenError, open_bus
+
+    with pytest.raises(BusOpenError) as caught:
+        open_bus({"interface": "socketcan", "channel": "nosuch7"})
+    assert "there is no CAN interface nosuch7 here" in str(caught.value)
+    assert "ip link add dev nosuch7 type vcan" in str(caught.value)
