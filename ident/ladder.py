@@ -279,8 +279,9 @@ def _rung(a_all: np.ndarray, n: int, prep: Prepared, below: Rung | None) -> Rung
     except ModelError:
         return Rung(n, a, r, False, None)
     stable = all(v > 0 for v in a) and model.is_stable()
-    if stable and below is not None and below.fit is not None and reached_order(a, prep.h) < n:
-        return Rung(n, a, r, stable, below.fit)
+    reached = reached_order(a, prep.h) if stable else n
+    if reached < n and below is not None and below.fit is not None:
+        return Rung(n, a, r, stable, below.fit, same_as=reached)
     return Rung(n, a, r, stable, None)
 
 
@@ -319,7 +320,10 @@ def choose(
                 "choose another order or let the rule choose"
             )
         return rung
-    misfits = [None if r.fit is None else 1.0 - r.fit.fit_percent / 100.0 for r in rungs]
+    misfits = [
+        None if r.fit is None or r.same_as is not None else 1.0 - r.fit.fit_percent / 100.0
+        for r in rungs
+    ]
     n = choose_order(misfits, threshold, noise)
     if n is None:
         raise ModelError(

@@ -55,6 +55,10 @@ class Rung:
     aic: float | None = None
     bic: float | None = None
     """Information criteria of the refined fit; the refined method takes the lowest BIC."""
+    same_as: int | None = None
+    """The lower order this one's model is at the sampling's reach, its added poles beyond
+    it (``ident.ladder.reached_order``): its fit is that order's, and the order rule does
+    not climb to it."""
 
 
 @dataclass(frozen=True)
@@ -163,6 +167,7 @@ class IdentResult:
                     else r.refined_fit.fit_percent,
                     "aic": r.aic,
                     "bic": r.bic,
+                    "same_as": r.same_as,
                 }
                 for r in self.ladder
             ],

@@ -102,6 +102,10 @@ def test_a_rung_whose_added_pole_is_out_of_reach_is_the_order_below() -> None:
     assert result.order == 2
     assert three.stable and three.a[3] < 1e-6 * 1e-3 * three.a[2]
     assert three.fit == two.fit and two.fit.rmse < 1e-10
+    assert three.same_as == 2 and two.same_as is None
+    # Even a rule that takes a tie climbs no further: that rung explains nothing more.
+    assert identify_moments(ident.Record(t, u, y), order_threshold=1.0).order == 2
+    assert ident.identify(ident.Record(t, u, y)).ladder[2].same_as == 2  # refined: the same
     fixed = identify_moments(ident.Record(t, u, y), order=3)
     assert fixed.model.a == three.a
     np.testing.assert_allclose(fixed.y_model, y, rtol=0, atol=1e-7)

@@ -14,6 +14,7 @@ from rich.progress import Progress as RichProgress
 from rich.text import Text
 
 from ident import IdentResult
+from ident.results import Rung
 from rig.app.console import console_for, table, to_text
 from rig.app.figures import interval
 from rig.app.run import RunResult
@@ -80,7 +81,7 @@ def result_view(result: IdentResult, source: str) -> Group:
     for rung in result.ladder:
         fit = "-" if rung.fit is None else f"{rung.fit.fit_percent:.2f}"
         cells = ["*" if rung.order == m.order else "", str(rung.order), fit,
-                 _num(rung.significance, 3), "yes" if rung.stable else "no"]  # fmt: skip
+                 _num(rung.significance, 3), _stable(rung)]  # fmt: skip
         if refined:
             rfit = "-" if rung.refined_fit is None else f"{rung.refined_fit.fit_percent:.2f}"
             cells += [rfit, _num(rung.aic, 6), _num(rung.bic, 6)]
@@ -94,6 +95,12 @@ def result_view(result: IdentResult, source: str) -> Group:
     title = textwrap.fill(title + ":", width=100, subsequent_indent="  ")
     return Group(Text("\n".join(head)), Text(""), figures, Text(""), Text(title), ladder,
                  Text(""), Text(tail), *warnings)  # fmt: skip
+
+
+def _stable(rung: Rung) -> str:
+    if not rung.stable:
+        return "no"
+    return "yes" if rung.same_as is None else f"= order {rung.same_as}"
 
 
 def format_result(result: IdentResult, source: str) -> str:
