@@ -128,6 +128,57 @@ def test_resume_refuses_what_is_not_a_campaign(tmp_path: Path, capsys) -> None:
     assert "drop CONFIG" in capsys.readouterr().err
 
 
+def test_a_campaign_the_rig_halted_resumes_only_acknowledged(tmp_path: Path, capsys) -> None:
+    """The feedback froze on the ramp: the run aborted, its rest unconfirmed, and the rig
+    halted the campaign. A plain --resume is refused in one line (exit 1) with nothing
+    touched, as a machine after a safety stop restarts only on a person's reset; with
+    --acknowledge the next line speed runs (and halts again on the same fault)."""
+    plant = tmp_path / "plant.toml"
+    plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nfrozen_feedback_at_s = 0.8\n")
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text(
+        f'[bus]\ninterface = "virtual"\nchannel = "halt_{tmp_path.name}"\n'
+        f'[plant]\npath = "{plant}"\n[campaign]\nline_speeds_m_min = [30.0, 60.0]\n'
+        "report = false\n"
+    )
+    assert main(["campaign", str(cfg), "--out", str(tmp_path), "--name", "c", "--quiet",
+                 "--no-history"]) == 1  # fmt: skip
+    folder = tmp_path / "c"
+    kept = {n: (folder / n).read_bytes() for n in ("summary.json", "summary.csv", "campaign.rrd")}
+    capsys.readouterr()
+    assert main(["campaign", "--resume", str(folder), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"error: {folder}: the rig halted this campaign")
+    assert "the drive's rest was not confirmed" in err and "--acknowledge" in err
+    assert {n: (folder / n).read_bytes() for n in kept} == kept
+    assert not (folder / "02_60mpm").exists()
+    assert main(["campaign", "--resume", str(folder), "--acknowledge"]) == 1
+    said = capsys.readouterr().err
+    assert said.startswith("resuming past the rig's halt, acknowledged: the drive's rest")
+    doc = json.loads((folder / "02_60mpm" / "result.json").read_text())
+    assert doc["status"] == "aborted" and doc["reason"].startswith("underspeed")
+
+
+def test_a_halt_is_the_rig_s_unless_a_signal_stopped_it(tmp_path: Path) -> None:
+    """summary.json's stopped_by says whose stop it was; a summary from before it has
+    only the words, and a person's stop reads "stopped by SIG..."."""
+    from rig.app.summary import halt_to_clear
+
+    def summary(doc: dict) -> Path:
+        folder = tmp_path / str(len(list(tmp_path.iterdir())))
+        folder.mkdir()
+        (folder / "summary.json").write_text(json.dumps({"runs": [], **doc}))
+        return folder
+
+    rest = "the drive's rest was not confirmed"
+    assert halt_to_clear(summary({"halted": rest, "stopped_by": None})) == rest
+    assert halt_to_clear(summary({"halted": "stopped by SIGINT", "stopped_by": 2})) is None
+    assert halt_to_clear(summary({"halted": None, "stopped_by": None})) is None
+    assert halt_to_clear(summary({"halted": rest})) == rest  # before stopped_by
+    assert halt_to_clear(summary({"halted": "stopped by SIGTERM"})) is None
+    assert halt_to_clear(tmp_path / "nothing") is None  # killed before its summary
+
+
 # -- ident on arbitrary records: a result or a typed error, nothing else --------------------
 
 

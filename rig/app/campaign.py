@@ -45,7 +45,7 @@ from rig.app.resume import (
 )
 from rig.app.run import RunResult, run_one
 from rig.app.runfiles import add_to_result
-from rig.app.summary import summary_row, write_summary
+from rig.app.summary import halt_to_clear, summary_row, write_summary
 from rig.app.viz import CampaignRecording, require_display
 from rig.core.driver import Driver
 from rig.errors import RunRefusedError, StorageError, one_line
@@ -141,11 +141,15 @@ def resume_campaign(
     on_cycle: Callable[[Driver], None] | None = None,
     spawn: bool = False,
     history_url: str | None = None,
+    acknowledged: bool = False,
 ) -> CampaignResult:
     """Continue a campaign that was killed: finished runs (those with a result.json) stay as
     they are; an unfinished run's folder is kept beside as ``<run>.interrupted``; the rest
     runs as it would have. A finished run that cannot be read stops the resume before
-    anything is touched, with its name."""
+    anything is touched, with its name. A campaign the rig halted itself (its drive's rest
+    not confirmed, a drive that never came up, another master, a full disk) runs on only
+    ``acknowledged``: as a machine after a safety stop restarts only on a person's reset,
+    once the cause is cleared; one stopped by a signal was a person's own stop."""
     bench = load_snapshot(folder)
     link = DriveLink.load(bench)
     travel = _check_profiles(bench, link)
@@ -154,10 +158,19 @@ def resume_campaign(
         check_url(_url(bench.history, folder.parent, history_url))
     if spawn:
         require_display("--spawn (it streams to the native Rerun viewer)")
-    hooks = Hooks(progress, on_run, on_cycle, spawn, bus_check.lines())
+    lines = bus_check.lines()
     with campaign_lock(folder):
         speeds = bench.campaign.line_speeds_m_min
         finished = finished_runs(folder, bench)  # or a one-line error before anything changes
+        halt = halt_to_clear(folder) if len(finished) < len(speeds) else None
+        if halt is not None and not acknowledged:
+            raise RunRefusedError(
+                f"{folder}: the rig halted this campaign: {halt}; check the drive and clear "
+                "the cause, then resume it with --acknowledge"
+            )
+        if halt is not None:
+            lines = [*lines, f"resuming past the rig's halt, acknowledged: {halt}"]
+        hooks = Hooks(progress, on_run, on_cycle, spawn, lines)
         with signals.guarded(), open_buses(bench, link) as buses:
             if len(finished) < len(speeds):
                 _refuse_if_bus_has_a_master(buses[0], bench, link)
@@ -300,7 +313,10 @@ def _write_campaign_files(
     try:
         if not result.runs and resuming:
             return
-        writes = [lambda: write_summary(result.folder, result.rows, result.halted), recording.save]
+        writes = [
+            lambda: write_summary(result.folder, result.rows, result.halted, result.stopped_by),
+            recording.save,
+        ]
         plots = bench.campaign.report
         if comp is not None:
             writes.insert(1, lambda: write_compensation(result.folder, comp))

@@ -56,16 +56,42 @@ def summary_row(run: RunResult, bench: BenchConfig) -> dict[str, Any]:
     return row
 
 
-def write_summary(folder: Path, rows: list[dict[str, Any]], halted: str | None = None) -> None:
-    write_json(folder / SUMMARY_JSON, {"runs": rows, "halted": halted})
+def write_summary(
+    folder: Path,
+    rows: list[dict[str, Any]],
+    halted: str | None = None,
+    stopped_by: int | None = None,
+) -> None:
+    """``stopped_by``: the signal that stopped the campaign (its person's own stop), where
+    ``halted`` says why in words; a halt without one was the rig's, for a cause a person
+    must clear (``halt_to_clear``)."""
+    write_json(folder / SUMMARY_JSON, {"runs": rows, "halted": halted, "stopped_by": stopped_by})
     write_table_csv(folder / SUMMARY_CSV, rows)
+
+
+def _summary(folder: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads((folder / SUMMARY_JSON).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
 
 
 def read_halted(folder: Path) -> str | None:
     """Why the campaign stopped early, as its summary says (None: it did not, or there is
     no readable summary)."""
-    try:
-        halted = json.loads((folder / SUMMARY_JSON).read_text(encoding="utf-8")).get("halted")
-    except (OSError, ValueError, AttributeError):
-        return None
+    halted = _summary(folder).get("halted")
     return halted if isinstance(halted, str) and halted else None
+
+
+def halt_to_clear(folder: Path) -> str | None:
+    """Why the rig itself stopped the campaign (the drive's rest not confirmed, a drive that
+    never came up, another master, a full disk), as its summary says; None when it was not
+    halted or was stopped by a signal (a summary from before ``stopped_by``: by its words)."""
+    doc = _summary(folder)
+    halted = read_halted(folder)
+    if halted is None:
+        return None
+    if "stopped_by" in doc:
+        return None if doc["stopped_by"] is not None else halted
+    return None if halted.startswith("stopped by ") else halted

@@ -93,6 +93,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="continue a killed campaign from its first unfinished run",
     )
     p.add_argument(
+        "--acknowledge",
+        action="store_true",
+        help="with --resume: the cause of the rig's own halt (the drive's rest not "
+        "confirmed, a drive that never came up, another master, a full disk) is cleared",
+    )
+    p.add_argument(
         "--line-speeds",
         type=_line_speed,
         nargs="+",
@@ -164,8 +170,11 @@ def run_campaign_command(args: argparse.Namespace) -> int:
             progress=None if args.quiet else sys.stderr,
             spawn=args.spawn,
             history_url=args.history,
+            acknowledged=args.acknowledge,
         )
         return _report(result, load_snapshot(args.resume))
+    if args.acknowledge:
+        raise RigError("--acknowledge goes with --resume FOLDER: a new campaign has no halt")
     speeds = tuple(args.line_speeds) if args.line_speeds else None
     return _execute(args, speeds)
 
