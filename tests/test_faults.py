@@ -12,7 +12,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from conftest import DEFAULT_PLANT, bench
+from conftest import DEFAULT_PLANT, bench, faulted_bench
 from faultfuzz import BLIND, draw, fuzz
 from faultmatrix import (
     CASES,
@@ -133,14 +133,7 @@ def test_a_campaign_the_rig_halted_resumes_only_acknowledged(tmp_path: Path, cap
     halted the campaign. A plain --resume is refused in one line (exit 1) with nothing
     touched, as a machine after a safety stop restarts only on a person's reset; with
     --acknowledge the next line speed runs (and halts again on the same fault)."""
-    plant = tmp_path / "plant.toml"
-    plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nfrozen_feedback_at_s = 0.8\n")
-    cfg = tmp_path / "bench.toml"
-    cfg.write_text(
-        f'[bus]\ninterface = "virtual"\nchannel = "halt_{tmp_path.name}"\n'
-        f'[plant]\npath = "{plant}"\n[campaign]\nline_speeds_m_min = [30.0, 60.0]\n'
-        "report = false\n"
-    )
+    cfg = faulted_bench(tmp_path, "frozen_feedback_at_s = 0.8", (30.0, 60.0), "report = false")
     assert main(["campaign", str(cfg), "--out", str(tmp_path), "--name", "c", "--quiet",
                  "--no-history"]) == 1  # fmt: skip
     folder = tmp_path / "c"
