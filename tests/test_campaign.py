@@ -17,7 +17,7 @@ import pytest
 from conftest import DEFAULT_PLANT, bench, linear_plant, read_table
 
 from ramprig_configs.device import DriveConfig
-from rig.app.campaign import run_campaign
+from rig.app.campaign import resume_campaign, run_campaign
 from rig.app.config import LOG_SUFFIXES, CampaignConfig, load_bench
 from rig.app.offline import identify_path
 from rig.cli import main
@@ -252,6 +252,12 @@ def test_ctrl_c_brings_the_drive_to_rest_then_stops(tmp_path: Path, drive: Drive
     doc = json.loads((folder / "01_30mpm" / "result.json").read_text())
     assert doc["status"] == "aborted" and doc["stopped_by"] == "SIGINT"
     assert signal.getsignal(signal.SIGINT) is before  # put back
+    # The person's own stop: --resume makes the stopped run again (its folder kept beside,
+    # as a killed run's), then the one that never started; no acknowledgment asked.
+    again = resume_campaign(folder, progress=None)
+    assert [r.outcome.status for r in again.runs] == ["ok", "ok"] and again.halted is None
+    kept = json.loads((folder / "01_30mpm.interrupted" / "result.json").read_text())
+    assert kept["stopped_by"] == "SIGINT"
 
 
 def _freeze_counts(counts: list[int]) -> Callable[[Driver], None]:

@@ -144,12 +144,14 @@ def resume_campaign(
     acknowledged: bool = False,
 ) -> CampaignResult:
     """Continue a campaign that was killed: finished runs (those with a result.json) stay as
-    they are; an unfinished run's folder is kept beside as ``<run>.interrupted``; the rest
-    runs as it would have. A finished run that cannot be read stops the resume before
-    anything is touched, with its name. A campaign the rig halted itself (its drive's rest
-    not confirmed, a drive that never came up, another master, a full disk) runs on only
-    ``acknowledged``: as a machine after a safety stop restarts only on a person's reset,
-    once the cause is cleared; one stopped by a signal was a person's own stop."""
+    they are; an unfinished run's folder (one killed before its result.json, or stopped by
+    a signal: a person's Ctrl-C) is kept beside as ``<run>.interrupted`` and the run made
+    again; the rest runs as it would have. A finished run that cannot be read stops the
+    resume before anything is touched, with its name. A campaign the rig halted itself
+    (its drive's rest not confirmed, a drive that never came up, another master, a full
+    disk) runs on only ``acknowledged``: as a machine after a safety stop restarts only on
+    a person's reset, once the cause is cleared; one stopped by a signal was a person's
+    own stop."""
     bench = load_snapshot(folder)
     link = DriveLink.load(bench)
     travel = _check_profiles(bench, link)
@@ -162,6 +164,7 @@ def resume_campaign(
     with campaign_lock(folder):
         speeds = bench.campaign.line_speeds_m_min
         finished = finished_runs(folder, bench)  # or a one-line error before anything changes
+        finished = {i: run for i, run in finished.items() if run.stopped_by is None}
         halt = halt_to_clear(folder) if len(finished) < len(speeds) else None
         if halt is not None and not acknowledged:
             raise RunRefusedError(

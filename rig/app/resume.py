@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -117,4 +118,15 @@ def load_finished_run(run_folder: Path, index: int, v: float, bench: BenchConfig
     ramp = (doc.get("profile") or {}).get("ramp_time_s")
     device = doc.get("device") if isinstance(doc.get("device"), dict) else None
     return RunResult(index, v, run_folder, outcome, result, record or RunRecord.empty(),
-                     frames, [], ramp_time_s=ramp, auto_ramp=auto, device=device)  # fmt: skip
+                     frames, [], _signal(doc.get("stopped_by")), ramp_time_s=ramp,
+                     auto_ramp=auto, device=device)  # fmt: skip
+
+
+def _signal(name: object) -> int | None:
+    """result.json's ``stopped_by`` (a signal's name) as its number."""
+    if not isinstance(name, str):
+        return None
+    try:
+        return int(signal.Signals[name])
+    except KeyError:
+        return None

@@ -90,7 +90,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "--resume",
         type=Path,
         metavar="FOLDER",
-        help="continue a killed campaign from its first unfinished run",
+        help="continue a killed or stopped campaign from its first unfinished run (one a "
+        "signal stopped is made again)",
     )
     p.add_argument(
         "--acknowledge",
