@@ -138,7 +138,10 @@ def test_a_campaign_the_rig_halted_resumes_only_acknowledged(tmp_path: Path, cap
                  "--no-history"]) == 1  # fmt: skip
     folder = tmp_path / "c"
     kept = {n: (folder / n).read_bytes() for n in ("summary.json", "summary.csv", "campaign.rrd")}
-    capsys.readouterr()
+    halt = capsys.readouterr().err.splitlines()[-1]  # how to go on, once the cause is cleared
+    assert halt.endswith(
+        f"rig campaign --resume {folder} --acknowledge runs the 1 line speed(s) left"
+    )
     assert main(["campaign", "--resume", str(folder), "--quiet"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"error: {folder}: the rig halted this campaign")

@@ -235,7 +235,14 @@ def _report(result: CampaignResult, bench: BenchConfig) -> int:
         )
         return signals.exit_code(result.stopped_by)
     if result.halted is not None:
-        print(f"error: the campaign stopped: {result.halted}", file=sys.stderr)
+        left = len(bench.campaign.line_speeds_m_min) - len(result.runs)
+        then = (
+            f"; once the cause is cleared, rig campaign --resume {result.folder} --acknowledge "
+            f"runs the {left} line speed(s) left"
+            if left > 0
+            else ""
+        )
+        print(f"error: the campaign stopped: {result.halted}{then}", file=sys.stderr)
         return EXIT_RUN_FAILED
     if not result.all_ok:
         return EXIT_RUN_FAILED
