@@ -77,11 +77,15 @@ def _summary(folder: Path) -> dict[str, Any]:
     return doc if isinstance(doc, dict) else {}
 
 
+def _halted(doc: dict[str, Any]) -> str | None:
+    halted = doc.get("halted")
+    return halted if isinstance(halted, str) and halted else None
+
+
 def read_halted(folder: Path) -> str | None:
     """Why the campaign stopped early, as its summary says (None: it did not, or there is
     no readable summary)."""
-    halted = _summary(folder).get("halted")
-    return halted if isinstance(halted, str) and halted else None
+    return _halted(_summary(folder))
 
 
 def halt_to_clear(folder: Path) -> str | None:
@@ -89,7 +93,7 @@ def halt_to_clear(folder: Path) -> str | None:
     never came up, another master, a full disk), as its summary says; None when it was not
     halted or was stopped by a signal (a summary from before ``stopped_by``: by its words)."""
     doc = _summary(folder)
-    halted = read_halted(folder)
+    halted = _halted(doc)
     if halted is None:
         return None
     if "stopped_by" in doc:
