@@ -67,21 +67,6 @@ def bench(
     )
 
 
-def faulted_bench(folder: Path, faults: str, line_speeds_m_min: tuple[float, ...],
-                  campaign: str = "") -> Path:  # fmt: skip
-    """A bench config file: the default drive with ``faults`` (its plant TOML's
-    ``[faults]`` lines) on a virtual channel of the folder's own, at these line speeds."""
-    plant = folder / "plant.toml"
-    plant.write_text(DEFAULT_PLANT.read_text() + f"\n[faults]\n{faults}\n")
-    cfg = folder / "bench.toml"
-    cfg.write_text(
-        f'[bus]\ninterface = "virtual"\nchannel = "faulted_{folder.name}"\n'
-        f'[plant]\npath = "{plant}"\n[campaign]\n'
-        f"line_speeds_m_min = {list(line_speeds_m_min)}\n{campaign}"
-    )
-    return cfg
-
-
 def linear_plant(tmp_path: Path, a: tuple[float, ...], extra: str = "") -> Path:
     path = tmp_path / "plant.toml"
     path.write_text(f'kind = "linear"\na = {list(a)}\n{extra}')

@@ -1176,6 +1176,43 @@ def run_disk_full(folder: Path, size_kib: int) -> Row:
                         last[:90], why)  # fmt: skip
 
 
+def run_halted_resume(folder: Path) -> Row:
+    """A campaign the rig halted itself (the feedback froze on the ramp: the run aborted,
+    its rest unconfirmed) resumes only acknowledged: its error line says how, a plain
+    --resume is refused in one line (exit 1) with nothing touched, and --acknowledge runs
+    the next line speed (which aborts again on the same fault, its drive brought to rest)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    plant = folder / "plant.toml"
+    plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nfrozen_feedback_at_s = 0.8\n")
+    speeds = "line_speeds_m_min = [30.0, 60.0]\nreport = false\n"
+    bench = _bench_file(folder, f"halted_{folder.name}", speeds, plant)
+    out = folder / "out"
+    campaign = out / "c"
+    why: list[str] = []
+    code, err = _quiet_main(["campaign", str(bench), "--out", str(out), "--name", "c",
+                             "--no-history"])  # fmt: skip
+    hint = f"rig campaign --resume {campaign} --acknowledge runs the 1 line speed(s) left"
+    if code != 1 or not err.strip().endswith(hint):
+        why.append(f"the halted campaign: exit {code}, {err.strip()[-160:]!r}")
+    kept = {n: (campaign / n).read_bytes() for n in ("summary.json", "summary.csv", "campaign.rrd")}
+    code, err = _quiet_main(["campaign", "--resume", str(campaign), "--quiet"])
+    if code != 1 or "the rig halted this campaign" not in err or "--acknowledge" not in err:
+        why.append(f"plain resume: exit {code}, {err.strip()!r}")
+    if err.count("\n") != 1:
+        why.append("the refusal is not one line")
+    if {n: (campaign / n).read_bytes() for n in kept} != kept or (campaign / "02_60mpm").exists():
+        why.append("the refused resume touched the campaign")
+    refused = err.strip()
+    code, err = _quiet_main(["campaign", "--resume", str(campaign), "--acknowledge"])
+    if not err.startswith("resuming past the rig's halt, acknowledged: "):
+        why.append(f"acknowledged resume did not say so: {err.strip()[:120]!r}")
+    doc = _result(campaign / "02_60mpm", why) or {}
+    if doc.get("status") != "aborted" or not (doc.get("motion") or {}).get("commanded_m"):
+        why.append(f"acknowledged resume: 60 m/min {doc.get('status')}, {doc.get('reason')!r}")
+    return _process_row("resume after the rig's own halt", "refused, exit 1",
+                        "runs on --acknowledge", 0, "refused", refused[:80], why)  # fmt: skip
+
+
 def run_failed_resume(folder: Path) -> Row:
     """A resume that finds a damaged finished run names it in one line and changes
     nothing: the summary and the recording stay byte for byte."""
@@ -1332,6 +1369,7 @@ def run_process_rows(out: Path) -> list[Row]:
     rows.append(run_second_rig(out / "second_rig"))
     rows += [run_disk_full(out / f"disk_{s}", s) for s in DISK_SIZES_KIB]
     rows.append(run_failed_resume(out / "failed_resume"))
+    rows.append(run_halted_resume(out / "halted_resume"))
     rows += run_refusals(out / "refusals")
     rows.append(run_sigkill(out / "sigkill"))
     return rows

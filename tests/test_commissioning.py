@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import DEFAULT_PLANT, bench, faulted_bench
+from conftest import DEFAULT_PLANT, bench
 
 from rig.app.campaign import resume_campaign, run_campaign
 from rig.app.compensation import (
@@ -74,7 +74,13 @@ def test_a_run_stopped_for_a_fault_is_not_sent_to_auto_ramp(tmp_path: Path, caps
     only an identified run again). Neither the console, the summary nor report.html calls it
     rate-limited or sends the user to --auto-ramp; the saturation itself stays in the
     record and the summary's count."""
-    cfg = faulted_bench(tmp_path, "pump_lost_at_s = 1.2", (30.0,))
+    plant = tmp_path / "plant.toml"
+    plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\npump_lost_at_s = 1.2\n")
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text(
+        f'[bus]\ninterface = "virtual"\nchannel = "pump_{tmp_path.name}"\n'
+        f'[plant]\npath = "{plant}"\n[campaign]\nline_speeds_m_min = [30.0]\n'
+    )
     assert main(["campaign", str(cfg), "--out", str(tmp_path), "--name", "c", "--quiet",
                  "--no-history"]) == 1  # fmt: skip
     out = capsys.readouterr().out

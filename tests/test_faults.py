@@ -12,7 +12,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from conftest import DEFAULT_PLANT, bench, faulted_bench
+from conftest import DEFAULT_PLANT, bench
 from faultfuzz import BLIND, draw, fuzz
 from faultmatrix import (
     CASES,
@@ -22,6 +22,7 @@ from faultmatrix import (
     run_case,
     run_disk_full,
     run_failed_resume,
+    run_halted_resume,
     run_refusals,
     run_second_rig,
     run_sigkill,
@@ -128,31 +129,9 @@ def test_resume_refuses_what_is_not_a_campaign(tmp_path: Path, capsys) -> None:
     assert "drop CONFIG" in capsys.readouterr().err
 
 
-def test_a_campaign_the_rig_halted_resumes_only_acknowledged(tmp_path: Path, capsys) -> None:
-    """The feedback froze on the ramp: the run aborted, its rest unconfirmed, and the rig
-    halted the campaign. A plain --resume is refused in one line (exit 1) with nothing
-    touched, as a machine after a safety stop restarts only on a person's reset; with
-    --acknowledge the next line speed runs (and halts again on the same fault)."""
-    cfg = faulted_bench(tmp_path, "frozen_feedback_at_s = 0.8", (30.0, 60.0), "report = false")
-    assert main(["campaign", str(cfg), "--out", str(tmp_path), "--name", "c", "--quiet",
-                 "--no-history"]) == 1  # fmt: skip
-    folder = tmp_path / "c"
-    kept = {n: (folder / n).read_bytes() for n in ("summary.json", "summary.csv", "campaign.rrd")}
-    halt = capsys.readouterr().err.splitlines()[-1]  # how to go on, once the cause is cleared
-    assert halt.endswith(
-        f"rig campaign --resume {folder} --acknowledge runs the 1 line speed(s) left"
-    )
-    assert main(["campaign", "--resume", str(folder), "--quiet"]) == 1
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith(f"error: {folder}: the rig halted this campaign")
-    assert "the drive's rest was not confirmed" in err and "--acknowledge" in err
-    assert {n: (folder / n).read_bytes() for n in kept} == kept
-    assert not (folder / "02_60mpm").exists()
-    assert main(["campaign", "--resume", str(folder), "--acknowledge"]) == 1
-    said = capsys.readouterr().err
-    assert said.startswith("resuming past the rig's halt, acknowledged: the drive's rest")
-    doc = json.loads((folder / "02_60mpm" / "result.json").read_text())
-    assert doc["status"] == "aborted" and doc["reason"].startswith("underspeed")
+def test_a_campaign_the_rig_halted_resumes_only_acknowledged(tmp_path: Path) -> None:
+    row = run_halted_resume(tmp_path)
+    assert row.held, row.why
 
 
 def test_a_halt_is_the_rig_s_unless_a_signal_stopped_it(tmp_path: Path) -> None:
