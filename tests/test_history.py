@@ -313,6 +313,16 @@ def test_a_drive_never_identified_has_no_baseline_until_it_is(tmp_path, capsys) 
     assert "its baseline" not in text
     assert main(["history", "--out", str(out), "--drift"]) == 0
     assert ": no baseline yet" in capsys.readouterr().out
+    # Nor can a person make it one: there is nothing to compare with it. A mark an older rig
+    # let through is passed over.
+    assert main(["history", "--out", str(out), "--baseline", str(out / "halted")]) == 2
+    err = capsys.readouterr().err
+    assert "has no identified line speed" in err and "cannot be the baseline" in err
+    with open_history(f"sqlite:///{out / 'history.sqlite'}") as db:
+        halted = db.campaigns()[0]
+        db.mark_baseline(halted.drive_id, halted.uid, "2026-12-17T00:00:00+00:00")
+    assert main(["history", "--out", str(out), "--drift"]) == 0
+    assert ": no baseline yet" in capsys.readouterr().out
     assert main(["history", "--out", str(out), "--trend"]) == 0
     table = capsys.readouterr().out.splitlines()
     row = next(line for line in table if line.startswith("20"))  # the date whole, then "-"s

@@ -268,9 +268,12 @@ def campaign_folders(paths: list[Path]) -> list[Path]:
 
 def baseline_of(campaigns: Sequence[StoredCampaign]) -> StoredCampaign | None:
     """The one marked with ``rig history --baseline``, else the drive's first campaign with a
-    usable line speed (its commissioning)."""
-    marked = next((c for c in campaigns if c.baseline), None)
-    return marked or next((c for c in campaigns if any(usable(s) is None for s in c.speeds)), None)
+    usable line speed (its commissioning). A mark on a campaign without one (``--baseline``
+    refuses that now; an older rig did not) is passed over: there is nothing to compare
+    with it."""
+    comparable = [c for c in campaigns if any(usable(s) is None for s in c.speeds)]
+    marked = next((c for c in comparable if c.baseline), None)
+    return marked or next(iter(comparable), None)
 
 
 def uncompared(baseline: StoredCampaign | None, campaign_words: str) -> str:

@@ -151,10 +151,17 @@ def _find_campaign(db: HistoryDB, given: str) -> StoredCampaign:
 
 
 def _mark(db: HistoryDB, args: argparse.Namespace) -> None:
+    from rig.app.drift import usable
     from rig.app.history import now_utc
     from rig.app.history_view import when
 
     campaign = _find_campaign(db, args.baseline)
+    if all(usable(s) is not None for s in campaign.speeds):
+        raise RigError(
+            f"the campaign of {when(campaign.started_utc)} UTC ({campaign.uid[:12]}) has no "
+            "identified line speed to compare later campaigns with (every run halted, failed "
+            "or rate-limited): it cannot be the baseline; mark one whose runs were identified"
+        )
     db.mark_baseline(campaign.drive_id, campaign.uid, now_utc())
     print(f"baseline of {campaign.drive_id}: the campaign of {when(campaign.started_utc)} UTC "
           f"({campaign.uid[:12]}, {campaign.folder})")  # fmt: skip
