@@ -39,6 +39,13 @@ def ramp(t_s: np.ndarray, tau_s: float, final: float, start_s: float = 0.0) -> n
     return final * np.clip((t_s - start_s) / tau_s, 0.0, 1.0)
 
 
+@pytest.fixture(autouse=True)
+def own_state_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch):
+    """Each test a state folder of its own (``rig.io.lent``'s journals, ``rig.io.halts``'
+    marks): a halt one test's campaign leaves on vcan0 must not refuse the next test's."""
+    monkeypatch.setenv("RAMPRIG_STATE_DIR", str(tmp_path_factory.mktemp("state")))
+
+
 def read_table(name: str) -> list[dict[str, float]]:
     with (DATA / name).open(newline="") as fh:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]

@@ -134,6 +134,56 @@ def test_a_campaign_the_rig_halted_resumes_only_acknowledged(tmp_path: Path) -> 
     assert row.held, row.why
 
 
+def test_a_real_drive_the_rig_halted_is_refused_until_acknowledged(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """A drive on a real bus keeps its fault between campaigns, so the rig's halt is marked
+    for it (``rig.io.halts``; here the simulated drive is taken for a real one, its mark a
+    file of the test's). The next campaign, a new one, is refused before any frame or
+    folder until --acknowledge, which clears the mark; a person's own stop marks nothing."""
+    import rig.app.campaign as campaign_module
+    from rig.io.halts import HaltMark
+
+    mark = HaltMark(tmp_path / "state" / "mark.json")
+    monkeypatch.setattr(campaign_module, "_halt_mark", lambda bench: mark)
+    plant = tmp_path / "frozen.toml"
+    plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nfrozen_feedback_at_s = 0.8\n")
+    out = tmp_path / "out"
+    args = ["campaign", "--out", str(out), "--line-speeds", "30", "--quiet", "--no-history"]
+    assert main([*args, "--plant", str(plant), "--name", "a"]) == 1
+    said = capsys.readouterr().err
+    assert said.strip().endswith("the next campaign on this drive runs with --acknowledge")
+    halt = mark.read()
+    assert halt is not None and halt.reason.startswith("the drive's rest was not confirmed")
+    assert halt.folder == str(out / "a")
+    # The cause cleared (the default drive again), but not said to be: refused.
+    assert main([*args, "--plant", str(DEFAULT_PLANT), "--name", "b"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the rig halted the last campaign on this drive" in err
+    assert "--acknowledge" in err and not (out / "b").exists()
+    assert main([*args, "--plant", str(DEFAULT_PLANT), "--name", "b", "--acknowledge"]) == 0
+    assert mark.read() is None and (out / "b" / "01_30mpm" / "result.json").exists()
+    stopped = campaign_module.CampaignResult(out / "c", [], [], stopped_by=2,
+                                             halted="stopped by SIGINT")  # fmt: skip
+    campaign_module._mark_halt(stopped, bench())
+    assert mark.read() is None
+
+
+def test_a_halt_mark_that_cannot_be_read_still_stands(tmp_path: Path) -> None:
+    from rig.io.halts import Halt, HaltMark
+
+    mark = HaltMark(tmp_path / "halted" / "socketcan-can0-node1.json")
+    assert mark.read() is None
+    assert mark.write(Halt("the drive's rest was not confirmed", "logs/c", "2026-12-17")) is None
+    assert mark.read() == Halt("the drive's rest was not confirmed", "logs/c", "2026-12-17")
+    mark.path.write_text("{not json")
+    broken = mark.read()
+    assert broken is not None and "cannot be read" in broken.reason
+    mark.clear()
+    assert mark.read() is None
+    assert HaltMark.for_drive("socketcan", "can0", 1).path.name == "socketcan-can0-node1.json"
+
+
 def test_a_halt_is_the_rig_s_unless_a_signal_stopped_it(tmp_path: Path) -> None:
     """summary.json's stopped_by says whose stop it was; a summary from before it has
     only the words, and a person's stop reads "stopped by SIG..."."""

@@ -312,11 +312,16 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
     assert wire_s.size > 100  # the SYNCs were on the wire, and candump saw them
 
 
-def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
+def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """The drive process killed while the carriage moves: ``rig campaign`` (here, in this
     process: a second interpreter costs most of a minute in the emulated VM) aborts the
-    run through its watchdog, exits 1 and keeps the frame log whole."""
+    run through its watchdog, exits 1 and keeps the frame log whole. Its halt (the rest
+    not confirmed) is marked for the drive: the next campaign on it is refused before any
+    frame until acknowledged."""
     from rig.cli import main
+    from rig.io.halts import HaltMark
 
     plant = DBC_PLANT.get()  # the DBC tests' drive: this one kills it
     bench_toml = tmp_path / "bench.toml"
@@ -361,6 +366,14 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(tmp_path: Pat
     assert doc["status"] == "aborted" and doc["reason"].startswith("watchdog"), doc["reason"]
     with can.LogReader(str(frames)) as reader:
         assert sum(1 for _ in reader) == doc["frames"]["log_written"]
+    halt = HaltMark.for_drive("socketcan", CHANNEL, 1).read()
+    assert halt is not None and "rest was not confirmed" in halt.reason, halt
+    capsys.readouterr()
+    assert main(["campaign", str(bench_toml), "--out", str(tmp_path), "--name", "d",
+                 "--quiet"]) == 1  # fmt: skip
+    err = capsys.readouterr().err
+    assert "the rig halted the last campaign on this drive" in err and "--acknowledge" in err
+    assert not (tmp_path / "d").exists()
 
 
 EDS = ROOT / "configs" / "drive.eds"

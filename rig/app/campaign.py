@@ -25,13 +25,14 @@ from typing import Any, TextIO
 
 import can
 
+from ramprig_configs.canbus import resolved
 from rig.app.autoramp import AutoRamp, next_ramp_time, ramp_try
 from rig.app.buscheck import check_bus
 from rig.app.compensation import Compensation, compensation, write_compensation
 from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.drivelink import Codec, DriveLink
 from rig.app.embedded import BusError, feedback_delay, open_buses
-from rig.app.history import HistoryNote, campaign_identity, record_campaign
+from rig.app.history import HistoryNote, campaign_identity, now_utc, record_campaign
 from rig.app.history import history_url as _url
 from rig.app.htmlreport import REPORT_FILE, CampaignView, write_report
 from rig.app.plan import planned_runs
@@ -50,6 +51,7 @@ from rig.app.viz import CampaignRecording, require_display
 from rig.core.driver import Driver
 from rig.errors import RunRefusedError, StorageError, one_line
 from rig.io import signals
+from rig.io.halts import Halt, HaltMark
 from rig.io.history_db import check_url
 from rig.io.loop import LocalDrive
 from rig.io.storage import (
@@ -69,6 +71,8 @@ class CampaignResult:
     """The stop signal that ended the campaign (after the drive was brought to rest)."""
     halted: str | None = None
     """Why the campaign stopped before its last run, if it did."""
+    halt_marked: bool = False
+    """The halt is marked on the real drive: its next campaign needs an acknowledgment."""
     problems: list[str] = field(default_factory=list)
     """Campaign files that could not be written (summary, recording)."""
     compensation: Compensation | None = None
@@ -110,8 +114,10 @@ def run_campaign(
     on_cycle: Callable[[Driver], None] | None = None,
     spawn: bool = False,
     history_url: str | None = None,
+    acknowledged: bool = False,
 ) -> CampaignResult:
-    """``history_url`` over the config's ``[history] url``."""
+    """``history_url`` over the config's ``[history] url``. On a real drive the rig halted
+    a campaign on (``rig.io.halts``), refused before any frame unless ``acknowledged``."""
     speeds = line_speeds_m_min or bench.campaign.line_speeds_m_min
     bench = dataclasses.replace(
         bench, campaign=dataclasses.replace(bench.campaign, line_speeds_m_min=tuple(speeds))
@@ -123,7 +129,8 @@ def run_campaign(
         check_url(_url(bench.history, out, history_url))
     if spawn:
         require_display("--spawn (it streams to the native Rerun viewer)")
-    hooks = Hooks(progress, on_run, on_cycle, spawn, bus_check.lines())
+    lines = bus_check.lines() + _clear_halt(bench, acknowledged)
+    hooks = Hooks(progress, on_run, on_cycle, spawn, lines)
     with signals.guarded(), open_buses(bench, link) as buses:
         _refuse_if_bus_has_a_master(buses[0], bench, link)
         folder = new_campaign_dir(out, name)
@@ -173,12 +180,40 @@ def resume_campaign(
             )
         if halt is not None:
             lines = [*lines, f"resuming past the rig's halt, acknowledged: {halt}"]
+        if len(finished) < len(speeds):
+            lines += _clear_halt(bench, acknowledged)
         hooks = Hooks(progress, on_run, on_cycle, spawn, lines)
         with signals.guarded(), open_buses(bench, link) as buses:
             if len(finished) < len(speeds):
                 _refuse_if_bus_has_a_master(buses[0], bench, link)
             return _run_speeds(bench, folder, travel, hooks, buses, link, finished,
                                resuming=True, history_url=history_url)  # fmt: skip
+
+
+def _halt_mark(bench: BenchConfig) -> HaltMark | None:
+    """The real drive's halt mark; none for a drive simulated in this process."""
+    if bench.embedded:
+        return None
+    kwargs = resolved(bench.bus.bus_kwargs())
+    return HaltMark.for_drive(kwargs.get("interface"), kwargs.get("channel"),
+                              bench.campaign.node_id)  # fmt: skip
+
+
+def _clear_halt(bench: BenchConfig, acknowledged: bool) -> list[str]:
+    """Refuse a campaign on a drive the rig halted the last campaign on, unless it is
+    acknowledged: then the mark goes, and the console's line says so."""
+    mark = _halt_mark(bench)
+    halt = mark.read() if mark is not None else None
+    if mark is None or halt is None:
+        return []
+    if not acknowledged:
+        raise RunRefusedError(
+            f"the rig halted the last campaign on this drive ({halt.folder}, {halt.at_utc} "
+            f"UTC): {halt.reason}; check the drive and clear the cause, then start again "
+            "with --acknowledge"
+        )
+    mark.clear()
+    return [f"the drive's last halt acknowledged ({halt.folder}): {halt.reason}"]
 
 
 def _check_profiles(bench: BenchConfig, link: DriveLink) -> float:
@@ -244,8 +279,21 @@ def _run_speeds(
     finally:
         show.close()
         result.compensation = _compensation(result, bench)
+        _mark_halt(result, bench)
         _write_campaign_files(result, recording, bench, resuming, history_url)
     return result
+
+
+def _mark_halt(result: CampaignResult, bench: BenchConfig) -> None:
+    """The rig's own halt, marked on a real drive for the next campaign (not a signal's:
+    that was a person's own stop)."""
+    mark = _halt_mark(bench)
+    if mark is None or result.halted is None or result.stopped_by is not None:
+        return
+    problem = mark.write(Halt(result.halted, str(result.folder), now_utc()))
+    if problem is not None:
+        result.problems.append(problem)
+    result.halt_marked = problem is None
 
 
 def _run_speed(

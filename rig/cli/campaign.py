@@ -56,6 +56,11 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="history database over the config's [history] url (default "
                    "<out>/history.sqlite)")  # fmt: skip
     p.add_argument("--no-history", action="store_true", help="do not append to the history")
+    p.add_argument("--acknowledge", action="store_true",
+                   help="the cause of the rig's own halt of the last campaign on this drive "
+                   "(its rest not confirmed, a drive that never came up, another master, a "
+                   "full disk) is cleared: without it, a campaign after one, new or resumed, "
+                   "is refused")  # fmt: skip
     p.add_argument("--plan", action="store_true",
                    help="print what each run will command and the travel it takes, checked "
                    "as the campaign checks it, and send nothing")  # fmt: skip
@@ -92,12 +97,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         metavar="FOLDER",
         help="continue a killed or stopped campaign from its first unfinished run (one a "
         "signal stopped is made again)",
-    )
-    p.add_argument(
-        "--acknowledge",
-        action="store_true",
-        help="with --resume: the cause of the rig's own halt (the drive's rest not "
-        "confirmed, a drive that never came up, another master, a full disk) is cleared",
     )
     p.add_argument(
         "--line-speeds",
@@ -174,8 +173,6 @@ def run_campaign_command(args: argparse.Namespace) -> int:
             acknowledged=args.acknowledge,
         )
         return _report(result, load_snapshot(args.resume))
-    if args.acknowledge:
-        raise RigError("--acknowledge goes with --resume FOLDER: a new campaign has no halt")
     speeds = tuple(args.line_speeds) if args.line_speeds else None
     return _execute(args, speeds)
 
@@ -200,6 +197,7 @@ def _execute(args: argparse.Namespace, speeds: tuple[float, ...] | None) -> int:
         progress=None if args.quiet else sys.stderr,
         spawn=args.spawn,
         history_url=args.history,
+        acknowledged=args.acknowledge,
     )
     return _report(result, bench)
 
@@ -240,6 +238,9 @@ def _report(result: CampaignResult, bench: BenchConfig) -> int:
             f"; once the cause is cleared, rig campaign --resume {result.folder} --acknowledge "
             f"runs the {left} line speed(s) left"
             if left > 0
+            else "; once the cause is cleared, the next campaign on this drive runs with "
+            "--acknowledge"
+            if result.halt_marked
             else ""
         )
         print(f"error: the campaign stopped: {result.halted}{then}", file=sys.stderr)
