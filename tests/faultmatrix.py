@@ -1192,7 +1192,8 @@ def run_halted_resume(folder: Path) -> Row:
     code, err = _quiet_main(["campaign", str(bench), "--out", str(out), "--name", "c",
                              "--no-history"])  # fmt: skip
     hint = f"rig campaign --resume {campaign} --acknowledge runs the 1 line speed(s) left"
-    if code != 1 or not err.strip().endswith(hint):
+    cause = "error: the campaign stopped after the 30 m/min run (underspeed): the drive's rest"
+    if code != 1 or not err.strip().endswith(hint) or cause not in err:
         why.append(f"the halted campaign: exit {code}, {err.strip()[-160:]!r}")
     kept = {n: (campaign / n).read_bytes() for n in ("summary.json", "summary.csv", "campaign.rrd")}
     code, err = _quiet_main(["campaign", "--resume", str(campaign), "--quiet"])

@@ -243,11 +243,23 @@ def _report(result: CampaignResult, bench: BenchConfig) -> int:
             if result.halt_marked
             else ""
         )
-        print(f"error: the campaign stopped: {result.halted}{then}", file=sys.stderr)
+        print(f"error: the campaign stopped{_after(result)}: {result.halted}{then}",
+              file=sys.stderr)  # fmt: skip
         return EXIT_RUN_FAILED
     if not result.all_ok:
         return EXIT_RUN_FAILED
     return EXIT_DRIFT if drifted else EXIT_OK
+
+
+def _after(result: CampaignResult) -> str:
+    """Which run the halt came after, and that run's own cause where the halt is only its
+    consequence (an underspeed, then a rest the feedback could not confirm)."""
+    if not result.runs or result.halted is None:
+        return ""
+    run = result.runs[-1]
+    label = run.outcome.reason.split(":", 1)[0].strip()
+    cause = "" if run.outcome.status == "ok" or result.halted.startswith(label) else label
+    return f" after the {run.line_speed_m_min:g} m/min run" + (f" ({cause})" if cause else "")
 
 
 def _history(result: CampaignResult) -> bool:
