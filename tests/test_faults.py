@@ -145,7 +145,7 @@ def test_a_real_drive_the_rig_halted_is_refused_until_acknowledged(
     from rig.io.halts import HaltMark
 
     mark = HaltMark(tmp_path / "state" / "mark.json")
-    monkeypatch.setattr(campaign_module, "_halt_mark", lambda bench: mark)
+    monkeypatch.setattr(campaign_module, "halt_mark", lambda bench: mark)
     plant = tmp_path / "frozen.toml"
     plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nfrozen_feedback_at_s = 0.8\n")
     out = tmp_path / "out"
@@ -156,6 +156,8 @@ def test_a_real_drive_the_rig_halted_is_refused_until_acknowledged(
     halt = mark.read()
     assert halt is not None and halt.reason.startswith("the drive's rest was not confirmed")
     assert halt.folder == str(out / "a")
+    assert main([*args, "--plant", str(DEFAULT_PLANT), "--plan"]) == 0  # sends nothing, says so
+    assert "the campaign runs only with --acknowledge" in capsys.readouterr().out
     # The cause cleared (the default drive again), but not said to be: refused.
     assert main([*args, "--plant", str(DEFAULT_PLANT), "--name", "b"]) == 1
     err = capsys.readouterr().err

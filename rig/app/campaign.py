@@ -190,7 +190,7 @@ def resume_campaign(
                                resuming=True, history_url=history_url)  # fmt: skip
 
 
-def _halt_mark(bench: BenchConfig) -> HaltMark | None:
+def halt_mark(bench: BenchConfig) -> HaltMark | None:
     """The real drive's halt mark; none for a drive simulated in this process."""
     if bench.embedded:
         return None
@@ -202,7 +202,7 @@ def _halt_mark(bench: BenchConfig) -> HaltMark | None:
 def _clear_halt(bench: BenchConfig, acknowledged: bool) -> list[str]:
     """Refuse a campaign on a drive the rig halted the last campaign on, unless it is
     acknowledged: then the mark goes, and the console's line says so."""
-    mark = _halt_mark(bench)
+    mark = halt_mark(bench)
     halt = mark.read() if mark is not None else None
     if mark is None or halt is None:
         return []
@@ -287,7 +287,7 @@ def _run_speeds(
 def _mark_halt(result: CampaignResult, bench: BenchConfig) -> None:
     """The rig's own halt, marked on a real drive for the next campaign (not a signal's:
     that was a person's own stop)."""
-    mark = _halt_mark(bench)
+    mark = halt_mark(bench)
     if mark is None or result.halted is None or result.stopped_by is not None:
         return
     problem = mark.write(Halt(result.halted, str(result.folder), now_utc()))

@@ -210,6 +210,13 @@ def _plan(bench: BenchConfig) -> int:
     drive = f"the simulated drive {bench.plant_path.name}" if bench.embedded else "the drive"
     where = f"{drive} (node {bench.campaign.node_id}) on {bus or 'the configured bus'}"
     show(sys.stdout, plan_view(make_plan(bench), where))
+    from rig.app.campaign import halt_mark  # the real drive's, never the simulated one's
+
+    mark = halt_mark(bench)
+    halt = mark.read() if mark is not None else None
+    if halt is not None:
+        print(f"note: the rig halted the last campaign on this drive ({halt.folder}): "
+              f"{halt.reason}; the campaign runs only with --acknowledge")  # fmt: skip
     return EXIT_OK
 
 
