@@ -142,10 +142,12 @@ def test_a_real_drive_the_rig_halted_is_refused_until_acknowledged(
     file of the test's). The next campaign, a new one, is refused before any frame or
     folder until --acknowledge, which clears the mark; a person's own stop marks nothing."""
     import rig.app.campaign as campaign_module
+    import rig.app.embedded as embedded
     from rig.io.halts import HaltMark
 
     mark = HaltMark(tmp_path / "state" / "mark.json")
     monkeypatch.setattr(campaign_module, "halt_mark", lambda bench: mark)
+    monkeypatch.setattr(embedded, "halt_mark", lambda bench: mark)  # rig campaign --plan's
     plant = tmp_path / "frozen.toml"
     plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nfrozen_feedback_at_s = 0.8\n")
     out = tmp_path / "out"
@@ -155,7 +157,7 @@ def test_a_real_drive_the_rig_halted_is_refused_until_acknowledged(
     assert said.strip().endswith("the next campaign on this drive runs with --acknowledge")
     halt = mark.read()
     assert halt is not None and halt.reason.startswith("the drive's rest was not confirmed")
-    assert halt.folder == str(out / "a")
+    assert halt.folder == str((out / "a").resolve())
     assert main([*args, "--plant", str(DEFAULT_PLANT), "--plan"]) == 0  # sends nothing, says so
     assert "the campaign runs only with --acknowledge" in capsys.readouterr().out
     # The cause cleared (the default drive again), but not said to be: refused.

@@ -25,13 +25,12 @@ from typing import Any, TextIO
 
 import can
 
-from ramprig_configs.canbus import resolved
 from rig.app.autoramp import AutoRamp, next_ramp_time, ramp_try
 from rig.app.buscheck import check_bus
 from rig.app.compensation import Compensation, compensation, write_compensation
 from rig.app.config import BenchConfig, CampaignConfig
 from rig.app.drivelink import Codec, DriveLink
-from rig.app.embedded import BusError, feedback_delay, open_buses
+from rig.app.embedded import BusError, feedback_delay, halt_mark, open_buses
 from rig.app.history import HistoryNote, campaign_identity, now_utc, record_campaign
 from rig.app.history import history_url as _url
 from rig.app.htmlreport import REPORT_FILE, CampaignView, write_report
@@ -51,7 +50,7 @@ from rig.app.viz import CampaignRecording, require_display
 from rig.core.driver import Driver
 from rig.errors import RunRefusedError, StorageError, one_line
 from rig.io import signals
-from rig.io.halts import Halt, HaltMark
+from rig.io.halts import Halt
 from rig.io.history_db import check_url
 from rig.io.loop import LocalDrive
 from rig.io.storage import (
@@ -181,7 +180,7 @@ def resume_campaign(
         if halt is not None:
             lines = [*lines, f"resuming past the rig's halt, acknowledged: {halt}"]
         if len(finished) < len(speeds):
-            lines += _clear_halt(bench, acknowledged)
+            lines += _clear_halt(bench, acknowledged, folder if halt is not None else None)
         hooks = Hooks(progress, on_run, on_cycle, spawn, lines)
         with signals.guarded(), open_buses(bench, link) as buses:
             if len(finished) < len(speeds):
@@ -190,18 +189,10 @@ def resume_campaign(
                                resuming=True, history_url=history_url)  # fmt: skip
 
 
-def halt_mark(bench: BenchConfig) -> HaltMark | None:
-    """The real drive's halt mark; none for a drive simulated in this process."""
-    if bench.embedded:
-        return None
-    kwargs = resolved(bench.bus.bus_kwargs())
-    return HaltMark.for_drive(kwargs.get("interface"), kwargs.get("channel"),
-                              bench.campaign.node_id)  # fmt: skip
-
-
-def _clear_halt(bench: BenchConfig, acknowledged: bool) -> list[str]:
+def _clear_halt(bench: BenchConfig, acknowledged: bool, said: Path | None = None) -> list[str]:
     """Refuse a campaign on a drive the rig halted the last campaign on, unless it is
-    acknowledged: then the mark goes, and the console's line says so."""
+    acknowledged: then the mark goes, and the console's line says so (unless the halt was
+    the campaign ``said``, whose acknowledgment the resume has said already)."""
     mark = halt_mark(bench)
     halt = mark.read() if mark is not None else None
     if mark is None or halt is None:
@@ -213,6 +204,8 @@ def _clear_halt(bench: BenchConfig, acknowledged: bool) -> list[str]:
             "with --acknowledge"
         )
     mark.clear()
+    if said is not None and halt.folder == str(said.resolve()):
+        return []
     return [f"the drive's last halt acknowledged ({halt.folder}): {halt.reason}"]
 
 
@@ -279,18 +272,25 @@ def _run_speeds(
     finally:
         show.close()
         result.compensation = _compensation(result, bench)
-        _mark_halt(result, bench)
-        _write_campaign_files(result, recording, bench, resuming, history_url)
+        try:
+            _write_campaign_files(result, recording, bench, resuming, history_url)
+        finally:
+            _mark_halt(result, bench)
     return result
 
 
 def _mark_halt(result: CampaignResult, bench: BenchConfig) -> None:
     """The rig's own halt, marked on a real drive for the next campaign (not a signal's:
     that was a person's own stop)."""
-    mark = halt_mark(bench)
-    if mark is None or result.halted is None or result.stopped_by is not None:
+    if result.halted is None or result.stopped_by is not None:
         return
-    problem = mark.write(Halt(result.halted, str(result.folder), now_utc()))
+    try:
+        mark = halt_mark(bench)
+        if mark is None:
+            return
+        problem = mark.write(Halt(result.halted, str(result.folder.resolve()), now_utc()))
+    except Exception as exc:  # the campaign's files are written; say what is missing
+        problem = f"the halt could not be marked on the drive: {one_line(exc)}"
     if problem is not None:
         result.problems.append(problem)
     result.halt_marked = problem is None

@@ -18,13 +18,21 @@ from plant_sim import Plant, load_config
 from plant_sim.canopen_node import CanopenDriveNode
 from plant_sim.node import DriveNode
 from plant_sim.protocol import Codec
-from ramprig_configs.canbus import BusOpenError, open_bus
+from ramprig_configs.canbus import BusOpenError, open_bus, resolved
 from rig.app.config import BenchConfig, ConfigError
 from rig.app.drivelink import DriveLink
 from rig.errors import RigError
+from rig.io.halts import HaltMark
 from rig.io.loop import LocalDrive
 
-__all__ = ["BusError", "feedback_delay", "open_buses", "rear_budget_m", "travel_budget_m"]
+__all__ = [
+    "BusError",
+    "feedback_delay",
+    "halt_mark",
+    "open_buses",
+    "rear_budget_m",
+    "travel_budget_m",
+]
 
 
 class BusError(RigError):
@@ -66,6 +74,16 @@ def rear_budget_m(bench: BenchConfig) -> float:
             "forward"
         )
     return behind - cfg.travel_margin_m
+
+
+def halt_mark(bench: BenchConfig) -> HaltMark | None:
+    """The real drive's halt mark (``rig.io.halts``); none for a drive simulated in this
+    process, which starts afresh with every campaign."""
+    if bench.embedded:
+        return None
+    kwargs = resolved(bench.bus.bus_kwargs())
+    return HaltMark.for_drive(kwargs.get("interface"), kwargs.get("channel"),
+                              bench.campaign.node_id)  # fmt: skip
 
 
 def feedback_delay(bench: BenchConfig) -> tuple[float, str]:

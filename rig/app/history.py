@@ -271,9 +271,14 @@ def baseline_of(campaigns: Sequence[StoredCampaign]) -> StoredCampaign | None:
     usable line speed (its commissioning). A mark on a campaign without one (``--baseline``
     refuses that now; an older rig did not) is passed over: there is nothing to compare
     with it."""
-    comparable = [c for c in campaigns if any(usable(s) is None for s in c.speeds)]
-    marked = next((c for c in comparable if c.baseline), None)
-    return marked or next(iter(comparable), None)
+    candidates = [c for c in campaigns if comparable(c)]
+    marked = next((c for c in candidates if c.baseline), None)
+    return marked or next(iter(candidates), None)
+
+
+def comparable(campaign: StoredCampaign) -> bool:
+    """It has a line speed a later campaign can be compared with: it can be a baseline."""
+    return any(usable(s) is None for s in campaign.speeds)
 
 
 def uncompared(baseline: StoredCampaign | None, campaign_words: str) -> str:

@@ -23,7 +23,7 @@ from rig.app import plots
 from rig.app.compensation import Compensation, compensation
 from rig.app.config import BenchConfig
 from rig.app.embedded import feedback_delay
-from rig.app.history import HistoryNote, history_at
+from rig.app.history import HistoryNote, history_at, uncompared
 from rig.app.report import device_line, interval
 from rig.app.resume import finished_runs, load_snapshot
 from rig.app.run import RunResult
@@ -157,7 +157,6 @@ def _history(view: CampaignView) -> list[str]:
     note = view.history
     if note is None or len(note.campaigns) < 2:
         return []
-    from rig.app.history import uncompared
     from rig.app.trend import drifts_against, history_section  # it builds on this module
 
     drifts = drifts_against(note.campaigns, note.baseline, lambda _: view.bench.history)

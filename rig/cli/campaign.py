@@ -210,7 +210,7 @@ def _plan(bench: BenchConfig) -> int:
     drive = f"the simulated drive {bench.plant_path.name}" if bench.embedded else "the drive"
     where = f"{drive} (node {bench.campaign.node_id}) on {bus or 'the configured bus'}"
     show(sys.stdout, plan_view(make_plan(bench), where))
-    from rig.app.campaign import halt_mark  # the real drive's, never the simulated one's
+    from rig.app.embedded import halt_mark  # the real drive's, never the simulated one's
 
     mark = halt_mark(bench)
     halt = mark.read() if mark is not None else None
@@ -241,15 +241,15 @@ def _report(result: CampaignResult, bench: BenchConfig) -> int:
         return signals.exit_code(result.stopped_by)
     if result.halted is not None:
         left = len(bench.campaign.line_speeds_m_min) - len(result.runs)
-        then = (
-            f"; once the cause is cleared, rig campaign --resume {result.folder} --acknowledge "
-            f"runs the {left} line speed(s) left"
-            if left > 0
-            else "; once the cause is cleared, the next campaign on this drive runs with "
-            "--acknowledge"
-            if result.halt_marked
-            else ""
-        )
+        then = ""
+        if left > 0:
+            then = (f"; once the cause is cleared, rig campaign --resume {result.folder} "
+                    f"--acknowledge runs the {left} line speed(s) left")  # fmt: skip
+        elif result.halt_marked:
+            then = (
+                "; once the cause is cleared, the next campaign on this drive runs with "
+                "--acknowledge"
+            )
         print(f"error: the campaign stopped{_after(result)}: {result.halted}{then}",
               file=sys.stderr)  # fmt: skip
         return EXIT_RUN_FAILED

@@ -151,12 +151,11 @@ def _find_campaign(db: HistoryDB, given: str) -> StoredCampaign:
 
 
 def _mark(db: HistoryDB, args: argparse.Namespace) -> None:
-    from rig.app.drift import usable
-    from rig.app.history import now_utc
+    from rig.app.history import comparable, now_utc
     from rig.app.history_view import when
 
     campaign = _find_campaign(db, args.baseline)
-    if all(usable(s) is not None for s in campaign.speeds):
+    if not comparable(campaign):
         raise RigError(
             f"the campaign of {when(campaign.started_utc)} UTC ({campaign.uid[:12]}) has no "
             "identified line speed to compare later campaigns with (every run halted, failed "
