@@ -193,6 +193,47 @@ def test_rerun_recording_holds_the_curves_and_the_schedule(default_campaign) -> 
         assert f"| {1e3 * run.ident.t_eq_s:.1f} ± " in text
 
 
+def view_origins(rrd: Path) -> list[set[str]]:
+    """The views' origins of each blueprint ``rrd`` holds."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(rrd))
+    layouts = []
+    for entry in reader.blueprints():
+        origins: set[str] = set()
+        for chunk in reader.store(store=entry).stream():
+            batch = chunk.to_record_batch()
+            if "ViewBlueprint:space_origin" in batch.schema.names:
+                for value in batch.column("ViewBlueprint:space_origin").to_pylist():
+                    origins.update(value)
+        layouts.append(origins)
+    return layouts
+
+
+def test_the_recording_lays_out_what_it_holds(default_campaign, tmp_path: Path) -> None:
+    """A panel is laid out only for what the recording has: the schedule's plot where a run
+    was identified, its tables where a schedule was made (``report = true``); never an
+    empty panel with the viewer's "No data available"."""
+    names = [run.folder.name for run in default_campaign.runs]
+    runs = {f"runs/{name}" for name in names}
+    assert view_origins(default_campaign.folder / "campaign.rrd") == [
+        runs | {"schedule/plot", "schedule/table"}
+    ]
+    plant = linear_plant(tmp_path, (1.0, 0.2, 0.01), "[faults]\nstop_after_s = 1.0\n")
+    aborted = run_campaign(bench(plant, line_speeds_m_min=(30.0,), watchdog_cycles=10),
+                           tmp_path / "out", progress=None)  # fmt: skip
+    assert aborted.runs[0].ident is None
+    layouts = view_origins(aborted.folder / "campaign.rrd")
+    # The layout made before the run, and the one made at its end (the active one: the
+    # viewer shows the last it was sent, checked by eye in its screenshot).
+    run = {f"runs/{aborted.runs[0].folder.name}"}
+    assert sorted(layouts, key=len) == [run | {"schedule/table"},
+                                        run | {"schedule/plot", "schedule/table"}]  # fmt: skip
+    quiet = run_campaign(bench(line_speeds_m_min=(30.0,), report=False), tmp_path / "quiet",
+                         progress=None)  # fmt: skip
+    assert view_origins(quiet.folder / "campaign.rrd") == [{f"runs/{quiet.runs[0].folder.name}"}]
+
+
 def test_watchdog_aborts_safely_and_keeps_the_log(tmp_path: Path) -> None:
     plant = linear_plant(tmp_path, (1.0, 0.2, 0.01), "[faults]\nstop_after_s = 1.0\n")
     cfg = bench(plant, line_speeds_m_min=(30.0,), watchdog_cycles=10)

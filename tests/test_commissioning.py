@@ -210,6 +210,18 @@ def test_a_long_note_wraps_in_its_column_and_the_figures_keep_theirs() -> None:
                               "mm/s", "before", "mm", "before", "mm/s", "note"]  # fmt: skip
     assert "\u2026" not in text and "129.0 +-0.2" in text
     assert f"not identified ({reason})" in " ".join(text.split())
+    title = " ".join(text.split("\nv_line")[0].split())
+    assert title == ("compensation for the cut controller (feedback delay 2.0 ms, left out of "
+                     "the advance)")  # fmt: skip
+    # A real drive's config without its delay: the advance keeps it, and the title says so
+    # alone (not also "left out of the advance").
+    from rig.app.compensation import DELAY_NOT_GIVEN
+
+    text = to_text(compensation_view(compensation(rows, 0.1116, 0.0, DELAY_NOT_GIVEN)))
+    assert " ".join(text.split("\nv_line")[0].split()) == (
+        "compensation for the cut controller (feedback delay not given "
+        "(campaign.feedback_delay_s): the advance includes it)"
+    )
 
 
 def test_compensation_from_summary_rows() -> None:

@@ -167,6 +167,16 @@ def test_a_real_drive_the_rig_halted_is_refused_until_acknowledged(
     assert "--acknowledge" in err and not (out / "b").exists()
     assert main([*args, "--plant", str(DEFAULT_PLANT), "--name", "b", "--acknowledge"]) == 0
     assert mark.read() is None and (out / "b" / "01_30mpm" / "result.json").exists()
+    # The halted campaign resumed with nothing left to run: its halt stays in its summary
+    # (and its error line), and the drive, acknowledged since, is not marked again.
+    halted_before = json.loads((out / "a" / "summary.json").read_text())["halted"]
+    assert main(["campaign", "--resume", str(out / "a")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("nothing left to run: each of the campaign's 1 line speed(s)")
+    assert "error: the campaign stopped after the 30 m/min run (underspeed)" in err
+    assert json.loads((out / "a" / "summary.json").read_text())["halted"] == halted_before
+    assert halted_before.startswith("the drive's rest was not confirmed")
+    assert mark.read() is None
     stopped = campaign_module.CampaignResult(out / "c", [], [], stopped_by=2,
                                              halted="stopped by SIGINT")  # fmt: skip
     campaign_module._mark_halt(stopped, bench())

@@ -14,6 +14,7 @@ recording are written whole, at the end, whatever stopped it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import sys
@@ -45,7 +46,7 @@ from rig.app.resume import (
 )
 from rig.app.run import RunResult, run_one
 from rig.app.runfiles import add_to_result
-from rig.app.summary import halt_to_clear, summary_row, write_summary
+from rig.app.summary import halt_to_clear, read_stop, summary_row, write_summary
 from rig.app.viz import CampaignRecording, require_display
 from rig.core.driver import Driver
 from rig.errors import RunRefusedError, StorageError, one_line
@@ -179,14 +180,23 @@ def resume_campaign(
             )
         if halt is not None:
             lines = [*lines, f"resuming past the rig's halt, acknowledged: {halt}"]
-        if len(finished) < len(speeds):
+        left = len(speeds) - len(finished)
+        if left:
             lines += _clear_halt(bench, acknowledged, folder if halt is not None else None)
+        else:
+            lines.append(
+                f"nothing left to run: each of the campaign's {len(speeds)} line speed(s) has a "
+                "finished run; its summary, recording and report are made again from them"
+            )
         hooks = Hooks(progress, on_run, on_cycle, spawn, lines)
-        with signals.guarded(), open_buses(bench, link) as buses:
-            if len(finished) < len(speeds):
+        # Nothing left to run: nothing to send, so no bus to need (its interface may be down).
+        buses_or_none = open_buses(bench, link) if left else contextlib.nullcontext((None, None))
+        with signals.guarded(), buses_or_none as buses:
+            if left:
                 _refuse_if_bus_has_a_master(buses[0], bench, link)
             return _run_speeds(bench, folder, travel, hooks, buses, link, finished,
-                               resuming=True, history_url=history_url)  # fmt: skip
+                               resuming=True, history_url=history_url,
+                               kept_stop=None if left else read_stop(folder))  # fmt: skip
 
 
 def _clear_halt(bench: BenchConfig, acknowledged: bool, said: Path | None = None) -> list[str]:
@@ -219,20 +229,27 @@ def _run_speeds(
     folder: Path,
     travel_m: float,
     hooks: Hooks,
-    buses: tuple[can.BusABC, LocalDrive | None],
+    buses: tuple[can.BusABC, LocalDrive | None] | tuple[None, None],
     link: DriveLink,
     finished: dict[int, RunResult],
     resuming: bool,
     history_url: str | None = None,
+    kept_stop: tuple[str | None, int | None] | None = None,
 ) -> CampaignResult:
+    """``kept_stop``: every run is kept (``buses`` are None: nothing is sent), and the
+    campaign stopped as its summary says (its halt, if any, was marked on the drive when it
+    happened, and may have been acknowledged since: it is not marked again)."""
     bus, local = buses
     speeds = bench.campaign.line_speeds_m_min
     names = [run_dir_name(i, v) for i, v in enumerate(speeds, start=1)]
     result = CampaignResult(folder, [], [])
+    if kept_stop is not None:
+        result.halted, result.stopped_by = kept_stop
     show = Progress(hooks.progress, len(speeds))
     for line in hooks.bus_lines:
         show.say(line)
-    recording = CampaignRecording(folder, folder.name, names, spawn=hooks.spawn)
+    recording = CampaignRecording(folder, folder.name, names, spawn=hooks.spawn,
+                                  schedule=bench.campaign.report or hooks.spawn)  # fmt: skip
 
     def on_cycle(driver: Driver) -> None:
         show.cycle(driver)
@@ -275,7 +292,8 @@ def _run_speeds(
         try:
             _write_campaign_files(result, recording, bench, resuming, history_url)
         finally:
-            _mark_halt(result, bench)
+            if kept_stop is None:
+                _mark_halt(result, bench)
     return result
 
 

@@ -31,6 +31,9 @@ from rig.app.console import table, to_text
 from rig.errors import RigError
 from rig.io.storage import write_json, write_table_csv
 
+DELAY_NOT_GIVEN = "not given (campaign.feedback_delay_s): the advance includes it"
+"""The feedback delay's source on a real drive whose config does not give it (0 s)."""
+
 COMPENSATION_JSON, COMPENSATION_CSV = "compensation.json", "compensation.csv"
 Z95 = 1.96
 
@@ -210,10 +213,13 @@ def compensation_view(comp: Compensation) -> Group:
     """The table ``rig campaign`` prints under the schedule."""
     source = comp.feedback_delay_source
     delay = f"{1e3 * comp.feedback_delay_s:.1f} ms" + (f", {source}" if source else "")
+    if source == DELAY_NOT_GIVEN:
+        delay = f"feedback delay {source}"
+    else:
+        delay = f"feedback delay {delay}, left out of the advance"
     t = table("v_line m/min", "advance ms", "1/K", "after mm", "after mm/s", "before mm",
               "before mm/s", ("note", "left"),
-              title=f"compensation for the cut controller (feedback delay {delay}, left out "
-              "of the advance)")  # fmt: skip
+              title=f"compensation for the cut controller ({delay})")  # fmt: skip
     # A long note (a run's whole reason) wraps in its column; the figures keep their width.
     t.columns[-1].no_wrap = False
     for r in comp.rows:

@@ -19,6 +19,7 @@ from plant_sim.canopen_node import CanopenDriveNode
 from plant_sim.node import DriveNode
 from plant_sim.protocol import Codec
 from ramprig_configs.canbus import BusOpenError, open_bus, resolved
+from rig.app.compensation import DELAY_NOT_GIVEN
 from rig.app.config import BenchConfig, ConfigError
 from rig.app.drivelink import DriveLink
 from rig.errors import RigError
@@ -93,7 +94,7 @@ def feedback_delay(bench: BenchConfig) -> tuple[float, str]:
         return bench.campaign.feedback_delay_s, "campaign.feedback_delay_s"
     if bench.embedded:
         return load_config(bench.plant_path).sensor.delay_s, "the simulated sensor's"
-    return 0.0, "not given (campaign.feedback_delay_s): the advance includes it"
+    return 0.0, DELAY_NOT_GIVEN
 
 
 @contextlib.contextmanager

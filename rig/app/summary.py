@@ -88,6 +88,14 @@ def read_halted(folder: Path) -> str | None:
     return _halted(_summary(folder))
 
 
+def read_stop(folder: Path) -> tuple[str | None, int | None]:
+    """``read_halted`` and the signal that stopped the campaign, as its summary says: what
+    a resume with nothing left to run keeps (its runs say neither)."""
+    doc = _summary(folder)
+    signum = doc.get("stopped_by")
+    return _halted(doc), signum if isinstance(signum, int) else None
+
+
 def halt_to_clear(folder: Path) -> str | None:
     """Why the rig itself stopped the campaign (the drive's rest not confirmed, a drive that
     never came up, another master, a full disk), as its summary says; None when it was not

@@ -58,22 +58,28 @@ def _rgb(hex_color: str) -> list[int]:
     return [int(hex_color[i : i + 2], 16) for i in (1, 3, 5)]
 
 
-def blueprint(run_names: list[str]) -> rrb.Blueprint:
+SCHEDULE_LAYOUTS = ("plot", "tables", "none")
+
+
+def blueprint(run_names: list[str], schedule: str = "plot") -> rrb.Blueprint:
+    """The runs in a grid, the schedule beside them: its plot over its tables; the tables
+    alone when there is nothing to plot (no run identified), where the plot's panel would
+    show only the viewer's "No data available"; nothing beside the runs when the recording
+    gets no schedule (``report = false``)."""
+    if schedule not in SCHEDULE_LAYOUTS:
+        raise ValueError(f"schedule must be one of {', '.join(SCHEDULE_LAYOUTS)}, got {schedule!r}")
     runs = [
         rrb.TimeSeriesView(origin=f"runs/{name}", name=name.replace("_", " ")) for name in run_names
     ]
-    schedule = rrb.Vertical(
-        rrb.Spatial2DView(origin="schedule/plot", name="schedule against line speed m/min"),
-        rrb.TextDocumentView(origin="schedule/table", name="schedule and compensation"),
-        row_shares=[3, 2],
-    )
+    table = rrb.TextDocumentView(origin="schedule/table", name="schedule and compensation")
+    if not runs or schedule == "none":
+        return rrb.Blueprint(rrb.Grid(*runs) if runs else table, collapse_panels=True)
+    beside = table
+    if schedule == "plot":
+        plot = rrb.Spatial2DView(origin="schedule/plot", name="schedule against line speed m/min")
+        beside = rrb.Vertical(plot, table, row_shares=[3, 2])
     return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Grid(*runs) if runs else rrb.TextDocumentView(origin="schedule/table"),
-            schedule,
-            column_shares=[3, 2],
-        ),
-        collapse_panels=True,
+        rrb.Horizontal(rrb.Grid(*runs), beside, column_shares=[3, 2]), collapse_panels=True
     )
 
 
@@ -164,10 +170,18 @@ class CampaignRecording:
     """
 
     def __init__(
-        self, folder: Path, campaign_id: str, run_names: list[str], spawn: bool = False
+        self,
+        folder: Path,
+        campaign_id: str,
+        run_names: list[str],
+        spawn: bool = False,
+        schedule: bool = True,
     ) -> None:
+        """``schedule``: the recording will get the schedule (``show_schedule``)."""
         self.path = folder / RRD_FILE
-        self._blueprint = blueprint(run_names)
+        self._run_names = run_names
+        self._layout = "plot" if schedule else "none"
+        self._blueprint = blueprint(run_names, self._layout)
         self.rec = self._stream_for(campaign_id)
         self._stream = self.rec.binary_stream()
         # Active as well as default: a viewer opening the file otherwise lays it out by its
@@ -222,6 +236,12 @@ class CampaignRecording:
         with plots.quiet():
             image = plots.png(plots.schedule_figure(rows)) if plots.has_schedule(rows) else None
         table = _markdown(rows, comp, design_t_eq_s)
+        layout = "plot" if image is not None else "tables"
+        if layout != self._layout:  # the layout follows what there is to show
+            self._layout = layout
+            self._blueprint = blueprint(self._run_names, layout)
+            self._each(lambda rec: rec.send_blueprint(self._blueprint, make_active=True,
+                                                      make_default=True))  # fmt: skip
 
         def log(rec: rr.RecordingStream) -> None:
             if image is not None:
