@@ -221,7 +221,9 @@ def simulate_states(
     In the complex Schur basis of Phi, balanced, the recursion is triangular: n first-order
     recursions (``_solve_in_place``), each well conditioned, where one polynomial filter of
     order 4 with poles clustered near z = 1 (fast sampling, repeated poles) would lose most
-    of its digits. The derivatives s^i y are what the refinement's sensitivities need.
+    of its digits. Poles in complex pairs far enough apart take the eigenbasis instead
+    (``_conjugate_basis``): diagonal, a pair's two modes conjugate, one recursion for both.
+    The derivatives s^i y are what the refinement's sensitivities need.
     """
     n = len(a) - 1
     return _rows(_modes(a, h, u, hold, delay_s), range(n if states is None else states))
@@ -260,8 +262,7 @@ def simulate_with_end_state(
     """y from rest, and every companion state at the last sample (what the truncation check
     extrapolates the tail from), from one simulation."""
     modes = _modes(a, h, u, hold, 0.0)
-    xi, V, q_out, u_out = modes
-    last = _Modes(xi[:, -1:], V, q_out, u_out[-1:])
+    last = modes._replace(xi=modes.xi[:, -1:], u_out=modes.u_out[-1:])
     return _rows(modes, [0])[0], _rows(last, range(len(a) - 1))[:, 0]
 
 
@@ -272,6 +273,9 @@ class _Modes(NamedTuple):
     """Back to the companion basis, for each block of n: z = q_out u_out + Re(V xi)."""
     q_out: np.ndarray
     u_out: np.ndarray
+    mirrored: frozenset[int] = frozenset()
+    """Rows (within a block) that are the row before's conjugate, as are their columns of
+    V: the two together give twice the first's real part."""
 
 
 def _companion_f(a: tuple[float, ...] | np.ndarray, h: float, cascade: bool) -> np.ndarray:
@@ -329,11 +333,17 @@ def _modes(
     # powers of 2, exact.
     balanced, _, _, scale, _ = lapack.dgebal(phi[:n, :n], scale=1, permute=0)
     T, U = _complex_schur(balanced)
+    mirrored: frozenset[int] = frozenset()
     if not (T.imag.any() or U.imag.any()):
         # Real poles whose Schur form came out real (an order-1 model always does): the
         # same recursions in real arithmetic, half the work.
         T, U = T.real.copy(), U.real.copy()
-    W = U.conj().T / scale  # companion state -> Schur state, per block
+        U_inv = U.T
+    elif (eigen := _conjugate_basis(balanced)) is not None:
+        T, U, U_inv, mirrored = eigen
+    else:
+        U_inv = U.conj().T
+    W = U_inv / scale  # companion state -> Schur (or eigen) state, per block
     V = U * scale[:, None]  # and back
 
     def to_schur(x: np.ndarray) -> np.ndarray:
@@ -342,27 +352,68 @@ def _modes(
     bxs = [(to_schur(b), v) for b, v in taps]
     x0 = to_schur(x_start)
     # The cascade's second block is driven by the first's states through Gamma, full in
-    # the Schur basis; within a block T is upper triangular.
+    # the Schur basis; within a block T is upper triangular (diagonal in the eigenbasis).
     gamma = W @ phi[n:, :n] @ V if cascade else None
+    coupled = not mirrored
     xi = np.empty((m, u.size), dtype=T.dtype)
     # Elementwise sums, not `@`: a threaded BLAS call on these long rows costs ms of thread
     # wake-up on a 2-core machine for microseconds of arithmetic. Each row's drive is built
     # where its solution goes, shifted by a sample (x_(k+1) takes drive_k), and solved there.
     for block in range(0, m, n):
-        for i in range(n - 1, -1, -1):
+        for i in range(n - 1, -1, -1) if coupled else range(n):
             row = xi[block + i]
+            if i in mirrored:  # a real input's mode of conj(pole) is the conjugate one's
+                np.conjugate(xi[block + i - 1], out=row)
+                continue
             row[0] = x0[block + i]
             body = row[1:]
             np.multiply(bxs[0][1][:-1], bxs[0][0][block + i], out=body)
             for bx, v in bxs[1:]:
                 body += bx[block + i] * v[:-1]
-            for j in range(i + 1, n):
+            for j in range(i + 1, n) if coupled else ():
                 _add_scaled(body, T[i, j], xi[block + j, :-1])
             if block:
                 for j in range(n):
                     _add_scaled(body, gamma[i, j], xi[j, :-1])
             _solve_in_place(T[i, i], row)
-    return _Modes(xi, V, q_out, u_out)
+    return _Modes(xi, V, q_out, u_out, mirrored)
+
+
+EIGEN_CONDITION_LIMIT = 100.0
+"""Largest 1-norm condition number of the eigenvectors for which ``_modes`` works in the
+eigenbasis (its rounding grows with it: some 1e-14 of the response here); a pair nearer a
+repeated pole than that (a damping ratio above about 0.99: 19 at 0.7, 96 at 0.99, 960 at
+0.9999) keeps the Schur basis."""
+
+
+def _conjugate_basis(
+    phi: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, frozenset[int]] | None:
+    """For poles in complex pairs, the eigenbasis of ``phi``: diagonal, and each pair's
+    second vector the first's conjugate (LAPACK's ``dgeev`` builds them so), so a real
+    input's modes come in conjugate pairs and one recursion gives both, where the Schur
+    basis, triangular, needs one for each pole. Returns (diagonal, vectors, their inverse,
+    the indices whose mode is the one before's conjugate), or None where the vectors are
+    too near parallel to work in (``EIGEN_CONDITION_LIMIT``) or not paired exactly."""
+    w, v = np.linalg.eig(phi)
+    if w[-1].imag > 0:  # a pair's first with no second: not a real matrix's
+        return None
+    mirrored = []
+    for i in range(w.size - 1):
+        if w[i].imag > 0:
+            if w[i + 1] != w[i].conjugate() or not np.array_equal(v[:, i + 1], v[:, i].conj()):
+                return None
+            mirrored.append(i + 1)
+    if not mirrored:
+        return None
+    try:
+        v_inv = np.linalg.inv(v)
+    except np.linalg.LinAlgError:
+        return None
+    condition = np.abs(v).sum(axis=0).max() * np.abs(v_inv).sum(axis=0).max()
+    if not condition <= EIGEN_CONDITION_LIMIT:
+        return None
+    return np.diag(w), v, v_inv, frozenset(mirrored)
 
 
 def _add_scaled(y: np.ndarray, factor: complex, x: np.ndarray) -> None:
@@ -374,13 +425,16 @@ def _add_scaled(y: np.ndarray, factor: complex, x: np.ndarray) -> None:
 
 def _rows(modes: _Modes, states: Sequence[int]) -> np.ndarray:
     """The companion states ``states`` (block by block, n a block) from the modes."""
-    xi, V, q_out, u_out = modes
+    xi, V, q_out, u_out, mirrored = modes
     n = V.shape[0]
     out = np.empty((len(states), u_out.size))
     for o, state in enumerate(states):
         block, r = divmod(state, n)
         z = q_out[state] * u_out
         for j in range(n):
-            z = z + (V[r, j] * xi[block * n + j]).real
+            if j in mirrored:
+                continue
+            factor = 2.0 * V[r, j] if j + 1 in mirrored else V[r, j]
+            z = z + (factor * xi[block * n + j]).real
         out[o] = z
     return out

@@ -47,6 +47,55 @@ def test_simulate_matches_python_control(a: tuple[float, ...], offset: float) ->
     np.testing.assert_allclose(y, control_response(a, t, u), rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("zeta", [0.05, 0.7, 0.95, 0.999, 1 - 1e-7, 1.0])
+def test_complex_pairs_take_the_eigenbasis_only_where_it_keeps_the_digits(zeta: float) -> None:
+    """A pair of complex poles is simulated with one recursion in the eigenbasis (its second
+    mode the first's conjugate), where the vectors are far enough from parallel; nearer a
+    repeated pole (damping ratio -> 1) the Schur basis stays. Either way, the response
+    and the refinement's sensitivities are python-control's, and the switch between the
+    two is not seen in them."""
+    from scipy.linalg import lapack
+
+    from ident.model import (
+        _companion_f,
+        _conjugate_basis,
+        _discrete,
+        simulate_sensitivities,
+        simulate_states,
+    )
+
+    wn, h = 12.55, 1e-3
+    a = (1.0, 2 * zeta / wn, 1 / wn**2)
+    phi = _discrete(_companion_f(a, h, False) * h, 2)[0]
+    balanced = lapack.dgebal(phi, scale=1, permute=0)[0]
+    eigen = _conjugate_basis(balanced)
+    assert (eigen is not None) == (zeta <= 0.95), "the basis taken"
+    if eigen is not None:
+        diagonal, v, v_inv, mirrored = eigen
+        assert mirrored == {1} and diagonal[1, 1] == diagonal[0, 0].conjugate()
+        np.testing.assert_allclose(v @ diagonal @ v_inv, balanced, rtol=0, atol=1e-13)
+    t = np.arange(10_001) * h
+    u = ramp(t, 0.35, 1.0)
+    states = simulate_states(a, h, u)
+    own, second = simulate_sensitivities(a, h, u, states=2)
+    np.testing.assert_allclose(own, states, rtol=0, atol=1e-14)
+    for i, got in enumerate(states):
+        plant = control.tf([1.0] + [0.0] * i, list(a[::-1]))
+        expected = np.asarray(control.forced_response(plant, T=t, U=u).outputs)
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-11 * np.max(np.abs(expected)))
+    squared = np.convolve(a, a)
+    for i, got in enumerate(second):
+        plant = control.tf([1.0] + [0.0] * i, list(squared[::-1]))
+        expected = np.asarray(control.forced_response(plant, T=t, U=u).outputs)
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-11 * np.max(np.abs(expected)))
+
+
+def test_real_poles_keep_the_real_schur_recursion() -> None:
+    from ident.model import _conjugate_basis
+
+    assert _conjugate_basis(np.array([[0.9, 0.1], [0.0, 0.8]])) is None
+
+
 @pytest.mark.parametrize("a", [(1.0,), (0.0, 1.0), (1.0, 0.0), (1.0, np.nan), ("x", 1.0)], ids=str)
 def test_invalid_coefficients_are_refused(a: tuple) -> None:
     with pytest.raises(ModelError):
