@@ -339,7 +339,7 @@ def _modes(
         # same recursions in real arithmetic, half the work.
         T, U = T.real.copy(), U.real.copy()
         U_inv = U.T
-    elif (eigen := _conjugate_basis(balanced)) is not None:
+    elif u.size * (m // n) >= EIGEN_MIN_SAMPLES and (eigen := _conjugate_basis(balanced)):
         T, U, U_inv, mirrored = eigen
     else:
         U_inv = U.conj().T
@@ -378,6 +378,11 @@ def _modes(
             _solve_in_place(T[i, i], row)
     return _Modes(xi, V, q_out, u_out, mirrored)
 
+
+EIGEN_MIN_SAMPLES = 3000
+"""Samples a recursion must run over (per block: the cascade has two) before the recursion
+the eigenbasis saves pays for finding it (some 25 us; a recursion some 9 ns a sample):
+shorter records, as a drive's 5 ms cycle gives, keep the Schur basis."""
 
 EIGEN_CONDITION_LIMIT = 100.0
 """Largest 1-norm condition number of the eigenvectors for which ``_modes`` works in the
