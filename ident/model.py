@@ -400,23 +400,30 @@ def _conjugate_basis(
     basis, triangular, needs one for each pole. Returns (diagonal, vectors, their inverse,
     the indices whose mode is the one before's conjugate), or None where the vectors are
     too near parallel to work in (``EIGEN_CONDITION_LIMIT``) or not paired exactly."""
-    w, v = np.linalg.eig(phi)
-    if w[-1].imag > 0:  # a pair's first with no second: not a real matrix's
-        return None
-    mirrored = []
-    for i in range(w.size - 1):
-        if w[i].imag > 0:
-            if w[i + 1] != w[i].conjugate() or not np.array_equal(v[:, i + 1], v[:, i].conj()):
-                return None
-            mirrored.append(i + 1)
-    if not mirrored:
-        return None
-    try:
-        v_inv = np.linalg.inv(v)
-    except np.linalg.LinAlgError:
-        return None
-    condition = np.abs(v).sum(axis=0).max() * np.abs(v_inv).sum(axis=0).max()
-    if not condition <= EIGEN_CONDITION_LIMIT:
+    # Whatever goes wrong here (no convergence, near-parallel vectors overflowing their
+    # inverse) only means the Schur basis: nothing raises, under any errstate.
+    with np.errstate(all="ignore"):
+        try:
+            w, v = np.linalg.eig(phi)
+        except np.linalg.LinAlgError:
+            return None
+        if w[-1].imag > 0:  # a pair's first with no second: not a real matrix's
+            return None
+        mirrored = []
+        for i in range(w.size - 1):
+            if w[i].imag > 0:
+                conjugate = w[i + 1] == w[i].conjugate()
+                if not (conjugate and np.array_equal(v[:, i + 1], v[:, i].conj())):
+                    return None
+                mirrored.append(i + 1)
+        if not mirrored:
+            return None
+        try:
+            v_inv = np.linalg.inv(v)
+        except np.linalg.LinAlgError:
+            return None
+        condition = np.abs(v).sum(axis=0).max() * np.abs(v_inv).sum(axis=0).max()
+    if not condition <= EIGEN_CONDITION_LIMIT:  # NaN too
         return None
     return np.diag(w), v, v_inv, frozenset(mirrored)
 

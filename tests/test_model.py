@@ -96,6 +96,34 @@ def test_real_poles_keep_the_real_schur_recursion() -> None:
     assert _conjugate_basis(np.array([[0.9, 0.1], [0.0, 0.8]])) is None
 
 
+def test_the_eigenbasis_never_raises_and_is_the_matrix_s_own() -> None:
+    """On any real matrix, under the errstate identification runs in (overflow raises):
+    None, or a basis that gives the matrix back with each pair's second mode mirrored."""
+    from ident.model import EIGEN_CONDITION_LIMIT, _conjugate_basis
+
+    rng = np.random.default_rng(11)
+    rotation = np.array([[0.99, -0.01], [0.01, 0.99]])  # twice, coupled: a defective pair
+    odd = [np.zeros((2, 2)), np.array([[1.0, 1.0], [0.0, 1.0]]), np.full((3, 3), 1e300),
+           np.array([[0.0, -1e-300], [1e300, 0.0]]), np.array([[0.0, -1.0], [1.0, 0.0]]),
+           np.block([[rotation, np.eye(2)], [np.zeros((2, 2)), rotation]])]  # fmt: skip
+    drawn = [rng.standard_normal((n, n)) * 10.0 ** rng.uniform(-8, 8, (n, n))
+             for n in rng.integers(2, 5, 2000)]  # fmt: skip
+    taken = 0
+    with np.errstate(over="raise", invalid="raise", divide="raise"):
+        for phi in odd + drawn:
+            eigen = _conjugate_basis(phi)
+            if eigen is None:
+                continue
+            taken += 1
+            diagonal, v, v_inv, mirrored = eigen
+            scale = np.max(np.abs(phi))
+            back = v @ diagonal @ v_inv
+            assert np.max(np.abs(back - phi)) <= 1e-12 * EIGEN_CONDITION_LIMIT * scale
+            for i in mirrored:
+                assert diagonal[i, i] == diagonal[i - 1, i - 1].conjugate()
+    assert taken > 100  # the draws reach the eigenbasis too
+
+
 @pytest.mark.parametrize("a", [(1.0,), (0.0, 1.0), (1.0, 0.0), (1.0, np.nan), ("x", 1.0)], ids=str)
 def test_invalid_coefficients_are_refused(a: tuple) -> None:
     with pytest.raises(ModelError):
