@@ -212,11 +212,12 @@ def write_compensation(folder: Path, comp: Compensation) -> None:
 def compensation_view(comp: Compensation) -> Group:
     """The table ``rig campaign`` prints under the schedule."""
     source = comp.feedback_delay_source
-    delay = f"{1e3 * comp.feedback_delay_s:.1f} ms" + (f", {source}" if source else "")
-    if source == DELAY_NOT_GIVEN:
+    if source == DELAY_NOT_GIVEN:  # 0 s: the advance keeps the drive's own delay
         delay = f"feedback delay {source}"
     else:
-        delay = f"feedback delay {delay}, left out of the advance"
+        given = f", {source}" if source else ""
+        delay = (f"feedback delay {1e3 * comp.feedback_delay_s:.1f} ms{given}, left out of "
+                 "the advance")  # fmt: skip
     t = table("v_line m/min", "advance ms", "1/K", "after mm", "after mm/s", "before mm",
               "before mm/s", ("note", "left"),
               title=f"compensation for the cut controller ({delay})")  # fmt: skip
