@@ -8,6 +8,8 @@ zeta = 0.70 (the paper's design pair, eq. 41), sampled at 1 kHz (10,001 samples)
 - ``ident.identify(method="moments")``, the paper's method with the default ladder;
 - ``ident.identify()`` (refined: output error from the moment start over the ladder, BIC,
   dead-time check, covariance);
+- the same two on a campaign run's own record: the same system and ramp at the 5 ms cycle,
+  371 samples (1.85 s) with the same 1% noise, where a fit's fixed costs count most;
 - the naive output-error fit a user would write first: ``scipy.optimize.least_squares`` on
   (a_0, a_1, a_2), each residual from ``scipy.signal.lsim``, from a generic guess (1, 0.1,
   0.1).
@@ -46,8 +48,15 @@ DT_S = 1e-3
 SAMPLES = 10_001
 
 
-def make_record() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    t_s = np.arange(SAMPLES) * DT_S
+RUN_SAMPLES, RUN_DT_S = 371, 5e-3
+"""A campaign run's own record: the 30 m/min run gives some 370 samples at the 5 ms cycle,
+where a fit's fixed costs count for more than its passes over the samples."""
+
+
+def make_record(
+    samples: int = SAMPLES, dt_s: float = DT_S
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t_s = np.arange(samples) * dt_s
     u = np.clip(t_s / RAMP_TIME_S, 0.0, 1.0)
     plant = control.tf([1.0], list(A_TRUE[::-1]))
     y = np.asarray(control.forced_response(plant, T=t_s, U=u).outputs)
@@ -123,6 +132,14 @@ def main() -> None:
               f"{noise * 1e3:>13.2f}{dist:>20.3f}")  # fmt: skip
         figures += [baseline.Figure(f"{name}, clean", 1e3 * clean, "ms", False),
                     baseline.Figure(f"{name}, 1% noise", 1e3 * noise, "ms", False)]  # fmt: skip
+    t_run, u_run, y_run = make_record(RUN_SAMPLES, RUN_DT_S)
+    y_run = y_run + 0.01 * np.random.default_rng(1).standard_normal(y_run.size)
+    run_ms = {name: 1e3 * median_time_s(lambda fn=fn: fn(t_run, u_run, y_run), args.repeat)
+              for name, fn in METHODS if fn is not naive_fit}  # fmt: skip
+    print(f"a run's record ({RUN_SAMPLES} samples at {RUN_DT_S * 1e3:g} ms, 1% noise): "
+          + ", ".join(f"{name} {ms:.2f} ms" for name, ms in run_ms.items()))  # fmt: skip
+    figures += [baseline.Figure(f"{name}, run's record", ms, "ms", False)
+                for name, ms in run_ms.items()]  # fmt: skip
     speedup = times["least_squares + lsim"] / times["refined (default)"]
     print(
         f"refined on the noisy record: {times['refined (default)'] * 1e3:.1f} ms (target <= 25), "
