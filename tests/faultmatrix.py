@@ -1195,13 +1195,13 @@ def run_halted_resume(folder: Path) -> Row:
     cause = "error: the campaign stopped after the 30 m/min run (underspeed): the drive's rest"
     if code != 1 or not err.strip().endswith(hint) or cause not in err:
         why.append(f"the halted campaign: exit {code}, {err.strip()[-160:]!r}")
-    kept = {n: (campaign / n).read_bytes() for n in ("summary.json", "summary.csv", "campaign.rrd")}
+    kept = _campaign_files(campaign)
     code, err = _quiet_main(["campaign", "--resume", str(campaign), "--quiet"])
     if code != 1 or "the rig halted this campaign" not in err or "--acknowledge" not in err:
         why.append(f"plain resume: exit {code}, {err.strip()!r}")
     if err.count("\n") != 1:
         why.append("the refusal is not one line")
-    if {n: (campaign / n).read_bytes() for n in kept} != kept or (campaign / "02_60mpm").exists():
+    if _campaign_files(campaign) != kept or (campaign / "02_60mpm").exists():
         why.append("the refused resume touched the campaign")
     refused = err.strip()
     code, err = _quiet_main(["campaign", "--resume", str(campaign), "--acknowledge"])
@@ -1234,15 +1234,14 @@ def run_failed_resume(folder: Path) -> Row:
     doc = json.loads(damaged.read_text())
     del doc["status"]
     damaged.write_text(json.dumps(doc))
-    kept = {n: (campaign / n).read_bytes() for n in ("summary.json", "summary.csv", "campaign.rrd")}
+    kept = _campaign_files(campaign)
     code, err = _quiet_main(["campaign", "--resume", str(campaign), "--quiet"])
     if code != 2 or "02_45mpm" not in err or "damaged finished run" not in err:
         why.append(f"resume: exit {code}, {err.strip()!r}")
     if err.count("\n") != 1:
         why.append("not one line")
-    for name, data in kept.items():
-        if (campaign / name).read_bytes() != data:
-            why.append(f"{name} changed")
+    now = _campaign_files(campaign)
+    why += [f"{name} changed" for name, data in kept.items() if now[name] != data]
     if (campaign / "03_60mpm.interrupted").exists():
         why.append("the unfinished run was set aside although nothing ran")
     snapshot = campaign / "campaign.json"
@@ -1252,6 +1251,11 @@ def run_failed_resume(folder: Path) -> Row:
         why.append(f"malformed snapshot: exit {code}, {err.strip()!r}")
     return _process_row("resume finds a damaged finished run", "named, exit 2",
                         "nothing ran", 0, "refused", err.strip()[:80], why)  # fmt: skip
+
+
+def _campaign_files(campaign: Path) -> dict[str, bytes]:
+    """What a refused or failed resume must leave byte for byte."""
+    return {n: (campaign / n).read_bytes() for n in ("summary.json", "summary.csv", "campaign.rrd")}
 
 
 def _quiet_main(argv: list[str]) -> tuple[int, str]:
