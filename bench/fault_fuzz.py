@@ -20,7 +20,13 @@ from the DBC or the EDS), and holds each run to what must be true whatever the f
 How each run ended (ok, failed, aborted) is tallied, not judged: with several faults more
 than one outcome is right. Pairs the bus cannot show (``BLIND``) are not drawn. Exits 1 if
 any run breaks a rule.
-Run: ``.venv/bin/python bench/fault_fuzz.py`` (``--runs N``, default 100; ``--seed S``).
+
+The runs are lockstep by default. ``--clock realtime`` runs the same draw on the wall clock,
+as a bench runs a real drive: the settling checks then run on their worker thread beside
+the cycle loop (a raising one raises there), and each run takes its seconds of wall time
+(some 2 s a run, most of them aborted early).
+Run: ``.venv/bin/python bench/fault_fuzz.py`` (``--runs N``, default 100; ``--seed S``;
+``--clock lockstep|realtime``).
 """
 
 from __future__ import annotations
@@ -46,15 +52,17 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=100, help="runs (default 100)")
     parser.add_argument("--seed", type=int, default=1, help="the draw's seed (default 1)")
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                        help="the runs' clock (default lockstep)")  # fmt: skip
     args = parser.parse_args()
     quiet_library_logs()  # the canopen package's SDO timeouts: the run says what came of them
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        result = fuzz(Path(tmp), args.runs, args.seed)
+        result = fuzz(Path(tmp), args.runs, args.seed, args.clock)
     elapsed = time.perf_counter() - start
     print(__doc__.split("\n\n")[1].replace("\n", " "))
     print()
-    print(f"{args.runs} runs (seed {args.seed}) in {elapsed:.0f} s: "
+    print(f"{args.runs} runs (seed {args.seed}, {args.clock}) in {elapsed:.0f} s: "
           + ", ".join(f"{n} {status}" for status, n in sorted(result.tally.items())))  # fmt: skip
     for line in result.broken:
         print(f"BROKEN {line}")

@@ -67,8 +67,9 @@ AROUND: dict[str, Callable[[random.Random], dict[str, Any]]] = {
 refused send leaves no last command to see: the drive's own timeout stops it."""
 
 
-def draw(rng: random.Random, index: int) -> FaultCase:
-    """1 to 3 faults: the drive's, and at most one around the rig."""
+def draw(rng: random.Random, index: int, clock: str = "lockstep") -> FaultCase:
+    """1 to 3 faults: the drive's, and at most one around the rig; the run on ``clock``
+    (the same draw on either)."""
     outside = rng.choice(sorted(AROUND)) if rng.random() < 1 / 3 else None
     count = rng.choice((1, 2, 3)) - (outside is not None)
     while True:
@@ -87,7 +88,7 @@ def draw(rng: random.Random, index: int) -> FaultCase:
         f"{index:3d} {protocol:7s} {speed:4g} m/min: {', '.join(names)}",
         faults,
         status="any",
-        campaign={"line_speeds_m_min": (speed,)},
+        campaign={"line_speeds_m_min": (speed,), "clock": clock},
         protocol=protocol,
         max_travel_m=plant.travel_ahead_m,  # the end stops, not the budgets short of them
         max_backward_m=plant.travel_behind_m,
@@ -103,13 +104,16 @@ class Fuzz:
     """A line for each run that broke a rule."""
 
 
-def fuzz(out: Path, runs: int, seed: int) -> Fuzz:
+def fuzz(out: Path, runs: int, seed: int, clock: str = "lockstep") -> Fuzz:
+    """``runs`` draws from ``seed``, each run on ``clock``: "lockstep", or "realtime", where
+    the settling checks run on their worker thread beside the loop and every run takes its
+    seconds of wall time."""
     rng = random.Random(seed)
     result = Fuzz()
     for index in range(runs):
-        case = draw(rng, index)
+        case = draw(rng, index, clock)
         try:
-            row = run_case(case, out / str(index), channel=f"fuzz_{seed}_{index}")
+            row = run_case(case, out / str(index), channel=f"fuzz_{clock}_{seed}_{index}")
         except Exception as exc:  # a rule too: nothing may escape a run
             result.broken.append(f"{case.name}: raised {type(exc).__name__}: {exc}")
             continue

@@ -58,6 +58,16 @@ def test_random_fault_combinations_keep_every_rule(seed: int, tmp_path: Path) ->
     assert sum(result.tally.values()) == 25
 
 
+def test_random_fault_combinations_keep_every_rule_on_the_wall_clock(tmp_path: Path) -> None:
+    """The same rules on the realtime clock, where the settling checks run on their worker
+    thread beside the loop: seed 20's first four draws hold a second master, a settling
+    check that raises there and a refused send, on either protocol (``bench/fault_fuzz.py
+    --clock realtime``: 100 runs)."""
+    result = fuzz(tmp_path, 4, 20, clock="realtime")
+    assert not result.broken, "\n".join(result.broken)
+    assert sum(result.tally.values()) == 4
+
+
 def test_the_fuzz_draws_combinations_and_leaves_out_the_blind_ones() -> None:
     """What the draw gives: sometimes several faults and every protocol and speed, never a
     pair the bus cannot show (the draw is what the rules are asked of)."""
