@@ -217,6 +217,48 @@ def test_a_utf8_bom_is_accepted(tuy_csv: Path, tmp_path: Path, capsys) -> None:
     np.testing.assert_allclose(json.loads(capsys.readouterr().out)["a"], A2, rtol=1e-3)
 
 
+@pytest.mark.parametrize(
+    ("delimiter", "decimal"), [(";", ","), ("\t", ","), (";", "."), ("\t", ".")]
+)
+def test_semicolons_tabs_and_decimal_commas_read_as_the_comma_file(
+    tuy_csv: Path, tmp_path: Path, capsys, delimiter: str, decimal: str
+) -> None:
+    """A spreadsheet's or drive tool's export in a comma locale: "t;u;y" and 0,005."""
+    rows = [line.split(",") for line in tuy_csv.read_text().splitlines()]
+    other = tmp_path / "locale.csv"
+    other.write_text("\n".join(delimiter.join(c.replace(".", decimal) for c in r) for r in rows))
+    outputs = []
+    for path in (tuy_csv, other):
+        assert main(["identify", str(path), "--json"]) == 0
+        outputs.append(json.loads(capsys.readouterr().out))
+    assert outputs[1]["a"] == outputs[0]["a"]  # the same numbers read: the same model
+    np.testing.assert_allclose(outputs[1]["a"], A2, rtol=1e-3)
+
+
+def test_a_file_of_both_decimal_signs_is_refused(tmp_path: Path, capsys) -> None:
+    """Where a comma is the decimal sign a point groups thousands: 1.234 is never guessed."""
+    path = tmp_path / "mixed.csv"
+    path.write_text("t;u;y\n0;0;0\n0,01;0,5;0,25\n0,02;1;1.234\n")
+    assert main(["identify", str(path)]) == 2
+    assert capsys.readouterr().err == (
+        f"error: {path} line 4, column 'y': '1.234' has a decimal point where line 3 has a "
+        "decimal comma; write the file with one of them\n"
+    )
+
+
+def test_a_header_separated_by_spaces_says_so(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "spaces.csv"
+    hint = "the header is one column: separate its names with commas, semicolons or tabs"
+    path.write_text("t u y\n0 0 0\n")
+    assert main(["identify", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {path} line 2, column 't u y': '0 0 0' is not a number; {hint}\n"
+    path.write_text("t u y\n")  # no rows to read: the columns asked for are missing
+    assert main(["identify", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {path} has no column 'y' (columns: t u y); {hint}\n"
+
+
 def test_duplicate_column_names_are_an_error(tmp_path: Path, capsys) -> None:
     path = tmp_path / "dup.csv"
     path.write_text("t,u,u\n0,0,0\n")

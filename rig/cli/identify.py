@@ -21,8 +21,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="identify W(s) = 1/(a_n s^n + ... + a_0) from a record, a run folder or a CAN log",
         description=(
             "Identify an all-pole model from a CSV record with a header row (columns in SI "
-            "units), from a campaign's run folder, or from any python-can log file of a run "
-            f"({', '.join(LOG_SUFFIXES)}), re-decoded with the DBC."
+            "units; separated by commas, semicolons or tabs, the latter two with a decimal "
+            "comma or point), from a campaign's run folder, or from any python-can log file "
+            f"of a run ({', '.join(LOG_SUFFIXES)}), re-decoded with the DBC."
         ),
     )
     p.add_argument("file", type=Path, help="CSV record, run folder or CAN log file")

@@ -1,5 +1,7 @@
 """Records in CSV files: a header row, one sample per row, SI units. The one reader and
-writer of them: ``rig identify FILE.csv``, a run's ``record.csv``, ``--resume``.
+writer of them: ``rig identify FILE.csv``, a run's ``record.csv``, ``--resume``. The rig
+writes commas; it reads commas, semicolons or tabs, with a decimal comma where the
+separator is not one (a spreadsheet's or a drive tool's export in a comma locale).
 
 A CSV holds only numbers; what the run knew besides (how the input behaved between samples,
 where its ramp starts, the campaign's identification settings) travels in a sidecar
@@ -86,7 +88,7 @@ def read_sidecar(path: Path) -> dict[str, Any]:
 def read_run_record(path: Path) -> RunRecord:
     """A run's record.csv as written by ``write_run_record``, with its sidecar."""
     columns = _read_columns(path)
-    t, u, y = (_column(path, columns, name, "a run's record.csv") for name in RUN_COLUMNS)
+    t, u, y = (_column(path, columns, name, "not a run's record.csv") for name in RUN_COLUMNS)
     saturated = columns.get("saturated")
     return RunRecord(t, u, y, str(read_sidecar(path).get("intersample", "auto")),
                      None if saturated is None else np.asarray(saturated) != 0)  # fmt: skip
@@ -97,13 +99,13 @@ def read_csv_record(path: Path, layout: CsvLayout) -> Record:
     if (layout.ramp_time_s is None) != (layout.input_final is None):
         raise RecordFileError("--ramp-time and --input-final go together: give both or neither")
     columns = _read_columns(path)
-    y = _column(path, columns, layout.output_col, "--output-col")
+    y = _column(path, columns, layout.output_col, "use --output-col")
     if layout.dt_s is not None:
         if not (np.isfinite(layout.dt_s) and layout.dt_s > 0):
             raise RecordFileError(f"--dt must be > 0 s, got {layout.dt_s}")
         t = layout.dt_s * np.arange(y.size)
     else:
-        t = _column(path, columns, layout.time_col, "--time-col, or --dt if it has none")
+        t = _column(path, columns, layout.time_col, "use --time-col, or --dt if it has none")
     if layout.ramp_time_s is not None:
         assert layout.input_final is not None
         return Record.with_ramp_input(
@@ -113,18 +115,76 @@ def read_csv_record(path: Path, layout: CsvLayout) -> Record:
         path,
         columns,
         layout.input_col,
-        "--input-col, or --ramp-time and --input-final if only the response was recorded",
+        "use --input-col, or --ramp-time and --input-final if only the response was recorded",
     )
     return Record(t, u, y, intersample=layout.intersample)
 
 
+DELIMITERS = (",", ";", "\t")
+"""The separators a record may use: the header's own, the one of these it holds most."""
+
+
+def _delimiter(header_line: str) -> str:
+    """The separator the header uses: of ``DELIMITERS`` the one it holds most (a comma for a
+    header of one column). Drive tools and spreadsheets in many locales write semicolons,
+    or tabs, with a decimal comma; a header's names never hold numbers to confuse it."""
+    counts = {d: header_line.count(d) for d in DELIMITERS}
+    best = max(DELIMITERS, key=counts.__getitem__)
+    return best if counts[best] else ","
+
+
+class _Numbers:
+    """A cell's number. In a file not separated by commas a comma may be the decimal sign
+    (0,005: a spreadsheet's export in a comma locale); the file must then keep to one
+    sign, since in such a locale a point groups thousands (1.234 is 1234 there): a cell
+    with a point after cells with a comma, or the reverse, is refused, never guessed."""
+
+    def __init__(self, path: Path, delimiter: str, spaced: bool = False) -> None:
+        self.path = path
+        self.commas = delimiter != ","
+        self.hint = f"; {ONE_COLUMN}" if spaced else ""
+        """A header of one column whose name has spaces in it: columns separated by them."""
+        self.sign: str | None = None
+        """The decimal sign the file has used so far, and the line it first did."""
+        self.sign_line = 0
+
+    def __call__(self, cell: str, name: str, line: int) -> float:
+        text = cell
+        if self.commas:
+            sign = "," if "," in cell else "." if "." in cell else None
+            if sign is not None and sign != self.sign:
+                if self.sign is not None:
+                    raise RecordFileError(
+                        f"{self.path} line {line}, column '{name}': '{cell.strip()}' has a "
+                        f"decimal {_SIGN_NAMES[sign]} where line {self.sign_line} has a "
+                        f"decimal {_SIGN_NAMES[self.sign]}; write the file with one of them"
+                    )
+                self.sign, self.sign_line = sign, line
+            if sign == ",":
+                text = cell.replace(",", ".")
+        try:
+            return float(text)
+        except ValueError:
+            raise RecordFileError(
+                f"{self.path} line {line}, column '{name}': '{cell.strip()}' is not a "
+                f"number{self.hint}"
+            ) from None
+
+
+_SIGN_NAMES = {",": "comma", ".": "point"}
+ONE_COLUMN = "the header is one column: separate its names with commas, semicolons or tabs"
+
+
 def _read_columns(path: Path) -> dict[str, array]:
     """The file's columns as arrays of floats, parsed row by row: the memory taken is about
-    8 bytes a cell, no more than the text itself (a list of strings would take ten times)."""
+    8 bytes a cell, no more than the text itself (a list of strings would take ten times).
+    Separated by commas, semicolons or tabs (``_delimiter``)."""
     check_regular_file(path)
     try:
         with path.open(newline="", encoding="utf-8-sig") as fh:  # -sig: a BOM is fine
-            reader = csv.reader(fh)
+            delimiter = _delimiter(fh.readline())
+            fh.seek(0)
+            reader = csv.reader(fh, delimiter=delimiter)
             header = next(reader, None)
             if header is None:
                 raise RecordFileError(f"{path} is empty; a CSV record needs a header row")
@@ -138,6 +198,7 @@ def _read_columns(path: Path) -> dict[str, array]:
                 seen.add(name)
             columns = {n: array("d") for n in names}
             targets = [columns[n] for n in names]
+            number = _Numbers(path, delimiter, len(names) == 1 and len(names[0].split()) > 1)
             for row in reader:
                 if not row or all(not cell.strip() for cell in row):
                     continue
@@ -146,14 +207,15 @@ def _read_columns(path: Path) -> dict[str, array]:
                         f"{path} line {reader.line_num}: {len(row)} fields, the header has "
                         f"{len(names)}"
                     )
+                if number.commas:
+                    for name, target, cell in zip(names, targets, row, strict=True):
+                        target.append(number(cell, name, reader.line_num))
+                    continue
                 for name, target, cell in zip(names, targets, row, strict=True):
-                    try:
+                    try:  # the rig's own records: the plain float, no call a cell
                         target.append(float(cell))
                     except ValueError:
-                        raise RecordFileError(
-                            f"{path} line {reader.line_num}, column '{name}': "
-                            f"'{cell.strip()}' is not a number"
-                        ) from None
+                        number(cell, name, reader.line_num)  # raises, saying why
     except FileNotFoundError:
         raise RecordFileError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -182,5 +244,7 @@ def check_regular_file(path: Path) -> None:
 def _column(path: Path, columns: dict[str, array], name: str, hint: str) -> np.ndarray:
     if name not in columns:
         have = ", ".join(columns) or "none"
-        raise RecordFileError(f"{path} has no column '{name}' (columns: {have}); use {hint}")
+        if len(columns) == 1 and len(next(iter(columns)).split()) > 1:
+            hint = ONE_COLUMN
+        raise RecordFileError(f"{path} has no column '{name}' (columns: {have}); {hint}")
     return np.frombuffer(columns[name], dtype=float)  # the array's own buffer, not a copy
