@@ -624,6 +624,40 @@ def test_a_campaigns_plan_is_what_it_will_command_and_sends_nothing(
     assert "drop --plan" in capsys.readouterr().err
 
 
+def test_the_config_is_taken_first_or_as_config_option(tmp_path: Path, capsys) -> None:
+    """``rig identify`` and ``rig history`` take ``--config``; so do ``rig campaign`` and
+    ``rig run``, beside the positional; two different ones are refused, not guessed."""
+    config = tmp_path / "bench.toml"
+    text = (Path(__file__).parents[1] / "configs" / "bench.toml").read_text()
+    config.write_text(text.replace("line_speeds_m_min = [6.0, 15.0, 30.0, 60.0, 90.0]",
+                                   "line_speeds_m_min = [12.0, 24.0]"))  # fmt: skip
+    config.with_name("plant").symlink_to(Path(__file__).parents[1] / "configs" / "plant")
+    plans = []
+    for argv in (["campaign", str(config)], ["campaign", "--config", str(config)],
+                 ["campaign", str(config), "--config", str(config)]):  # fmt: skip
+        assert main([*argv, "--plan"]) == 0
+        out = capsys.readouterr().out
+        plans.append([ln.split()[0] for ln in out.splitlines() if re.match(r"^\s*\d", ln)])
+    assert plans == [["12", "24"]] * 3
+    assert main(["run", "--config", str(config), "--line-speed", "12", "--plan"]) == 0
+    assert main(["campaign", "a.toml", "--config", str(config), "--plan"]) == 2
+    err = capsys.readouterr().err
+    assert err.endswith(f"error: two configs given, a.toml and --config {config}: give one\n")
+
+
+COMMANDS_AS_GIVEN = [["campaign"], ["run", "--line-speed", "12"], ["identify", "x.csv"],
+                     ["history"], ["report", "folder"], ["view", "folder"], ["sim"]]  # fmt: skip
+
+
+@pytest.mark.parametrize("argv", COMMANDS_AS_GIVEN)
+def test_an_unknown_option_points_at_its_subcommands_help(argv: list[str], capsys) -> None:
+    command = argv[0]
+    assert main([*argv, "--no-such-option"]) == 2
+    assert capsys.readouterr().err == (
+        f"error: unrecognized arguments: --no-such-option (see rig {command} --help)\n"
+    )
+
+
 def test_the_simulators_enable_speed_gain_and_feedback_faults_come_from_its_options() -> None:
     from plant_sim.cli import add_arguments, build_node
 

@@ -51,6 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command_parser(parser: argparse.ArgumentParser, args: argparse.Namespace) -> _Parser:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices[args.command]
+    raise AssertionError("rig's parser has its subcommands")
+
+
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -87,7 +94,9 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         parser = build_parser()
         try:
-            args = parser.parse_args(argv)
+            args, extras = parser.parse_known_args(argv)
+            if extras:  # said by the subcommand's parser: its --help lists what it takes
+                _command_parser(parser, args).error(f"unrecognized arguments: {' '.join(extras)}")
         except SystemExit as exc:  # --help, or a usage error already printed as one line
             return int(exc.code or 0)
         if not debug:

@@ -46,6 +46,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "config", nargs="?", type=Path, help="bench config TOML (default: configs/bench.toml)"
     )
+    p.add_argument("--config", dest="config_option", type=Path, metavar="CONFIG",
+                   help="the same, spelt as rig identify and rig history take it")  # fmt: skip
     p.add_argument("--out", type=_out_folder, default=Path("logs"),
                    help="output folder (default logs/)")  # fmt: skip
     p.add_argument("--plant", type=Path, help="plant TOML instead of the config's [plant]")
@@ -141,10 +143,20 @@ def _bench(args: argparse.Namespace) -> BenchConfig:
     return bench
 
 
+def _one_config(args: argparse.Namespace) -> None:
+    """The config given first or as --config (rig identify and rig history take only the
+    option), into ``args.config``; given both ways, which one is meant is not guessed."""
+    option = args.__dict__.pop("config_option", None)
+    if option is not None and args.config is not None and option != args.config:
+        raise RigError(f"two configs given, {args.config} and --config {option}: give one")
+    args.config = args.config if option is None else option
+
+
 def run_campaign_command(args: argparse.Namespace) -> int:
     from rig.app.campaign import resume_campaign
     from rig.app.resume import load_snapshot
 
+    _one_config(args)
     if args.resume is not None:
         given = [
             o
@@ -178,6 +190,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 
 
 def run_single_command(args: argparse.Namespace) -> int:
+    _one_config(args)
     return _execute(args, (args.line_speed,))
 
 
