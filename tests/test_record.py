@@ -29,6 +29,9 @@ def test_valid_record_is_read_only() -> None:
         (np.r_[0.0, 0.0, np.arange(2.0, 10.0)], np.ones(10), np.ones(10), "increase"),
         (np.ones((10, 2)), np.ones(10), np.ones(10), "one-dimensional"),
         (["a"] * 10, np.ones(10), np.ones(10), "numbers"),
+        (1.7e9 + np.arange(10.0), np.ones(10), np.ones(10), "a clock's time .* subtract"),
+        (1e18 * np.arange(10.0), np.ones(10), np.ones(10), "not a measurement in SI units"),
+        (np.arange(10.0), 1e120 * np.ones(10), np.ones(10), "not a measurement in SI units"),
     ],
 )
 def test_bad_records_are_refused(t, u, y, match: str) -> None:
