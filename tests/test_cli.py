@@ -235,6 +235,38 @@ def test_semicolons_tabs_and_decimal_commas_read_as_the_comma_file(
     np.testing.assert_allclose(outputs[1]["a"], A2, rtol=1e-3)
 
 
+def test_a_time_column_in_ms_says_so_and_is_read_as_s(tuy_csv: Path, tmp_path: Path, capsys):
+    """A trace exported in ms ("t [ms]", or a units row under the header) read as s would
+    be a drive a thousand times too slow; its unit is read, and said."""
+    rows = [line.split(",") for line in tuy_csv.read_text().splitlines()[1:]]
+    in_ms = [[f"{1e3 * float(r[0]):.9g}", *r[1:]] for r in rows]
+    files = {
+        "header": ("t [ms],u,y", in_ms, "ms"),
+        "units row": ("t,u,y\nMS,m/s,m/s", in_ms, "ms"),
+        "units row in s": ("t,u,y\n[s],[m/s],[m/s]", rows, "s"),
+    }
+    assert main(["identify", str(tuy_csv), "--json"]) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert plain["time_unit"] == "s"
+    for name, (head, body, unit) in files.items():
+        path = tmp_path / f"{name}.csv"
+        path.write_text(head + "\n" + "\n".join(",".join(r) for r in body) + "\n")
+        col = ["--time-col", "t [ms]"] if name == "header" else []
+        assert main(["identify", str(path), *col, "--json"]) == 0, name
+        doc = json.loads(capsys.readouterr().out)
+        assert doc["time_unit"] == unit, name
+        np.testing.assert_allclose(doc["a"], plain["a"], rtol=1e-6, err_msg=name)
+        assert main(["identify", str(path), *col]) == 0
+        said = f"{path} (time in ms, read as s): 6000 samples, dt 0.01 s"
+        assert (said in capsys.readouterr().out) == (unit == "ms"), name
+    path = tmp_path / "clock.csv"
+    path.write_text("t,u,y\nhh:mm:ss,m/s,m/s\n" + "\n".join(",".join(r) for r in rows))
+    assert main(["identify", str(path)]) == 2
+    assert capsys.readouterr().err.startswith(
+        f"error: {path}: column 't' is in 'hh:mm:ss', not a unit of time rig identify knows"
+    )
+
+
 def test_a_file_of_both_decimal_signs_is_refused(tmp_path: Path, capsys) -> None:
     """Where a comma is the decimal sign a point groups thousands: 1.234 is never guessed."""
     path = tmp_path / "mixed.csv"
@@ -290,7 +322,7 @@ def test_reading_a_csv_takes_memory_of_the_order_of_its_size(tmp_path: Path) -> 
     write_run_record(path, RunRecord(t, u, control_response(A2, t, u)), {})
     size = path.stat().st_size
     tracemalloc.start()
-    record = read_csv_record(path, CsvLayout())
+    record = read_csv_record(path, CsvLayout()).record
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert len(record) == t.size

@@ -155,7 +155,8 @@ def run(args: argparse.Namespace) -> int:
         ramp_start_s=args.ramp_start,
         intersample=args.intersample or str(side.get("intersample", "auto")),
     )
-    record = read_csv_record(args.file, layout)
+    read = read_csv_record(args.file, layout)
+    record = read.record
     base = Settings()
     if isinstance(side.get("ident"), dict):
         try:
@@ -164,9 +165,13 @@ def run(args: argparse.Namespace) -> int:
             raise RigError(f"{sidecar_path(args.file)}: its ident settings: {exc}") from None
     result = identify(record, _settings(args, base))
     if args.json:
-        sys.stdout.write(to_json({"file": str(args.file), **result.as_dict()}) + "\n")
+        doc = {"file": str(args.file), "time_unit": read.time_unit, **result.as_dict()}
+        sys.stdout.write(to_json(doc) + "\n")
     else:
-        show(sys.stdout, result_view(result, source=str(args.file)))
+        source = str(args.file)
+        if read.time_unit != "s":
+            source += f" (time in {read.time_unit}, read as s)"
+        show(sys.stdout, result_view(result, source=source))
     return 0
 
 

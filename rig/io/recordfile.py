@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import re
 import stat
 from array import array
 from dataclasses import dataclass
@@ -87,37 +88,62 @@ def read_sidecar(path: Path) -> dict[str, Any]:
 
 def read_run_record(path: Path) -> RunRecord:
     """A run's record.csv as written by ``write_run_record``, with its sidecar."""
-    columns = _read_columns(path)
+    columns, _ = _read_columns(path)
     t, u, y = (_column(path, columns, name, "not a run's record.csv") for name in RUN_COLUMNS)
     saturated = columns.get("saturated")
     return RunRecord(t, u, y, str(read_sidecar(path).get("intersample", "auto")),
                      None if saturated is None else np.asarray(saturated) != 0)  # fmt: skip
 
 
-def read_csv_record(path: Path, layout: CsvLayout) -> Record:
+@dataclass(frozen=True)
+class CsvRecord:
+    record: Record
+    time_unit: str
+    """The unit the file's time column is in (its header's or its units row's; s if it
+    says none, or with --dt): the record's times are in s whatever it was."""
+
+
+TIME_UNITS_S = {"s": 1.0, "sec": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "μs": 1e-6,
+                "min": 60.0}  # fmt: skip
+"""Units a time column may say it is in, and a second in each: a trace exported in ms read
+as s would give a drive a thousand times too slow, without a word."""
+
+
+def read_csv_record(path: Path, layout: CsvLayout) -> CsvRecord:
     """The record in ``path``; errors name the file, the line and the column."""
     if (layout.ramp_time_s is None) != (layout.input_final is None):
         raise RecordFileError("--ramp-time and --input-final go together: give both or neither")
-    columns = _read_columns(path)
+    columns, units = _read_columns(path)
     y = _column(path, columns, layout.output_col, "use --output-col")
+    unit = "s"
     if layout.dt_s is not None:
         if not (np.isfinite(layout.dt_s) and layout.dt_s > 0):
             raise RecordFileError(f"--dt must be > 0 s, got {layout.dt_s}")
         t = layout.dt_s * np.arange(y.size)
     else:
         t = _column(path, columns, layout.time_col, "use --time-col, or --dt if it has none")
+        given = units.get(layout.time_col, "s")
+        unit = given.lower()  # "[S]", "MS": no export means megaseconds
+        if unit not in TIME_UNITS_S:
+            raise RecordFileError(
+                f"{path}: column '{layout.time_col}' is in '{given}', not a unit of time rig "
+                f"identify knows ({', '.join(TIME_UNITS_S)}); give the time in s, or use --dt"
+            )
+        if TIME_UNITS_S[unit] != 1.0:
+            t = t * TIME_UNITS_S[unit]
     if layout.ramp_time_s is not None:
         assert layout.input_final is not None
-        return Record.with_ramp_input(
+        record = Record.with_ramp_input(
             t, y, layout.ramp_time_s, layout.input_final, start_s=layout.ramp_start_s
         )
+        return CsvRecord(record, unit)
     u = _column(
         path,
         columns,
         layout.input_col,
         "use --input-col, or --ramp-time and --input-final if only the response was recorded",
     )
-    return Record(t, u, y, intersample=layout.intersample)
+    return CsvRecord(Record(t, u, y, intersample=layout.intersample), unit)
 
 
 DELIMITERS = (",", ";", "\t")
@@ -175,10 +201,30 @@ _SIGN_NAMES = {",": "comma", ".": "point"}
 ONE_COLUMN = "the header is one column: separate its names with commas, semicolons or tabs"
 
 
-def _read_columns(path: Path) -> dict[str, array]:
+_BRACKETED_UNIT = re.compile(r"[\[(]\s*([^\[\]()]*?)\s*[\])]\s*$")
+"""A unit at the end of a column's name: "t [ms]", "Time (s)"."""
+
+
+def _unit(text: str) -> str:
+    """A unit as a header or a units row gives it: "ms", "[ms]", "(ms)" and "t [ms]" alike."""
+    found = _BRACKETED_UNIT.search(text)
+    return (found.group(1) if found else text).strip()
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell.replace(",", "."))
+    except ValueError:
+        return False
+    return True
+
+
+def _read_columns(path: Path) -> tuple[dict[str, array], dict[str, str]]:
     """The file's columns as arrays of floats, parsed row by row: the memory taken is about
     8 bytes a cell, no more than the text itself (a list of strings would take ten times).
-    Separated by commas, semicolons or tabs (``_delimiter``)."""
+    Separated by commas, semicolons or tabs (``_delimiter``). And each column's unit where
+    the file gives one: at the end of its name in brackets, or in a units row right under
+    the header (a row of no numbers, as measurement software writes)."""
     check_regular_file(path)
     try:
         with path.open(newline="", encoding="utf-8-sig") as fh:  # -sig: a BOM is fine
@@ -197,11 +243,18 @@ def _read_columns(path: Path) -> dict[str, array]:
                     )
                 seen.add(name)
             columns = {n: array("d") for n in names}
+            units = {n: _unit(n) for n in names if _BRACKETED_UNIT.search(n)}
             targets = [columns[n] for n in names]
             number = _Numbers(path, delimiter, len(names) == 1 and len(names[0].split()) > 1)
+            first = True
             for row in reader:
                 if not row or all(not cell.strip() for cell in row):
                     continue
+                if first and len(row) == len(names) and not any(map(_is_number, row)):
+                    units |= {n: _unit(c) for n, c in zip(names, row, strict=True) if c.strip()}
+                    first = False
+                    continue  # the units row
+                first = False
                 if len(row) != len(names):
                     raise RecordFileError(
                         f"{path} line {reader.line_num}: {len(row)} fields, the header has "
@@ -224,7 +277,7 @@ def _read_columns(path: Path) -> dict[str, array]:
         raise RecordFileError(f"{path} is not a text (CSV) file") from None
     except csv.Error as exc:
         raise RecordFileError(f"{path}: not readable as CSV: {exc}") from None
-    return columns
+    return columns, units
 
 
 def check_regular_file(path: Path) -> None:
