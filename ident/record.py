@@ -106,12 +106,15 @@ class Record:
                     f"first at sample {bad[0]}; remove or repair them"
                 )
             limit = MAX_TIME_S if name == "t_s" else MAX_MAGNITUDE
-            if worst > limit and name == "t_s" and float(np.ptp(a)) <= limit:
-                raise RecordError(
-                    f"t_s starts at {a[0]:.10g} s, beyond +-{limit:.0e}, though it spans "
-                    f"{float(np.ptp(a)):.3g} s: a clock's time (seconds since an epoch), not "
-                    "the record's; subtract its first value"
-                )
+            if worst > limit and name == "t_s":
+                # In Python floats: a span past the largest double is inf, not a warning.
+                span = float(np.max(a)) - float(np.min(a))
+                if span <= limit:
+                    raise RecordError(
+                        f"t_s starts at {a[0]:.10g} s, beyond +-{limit:.0e}, though it spans "
+                        f"{span:.3g} s: a clock's time (seconds since an epoch), not the "
+                        "record's; subtract its first value"
+                    )
             if worst > limit:
                 raise RecordError(
                     f"{name} reaches {worst:.3g}, beyond +-{limit:.0e}: not a measurement in "

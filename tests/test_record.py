@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -31,12 +33,22 @@ def test_valid_record_is_read_only() -> None:
         (["a"] * 10, np.ones(10), np.ones(10), "numbers"),
         (1.7e9 + np.arange(10.0), np.ones(10), np.ones(10), "a clock's time .* subtract"),
         (1e18 * np.arange(10.0), np.ones(10), np.ones(10), "not a measurement in SI units"),
+        (
+            np.r_[np.zeros(8), np.finfo(float).max, -3e292],
+            np.ones(10),
+            np.ones(10),
+            "not a measurement",
+        ),
         (np.arange(10.0), 1e120 * np.ones(10), np.ones(10), "not a measurement in SI units"),
     ],
 )
 def test_bad_records_are_refused(t, u, y, match: str) -> None:
-    with pytest.raises(RecordError, match=match):
-        ident.Record(t, u, y)
+    """Refused in words, and without a numpy warning on the way (an overflow in the checks
+    would be one, and an error where warnings are)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(RecordError, match=match):
+            ident.Record(t, u, y)
 
 
 def test_small_jitter_is_snapped_large_jitter_is_resampled() -> None:
