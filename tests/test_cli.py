@@ -383,6 +383,28 @@ def test_a_signal_during_start_up_is_one_line(tmp_path: Path, sig: signal.Signal
     assert err.startswith("error: stopped by") and err.count("\n") == 1, err
 
 
+def test_a_stop_says_whether_it_stopped_a_run(tmp_path: Path) -> None:
+    """Only a stop that ended a run brought a drive to rest; one before the first run, or
+    between runs, found nothing moving and says so."""
+    from types import SimpleNamespace
+
+    from rig.app.campaign import CampaignResult
+    from rig.cli.campaign import _stopped
+
+    def result(*stopped: int | None) -> CampaignResult:
+        runs = [SimpleNamespace(line_speed_m_min=v, stopped_by=s)
+                for v, s in zip((6.0, 15.0), stopped, strict=False)]  # fmt: skip
+        return CampaignResult(tmp_path, runs, [])  # type: ignore[arg-type]
+
+    assert _stopped(result(), 2) == "stopped by SIGINT before the first run; nothing was commanded"
+    assert (
+        _stopped(result(None, 15), 15) == "stopped by SIGTERM; the drive was brought to rest first"
+    )
+    assert _stopped(result(None), 1) == (
+        "stopped by SIGHUP after the 6 m/min run; no further run was started"
+    )
+
+
 def test_a_plant_the_simulator_cannot_integrate_is_refused(tmp_path: Path, capsys) -> None:
     plant = tmp_path / "light.toml"
     plant.write_text(

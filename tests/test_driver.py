@@ -695,6 +695,41 @@ def test_a_stop_signal_inside_a_finalizer_is_kept_not_raised() -> None:
             signals._handler(signal.SIGTERM, sys._getframe())
 
 
+def test_a_stop_signal_inside_a_weakref_callback_is_kept_and_silent(monkeypatch) -> None:
+    """Where Python cannot raise (a weakref callback, as the import system's module-lock
+    clean-up that a Ctrl-C during start-up can land in), ``Interrupted`` went to Python's
+    hook for such errors, which prints it with its traceback: kept silently now, its request
+    kept. Any other still goes to the hook that was there, and after the block all do."""
+    import weakref
+
+    seen: list[type[BaseException]] = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: seen.append(type(u.exc_value)))
+
+    class Target:
+        pass
+
+    def interrupted(_: object) -> None:
+        signals._handler(signal.SIGINT, sys._getframe())
+
+    def broken(_: object) -> None:
+        raise ValueError("a real bug in a callback")
+
+    with signals.installed():
+        target = Target()
+        ref = weakref.ref(target, interrupted)
+        del target  # the callback raises Interrupted where nothing can catch it
+        assert signals.requested() == signal.SIGINT
+        assert seen == []
+        other = Target()
+        ref = weakref.ref(other, broken)
+        del other
+        assert seen == [ValueError]
+    target = Target()
+    ref = weakref.ref(target, lambda _: (_ for _ in ()).throw(signals.Interrupted(2)))
+    del target, ref
+    assert seen == [ValueError, signals.Interrupted]  # the hook put back as it was
+
+
 # -- whatever the drive says: the command stays within the profile and ends disabled -------
 
 

@@ -246,11 +246,7 @@ def _report(result: CampaignResult, bench: BenchConfig) -> int:
     for problem in result.problems:
         print(f"error: {problem}", file=sys.stderr)
     if result.stopped_by is not None:
-        print(
-            f"error: stopped by {signals.name(result.stopped_by)}; the drive was brought to "
-            "rest first",
-            file=sys.stderr,
-        )
+        print(f"error: {_stopped(result, result.stopped_by)}", file=sys.stderr)
         return signals.exit_code(result.stopped_by)
     if result.halted is not None:
         left = len(bench.campaign.line_speeds_m_min) - len(result.runs)
@@ -269,6 +265,18 @@ def _report(result: CampaignResult, bench: BenchConfig) -> int:
     if not result.all_ok:
         return EXIT_RUN_FAILED
     return EXIT_DRIFT if drifted else EXIT_OK
+
+
+def _stopped(result: CampaignResult, signum: int) -> str:
+    """What a stop signal stopped: a run (its drive brought to rest), or the campaign
+    between runs or before its first, when nothing was moving."""
+    name = signals.name(signum)
+    if result.runs and result.runs[-1].stopped_by is not None:
+        return f"stopped by {name}; the drive was brought to rest first"
+    if not result.runs:
+        return f"stopped by {name} before the first run; nothing was commanded"
+    return (f"stopped by {name} after the {result.runs[-1].line_speed_m_min:g} m/min run; "
+            "no further run was started")  # fmt: skip
 
 
 def _after(result: CampaignResult) -> str:

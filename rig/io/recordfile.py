@@ -211,12 +211,16 @@ def _unit(text: str) -> str:
     return (found.group(1) if found else text).strip()
 
 
-def _is_number(cell: str) -> bool:
-    try:
-        float(cell.replace(",", "."))
-    except ValueError:
-        return False
-    return True
+def _holds_a_number(cell: str) -> bool:
+    """Whether any word of the cell is a number: a units row has none ("m/s", "1/min"), a
+    row of numbers separated by spaces has several."""
+    for word in cell.split():
+        try:
+            float(word.replace(",", "."))
+        except ValueError:
+            continue
+        return True
+    return False
 
 
 def _read_columns(path: Path) -> tuple[dict[str, array], dict[str, str]]:
@@ -250,7 +254,7 @@ def _read_columns(path: Path) -> tuple[dict[str, array], dict[str, str]]:
             for row in reader:
                 if not row or all(not cell.strip() for cell in row):
                     continue
-                if first and len(row) == len(names) and not any(map(_is_number, row)):
+                if first and len(row) == len(names) and not any(map(_holds_a_number, row)):
                     units |= {n: _unit(c) for n, c in zip(names, row, strict=True) if c.strip()}
                     first = False
                     continue  # the units row

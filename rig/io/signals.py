@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from types import FrameType
+from typing import Any
 
 HANDLED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -72,12 +74,31 @@ def installed() -> Iterator[None]:
     previous = {sig: signal.signal(sig, _handler) for sig in HANDLED} if _main_thread() else {}
     _state.signum, _state.acted = None, False
     _state.installed += 1
+    unraisable = sys.unraisablehook
+    sys.unraisablehook = _quiet_if_interrupted(unraisable)
     try:
         yield
     finally:
         _state.installed -= 1
+        sys.unraisablehook = unraisable
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _quiet_if_interrupted(
+    hook: Callable[[Any], object],
+) -> Callable[[Any], object]:
+    """Python's hook for an exception it cannot raise (in a weakref callback, such as the
+    import system's module-lock clean-up, at any moment of start-up; in the collector),
+    silent for ``Interrupted``: Python would print it with its traceback and carry on, and
+    the request it carries is kept (``requested()``) for the campaign to act on. Any other
+    goes on to the hook that was there."""
+
+    def quiet(unraisable: Any) -> None:
+        if not isinstance(unraisable.exc_value, Interrupted):
+            hook(unraisable)
+
+    return quiet
 
 
 def requested() -> int | None:
