@@ -8,6 +8,7 @@ the key, the value and the allowed range in one line. Unknown keys are errors: a
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import math
 import tomllib
@@ -72,7 +73,9 @@ def from_table(cls: type[T], table: Mapping[str, Any], where: str = "") -> T:
     unknown = sorted(set(table) - set(fields))
     if unknown:
         allowed = ", ".join(sorted(fields))
-        raise ConfigError(f"{_key(where, unknown[0])}: unknown key (allowed: {allowed})")
+        close = difflib.get_close_matches(unknown[0], fields, n=1)
+        meant = f"; did you mean {close[0]}?" if close else ""
+        raise ConfigError(f"{_key(where, unknown[0])}: unknown key{meant} (allowed: {allowed})")
     values: dict[str, Any] = {}
     for name, f in fields.items():
         key = _key(where, name)

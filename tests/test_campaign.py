@@ -422,7 +422,12 @@ def test_profile_beyond_the_limits_sends_nothing(tmp_path: Path, capsys) -> None
         ("[campaign]\nline_speeds_m_min = []\n", "campaign.line_speeds_m_min: give at least"),
         ("[campaign]\ncycle_s = 0.5\n", "campaign.cycle_s: 0.5 is outside the allowed range"),
         ("[campaign]\nclock = 'fast'\n", "campaign.clock: 'fast' is not one of"),
-        ("[campaing]\n", "campaing: unknown key"),
+        ("[campaing]\n", "campaing: unknown key; did you mean campaign? (allowed: bus, "),
+        (
+            "[campaign]\nwatchdog = 3\n",
+            "campaign.watchdog: unknown key; did you mean watchdog_cycles?",
+        ),
+        ("[bus]\nzzz = 1\n", "bus.zzz: unknown key (allowed: "),
         ("[bus]\nbitrate = 'fast'\n", "bus.bitrate: expected a number"),
         ("[campaign]\nframes_suffix = '.txt'\n", "campaign.frames_suffix: '.txt' is not one"),
         ("[campaign]\nramp_time_s = 1.0\nacceleration_m_s2 = 2.0\n", "not both"),
@@ -483,6 +488,15 @@ def test_a_lockstep_log_is_stamped_in_bus_time(default_campaign) -> None:
     assert feedback[-1] - syncs[0] == pytest.approx((syncs.size - 0.5) * 0.005, abs=0.006)
     # On the wall-clock epoch of the run's start.
     assert abs(syncs[0] - (run.folder / "frames.blf").stat().st_mtime) < 60
+
+
+def test_identifying_a_campaign_folder_names_its_runs(default_campaign, capsys) -> None:
+    folder = default_campaign.folder
+    assert main(["identify", str(folder)]) == 2
+    assert capsys.readouterr().err == (
+        f"error: {folder}: a campaign folder, not a run's; identify one of its runs "
+        f"(01_30mpm, 02_90mpm), e.g. rig identify {folder / '01_30mpm'}\n"
+    )
 
 
 def test_the_record_file_gives_the_runs_model(default_campaign, capsys) -> None:

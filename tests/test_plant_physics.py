@@ -221,7 +221,7 @@ def test_every_effect_can_be_switched_off() -> None:
     ("text", "message"),
     [
         ("[valve]\ndamping = -1\n", "valve.damping: -1 is outside the allowed range [0.05, 5]"),
-        ("[valve]\ndampnig = 0.7\n", "valve.dampnig: unknown key"),
+        ("[valve]\ndampnig = 0.7\n", "valve.dampnig: unknown key; did you mean damping?"),
         ("[pump]\nspeed_rpm = 'fast'\n", "pump.speed_rpm: expected a number, got a string"),
         ("kind = 'electric'\n", "kind: 'electric' is not one of"),
         ("kind = 'linear'\na = [1.0]\n", "a: give at least [a_0, a_1]"),

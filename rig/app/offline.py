@@ -140,9 +140,18 @@ def _frame_line(line: str, suffix: str) -> bool:
 
 def find_log(folder: Path) -> Path:
     logs = sorted(p for p in folder.glob("frames.*") if p.suffix in LOG_SUFFIXES)
-    if not logs:
-        raise LogFileError(f"{folder}: no frames.<{'|'.join(s[1:] for s in LOG_SUFFIXES)}> here")
-    return logs[0]
+    if logs:
+        return logs[0]
+    runs = sorted(p.name for p in folder.glob("*/") if _has_log(p))
+    if (folder / "campaign.json").is_file() and runs:
+        shown = ", ".join(runs[:6]) + (", ..." if len(runs) > 6 else "")
+        raise LogFileError(f"{folder}: a campaign folder, not a run's; identify one of its "
+                           f"runs ({shown}), e.g. rig identify {folder / runs[0]}")  # fmt: skip
+    raise LogFileError(f"{folder}: no frames.<{'|'.join(s[1:] for s in LOG_SUFFIXES)}> here")
+
+
+def _has_log(folder: Path) -> bool:
+    return any(p.suffix in LOG_SUFFIXES for p in folder.glob("frames.*"))
 
 
 def run_document(folder: Path) -> dict[str, Any] | None:
