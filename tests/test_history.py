@@ -184,6 +184,21 @@ def test_rig_history_lists_trends_and_exits_3_on_drift(history, capsys) -> None:
     assert main(["history", "--out", str(out), "--drift"]) == 3
 
 
+def test_a_damaged_campaign_folder_is_skipped_naming_its_file(history, tmp_path, capsys):
+    import shutil
+
+    _, runs = history
+    for name in ("campaign.json", "summary.json"):
+        folder = tmp_path / name
+        shutil.copytree(runs["base"].folder, folder)
+        (folder / name).write_text('{"runs": [')  # cut off mid-write by hand
+        with pytest.raises(RigError, match=f"^{folder}: its {name} is unreadable: "):
+            entry(folder)
+        (folder / name).unlink()
+        with pytest.raises(RigError, match=f"^{folder}: not a finished campaign \\(no {name}\\)"):
+            entry(folder)
+
+
 def test_history_errors_are_one_line(tmp_path, capsys) -> None:
     assert main(["history", "--out", str(tmp_path)]) == 2
     assert "no history at" in capsys.readouterr().err

@@ -68,16 +68,18 @@ def open_history(url: str, cfg: HistoryConfig | None = None) -> HistoryDB:
     return HistoryDB(url, connect_timeout_s=cfg.connect_timeout_s)
 
 
+def _json_file(folder: Path, name: str) -> Any:
+    try:
+        return json.loads((folder / name).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RigError(f"{folder}: not a finished campaign (no {name})") from None
+    except (OSError, ValueError) as exc:
+        raise RigError(f"{folder}: its {name} is unreadable: {one_line(exc)}") from None
+
+
 def entry(folder: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The campaign row and its line-speed rows, from the folder's files."""
-    try:
-        doc = json.loads((folder / CAMPAIGN_FILE).read_text(encoding="utf-8"))
-        summary = json.loads((folder / SUMMARY_JSON).read_text(encoding="utf-8"))
-    except FileNotFoundError as exc:
-        missing = Path(exc.filename).name
-        raise RigError(f"{folder}: not a finished campaign (no {missing})") from None
-    except (OSError, ValueError) as exc:
-        raise RigError(f"{folder}: unreadable campaign files: {one_line(exc)}") from None
+    doc, summary = (_json_file(folder, name) for name in (CAMPAIGN_FILE, SUMMARY_JSON))
     bench = load_snapshot(folder)
     config = {k: doc.get(k) for k in ("bus", "plant", "campaign", "drive")}
     config_hash = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
