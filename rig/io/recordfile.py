@@ -152,8 +152,9 @@ DELIMITERS = (",", ";", "\t")
 
 def _delimiter(header_line: str) -> str:
     """The separator the header uses: of ``DELIMITERS`` the one it holds most (a comma for a
-    header of one column). Drive tools and spreadsheets in many locales write semicolons,
-    or tabs, with a decimal comma; a header's names never hold numbers to confuse it."""
+    header of one column). Drive tools and spreadsheets in many locales write semicolons, or
+    tabs, with a decimal comma; the header, names only, says which without a guess at the
+    numbers."""
     counts = {d: header_line.count(d) for d in DELIMITERS}
     best = max(DELIMITERS, key=counts.__getitem__)
     return best if counts[best] else ","
