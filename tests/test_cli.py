@@ -242,6 +242,7 @@ def test_a_time_column_in_ms_says_so_and_is_read_as_s(tuy_csv: Path, tmp_path: P
     in_ms = [[f"{1e3 * float(r[0]):.9g}", *r[1:]] for r in rows]
     files = {
         "header": ("t [ms],u,y", in_ms, "ms"),
+        "header, t found": ("t [ms],u (m/s),y (m/s)", in_ms, "ms"),
         "units row": ("t,u,y\nMS,m/s,m/s", in_ms, "ms"),
         "units row in s": ("t,u,y\n[s],[m/s],[m/s]", rows, "s"),
     }
@@ -259,6 +260,14 @@ def test_a_time_column_in_ms_says_so_and_is_read_as_s(tuy_csv: Path, tmp_path: P
         assert main(["identify", str(path), *col]) == 0
         said = f"{path} (time in ms, read as s): 6000 samples, dt 0.01 s"
         assert (said in capsys.readouterr().out) == (unit == "ms"), name
+    path = tmp_path / "mm.csv"  # the command in mm/s, the response in m/s: K carries 1000
+    path.write_text("t;u [mm/s];y [m/s]\n" + "\n".join(
+        f"{r[0]};{1e3 * float(r[1]):.9g};{r[2]}" for r in rows))  # fmt: skip
+    assert main(["identify", str(path), "--json"]) == 0
+    out, err = capsys.readouterr()
+    np.testing.assert_allclose(json.loads(out)["gain"], 1e-3 / A2[0], rtol=1e-6)
+    assert err == (f"warning: {path}: the command is in mm/s and the response in m/s: the "
+                   "gain K = 1/a_0 is in m/s per mm/s\n")  # fmt: skip
     path = tmp_path / "clock.csv"
     path.write_text("t,u,y\nhh:mm:ss,m/s,m/s\n" + "\n".join(",".join(r) for r in rows))
     assert main(["identify", str(path)]) == 2

@@ -164,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
         except (TypeError, ValueError) as exc:
             raise RigError(f"{sidecar_path(args.file)}: its ident settings: {exc}") from None
     result = identify(record, _settings(args, base))
+    for warning in read.unit_warnings():
+        print(f"warning: {args.file}: {warning}", file=sys.stderr)
     if args.json:
         doc = {"file": str(args.file), "time_unit": read.time_unit, **result.as_dict()}
         sys.stdout.write(to_json(doc) + "\n")

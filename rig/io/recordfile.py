@@ -101,6 +101,18 @@ class CsvRecord:
     time_unit: str
     """The unit the file's time column is in (its header's or its units row's; s if it
     says none, or with --dt): the record's times are in s whatever it was."""
+    input_unit: str | None = None
+    output_unit: str | None = None
+    """What the file says the command and the response are in, where it says it: the
+    static gain K = 1/a_0 is in output per input unit."""
+
+    def unit_warnings(self) -> list[str]:
+        """Command and response in different units: K carries their ratio, not 1 for 1."""
+        u, y = self.input_unit, self.output_unit
+        if u is None or y is None or u == y:
+            return []
+        return [f"the command is in {u} and the response in {y}: the gain K = 1/a_0 is in "
+                f"{y} per {u}"]  # fmt: skip
 
 
 TIME_UNITS_S = {"s": 1.0, "sec": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "μs": 1e-6,
@@ -114,19 +126,22 @@ def read_csv_record(path: Path, layout: CsvLayout) -> CsvRecord:
     if (layout.ramp_time_s is None) != (layout.input_final is None):
         raise RecordFileError("--ramp-time and --input-final go together: give both or neither")
     columns, units = _read_columns(path)
-    y = _column(path, columns, layout.output_col, "use --output-col")
+    time_col, input_col, output_col = (
+        _resolve(columns, name) for name in (layout.time_col, layout.input_col, layout.output_col)
+    )
+    y = _column(path, columns, output_col, "use --output-col")
     unit = "s"
     if layout.dt_s is not None:
         if not (np.isfinite(layout.dt_s) and layout.dt_s > 0):
             raise RecordFileError(f"--dt must be > 0 s, got {layout.dt_s}")
         t = layout.dt_s * np.arange(y.size)
     else:
-        t = _column(path, columns, layout.time_col, "use --time-col, or --dt if it has none")
-        given = units.get(layout.time_col, "s")
+        t = _column(path, columns, time_col, "use --time-col, or --dt if it has none")
+        given = units.get(time_col, "s")
         unit = given.lower()  # "[S]", "MS": no export means megaseconds
         if unit not in TIME_UNITS_S:
             raise RecordFileError(
-                f"{path}: column '{layout.time_col}' is in '{given}', not a unit of time rig "
+                f"{path}: column '{time_col}' is in '{given}', not a unit of time rig "
                 f"identify knows ({', '.join(TIME_UNITS_S)}); give the time in s, or use --dt"
             )
         if TIME_UNITS_S[unit] != 1.0:
@@ -136,14 +151,15 @@ def read_csv_record(path: Path, layout: CsvLayout) -> CsvRecord:
         record = Record.with_ramp_input(
             t, y, layout.ramp_time_s, layout.input_final, start_s=layout.ramp_start_s
         )
-        return CsvRecord(record, unit)
+        return CsvRecord(record, unit, None, units.get(output_col))
     u = _column(
         path,
         columns,
-        layout.input_col,
+        input_col,
         "use --input-col, or --ramp-time and --input-final if only the response was recorded",
     )
-    return CsvRecord(Record(t, u, y, intersample=layout.intersample), unit)
+    return CsvRecord(Record(t, u, y, intersample=layout.intersample), unit,
+                     units.get(input_col), units.get(output_col))  # fmt: skip
 
 
 DELIMITERS = (",", ";", "\t")
@@ -297,6 +313,15 @@ def check_regular_file(path: Path) -> None:
         raise RecordFileError(f"{path} is a folder, not a file")
     if not stat.S_ISREG(mode):
         raise RecordFileError(f"{path} is not a regular file (a device, FIFO or socket)")
+
+
+def _resolve(columns: dict[str, array], name: str) -> str:
+    """The column ``name`` means: itself, else the one column whose name is it with a unit
+    after it ("t" finds "t [ms]", "y" finds "y (m/s)")."""
+    if name in columns:
+        return name
+    with_unit = [c for c in columns if _BRACKETED_UNIT.sub("", c).strip() == name]
+    return with_unit[0] if len(with_unit) == 1 else name
 
 
 def _column(path: Path, columns: dict[str, array], name: str, hint: str) -> np.ndarray:
