@@ -95,6 +95,7 @@ def _filtered(alpha: np.ndarray, h: float, x: np.ndarray, hold: str) -> np.ndarr
     return np.vstack((states, top))
 
 
+@np.errstate(over="ignore", invalid="ignore", divide="ignore")
 def srivc(
     t: np.ndarray,
     u: np.ndarray,
@@ -105,7 +106,9 @@ def srivc(
     offset: bool,
     iterations: int = 30,
 ) -> tuple[np.ndarray, float]:
-    """Young's SRIVC for y = b0 / A(s) u (+ c): returns (a_0..a_n of 1/(sum a_i s^i), RSS)."""
+    """Young's SRIVC for y = b0 / A(s) u (+ c): returns (a_0..a_n of 1/(sum a_i s^i), RSS).
+    An iteration that diverges (a wild model on a noisy record) ends in inf or NaN, which
+    the RSS and the order choice judge: no numpy warning a record."""
     h = float(t[1] - t[0])
     a = np.asarray(start, dtype=float)
     alpha, b0 = a[:-1] / a[-1], 1.0 / a[-1]
