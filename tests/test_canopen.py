@@ -196,10 +196,21 @@ def test_a_canopen_run_reidentifies_offline_as_it_did_online(campaigns, capsys) 
         result, _, _ = identify_path(run.folder, bench().campaign)
         assert result.model.a == run.ident.model.a
     run = campaigns["canopen"].runs[1]
-    assert main(["identify", str(run.folder / "frames.blf"), "--json"]) == 2  # read as DBC
-    assert "no ramp run" in capsys.readouterr().err
-    assert main(["identify", str(run.folder / "frames.blf"), "--eds", str(EDS), "--json"]) == 0
+    log = run.folder / "frames.blf"
+    assert main(["identify", str(log), "--json"]) == 2  # read as DBC: says what to give
+    err = capsys.readouterr().err
+    assert "no ramp run" in err and err.endswith(
+        "frames on the command's id 0x201 do not decode with the DBC: a CANopen drive's log? "
+        "give --eds (and --config with its PDO mapping)\n"
+    )
+    assert main(["identify", str(log), "--eds", str(EDS), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["a"] == list(run.ident.model.a)
+    dbc_log = campaigns["dbc"].runs[1].folder / "frames.blf"
+    assert main(["identify", str(dbc_log), "--eds", str(EDS)]) == 2  # the reverse
+    assert capsys.readouterr().err.endswith(
+        "do not decode with the EDS's PDO mapping: another mapping (--config), or a drive on "
+        "ramprig's DBC (without --eds)?\n"
+    )
 
 
 def test_a_logger_that_wrote_two_senders_frames_out_of_order_reads_in_bus_order(

@@ -257,11 +257,27 @@ def read_frames(
         raise LogFileError(
             f"{path}: {what}: no ramp run of node {codec.node_id} in it ({len(book.commands)} "
             f"commands, {len(book.feedback) + len(book.stream)} feedback frames)"
+            + _undecoded(read, codec, len(book.commands))
         )
     feedback = len(book.feedback) + len(book.stream)
     rec = OfflineRecord(path, record, len(book.commands), feedback, damaged, source.bad_lines,
                         read_as=feedback_read(feedback_sampled, timestamped))  # fmt: skip
     return rec, recorder
+
+
+def _undecoded(frames: list[can.Message], codec: Codec, commands: int) -> str:
+    """Why frames on the command's id gave no command: a log of the other protocol (a
+    CANopen drive's RPDO read with the DBC, or the reverse); said with what to give."""
+    on_id = sum(f.arbitration_id == codec.command_id and not f.is_extended_id for f in frames)
+    if commands or not on_id:
+        return ""
+    if isinstance(codec, CanopenCodec):
+        return (f"; its {on_id} frames on the RPDO's id 0x{codec.command_id:03X} do not "
+                "decode with the EDS's PDO mapping: another mapping (--config), or a drive "
+                "on ramprig's DBC (without --eds)?")  # fmt: skip
+    return (f"; its {on_id} frames on the command's id 0x{codec.command_id:03X} do not "
+            "decode with the DBC: a CANopen drive's log? give --eds (and --config with its "
+            "PDO mapping)")  # fmt: skip
 
 
 def identify_path(
