@@ -20,9 +20,11 @@ from plant_sim.node import DriveNode
 from plant_sim.protocol import Codec
 from ramprig_configs.device import DriveConfig
 from rig.app.campaign import run_campaign
+from rig.app.offline import identify_path
 from rig.core.codec import RigCodec
 from rig.core.driver import Driver
 from rig.core.profile import Profile
+from rig.errors import RigError
 from rig.io.settle import InlineCheck
 
 ELSEWHERE = 5
@@ -74,6 +76,13 @@ def test_a_drive_at_another_node_id_is_named_and_the_campaign_stops(
     with can.LogReader(str(run.folder / "frames.blf")) as reader:
         heard = {f.arbitration_id for f in reader if f.is_rx}
     assert 0x700 + ELSEWHERE in heard and 0x701 not in heard
+    # The bare log read again offline says whose heartbeats it holds (the run folder says
+    # the run's own cause, above).
+    with pytest.raises(RigError, match=(
+        f"no ramp run of node 1 in it .*; the heartbeats in it are of node {ELSEWHERE}, not "
+        r"node 1 \(--node-id\)$"
+    )):  # fmt: skip
+        identify_path(run.folder / "frames.blf", cfg.campaign, drive=cfg.drive)
 
 
 def test_a_bus_where_nothing_answers_says_so() -> None:

@@ -258,6 +258,7 @@ def read_frames(
             f"{path}: {what}: no ramp run of node {codec.node_id} in it ({len(book.commands)} "
             f"commands, {len(book.feedback) + len(book.stream)} feedback frames)"
             + _undecoded(read, codec, len(book.commands))
+            + _other_nodes(recorder.heard, codec.node_id)
         )
     feedback = len(book.feedback) + len(book.stream)
     rec = OfflineRecord(path, record, len(book.commands), feedback, damaged, source.bad_lines,
@@ -278,6 +279,16 @@ def _undecoded(frames: list[can.Message], codec: Codec, commands: int) -> str:
     return (f"; its {on_id} frames on the command's id 0x{codec.command_id:03X} do not "
             "decode with the DBC: a CANopen drive's log? give --eds (and --config with its "
             "PDO mapping)")  # fmt: skip
+
+
+def _other_nodes(heard: dict[int, int], node_id: int) -> str:
+    """The nodes whose heartbeats the log holds, where the one asked for gave nothing: a
+    fact, not a guess at which run the log holds (a drive at another id than the rig
+    commanded leaves both)."""
+    if not heard:
+        return ""
+    nodes = ", ".join(map(str, sorted(heard)))
+    return f"; the heartbeats in it are of node {nodes}, not node {node_id} (--node-id)"
 
 
 def identify_path(
