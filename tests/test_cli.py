@@ -387,7 +387,7 @@ def test_a_signal_during_start_up_is_one_line(tmp_path: Path, sig: signal.Signal
     time.sleep(0.6)  # importing numpy, scipy, rerun
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 128 + sig
+    assert proc.returncode == 128 + sig, err
     assert "Traceback" not in err
     assert err.startswith("error: stopped by") and err.count("\n") == 1, err
 
