@@ -392,6 +392,32 @@ def test_a_signal_during_start_up_is_one_line(tmp_path: Path, sig: signal.Signal
     assert err.startswith("error: stopped by") and err.count("\n") == 1, err
 
 
+@pytest.mark.parametrize("then", ["goes on", "breaks"])
+def test_a_signal_swallowed_at_start_up_is_the_stop(
+    tmp_path: Path, capsys, monkeypatch, then: str
+) -> None:
+    """A Ctrl-C whose ``Interrupted`` an import swallowed (found by hand: pandas left half
+    made, a later AttributeError an "internal error"): the CLI stops with the one line of a
+    start-up stop, before any bus or folder, whether start-up goes on or breaks."""
+    import rig.app.campaign
+    from rig.io import signals
+
+    load = rig.app.campaign.DriveLink.load
+
+    def interrupted_import(bench):
+        with contextlib.suppress(signals.Interrupted):
+            signals._handler(signal.SIGINT, sys._getframe())
+        if then == "breaks":
+            raise AttributeError("partially initialized module 'pandas' has no attribute 'x'")
+        return load(bench)
+
+    monkeypatch.setattr(rig.app.campaign.DriveLink, "load", interrupted_import)
+    out = tmp_path / "out"
+    assert main(["campaign", "--out", str(out), "--no-history"]) == 130
+    assert capsys.readouterr().err == "error: stopped by SIGINT; nothing was running on the bus\n"
+    assert not out.exists()
+
+
 def test_a_stop_says_whether_it_stopped_a_run(tmp_path: Path) -> None:
     """Only a stop that ended a run brought a drive to rest; one before the first run, or
     between runs, found nothing moving and says so."""
@@ -440,7 +466,8 @@ def test_a_diverging_simulation_is_a_typed_error() -> None:
 
 def test_a_signal_swallowed_during_start_up_still_stops_the_campaign(tmp_path: Path) -> None:
     """Library code that catches everything (a parser's bare except) can swallow the
-    ``Interrupted`` a start-up signal raises: the request must still hold."""
+    ``Interrupted`` a start-up signal raises: the request must still hold, and stops the
+    campaign as its guarded block begins, before a bus is opened or a folder made."""
     from conftest import bench
 
     from rig.app.campaign import run_campaign
@@ -449,8 +476,10 @@ def test_a_signal_swallowed_during_start_up_still_stops_the_campaign(tmp_path: P
     with signals.installed():
         with contextlib.suppress(KeyboardInterrupt):  # as the library code did
             signal.raise_signal(signal.SIGTERM)
-        result = run_campaign(bench(line_speeds_m_min=(30.0,)), tmp_path, progress=None)
-    assert result.stopped_by == signal.SIGTERM and not result.runs
+        with pytest.raises(signals.Interrupted) as stop:
+            run_campaign(bench(line_speeds_m_min=(30.0,)), tmp_path, progress=None)
+    assert stop.value.signum == signal.SIGTERM
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_mf4_without_asammdf_is_refused_before_anything(tmp_path: Path, capsys) -> None:

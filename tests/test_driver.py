@@ -3,6 +3,7 @@ the safe way out of every run, the travel budget, a second master, the settling 
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
@@ -658,6 +659,7 @@ def test_signals_after_a_stop_carried_out_do_not_cut_the_summary_short() -> None
         for _ in range(2):
             with pytest.raises(signals.Interrupted):
                 signals._handler(signal.SIGTERM, sys._getframe())
+    with signals.installed():
         with signals.guarded():
             signals._handler(signal.SIGTERM, sys._getframe())
         signals._handler(signal.SIGTERM, sys._getframe())  # nothing raised
@@ -693,6 +695,22 @@ def test_a_stop_signal_inside_a_finalizer_is_kept_not_raised() -> None:
         assert signals.requested() == signal.SIGTERM
         with pytest.raises(signals.Interrupted):
             signals._handler(signal.SIGTERM, sys._getframe())
+
+
+def test_a_signal_swallowed_at_start_up_stops_before_the_guarded_block(monkeypatch) -> None:
+    """A C extension that imports a module from its own init clears an ``Interrupted``
+    raised there, and the module is left half made: the request is kept, and the first
+    guarded block (the campaign's, before it opens a bus) raises it instead of running."""
+    with signals.installed():
+        with contextlib.suppress(signals.Interrupted):  # swallowed, as such an import does
+            signals._handler(signal.SIGTERM, sys._getframe())
+        assert signals.unheeded_at_start() == signal.SIGTERM
+        entered = []
+        with pytest.raises(signals.Interrupted) as stop, signals.guarded():
+            entered.append(True)
+        assert entered == [] and stop.value.signum == signal.SIGTERM
+    with signals.guarded():  # a campaign from Python, without the CLI, starts afresh
+        assert signals.requested() is None
 
 
 def test_a_stop_signal_inside_a_weakref_callback_is_kept_and_silent(monkeypatch) -> None:

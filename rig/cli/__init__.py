@@ -51,6 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _stopped_at_start(signum: int) -> int:
+    print(f"error: stopped by {signals.name(signum)}; nothing was running on the bus",
+          file=sys.stderr)  # fmt: skip
+    return signals.exit_code(signum)
+
+
 def _command_parser(parser: argparse.ArgumentParser, args: argparse.Namespace) -> _Parser:
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
@@ -110,12 +116,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except KeyboardInterrupt as exc:  # signals.Interrupted, or a Ctrl-C before installed()
         if debug:
             raise
-        signum = getattr(exc, "signum", signal.SIGINT)
-        print(
-            f"error: stopped by {signals.name(signum)}; nothing was running on the bus",
-            file=sys.stderr,
-        )
-        return signals.exit_code(signum)
+        return _stopped_at_start(getattr(exc, "signum", signal.SIGINT))
     except _user_errors() as exc:  # what the user can change
         if debug:
             raise
@@ -124,6 +125,9 @@ def _main(argv: Sequence[str] | None) -> int:
     except Exception as exc:  # a bug: still one line, and what to run to see more
         if debug:
             raise
+        unheeded = signals.unheeded_at_start()
+        if unheeded is not None:  # a start-up the signal cut short where it was swallowed
+            return _stopped_at_start(unheeded)
         print(
             f"error: internal error {type(exc).__name__}: {one_line(exc)} "
             "(run with --debug for the traceback, and please report it)",

@@ -9,6 +9,12 @@ the request: the run loop sees ``requested()``, brings the drive to rest, writes
 and the campaign stops before the next run. Further signals while stopping change nothing,
 nor do they once a guarded block has ended on a request: the CLI is then saying how the
 campaign stopped, and a signal raised there cut its summary short with a traceback.
+
+Where library code swallows the ``Interrupted`` of a start-up signal (a C extension that
+imports a module from its own init clears it, and the module is left half made), the
+request stands: the first guarded block raises it before it opens a bus or a folder, and an
+error the half-made module leads to before then is reported as that stop
+(``unheeded_at_start``), not as an internal error.
 """
 
 from __future__ import annotations
@@ -107,6 +113,15 @@ def requested() -> int | None:
     return _state.signum
 
 
+def unheeded_at_start() -> int | None:
+    """Under the CLI, a stop signal that came outside any guarded block and was not acted
+    on: its ``Interrupted`` was swallowed, so nothing has run on the bus since, and what
+    goes wrong from there (a module its import left half made) is the stop's doing."""
+    if _state.installed and _state.signum is not None and not _state.acted:
+        return _state.signum
+    return None
+
+
 def name(signum: int) -> str:
     return signal.Signals(signum).name
 
@@ -125,9 +140,13 @@ def guarded() -> Iterator[None]:
     outermost = _state.guarded == 0
     previous = {}
     if outermost:
-        # Under the CLI a signal stays requested once received: one that arrived during
-        # start-up inside library code that swallowed its ``Interrupted`` still stops the
-        # campaign before its first run.
+        # Under the CLI a signal stays requested once received. One that arrived during
+        # start-up inside library code that swallowed its ``Interrupted`` (a C extension
+        # importing a module from its own init can; the module is then left half made)
+        # stops the CLI here, before the block opens a bus or a campaign folder.
+        unheeded = unheeded_at_start()
+        if unheeded is not None:
+            raise Interrupted(unheeded)
         if not _state.installed:
             _state.signum = None
         if _main_thread():
