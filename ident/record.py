@@ -106,16 +106,15 @@ class Record:
                     f"first at sample {bad[0]}; remove or repair them"
                 )
             limit = MAX_TIME_S if name == "t_s" else MAX_MAGNITUDE
-            if worst > limit and name == "t_s":
+            if worst > limit:
                 # In Python floats: a span past the largest double is inf, not a warning.
-                span = float(np.max(a)) - float(np.min(a))
+                span = float(np.max(a)) - float(np.min(a)) if name == "t_s" else np.inf
                 if span <= limit:
                     raise RecordError(
                         f"t_s starts at {a[0]:.10g} s, beyond +-{limit:.0e}, though it spans "
                         f"{span:.3g} s: a clock's time (seconds since an epoch), not the "
                         "record's; subtract its first value"
                     )
-            if worst > limit:
                 raise RecordError(
                     f"{name} reaches {worst:.3g}, beyond +-{limit:.0e}: not a measurement in "
                     "SI units; check the column and its scaling"

@@ -186,7 +186,6 @@ class _Numbers:
         self.path = path
         self.commas = delimiter != ","
         self.hint = f"; {ONE_COLUMN}" if spaced else ""
-        """A header of one column whose name has spaces in it: columns separated by them."""
         self.sign: str | None = None
         """The decimal sign the file has used so far, and the line it first did."""
         self.sign_line = 0
@@ -216,6 +215,11 @@ class _Numbers:
 
 _SIGN_NAMES = {",": "comma", ".": "point"}
 ONE_COLUMN = "the header is one column: separate its names with commas, semicolons or tabs"
+
+
+def _one_spaced_column(names: list[str]) -> bool:
+    """A header of one column whose name has spaces in it: columns separated by spaces."""
+    return len(names) == 1 and len(names[0].split()) > 1
 
 
 _BRACKETED_UNIT = re.compile(r"[\[(]\s*([^\[\]()]*?)\s*[\])]\s*$")
@@ -266,16 +270,17 @@ def _read_columns(path: Path) -> tuple[dict[str, array], dict[str, str]]:
             columns = {n: array("d") for n in names}
             units = {n: _unit(n) for n in names if _BRACKETED_UNIT.search(n)}
             targets = [columns[n] for n in names]
-            number = _Numbers(path, delimiter, len(names) == 1 and len(names[0].split()) > 1)
+            number = _Numbers(path, delimiter, _one_spaced_column(names))
             first = True
             for row in reader:
                 if not row or all(not cell.strip() for cell in row):
                     continue
-                if first and len(row) == len(names) and not any(map(_holds_a_number, row)):
-                    units |= {n: _unit(c) for n, c in zip(names, row, strict=True) if c.strip()}
+                if first:
                     first = False
-                    continue  # the units row
-                first = False
+                    if len(row) == len(names) and not any(map(_holds_a_number, row)):
+                        units |= {n: _unit(c) for n, c in zip(names, row, strict=True)
+                                  if c.strip()}  # fmt: skip
+                        continue  # the units row
                 if len(row) != len(names):
                     raise RecordFileError(
                         f"{path} line {reader.line_num}: {len(row)} fields, the header has "
@@ -327,7 +332,7 @@ def _resolve(columns: dict[str, array], name: str) -> str:
 def _column(path: Path, columns: dict[str, array], name: str, hint: str) -> np.ndarray:
     if name not in columns:
         have = ", ".join(columns) or "none"
-        if len(columns) == 1 and len(next(iter(columns)).split()) > 1:
+        if _one_spaced_column(list(columns)):
             hint = ONE_COLUMN
         raise RecordFileError(f"{path} has no column '{name}' (columns: {have}); {hint}")
     return np.frombuffer(columns[name], dtype=float)  # the array's own buffer, not a copy
