@@ -21,6 +21,7 @@ import json
 import statistics
 import subprocess
 import sys
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -34,6 +35,24 @@ class Figure:
     value: float
     unit: str
     higher_is_better: bool
+
+
+def host_pace_ns(steps: int = 1_000_000, repeat: int = 5) -> float:
+    """ns a step of a plain Python loop (``s += i``), the best of ``repeat``: this host's
+    own pace, printed beside the figures. The same code measured 2.4x slower on one day's
+    host than on another's; a figure is read against the pace it was measured at."""
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        s = 0
+        for i in range(steps):
+            s += i
+        best = min(best, time.perf_counter() - start)
+    return best / steps * 1e9
+
+
+def pace_line() -> str:
+    return f"host pace: {host_pace_ns():.0f} ns a step of a plain Python loop (s += i)"
 
 
 def add_options(parser: argparse.ArgumentParser) -> None:

@@ -80,6 +80,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import baseline
 import can
 import hil_loop
 import numpy as np
@@ -262,6 +263,7 @@ def main() -> None:
         f"the default run: {CYCLES} cycles of {CYCLE_S * 1e3:g} ms, {SETPOINT_M_S} m/s in "
         f"{RAMP_S} s; median of {args.repeat}; 100x real time leaves {BUDGET_S * 1e3:.0f} ms"
     )
+    print(baseline.pace_line())
     print(f"{'what':<50}{'ms a run':>10}{'us a cycle':>12}{'share of 100x':>15}")
     for name, ms in floor.items():
         print(row(name, ms))

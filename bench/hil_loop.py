@@ -125,6 +125,7 @@ def main() -> None:
         f"one run at {LINE_SPEED_M_MIN:g} m/min, default drive, virtual bus, "
         f"{cycle_s * 1e3:g} ms cycle; lockstep: median of {args.repeat} (target >= 100x)"
     )
+    say(baseline.pace_line())
     say(f"{'protocol':<10}{'clock':<10}{'cycles':>7}{'cycles/s':>10}{'x real time':>13}"
         f"{'status':>8}  realtime period deviation p50 / p99 / max")  # fmt: skip
     figures = []

@@ -115,6 +115,7 @@ def main() -> None:
         f"record: {SAMPLES} samples at {1 / DT_S:.0f} Hz, ramp {RAMP_TIME_S} s, "
         f"wn {WN_RAD_S} rad/s, zeta {ZETA}; median of {args.repeat} (naive: of 3)"
     )
+    print(baseline.pace_line())
     std = np.asarray(ident.identify(ident.Record(t_s, u, noisy)).uncertainty.a_std)
     ref = np.asarray(naive_fit(t_s, u, noisy))
     print(f"{'method':<24}{'clean ms':>10}{'worst |da|/a':>14}{'1% noise ms':>13}"

@@ -116,6 +116,7 @@ def main() -> None:
         ("physics (advance + measure)", [physics_seconds(plant, u) for _ in range(args.repeat)]),
         ("node, lockstep, sans-IO", [node_seconds(u) for _ in range(args.repeat)]),
     ]
+    print(baseline.pace_line())
     print(f"{'what':<30}{'ms per cycle':>14}{'x real time':>14}")
     figures = []
     for name, times in rows:
