@@ -63,8 +63,13 @@ def bench(
     **campaign,
 ) -> BenchConfig:
     """The default bench (configs/bench.toml) on its own virtual channel, so tests never
-    hear each other; ``ident`` changes its identification settings, ``drive`` the protocol."""
-    base = load_bench().campaign
+    hear each other; ``ident`` changes its identification settings, ``drive`` the protocol.
+
+    Without report.html unless a test asks for it (``report=True``): its plots took 1.9 s
+    of a one-run campaign's 2.4 s here, and the suite 285 s against 231 with them off. The
+    report is tested where it is the subject, and every campaign of the CLI, of the fault
+    matrix and of CI's main job still writes one."""
+    base = dataclasses.replace(load_bench().campaign, report=False)
     settings = dataclasses.replace(base.ident, **(ident or {}))
     return BenchConfig(
         bus=BusConfig(interface="virtual", channel=f"test_bench_{next(_channels)}"),

@@ -30,7 +30,7 @@ ROOT = Path(__file__).parent.parent
 def default_campaign(tmp_path_factory: pytest.TempPathFactory):
     """The default drive at a small-signal and at a slew-limited line speed."""
     out = tmp_path_factory.mktemp("campaign")
-    return run_campaign(bench(line_speeds_m_min=(30.0, 90.0)), out, progress=None)
+    return run_campaign(bench(line_speeds_m_min=(30.0, 90.0), report=True), out, progress=None)
 
 
 @pytest.fixture(scope="module")
@@ -220,8 +220,8 @@ def test_the_recording_lays_out_what_it_holds(default_campaign, tmp_path: Path) 
         runs | {"schedule/plot", "schedule/table"}
     ]
     plant = linear_plant(tmp_path, (1.0, 0.2, 0.01), "[faults]\nstop_after_s = 1.0\n")
-    aborted = run_campaign(bench(plant, line_speeds_m_min=(30.0,), watchdog_cycles=10),
-                           tmp_path / "out", progress=None)  # fmt: skip
+    aborted = run_campaign(bench(plant, line_speeds_m_min=(30.0,), watchdog_cycles=10,
+                                 report=True), tmp_path / "out", progress=None)  # fmt: skip
     assert aborted.runs[0].ident is None
     layouts = view_origins(aborted.folder / "campaign.rrd")
     # The layout made before the run, and the one made at its end (the active one: the

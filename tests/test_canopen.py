@@ -495,11 +495,12 @@ def _line_drive_campaign(
     refuse: tuple[int, int] | None = None,
     drive: DriveConfig = CANOPEN,
     progress: io.StringIO | None = None,
+    report: bool = False,
 ):
     monkeypatch.setattr("rig.app.embedded.CanopenDriveNode", _LineConfigured)
     monkeypatch.setattr(_LineConfigured, "made", [])
     monkeypatch.setattr(_LineConfigured, "refuse", refuse)
-    cfg = bench(drive=drive, line_speeds_m_min=(30.0, 60.0))
+    cfg = bench(drive=drive, line_speeds_m_min=(30.0, 60.0), report=report)
     return run_campaign(cfg, tmp_path / "out", progress=progress), _LineConfigured.made[0]
 
 
@@ -544,7 +545,9 @@ def test_a_setting_the_drive_will_not_take_back_is_said_and_the_rest_given_back(
     heartbeat is still given back, the run's identification stands, and the console and
     result.json name what the drive kept."""
     shown = io.StringIO()
-    result, node = _line_drive_campaign(tmp_path, monkeypatch, (0x1400, 5), progress=shown)
+    result, node = _line_drive_campaign(
+        tmp_path, monkeypatch, (0x1400, 5), progress=shown, report=True
+    )
     assert [r.outcome.status for r in result.runs] == ["ok", "ok"]
     assert (_held(node, 0x1017, 0), _held(node, 0x1400, 5)) == (250, 100)
     device = json.loads((result.runs[0].folder / "result.json").read_text())["device"]

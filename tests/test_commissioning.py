@@ -42,7 +42,8 @@ SLEW_LIMIT_M_S2 = (
 def auto_campaign(tmp_path_factory: pytest.TempPathFactory):
     """60 and 90 m/min with the default 0.35 s ramp and auto_ramp: 90 m/min saturates."""
     out = tmp_path_factory.mktemp("auto")
-    return run_campaign(bench(line_speeds_m_min=(60.0, 90.0), auto_ramp=True), out, progress=None)
+    cfg = bench(line_speeds_m_min=(60.0, 90.0), auto_ramp=True, report=True)
+    return run_campaign(cfg, out, progress=None)
 
 
 def test_a_saturated_run_is_flagged_everywhere(tmp_path: Path, capsys) -> None:
@@ -333,8 +334,8 @@ def test_a_campaign_with_no_model_has_no_empty_plots(tmp_path: Path) -> None:
 
     plant = tmp_path / "emergency.toml"
     plant.write_text(DEFAULT_PLANT.read_text() + "\n[faults]\nemergency_at_s = 1.2\n")
-    result = run_campaign(bench(plant, line_speeds_m_min=(15.0, 30.0)), tmp_path, name="c",
-                          progress=None)  # fmt: skip
+    result = run_campaign(bench(plant, line_speeds_m_min=(15.0, 30.0), report=True), tmp_path,
+                          name="c", progress=None)  # fmt: skip
     assert [r.outcome.status for r in result.runs] == ["aborted", "aborted"]
     page = (result.folder / "report.html").read_text(encoding="utf-8")
     assert "No run was identified: no schedule to plot." in page
