@@ -35,6 +35,7 @@ from rig.app.campaign import run_campaign
 from rig.app.config import BenchConfig, BusConfig, CampaignConfig, PlantRef
 from rig.app.offline import identify_path
 from rig.app.run import RunResult
+from rig.io.halts import HaltMark
 
 ROOT = Path(__file__).parent.parent
 DEFAULT_PLANT = ROOT / "configs" / "plant" / "flying_saw.toml"
@@ -306,10 +307,30 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
         ("heartbeat lost", "watchdog", "realtime:")
     )
     assert run.outcome.status in ("ok", "failed") or fell_behind, run.outcome.reason
-    # At rest: confirmed, or never commanded to move (a run that ended in the drive's boot).
-    assert doc["motion"]["rest_confirmed"] or doc["motion"]["commanded_m"] == 0.0, doc["motion"]
+    # At rest: confirmed, or never commanded to move (a run that ended in the drive's boot),
+    # or, where the drive process fell so far behind that its feedback stopped (an emulated
+    # guest on a slow host: "ran flat at 0.49 m/s" on its last frame), what the rig owes a
+    # drive it cannot see: its last command Enable low at 0, and the halt marked so that
+    # no campaign starts on the drive again until acknowledged.
+    if not (doc["motion"]["rest_confirmed"] or doc["motion"]["commanded_m"] == 0.0):
+        assert fell_behind and "rest was not confirmed" in run.outcome.reason, doc["motion"]
+        assert _last_command(run.folder / "frames.blf") == (0, 0.0)
+        halt = HaltMark.for_drive("socketcan", CHANNEL, 1).read()
+        assert halt is not None and "rest was not confirmed" in halt.reason, halt
     assert "kernel" in timing["sync"]
     assert wire_s.size > 100  # the SYNCs were on the wire, and candump saw them
+
+
+def _last_command(blf: Path) -> tuple[int, float]:
+    """Enable and set-point of the last command in a run's log, decoded with cantools from
+    the DBC, as any observer of the bus would."""
+    command = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc")).get_message_by_name(
+        "RigCommand"
+    )
+    with can.LogReader(str(blf)) as reader:
+        last = [f for f in reader if f.arbitration_id == command.frame_id][-1]
+    s = command.decode(bytes(last.data))
+    return int(s["Enable"]), float(s["VelocitySetpoint"])
 
 
 def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(
@@ -321,7 +342,6 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(
     not confirmed) is marked for the drive: the next campaign on it is refused before any
     frame until acknowledged."""
     from rig.cli import main
-    from rig.io.halts import HaltMark
 
     plant = DBC_PLANT.get()  # the DBC tests' drive: this one kills it
     bench_toml = tmp_path / "bench.toml"
