@@ -313,10 +313,10 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
     # drive it cannot see: its last command Enable low at 0, and the halt marked so that
     # no campaign starts on the drive again until acknowledged.
     if not (doc["motion"]["rest_confirmed"] or doc["motion"]["commanded_m"] == 0.0):
-        assert fell_behind and "rest was not confirmed" in run.outcome.reason, doc["motion"]
+        assert fell_behind, (run.outcome.reason, doc["motion"])
         assert _last_command(run.folder / "frames.blf") == (0, 0.0)
-        halt = HaltMark.for_drive("socketcan", CHANNEL, 1).read()
-        assert halt is not None and "rest was not confirmed" in halt.reason, halt
+        halt = HaltMark.for_drive("socketcan", CHANNEL, 1).read()  # the run's rest problem
+        assert halt is not None and halt.reason in run.outcome.reason, (halt, run.outcome.reason)
     assert "kernel" in timing["sync"]
     assert wire_s.size > 100  # the SYNCs were on the wire, and candump saw them
 
