@@ -300,11 +300,12 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
     # The kernel's SYNC does not wait for a slow guest: under emulation the loop is often
     # late and the run may end "failed" for missing samples, and the drive process can fall
     # behind it too (its heartbeat, on its cycle count, comes late: the rig aborts for the
-    # silent drive, as it must), or the loop may give up following the kernel's SYNC and
-    # end the run on its own. Either way it must end safely, the drive at rest; an abort
-    # for anything else fails.
+    # silent drive, as it must; or its status says "enabled" too late in the hold at zero,
+    # and the rig does not ramp it), or the loop may give up following the kernel's SYNC
+    # and end the run on its own. Either way it must end safely, the drive at rest; an
+    # abort for anything else fails.
     fell_behind = run.outcome.status == "aborted" and run.outcome.reason.startswith(
-        ("heartbeat lost", "watchdog", "realtime:")
+        ("heartbeat lost", "watchdog", "realtime:", "the drive did not say it is enabled")
     )
     assert run.outcome.status in ("ok", "failed") or fell_behind, run.outcome.reason
     # At rest: confirmed, or never commanded to move (a run that ended in the drive's boot),
