@@ -322,15 +322,17 @@ def test_realtime_cycle_period_over_vcan(plant: PlantProcess, tmp_path: Path) ->
     assert wire_s.size > 100  # the SYNCs were on the wire, and candump saw them
 
 
+RIG_COMMAND = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc")).get_message_by_name(
+    "RigCommand"
+)
+"""The rig's command as any observer of the bus decodes it: with cantools, from the DBC."""
+
+
 def _last_command(blf: Path) -> tuple[int, float]:
-    """Enable and set-point of the last command in a run's log, decoded with cantools from
-    the DBC, as any observer of the bus would."""
-    command = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc")).get_message_by_name(
-        "RigCommand"
-    )
+    """Enable and set-point of the last command in a run's log."""
     with can.LogReader(str(blf)) as reader:
-        last = [f for f in reader if f.arbitration_id == command.frame_id][-1]
-    s = command.decode(bytes(last.data))
+        last = [f for f in reader if f.arbitration_id == RIG_COMMAND.frame_id][-1]
+    s = RIG_COMMAND.decode(bytes(last.data))
     return int(s["Enable"]), float(s["VelocitySetpoint"])
 
 
@@ -354,9 +356,7 @@ def test_killing_the_plant_mid_run_aborts_safely_and_keeps_the_log(
     frames = tmp_path / "c" / "01_30mpm" / "frames.blf"
     # Killed while the carriage moves: as soon as the bus carries an enabled set-point of at
     # least 0.1 m/s (decoded with cantools from the DBC, as any observer would).
-    command = cantools.database.load_file(str(ROOT / "configs" / "drive.dbc")).get_message_by_name(
-        "RigCommand"
-    )
+    command = RIG_COMMAND
     killed, done = threading.Event(), threading.Event()
 
     def kill_when_moving() -> None:

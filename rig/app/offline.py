@@ -139,10 +139,10 @@ def _frame_line(line: str, suffix: str) -> bool:
 
 
 def find_log(folder: Path) -> Path:
-    logs = sorted(p for p in folder.glob("frames.*") if p.suffix in LOG_SUFFIXES)
+    logs = _logs(folder)
     if logs:
         return logs[0]
-    runs = sorted(p.name for p in folder.glob("*/") if _has_log(p))
+    runs = sorted(p.name for p in folder.glob("*/") if _logs(p))
     if (folder / "campaign.json").is_file() and runs:
         shown = ", ".join(runs[:6]) + (", ..." if len(runs) > 6 else "")
         raise LogFileError(f"{folder}: a campaign folder, not a run's; identify one of its "
@@ -150,8 +150,9 @@ def find_log(folder: Path) -> Path:
     raise LogFileError(f"{folder}: no frames.<{'|'.join(s[1:] for s in LOG_SUFFIXES)}> here")
 
 
-def _has_log(folder: Path) -> bool:
-    return any(p.suffix in LOG_SUFFIXES for p in folder.glob("frames.*"))
+def _logs(folder: Path) -> list[Path]:
+    """A run folder's frame logs (any writer python-can reads)."""
+    return sorted(p for p in folder.glob("frames.*") if p.suffix in LOG_SUFFIXES)
 
 
 def run_document(folder: Path) -> dict[str, Any] | None:
